@@ -1,0 +1,34 @@
+# madrc-offboard — the README's commands. `make test` is what CI runs (.ci/run).
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+
+.PHONY: install test lint demo study bench clean
+
+install: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/python -m pip install --quiet --upgrade pip
+	$(BIN)/python -m pip install --quiet -e '.[test]'
+	touch $(STAMP)
+
+lint: install
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+
+test: lint
+	$(BIN)/python -m pytest
+
+# Until the flying demo (emulator + `fly`) exists, the demo is the simulation study.
+demo: install
+	$(BIN)/madrc-offboard study --out demo-out
+
+study: demo
+
+bench: install
+	$(BIN)/python benchmarks/bench_tick.py
+
+clean:
+	rm -rf $(VENV) demo-out study-out build dist *.egg-info .pytest_cache .ruff_cache

@@ -1,0 +1,85 @@
+"""Per-tick cost of the controller core and the plant, for N = 1 and N = 100 vehicles.
+
+Prints figures; asserts nothing (machines are noisy: compare the ratios of one run).
+`make bench` runs it. The choice it informs — one numpy implementation for every N —
+is explained in madrc_offboard/control/core.py's docstring.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from madrc_offboard.config import controller_params, load_config
+from madrc_offboard.control import core
+from sim_bridge import plant
+
+REPEATS = 7
+
+
+def _best_us(function, calls: int) -> float:
+    """Best of REPEATS runs of ``calls`` calls, in µs per call."""
+    best = float("inf")
+    for _ in range(REPEATS):
+        started = time.perf_counter()
+        for _ in range(calls):
+            function()
+        best = min(best, (time.perf_counter() - started) / calls)
+    return best * 1e6
+
+
+def _controller(vehicles: int):
+    params = controller_params(load_config(None))
+    position = np.tile([0.0, 0.0, -1.0], (vehicles, 1))
+    box = {"state": core.initial_state(params, position)}
+    reference = core.Reference(position + np.array([0.3, 0.0, 0.0]), np.zeros(vehicles))
+    measurement = core.Measurement(position, np.ones(vehicles, bool), np.zeros((vehicles, 3)))
+
+    def tick() -> None:
+        box["state"], _, _ = core.step(params, box["state"], reference, measurement)
+
+    return tick
+
+
+def _plant(vehicles: int):
+    params = plant.PlantParams(vehicles=vehicles)
+    box = {"state": plant.initial_state(params, (0.0, 0.0, -1.0))}
+    command = plant.PlantCommand(
+        np.zeros(vehicles),
+        np.zeros(vehicles),
+        np.zeros(vehicles),
+        params.hover_thrust(),
+        np.ones(vehicles, bool),
+    )
+    noise = np.zeros((vehicles, 2))
+
+    def tick() -> None:
+        box["state"] = plant.step(params, box["state"], command, noise)
+
+    return tick
+
+
+def main() -> None:
+    one = _best_us(_controller(1), 500)
+    hundred = _best_us(_controller(100), 200)
+    singles = [_controller(1) for _ in range(100)]
+
+    def loop() -> None:
+        for tick in singles:
+            tick()
+
+    looped = _best_us(loop, 10)
+    plant_one = _best_us(_plant(1), 300)
+    plant_hundred = _best_us(_plant(100), 100)
+    print("controller core (madrc_offboard.control.core.step), default.yaml:")
+    print(f"  N = 1                   {one:8.1f} µs/tick  ({one / 20_000:.2%} of a 20 ms period)")
+    print(f"  N = 100, vectorised     {hundred:8.1f} µs/tick  ({hundred / 100:.1f} µs per vehicle)")
+    print(f"  N = 100, loop of N = 1  {looped:8.1f} µs/tick  ({looped / hundred:.0f}× slower)")
+    print("plant (sim_bridge.plant.step, 10 substeps = 500 Hz):")
+    print(f"  N = 1                   {plant_one:8.1f} µs/period")
+    print(f"  N = 100                 {plant_hundred:8.1f} µs/period")
+
+
+if __name__ == "__main__":
+    main()

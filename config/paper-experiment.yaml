@@ -1,0 +1,84 @@
+# madrc-offboard — the paper's experimental parameters (Table 2, Section 5).
+#
+# Table 2 as printed, with a 30° tilt limit (a real vehicle needs one; the paper
+# states none). The classic ADRC of the experiments (Fig. 18) has no single
+# printed gain pair: "α_p, α_d and δ the same as the MADRC, several values for k_p
+# and k_v" — we use Table 2's k_p = 2 and k_v = 5 as its k_p and k_d.
+# The altitude channel is ours (NOTES.md §6).
+
+vehicle:  # The identified vehicle model (Sections 2 and 5.2): what the controller believes.
+  mass_kg: 0.69  # vehicle mass m [kg] [0.05, 100.0]; Section 5.2
+  gravity_m_s2: 9.81  # gravity g [m/s²] [9.7, 9.9]; Eq. 2
+  rotor_count: 4  # rotors sharing U1 (Tr = U1/rotors) [-] [1, 16]; Eq. 32
+  thrust_curve_a_n: 1.4634  # rotor thrust curve Tr = a·Tc² + b·Tc + c: a [N] (0.0, 100.0]; Fig. 11, Eq. 32
+  thrust_curve_b_n: 0.6537  # thrust curve: b [N] [0.0, 100.0]; Fig. 11, Eq. 32
+  thrust_curve_c_n: 0.1047  # thrust curve: c [N] [0.0, 100.0]; Fig. 11, Eq. 32
+  attitude_time_constant_s: 0.08  # attitude loop time constant T [s] [0.005, 1.0]; Eq. 6
+  attitude_delay_s: 0.12  # attitude loop input delay τ [s] [0.0, 1.0]; Eq. 6
+  thrust_delay_steps: 2  # thrust delay N_U: U1(k+N_U) = U1*(k) [control periods] [1, 20]; Section 2.2
+limits:  # What the vehicle may be asked for (NOTES.md §8; the paper has no limits).
+  tilt_max_deg: 30.0  # largest commanded tilt acos(cosφ·cosθ) [deg] [1.0, 89.0]; NOTES §8
+  thrust_min: 0.1  # lowest MAVLink thrust sent (0..1; Tc/2) [-] [0.0, 1.0]; Eq. 32
+  thrust_max: 0.9  # highest MAVLink thrust sent (0..1; Tc/2) [-] (0.0, 1.0]; Eq. 32
+controller:  # Which law and estimator fly the vehicle, and their parameters.
+  rate_hz: 50.0  # control rate 1/h [Hz] [10.0, 500.0]; Section 4 (h = 0.02 s)
+  law: madrc  # horizontal law [-] madrc | adrc | pp | dob_pp; Sections 3.3–3.4
+  estimator: eso_predictor  # horizontal estimator [-] eso_predictor | eso | kalman; Section 3.1
+  use_measured_attitude: true  # start Eq. 8's roll-out from the measured attitude η(k), not the model's [-] ; Eq. 8
+  estimate_thrust_effectiveness: false  # scale the horizontal b = U1/m by the thrust shortfall the altitude ESO sees [-] ; ours; Eq. 10
+  horizontal:  # The x–y channels: the paper's subject.
+    td:  # Tracking differentiator, Eqs. 25–26.
+      r0_m_s2: 2.5  # TD acceleration bound r0 (≤ reachable acceleration, Remark 2) [m/s²] (0.0, 50.0]; Eq. 26, Tables 1–2
+    eso:  # Extended state observer, Eq. 13 (β's multiply e and fal directly, NOTES §2).
+      beta1: 1.0  # position correction β1 [-] [0.0, 2.0]; Eq. 13, Tables 1–2
+      beta2: 5.0  # velocity correction β2 [(m/s)/m^α1] [0.0, 100.0]; Eq. 13, Tables 1–2
+      beta3: 0.8  # disturbance correction β3 [(m/s²)/m^α2] [0.0, 1000.0]; Eq. 13, Tables 1–2
+      alpha1: 0.5  # fal exponent α1 of the velocity term [-] (0.0, 1.0]; Eq. 11
+      alpha2: 0.25  # fal exponent α2 of the disturbance term [-] (0.0, 1.0]; Eq. 11
+      delta_m: 0.04  # fal linear region δ (= 2h suggested) [m] (0.0, 1.0]; Eq. 13; Tables 1–2 'd'
+    predictor:  # ESO/predictor roll-out, Eqs. 8, 9, 15 (horizon decided by measurement, NOTES §4).
+      horizon_steps: 6  # H: the estimate used is x(k+H); 1 = plain ESO, N_L = Eq. 15, N_L+1 = delay count [control periods] [1, 30]; Eq. 15, NOTES §4
+    madrc:  # The modified nonlinear PD, Eqs. 28–29 (+ our TD acceleration feed-forward).
+      kp: 2.0  # position gain k_p [(m/s)/m^αp] [0.0, 50.0]; Eq. 29, Tables 1–2
+      kv: 5.0  # velocity gain k_v [1/s] [0.0, 50.0]; Eq. 29, Tables 1–2
+      alpha_p: 0.9  # fal exponent α_p [-] (0.0, 1.0]; Eq. 29, Tables 1–2
+      delta_m: 0.04  # fal linear region δ of the position term [m] (0.0, 1.0]; Eq. 29; Tables 1–2 'δ'
+      accel_feedforward: 0.0  # share of the TD's acceleration fst fed forward (0 = the paper's Eq. 29) [-] [0.0, 1.0]; ours; Eq. 26 gives fst
+    adrc:  # Classic ADRC nonlinear PD, Eq. 27 (a baseline).
+      kp: 2.0  # position gain k_p [(m/s²)/m^αp] [0.0, 50.0]; Eq. 27, Section 4
+      kd: 5.0  # velocity gain k_d [(m/s²)/(m/s)^αd] [0.0, 50.0]; Eq. 27, Section 4
+      alpha_p: 0.9  # fal exponent α_p [-] (0.0, 1.0]; Eq. 27, Table 1
+      alpha_d: 1.0  # fal exponent α_d (≥ 1) [-] [1.0, 3.0]; Eq. 27, Table 1
+      delta_m: 0.04  # fal linear region δ [m] (0.0, 1.0]; Eq. 27, Table 1
+    pp:  # P-P and DOB-P-P, Eq. 31 (baselines, no TD).
+      kcp: 2.0  # position gain k_cp [1/s] [0.0, 50.0]; Eq. 31, Tables 1–2
+      kcd: 3.5  # velocity gain k_cd [1/s] [0.0, 50.0]; Eq. 31, Tables 1–2
+      disturbance_bound_m_s2: 0.5  # bound on the DOB's |ŵ| per axis (M_w; reading of NOTES §3) [m/s²] [0.0, 20.0]; Tables 1–2 'M_w'
+    kalman:  # The comparison Kalman filter, Eqs. 16–21 (standard deviations; Q, R are their squares).
+      process_position_m: 0.001  # process noise on position per step (√Q) [m] (0.0, 10.0]; Eq. 18
+      process_velocity_m_s: 0.004  # process noise on velocity per step (√Q) [m/s] (0.0, 10.0]; Eq. 18
+      measurement_position_m: 0.005  # position measurement noise (√R) [m] (0.0, 10.0]; Eq. 19
+      measurement_velocity_m_s: 0.35  # finite-difference velocity noise (√R) [m/s] (0.0, 100.0]; Eq. 19
+  vertical:  # The altitude channel (NOTES §6): TD + ESO/predictor + cascaded PD on the thrust.
+    td:  # Tracking differentiator, Eqs. 25–26.
+      r0_m_s2: 2.0  # TD acceleration bound r0 (≤ reachable acceleration, Remark 2) [m/s²] (0.0, 50.0]; Eq. 26, Tables 1–2
+    eso:  # Extended state observer, Eq. 13 (β's multiply e and fal directly, NOTES §2).
+      beta1: 0.4436  # position correction β1 [-] [0.0, 2.0]; Eq. 13, Tables 1–2
+      beta2: 0.6558  # velocity correction β2 [(m/s)/m^α1] [0.0, 100.0]; Eq. 13, Tables 1–2
+      beta3: 0.7228  # disturbance correction β3 [(m/s²)/m^α2] [0.0, 1000.0]; Eq. 13, Tables 1–2
+      alpha1: 0.5  # fal exponent α1 of the velocity term [-] (0.0, 1.0]; Eq. 11
+      alpha2: 0.25  # fal exponent α2 of the disturbance term [-] (0.0, 1.0]; Eq. 11
+      delta_m: 0.04  # fal linear region δ (= 2h suggested) [m] (0.0, 1.0]; Eq. 13; Tables 1–2 'd'
+    predictor:  # ESO/predictor roll-out, Eqs. 8, 9, 15 (horizon decided by measurement, NOTES §4).
+      horizon_steps: 2  # H: the estimate used is x(k+H); 1 = plain ESO, N_L = Eq. 15, N_L+1 = delay count [control periods] [1, 30]; Eq. 15, NOTES §4
+    madrc:  # The modified nonlinear PD, Eqs. 28–29 (+ our TD acceleration feed-forward).
+      kp: 2.0  # position gain k_p [(m/s)/m^αp] [0.0, 50.0]; Eq. 29, Tables 1–2
+      kv: 5.0  # velocity gain k_v [1/s] [0.0, 50.0]; Eq. 29, Tables 1–2
+      alpha_p: 1.0  # fal exponent α_p [-] (0.0, 1.0]; Eq. 29, Tables 1–2
+      delta_m: 0.1  # fal linear region δ of the position term [m] (0.0, 1.0]; Eq. 29; Tables 1–2 'δ'
+      accel_feedforward: 1.0  # share of the TD's acceleration fst fed forward (0 = the paper's Eq. 29) [-] [0.0, 1.0]; ours; Eq. 26 gives fst
+simulation:  # The simulated vehicle of ``study`` (and the emulator's defaults): Section 4's noise.
+  position_noise_m: 0.005  # position measurement noise amplitude [m] [0.0, 1.0]; Section 4
+  attitude_noise_rad: 0.02  # noise amplitude on the attitude dynamics [rad] [0.0, 0.5]; Section 4
+  noise_distribution: uniform  # uniform on ±amplitude, or gaussian with std = amplitude [-] uniform | gaussian; Section 4
+  seed: 1  # noise seed (every controller sees the same noise) [-] [0, 2147483648]; -

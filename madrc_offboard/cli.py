@@ -1,0 +1,67 @@
+"""The ``madrc-offboard`` command line.
+
+Each command returns an exit status; failures print one line naming what was
+wrong and exit non-zero (2 for bad input such as a configuration error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import __version__
+from .errors import ConfigError
+
+EXIT_OK = 0
+EXIT_BAD_INPUT = 2
+STUDY_STEPS = 17  # batches flown by run_study, plus the figures
+
+
+def _study(args: argparse.Namespace) -> int:
+    from .progress import ProgressBar
+    from .study.run import run_study
+
+    progress = ProgressBar(STUDY_STEPS)
+    study = run_study(args.config, Path(args.out), progress)
+    progress.finish(f"wrote {args.out}/results.md")
+    failed = [c for c in study["checks"] if not c["passed"]]
+    print(
+        f"study: {len(study['checks']) - len(failed)}/{len(study['checks'])} checks passed "
+        f"in {study['elapsed_s']} s; tables in {Path(args.out) / 'results.md'}"
+    )
+    for check in failed:
+        print(f"  not met: {check['claim']} — {check['figures']}")
+    return EXIT_OK
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="madrc-offboard",
+        description="Ground-station MAVLink flight controller for quadrotors (modified ADRC).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    commands = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    study = commands.add_parser(
+        "study",
+        help="reproduce the paper's simulation section (Figs. 3-9) without MAVLink",
+        description="Fly the paper's scenarios against the simulated delayed quadrotor and "
+        "write results.md, results.json, study.json and PNG figures.",
+    )
+    study.add_argument("--out", default="study-out", help="output directory (default: study-out)")
+    study.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
+    study.set_defaults(handler=_study)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.handler(args)
+    except ConfigError as error:
+        print(f"madrc-offboard {args.command}: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

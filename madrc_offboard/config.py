@@ -1,0 +1,590 @@
+"""Configuration: one YAML file, validated once at load.
+
+Every field below carries its meaning, unit and place in the paper; the loader
+refuses unknown keys and out-of-range values with the dotted field, the value,
+the allowed range and the file:line. Missing keys take the defaults, which are
+``config/default.yaml``'s values (a test keeps the two equal), so a site file may
+hold only what it changes.
+
+``controller_params`` turns a loaded configuration into the pure core's
+``ControllerParams``: past this edge, nothing is validated again.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from .control.core import ESTIMATORS, LAWS, ControllerParams
+from .control.eso import EsoGains
+from .control.kalman import KalmanNoise
+from .control.predictor import attitude_model_coefficients
+from .control.thrust_map import ThrustCurve, mavlink_thrust_from_total
+from .errors import ConfigError
+
+PACKAGED_CONFIGS = "madrc_offboard.configs"
+DEFAULT_CONFIG_NAME = "default.yaml"
+
+
+def param(
+    default: object,
+    unit: str,
+    doc: str,
+    paper: str,
+    low: float | None = None,
+    high: float | None = None,
+    *,
+    low_open: bool = False,
+    choices: tuple[str, ...] | None = None,
+) -> typing.Any:
+    """A documented configuration field with its allowed range (closed unless ``low_open``)."""
+    return field(
+        default=default,
+        metadata={
+            "unit": unit,
+            "doc": doc,
+            "paper": paper,
+            "low": low,
+            "high": high,
+            "low_open": low_open,
+            "choices": choices,
+        },
+    )
+
+
+@dataclass(frozen=True)
+class VehicleConfig:
+    """The identified vehicle model (Sections 2 and 5.2): what the controller believes."""
+
+    mass_kg: float = param(0.69, "kg", "vehicle mass m", "Section 5.2", 0.05, 100.0)
+    gravity_m_s2: float = param(9.81, "m/s²", "gravity g", "Eq. 2", 9.7, 9.9)
+    rotor_count: int = param(4, "-", "rotors sharing U1 (Tr = U1/rotors)", "Eq. 32", 1, 16)
+    thrust_curve_a_n: float = param(
+        1.4634,
+        "N",
+        "rotor thrust curve Tr = a·Tc² + b·Tc + c: a",
+        "Fig. 11, Eq. 32",
+        0.0,
+        100.0,
+        low_open=True,
+    )
+    thrust_curve_b_n: float = param(0.6537, "N", "thrust curve: b", "Fig. 11, Eq. 32", 0.0, 100.0)
+    thrust_curve_c_n: float = param(0.1047, "N", "thrust curve: c", "Fig. 11, Eq. 32", 0.0, 100.0)
+    attitude_time_constant_s: float = param(
+        0.08, "s", "attitude loop time constant T", "Eq. 6", 0.005, 1.0
+    )
+    attitude_delay_s: float = param(0.12, "s", "attitude loop input delay τ", "Eq. 6", 0.0, 1.0)
+    thrust_delay_steps: int = param(
+        2, "control periods", "thrust delay N_U: U1(k+N_U) = U1*(k)", "Section 2.2", 1, 20
+    )
+
+
+@dataclass(frozen=True)
+class LimitsConfig:
+    """What the vehicle may be asked for (NOTES.md §8; the paper has no limits)."""
+
+    tilt_max_deg: float = param(
+        30.0, "deg", "largest commanded tilt acos(cosφ·cosθ)", "NOTES §8", 1.0, 89.0
+    )
+    thrust_min: float = param(
+        0.1, "-", "lowest MAVLink thrust sent (0..1; Tc/2)", "Eq. 32", 0.0, 1.0
+    )
+    thrust_max: float = param(
+        0.9, "-", "highest MAVLink thrust sent (0..1; Tc/2)", "Eq. 32", 0.0, 1.0, low_open=True
+    )
+
+
+@dataclass(frozen=True)
+class TdConfig:
+    """Tracking differentiator, Eqs. 25–26."""
+
+    r0_m_s2: float = param(
+        2.0,
+        "m/s²",
+        "TD acceleration bound r0 (≤ reachable acceleration, Remark 2)",
+        "Eq. 26, Tables 1–2",
+        0.0,
+        50.0,
+        low_open=True,
+    )
+
+
+@dataclass(frozen=True)
+class EsoConfig:
+    """Extended state observer, Eq. 13 (β's multiply e and fal directly, NOTES §2)."""
+
+    beta1: float = param(0.3349, "-", "position correction β1", "Eq. 13, Tables 1–2", 0.0, 2.0)
+    beta2: float = param(
+        0.3346, "(m/s)/m^α1", "velocity correction β2", "Eq. 13, Tables 1–2", 0.0, 100.0
+    )
+    beta3: float = param(
+        0.1917, "(m/s²)/m^α2", "disturbance correction β3", "Eq. 13, Tables 1–2", 0.0, 1000.0
+    )
+    alpha1: float = param(
+        0.5, "-", "fal exponent α1 of the velocity term", "Eq. 11", 0.0, 1.0, low_open=True
+    )
+    alpha2: float = param(
+        0.25, "-", "fal exponent α2 of the disturbance term", "Eq. 11", 0.0, 1.0, low_open=True
+    )
+    delta_m: float = param(
+        0.04,
+        "m",
+        "fal linear region δ (= 2h suggested)",
+        "Eq. 13; Tables 1–2 'd'",
+        0.0,
+        1.0,
+        low_open=True,
+    )
+
+
+@dataclass(frozen=True)
+class PredictorConfig:
+    """ESO/predictor roll-out, Eqs. 8, 9, 15 (horizon decided by measurement, NOTES §4)."""
+
+    horizon_steps: int = param(
+        8,
+        "control periods",
+        "H: the estimate used is x(k+H); 1 = plain ESO, N_L = Eq. 15, N_L+1 = delay count",
+        "Eq. 15, NOTES §4",
+        1,
+        30,
+    )
+
+
+@dataclass(frozen=True)
+class MadrcConfig:
+    """The modified nonlinear PD, Eqs. 28–29 (+ our TD acceleration feed-forward)."""
+
+    kp: float = param(2.0, "(m/s)/m^αp", "position gain k_p", "Eq. 29, Tables 1–2", 0.0, 50.0)
+    kv: float = param(5.0, "1/s", "velocity gain k_v", "Eq. 29, Tables 1–2", 0.0, 50.0)
+    alpha_p: float = param(
+        0.75, "-", "fal exponent α_p", "Eq. 29, Tables 1–2", 0.0, 1.0, low_open=True
+    )
+    delta_m: float = param(
+        0.2,
+        "m",
+        "fal linear region δ of the position term",
+        "Eq. 29; Tables 1–2 'δ'",
+        0.0,
+        1.0,
+        low_open=True,
+    )
+    accel_feedforward: float = param(
+        1.0,
+        "-",
+        "share of the TD's acceleration fst fed forward (0 = the paper's Eq. 29)",
+        "ours; Eq. 26 gives fst",
+        0.0,
+        1.0,
+    )
+
+
+@dataclass(frozen=True)
+class AdrcConfig:
+    """Classic ADRC nonlinear PD, Eq. 27 (a baseline)."""
+
+    kp: float = param(1.2, "(m/s²)/m^αp", "position gain k_p", "Eq. 27, Section 4", 0.0, 50.0)
+    kd: float = param(5.1, "(m/s²)/(m/s)^αd", "velocity gain k_d", "Eq. 27, Section 4", 0.0, 50.0)
+    alpha_p: float = param(
+        0.75, "-", "fal exponent α_p", "Eq. 27, Table 1", 0.0, 1.0, low_open=True
+    )
+    alpha_d: float = param(1.0, "-", "fal exponent α_d (≥ 1)", "Eq. 27, Table 1", 1.0, 3.0)
+    delta_m: float = param(
+        0.1, "m", "fal linear region δ", "Eq. 27, Table 1", 0.0, 1.0, low_open=True
+    )
+
+
+@dataclass(frozen=True)
+class PpConfig:
+    """P-P and DOB-P-P, Eq. 31 (baselines, no TD)."""
+
+    kcp: float = param(2.5, "1/s", "position gain k_cp", "Eq. 31, Tables 1–2", 0.0, 50.0)
+    kcd: float = param(4.0, "1/s", "velocity gain k_cd", "Eq. 31, Tables 1–2", 0.0, 50.0)
+    disturbance_bound_m_s2: float = param(
+        0.5,
+        "m/s²",
+        "bound on the DOB's |ŵ| per axis (M_w; reading of NOTES §3)",
+        "Tables 1–2 'M_w'",
+        0.0,
+        20.0,
+    )
+
+
+@dataclass(frozen=True)
+class KalmanConfig:
+    """The comparison Kalman filter, Eqs. 16–21 (standard deviations; Q, R are their squares)."""
+
+    process_position_m: float = param(
+        0.001, "m", "process noise on position per step (√Q)", "Eq. 18", 0.0, 10.0, low_open=True
+    )
+    process_velocity_m_s: float = param(
+        0.004,
+        "m/s",
+        "process noise on velocity per step (√Q)",
+        "Eq. 18",
+        0.0,
+        10.0,
+        low_open=True,
+    )
+    measurement_position_m: float = param(
+        0.005, "m", "position measurement noise (√R)", "Eq. 19", 0.0, 10.0, low_open=True
+    )
+    measurement_velocity_m_s: float = param(
+        0.35, "m/s", "finite-difference velocity noise (√R)", "Eq. 19", 0.0, 100.0, low_open=True
+    )
+
+
+@dataclass(frozen=True)
+class HorizontalConfig:
+    """The x–y channels: the paper's subject."""
+
+    td: TdConfig = field(default_factory=TdConfig)
+    eso: EsoConfig = field(default_factory=EsoConfig)
+    predictor: PredictorConfig = field(default_factory=PredictorConfig)
+    madrc: MadrcConfig = field(default_factory=MadrcConfig)
+    adrc: AdrcConfig = field(default_factory=AdrcConfig)
+    pp: PpConfig = field(default_factory=PpConfig)
+    kalman: KalmanConfig = field(default_factory=KalmanConfig)
+
+
+def _vertical_eso() -> EsoConfig:
+    return EsoConfig(beta1=0.4436, beta2=0.6558, beta3=0.7228)
+
+
+def _vertical_predictor() -> PredictorConfig:
+    return PredictorConfig(horizon_steps=2)
+
+
+def _vertical_madrc() -> MadrcConfig:
+    return MadrcConfig(kp=2.0, kv=5.0, alpha_p=1.0, delta_m=0.1, accel_feedforward=1.0)
+
+
+@dataclass(frozen=True)
+class VerticalConfig:
+    """The altitude channel (NOTES §6): TD + ESO/predictor + cascaded PD on the thrust."""
+
+    td: TdConfig = field(default_factory=lambda: TdConfig(r0_m_s2=2.0))  # same as horizontal
+    eso: EsoConfig = field(default_factory=_vertical_eso)
+    predictor: PredictorConfig = field(default_factory=_vertical_predictor)
+    madrc: MadrcConfig = field(default_factory=_vertical_madrc)
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Which law and estimator fly the vehicle, and their parameters."""
+
+    rate_hz: float = param(50.0, "Hz", "control rate 1/h", "Section 4 (h = 0.02 s)", 10.0, 500.0)
+    law: str = param("madrc", "-", "horizontal law", "Sections 3.3–3.4", choices=LAWS)
+    estimator: str = param(
+        "eso_predictor", "-", "horizontal estimator", "Section 3.1", choices=ESTIMATORS
+    )
+    use_measured_attitude: bool = param(
+        True,
+        "-",
+        "start Eq. 8's roll-out from the measured attitude η(k), not the model's",
+        "Eq. 8",
+    )
+    estimate_thrust_effectiveness: bool = param(
+        True,
+        "-",
+        "scale the horizontal b = U1/m by the thrust shortfall the altitude ESO sees",
+        "ours; Eq. 10",
+    )
+    horizontal: HorizontalConfig = field(default_factory=HorizontalConfig)
+    vertical: VerticalConfig = field(default_factory=VerticalConfig)
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """The simulated vehicle of ``study`` (and the emulator's defaults): Section 4's noise."""
+
+    position_noise_m: float = param(
+        0.005, "m", "position measurement noise amplitude", "Section 4", 0.0, 1.0
+    )
+    attitude_noise_rad: float = param(
+        0.02, "rad", "noise amplitude on the attitude dynamics", "Section 4", 0.0, 0.5
+    )
+    noise_distribution: str = param(
+        "uniform",
+        "-",
+        "uniform on ±amplitude, or gaussian with std = amplitude",
+        "Section 4",
+        choices=("uniform", "gaussian"),
+    )
+    seed: int = param(1, "-", "noise seed (every controller sees the same noise)", "-", 0, 2**31)
+
+
+@dataclass(frozen=True)
+class Config:
+    vehicle: VehicleConfig = field(default_factory=VehicleConfig)
+    limits: LimitsConfig = field(default_factory=LimitsConfig)
+    controller: ControllerConfig = field(default_factory=ControllerConfig)
+    simulation: SimulationConfig = field(default_factory=SimulationConfig)
+
+
+# --- loading -----------------------------------------------------------------------------
+
+
+def _node_to_python(
+    node: yaml.Node, constructor: yaml.constructor.SafeConstructor, path: str, lines: dict
+) -> object:
+    """Build plain Python from a YAML node, remembering each dotted path's line."""
+    lines[path] = node.start_mark.line + 1
+    if isinstance(node, yaml.MappingNode):
+        result: dict[str, object] = {}
+        for key_node, value_node in node.value:
+            key = constructor.construct_object(key_node)
+            if not isinstance(key, str):
+                raise ConfigError(
+                    path or "(top)",
+                    key,
+                    "keys must be strings",
+                    f"line {key_node.start_mark.line + 1}",
+                )
+            child = f"{path}.{key}" if path else key
+            if key in result:
+                raise ConfigError(
+                    child, key, "duplicate key", f"line {key_node.start_mark.line + 1}"
+                )
+            result[key] = _node_to_python(value_node, constructor, child, lines)
+        return result
+    if isinstance(node, yaml.SequenceNode):
+        return [
+            _node_to_python(item, constructor, f"{path}[{i}]", lines)
+            for i, item in enumerate(node.value)
+        ]
+    return constructor.construct_object(node)
+
+
+def load_yaml_with_lines(text: str, source: str) -> tuple[object, dict[str, int]]:
+    """Parse YAML (safe) into Python and a map dotted path → line number."""
+    loader = yaml.SafeLoader(text)
+    try:
+        node = loader.get_single_node()
+    except yaml.YAMLError as error:
+        mark = getattr(error, "problem_mark", None)
+        where = f"{source}:{mark.line + 1}" if mark else source
+        raise ConfigError("(file)", None, f"not valid YAML: {error}", where) from None
+    finally:
+        loader.dispose()
+    lines: dict[str, int] = {}
+    if node is None:
+        return {}, lines
+    return _node_to_python(node, yaml.constructor.SafeConstructor(), "", lines), lines
+
+
+def _check_value(
+    spec: dataclasses.Field, kind: type, value: object, path: str, where: str
+) -> object:
+    meta = spec.metadata
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(path, value, "must be true or false", where)
+        return value
+    if kind is str:
+        choices = meta["choices"]
+        if not isinstance(value, str) or (choices and value not in choices):
+            raise ConfigError(path, value, f"must be one of {', '.join(choices)}", where)
+        return value
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ConfigError(path, value, f"must be a number ({meta['unit']})", where)
+    if kind is int and not float(value).is_integer():
+        raise ConfigError(path, value, "must be a whole number", where)
+    if not math.isfinite(value):
+        raise ConfigError(path, value, "must be finite", where)
+    low, high = meta["low"], meta["high"]
+    low_ok = low is None or (value > low if meta["low_open"] else value >= low)
+    if not low_ok or (high is not None and value > high):
+        bracket = "(" if meta["low_open"] else "["
+        raise ConfigError(
+            path, value, f"allowed range {bracket}{low}, {high}] {meta['unit']}".rstrip(), where
+        )
+    return int(value) if kind is int else float(value)
+
+
+def _build(defaults: object, data: object, path: str, source: str, lines: dict[str, int]) -> object:
+    """``defaults`` with the keys present in ``data`` replaced, recursively, after validation."""
+    where = f"{source}:{lines.get(path, 1)}"
+    if not isinstance(data, dict):
+        raise ConfigError(path or "(top)", data, "must be a mapping of keys to values", where)
+    cls = type(defaults)
+    hints = typing.get_type_hints(cls)
+    known = {spec.name: spec for spec in dataclasses.fields(cls)}
+    values = {}
+    for key, value in data.items():
+        child = f"{path}.{key}" if path else key
+        here = f"{source}:{lines.get(child, 1)}"
+        if key not in known:
+            raise ConfigError(child, value, f"unknown key (allowed here: {', '.join(known)})", here)
+        if dataclasses.is_dataclass(hints[key]):
+            values[key] = _build(getattr(defaults, key), value, child, source, lines)
+        else:
+            values[key] = _check_value(known[key], hints[key], value, child, here)
+    return dataclasses.replace(defaults, **values)
+
+
+def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
+    def fail(path: str, value: object, reason: str) -> typing.NoReturn:
+        raise ConfigError(path, value, reason, f"{source}:{lines.get(path, 1)}")
+
+    limits = config.limits
+    vehicle = config.vehicle
+    if limits.thrust_min >= limits.thrust_max:
+        fail(
+            "limits.thrust_min",
+            limits.thrust_min,
+            f"must be below limits.thrust_max = {limits.thrust_max}",
+        )
+    curve = ThrustCurve(
+        vehicle.thrust_curve_a_n,
+        vehicle.thrust_curve_b_n,
+        vehicle.thrust_curve_c_n,
+        vehicle.rotor_count,
+    )
+    hover = float(mavlink_thrust_from_total(vehicle.mass_kg * vehicle.gravity_m_s2, curve))
+    if not limits.thrust_min < hover < limits.thrust_max:
+        culprit = "thrust_min" if hover <= limits.thrust_min else "thrust_max"
+        fail(
+            f"limits.{culprit}",
+            getattr(limits, culprit),
+            f"the hover thrust {hover:.3f} must lie inside [limits.thrust_min, "
+            f"limits.thrust_max] = [{limits.thrust_min}, {limits.thrust_max}]",
+        )
+    reachable = vehicle.gravity_m_s2 * math.tan(math.radians(limits.tilt_max_deg))
+    r0 = config.controller.horizontal.td.r0_m_s2
+    if r0 > reachable:
+        fail(
+            "controller.horizontal.td.r0_m_s2",
+            r0,
+            f"exceeds the reachable horizontal acceleration g·tan(limits.tilt_max_deg) = "
+            f"{reachable:.2f} m/s² (Remark 2)",
+        )
+    step_s = 1.0 / config.controller.rate_hz
+    delay_steps = vehicle.attitude_delay_s / step_s
+    if abs(delay_steps - round(delay_steps)) > 0.25:
+        fail(
+            "vehicle.attitude_delay_s",
+            vehicle.attitude_delay_s,
+            f"is {delay_steps:.2f} control periods; Eq. 7's model needs a whole number "
+            f"(±0.25) at controller.rate_hz = {config.controller.rate_hz}",
+        )
+
+
+def load_config(path: str | Path | None = None) -> Config:
+    """Load and validate a configuration; ``None`` loads the packaged default."""
+    if path is None:
+        source = f"(packaged) {DEFAULT_CONFIG_NAME}"
+        text = resources.files(PACKAGED_CONFIGS).joinpath(DEFAULT_CONFIG_NAME).read_text()
+    else:
+        source = str(path)
+        try:
+            text = Path(path).read_text()
+        except OSError as error:
+            raise ConfigError("(file)", str(path), f"cannot be read: {error.strerror}") from None
+    return parse_config(text, source)
+
+
+def parse_config(text: str, source: str = "<config>") -> Config:
+    data, lines = load_yaml_with_lines(text, source)
+    config = _build(Config(), data, "", source, lines)
+    _cross_checks(config, source, lines)
+    return config
+
+
+def packaged_config_path(name: str) -> Path:
+    """A packaged configuration file (``default.yaml``, ``paper-simulation.yaml``, …)."""
+    return Path(str(resources.files(PACKAGED_CONFIGS).joinpath(name)))
+
+
+def iter_fields(
+    cls: type = Config, prefix: str = ""
+) -> typing.Iterator[tuple[str, dataclasses.Field]]:
+    """Every leaf field as (dotted path, field): for documentation and its tests."""
+    hints = typing.get_type_hints(cls)
+    for spec in dataclasses.fields(cls):
+        path = f"{prefix}{spec.name}"
+        if dataclasses.is_dataclass(hints[spec.name]):
+            yield from iter_fields(hints[spec.name], f"{path}.")
+        else:
+            yield path, spec
+
+
+# --- the edge into the pure core ---------------------------------------------------------
+
+
+def thrust_curve(config: Config) -> ThrustCurve:
+    vehicle = config.vehicle
+    return ThrustCurve(
+        vehicle.thrust_curve_a_n,
+        vehicle.thrust_curve_b_n,
+        vehicle.thrust_curve_c_n,
+        vehicle.rotor_count,
+    )
+
+
+def controller_params(config: Config) -> ControllerParams:
+    """The core's parameters: per-axis arrays (north, east, down)."""
+    c = config.controller
+    hz, vt = c.horizontal, c.vertical
+    step_s = 1.0 / c.rate_hz
+
+    def axes(horizontal: float, vertical: float) -> np.ndarray:
+        return np.array([horizontal, horizontal, vertical], dtype=float)
+
+    a1, a2, n_l = attitude_model_coefficients(
+        config.vehicle.attitude_time_constant_s, config.vehicle.attitude_delay_s, step_s
+    )
+    k = hz.kalman
+    return ControllerParams(
+        step_s=step_s,
+        gravity_m_s2=config.vehicle.gravity_m_s2,
+        mass_kg=config.vehicle.mass_kg,
+        thrust_curve=thrust_curve(config),
+        law=c.law,
+        estimator=c.estimator,
+        td_r0_m_s2=axes(hz.td.r0_m_s2, vt.td.r0_m_s2),
+        eso=EsoGains(
+            beta1=axes(hz.eso.beta1, vt.eso.beta1),
+            beta2=axes(hz.eso.beta2, vt.eso.beta2),
+            beta3=axes(hz.eso.beta3, vt.eso.beta3),
+            alpha1=axes(hz.eso.alpha1, vt.eso.alpha1),
+            alpha2=axes(hz.eso.alpha2, vt.eso.alpha2),
+            delta_m=axes(hz.eso.delta_m, vt.eso.delta_m),
+        ),
+        horizon_steps=axes(hz.predictor.horizon_steps, vt.predictor.horizon_steps).astype(int),
+        kp=axes(hz.madrc.kp, vt.madrc.kp),
+        kv=axes(hz.madrc.kv, vt.madrc.kv),
+        alpha_p=axes(hz.madrc.alpha_p, vt.madrc.alpha_p),
+        delta_m=axes(hz.madrc.delta_m, vt.madrc.delta_m),
+        accel_feedforward=axes(hz.madrc.accel_feedforward, vt.madrc.accel_feedforward),
+        adrc_kp=axes(hz.adrc.kp, 0.0),
+        adrc_kd=axes(hz.adrc.kd, 0.0),
+        adrc_alpha_p=axes(hz.adrc.alpha_p, 1.0),
+        adrc_alpha_d=axes(hz.adrc.alpha_d, 1.0),
+        adrc_delta_m=axes(hz.adrc.delta_m, 1.0),
+        pp_kcp=axes(hz.pp.kcp, 0.0),
+        pp_kcd=axes(hz.pp.kcd, 0.0),
+        dob_bound_m_s2=axes(hz.pp.disturbance_bound_m_s2, 0.0),
+        kalman=KalmanNoise(
+            process_position_m2=k.process_position_m**2,
+            process_velocity_m2_s2=k.process_velocity_m_s**2,
+            measurement_position_m2=k.measurement_position_m**2,
+            measurement_velocity_m2_s2=k.measurement_velocity_m_s**2,
+        ),
+        attitude_a1=a1,
+        attitude_a2=a2,
+        attitude_delay_steps=n_l,
+        thrust_delay_steps=config.vehicle.thrust_delay_steps,
+        tilt_max_rad=math.radians(config.limits.tilt_max_deg),
+        thrust_min=config.limits.thrust_min,
+        thrust_max=config.limits.thrust_max,
+        use_measured_attitude=c.use_measured_attitude,
+        estimate_thrust_effectiveness=c.estimate_thrust_effectiveness,
+    )

@@ -1,0 +1,460 @@
+"""The controller core: raw 3-D reference + measurement in, attitude + thrust out.
+
+Pure: no sockets, clocks or logging. ``step`` takes the parameters, the state and
+this tick's inputs and returns the next state, the command and telemetry.
+
+Structure per tick k (h = 1/rate):
+
+1. The actuator model (Eq. 7 for roll/pitch, the N_U-step pure delay for thrust)
+   gives the attitude and specific thrust acting now, from the commands sent.
+2. The ESO (Eq. 13) corrects its state with the new position sample, driven by
+   the acceleration those actuators produce (DESIGN.md's NED equations).
+3. The predictor (Eqs. 8, 15) rolls the ESO forward over the commands already
+   sent, to the horizon where the new command starts to act.
+4. The TD (Eqs. 25–26) shapes the raw reference.
+5. The horizontal law — MADRC (Eqs. 28–29), ADRC (27), P-P or DOB-P-P (31) —
+   gives a desired acceleration; the vertical channel always uses the MADRC
+   cascade on the thrust (NOTES.md §6: the paper only controls x and y, and its
+   baselines are compared there).
+6. The observed disturbance is subtracted (Eq. 30) and the result inverted
+   into roll, pitch and thrust under the tilt and thrust limits (Eq. 5,
+   ``attitude.invert_acceleration``); Eq. 32 gives the MAVLink thrust.
+7. The limited command is what the histories remember.
+
+Axes are (north, east, down); every array has a leading vehicle axis N.
+
+Why numpy arrays for one vehicle too (STYLE.md §4, measured by
+``benchmarks/bench_tick.py`` on the 2-core CI machine): a tick costs ≈ 0.27 ms
+for N = 1 — 1.3 % of the 20 ms period, and under a third of the loopback
+round trip the daemon will add anyway — and ≈ 0.42 ms for N = 100 (4 µs a
+vehicle), where looping over 100 single-vehicle states costs ≈ 26 ms (63×). A
+scalar ``math`` version might bring N = 1 to tens of µs, but would be a second
+implementation of every equation to keep equal to this one; at 50 Hz the
+saving is not worth that. The predictor is evaluated in closed form over the
+horizon (one actuator-model call, cumulative sums) because a per-step Python
+loop there cost half of the tick.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+
+from .attitude import actuator_acceleration, invert_acceleration, quaternion_from_euler
+from .baselines import dob_estimate, pp_law
+from .eso import EsoGains, eso_step
+from .kalman import KalmanNoise, KalmanState, kalman_initial, kalman_step
+from .nonlinear_pd import adrc_law, compensate_disturbance, madrc_law
+from .predictor import attitude_model_step, predicted_inputs, rollout
+from .thrust_map import ThrustCurve, mavlink_thrust_from_total, total_from_mavlink_thrust
+from .tracking_differentiator import td_step
+
+LAWS = ("madrc", "adrc", "pp", "dob_pp")
+ESTIMATORS = ("eso_predictor", "eso", "kalman")
+HORIZONTAL = np.array([True, True, False])
+EFFECTIVENESS_RANGE = (0.5, 2.0)  # κ beyond this is a broken vehicle, not a model error
+
+
+@dataclass(frozen=True)
+class ControllerParams:
+    """Everything the core needs; per-axis arrays broadcast to (vehicles, 3).
+
+    Per-axis entries are (north, east, down): the horizontal pair uses the
+    paper's gains, down the altitude channel's. A tuning sweep passes
+    (vehicles, 3) arrays to fly a different candidate on every vehicle.
+    """
+
+    step_s: float
+    gravity_m_s2: float
+    mass_kg: float
+    thrust_curve: ThrustCurve
+    law: str
+    estimator: str
+    td_r0_m_s2: np.ndarray
+    eso: EsoGains
+    horizon_steps: np.ndarray
+    kp: np.ndarray
+    kv: np.ndarray
+    alpha_p: np.ndarray
+    delta_m: np.ndarray
+    accel_feedforward: np.ndarray
+    adrc_kp: np.ndarray
+    adrc_kd: np.ndarray
+    adrc_alpha_p: np.ndarray
+    adrc_alpha_d: np.ndarray
+    adrc_delta_m: np.ndarray
+    pp_kcp: np.ndarray
+    pp_kcd: np.ndarray
+    dob_bound_m_s2: np.ndarray
+    kalman: KalmanNoise
+    attitude_a1: float
+    attitude_a2: float
+    attitude_delay_steps: int
+    thrust_delay_steps: int
+    tilt_max_rad: float
+    thrust_min: float
+    thrust_max: float
+    use_measured_attitude: bool
+    estimate_thrust_effectiveness: bool
+
+    def __post_init__(self) -> None:
+        if self.law not in LAWS:
+            raise ValueError(f"law must be one of {LAWS}, got {self.law!r}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"estimator must be one of {ESTIMATORS}, got {self.estimator!r}")
+        if self.thrust_delay_steps < 1:
+            raise ValueError(
+                f"thrust delay must be >= 1 step (the command acts after it is sent), "
+                f"got {self.thrust_delay_steps}"
+            )
+        if np.any(np.asarray(self.horizon_steps) < 1):
+            raise ValueError(f"predictor horizons must be >= 1 step, got {self.horizon_steps}")
+
+    @cached_property
+    def history_length(self) -> int:
+        return max(self.attitude_delay_steps + 1, self.thrust_delay_steps) + 1
+
+    @cached_property
+    def max_horizon_steps(self) -> int:
+        return int(np.max(self.horizon_steps))
+
+    @cached_property
+    def specific_thrust_range_m_s2(self) -> tuple[float, float]:
+        """(min, max) of U1/m reachable inside the configured MAVLink thrust range."""
+        low, high = total_from_mavlink_thrust(
+            np.array([self.thrust_min, self.thrust_max]), self.thrust_curve
+        )
+        return float(low) / self.mass_kg, float(high) / self.mass_kg
+
+    @cached_property
+    def effective_horizon_steps(self) -> np.ndarray:
+        """Per-axis horizon actually used: the plain ESO and the Kalman filter do not predict."""
+        horizon = np.asarray(self.horizon_steps)
+        if self.estimator == "eso_predictor":
+            return horizon
+        return np.where(HORIZONTAL, 1, horizon)
+
+
+@dataclass(frozen=True)
+class ControllerState:
+    """Per-vehicle controller state. ``history[:, j]`` is the command of tick k−1−j:
+    columns roll (rad), pitch (rad), specific thrust U1/m (m/s²)."""
+
+    td_position_m: np.ndarray
+    td_velocity_m_s: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    z3: np.ndarray
+    attitude_rad: np.ndarray
+    history: np.ndarray
+    actuator_accel_m_s2: np.ndarray
+    kalman: KalmanState
+    dob_integral_m_s: np.ndarray
+    dob_initial_velocity_m_s: np.ndarray
+    elapsed_s: np.ndarray
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """One tick's inputs from the vehicle.
+
+    ``position_ned_m`` (N, 3); ``fresh`` (N,) is False when no new sample arrived
+    since the last tick; ``attitude_rad`` (N, 3) roll, pitch, yaw as measured
+    (used only with ``use_measured_attitude``).
+    """
+
+    position_ned_m: np.ndarray
+    fresh: np.ndarray
+    attitude_rad: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The raw reference: position (N, 3) in local NED m and heading (N,) in rad."""
+
+    position_ned_m: np.ndarray
+    yaw_rad: np.ndarray
+
+
+@dataclass(frozen=True)
+class Command:
+    """What goes into SET_ATTITUDE_TARGET, per vehicle (N,)."""
+
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    yaw_rad: np.ndarray
+    thrust: np.ndarray
+    quaternion: np.ndarray
+    specific_thrust_m_s2: np.ndarray
+
+
+@dataclass(frozen=True)
+class Telemetry:
+    """Internals worth logging, per vehicle and axis (N, 3)."""
+
+    td_position_m: np.ndarray
+    td_velocity_m_s: np.ndarray
+    td_accel_m_s2: np.ndarray
+    eso_position_m: np.ndarray
+    eso_velocity_m_s: np.ndarray
+    disturbance_m_s2: np.ndarray
+    predicted_position_m: np.ndarray
+    predicted_velocity_m_s: np.ndarray
+    kalman_velocity_m_s: np.ndarray
+    velocity_target_m_s: np.ndarray
+    law_accel_m_s2: np.ndarray
+    commanded_accel_m_s2: np.ndarray
+
+
+def initial_state(
+    params: ControllerParams,
+    position_ned_m: np.ndarray,
+    velocity_ned_m_s: np.ndarray | None = None,
+    specific_thrust_m_s2: np.ndarray | float | None = None,
+) -> ControllerState:
+    """A state at rest on the given position (N, 3), level, at the given thrust.
+
+    The specific thrust defaults to hover (g); the histories are filled with it so
+    that the first predictions are consistent with a vehicle already in the air.
+    """
+    position = np.array(position_ned_m, dtype=float, ndmin=2)
+    vehicles = position.shape[0]
+    velocity = (
+        np.zeros_like(position)
+        if velocity_ned_m_s is None
+        else np.array(velocity_ned_m_s, dtype=float, ndmin=2)
+    )
+    thrust = params.gravity_m_s2 if specific_thrust_m_s2 is None else specific_thrust_m_s2
+    history = np.zeros((vehicles, params.history_length, 3))
+    history[:, :, 2] = np.asarray(thrust, dtype=float)[..., None] if np.ndim(thrust) else thrust
+    zeros = np.zeros_like(position)
+    return ControllerState(
+        td_position_m=position.copy(),
+        td_velocity_m_s=velocity.copy(),
+        z1=position.copy(),
+        z2=velocity.copy(),
+        z3=zeros.copy(),
+        attitude_rad=np.zeros((vehicles, 2)),
+        history=history,
+        actuator_accel_m_s2=zeros.copy(),
+        kalman=kalman_initial(position, velocity, params.kalman),
+        dob_integral_m_s=zeros.copy(),
+        dob_initial_velocity_m_s=velocity.copy(),
+        elapsed_s=np.zeros(vehicles),
+    )
+
+
+def thrust_effectiveness(
+    params: ControllerParams,
+    z3: np.ndarray,
+    attitude_rad: np.ndarray,
+    specific_thrust_m_s2: np.ndarray,
+) -> np.ndarray:
+    """κ = actual / modelled specific thrust (N,), from the altitude ESO's disturbance.
+
+    With a wrong mass or thrust map the altitude channel's z3 settles on the
+    thrust's shortfall, z3_D = (1 − κ)·(U1/m)·cφcθ (Eq. 10 on the down axis). The
+    horizontal channels' b = U1/m (Eq. 10) is then wrong by the same κ — 20 % with
+    a 20 % mass error — which the paper's b ignores. PX4's hover-thrust estimator
+    makes the same use of the same fact. Off (κ = 1) unless configured.
+    """
+    if not params.estimate_thrust_effectiveness:
+        return np.ones(z3.shape[0])
+    vertical = specific_thrust_m_s2 * np.cos(attitude_rad[:, 0]) * np.cos(attitude_rad[:, 1])
+    return np.clip(1.0 - z3[:, 2] / np.maximum(vertical, 1e-6), *EFFECTIVENESS_RANGE)
+
+
+def _actuator_model(
+    attitude_rad: np.ndarray,
+    yaw_rad: np.ndarray,
+    specific_thrust_m_s2: np.ndarray,
+    effectiveness: np.ndarray,
+    gravity_m_s2: float,
+) -> np.ndarray:
+    """The actuator acceleration (..., N, 3) the ESO and the predictor assume.
+
+    Horizontal axes use the effective thrust κ·U1/m; the down axis keeps the
+    modelled one, so that its z3 goes on measuring the shortfall.
+    """
+    modelled = actuator_acceleration(
+        attitude_rad[..., 0], attitude_rad[..., 1], yaw_rad, specific_thrust_m_s2, gravity_m_s2
+    )
+    modelled[..., :2] *= effectiveness[..., None]
+    return modelled
+
+
+def step(
+    params: ControllerParams,
+    state: ControllerState,
+    reference: Reference,
+    measurement: Measurement,
+) -> tuple[ControllerState, Command, Telemetry]:
+    """One control tick for N vehicles. See the module docstring for the order."""
+    h = params.step_s
+    g = params.gravity_m_s2
+    yaw = reference.yaw_rad
+    history = state.history
+    n_l = params.attitude_delay_steps
+    n_u = params.thrust_delay_steps
+
+    # 1. Actuators acting now (Eq. 7 and U1(k) = U1*(k − N_U)).
+    delayed_attitude_cmd = history[:, n_l, :2]
+    attitude = attitude_model_step(
+        state.attitude_rad, delayed_attitude_cmd, params.attitude_a1, params.attitude_a2
+    )
+    if params.use_measured_attitude and measurement.attitude_rad is not None:
+        attitude = np.where(measurement.fresh[:, None], measurement.attitude_rad[:, :2], attitude)
+    roll_out_steps = params.max_horizon_steps - 1
+    attitudes, thrusts = predicted_inputs(
+        history, attitude, params.attitude_a1, params.attitude_a2, n_l, n_u, roll_out_steps
+    )
+    effectiveness = thrust_effectiveness(params, state.z3, attitude, thrusts[0])
+    accels = _actuator_model(attitudes, yaw, thrusts, effectiveness, g)
+    accel_now = accels[0]
+
+    # 2. ESO (Eq. 13) → z(k+1).
+    fresh = measurement.fresh[:, None]
+    z1, z2, z3 = eso_step(
+        state.z1, state.z2, state.z3, measurement.position_ned_m, fresh, accel_now, params.eso, h
+    )
+
+    # 3. Predictor (Eqs. 8, 15) over the commands already sent.
+    predicted_position, predicted_velocity = rollout(
+        z1, z2, z3, accels[1:], params.effective_horizon_steps, h
+    )
+
+    kalman = kalman_step(
+        state.kalman,
+        measurement.position_ned_m,
+        measurement.fresh,
+        state.actuator_accel_m_s2,
+        params.kalman,
+        h,
+    )
+    if params.estimator == "kalman":
+        position_estimate = np.where(HORIZONTAL, kalman.position_m, predicted_position)
+        velocity_estimate = np.where(HORIZONTAL, kalman.velocity_m_s, predicted_velocity)
+        disturbance = np.where(HORIZONTAL, 0.0, z3)
+    else:
+        position_estimate = predicted_position
+        velocity_estimate = predicted_velocity
+        disturbance = z3
+
+    # 4. TD (Eqs. 25–26).
+    td_position, td_velocity, td_accel = td_step(
+        state.td_position_m, state.td_velocity_m_s, reference.position_ned_m, params.td_r0_m_s2, h
+    )
+
+    # 5. Laws. The vertical channel is always the MADRC cascade.
+    velocity_target, law_accel = madrc_law(
+        td_position,
+        td_velocity,
+        td_accel,
+        position_estimate,
+        velocity_estimate,
+        params.kp,
+        params.kv,
+        params.alpha_p,
+        params.delta_m,
+        params.accel_feedforward,
+    )
+    if params.law == "adrc":
+        horizontal_accel = adrc_law(
+            td_position,
+            td_velocity,
+            position_estimate,
+            velocity_estimate,
+            params.adrc_kp,
+            params.adrc_kd,
+            params.adrc_alpha_p,
+            params.adrc_alpha_d,
+            params.adrc_delta_m,
+        )
+        law_accel = np.where(HORIZONTAL, horizontal_accel, law_accel)
+        velocity_target = np.where(HORIZONTAL, td_velocity, velocity_target)
+    elif params.law in ("pp", "dob_pp"):
+        pp_velocity, pp_accel = pp_law(
+            reference.position_ned_m,
+            position_estimate,
+            velocity_estimate,
+            params.pp_kcp,
+            params.pp_kcd,
+        )
+        law_accel = np.where(HORIZONTAL, pp_accel, law_accel)
+        velocity_target = np.where(HORIZONTAL, pp_velocity, velocity_target)
+        if params.law == "dob_pp":
+            w_hat = dob_estimate(
+                velocity_estimate,
+                state.dob_initial_velocity_m_s,
+                state.dob_integral_m_s,
+                state.elapsed_s,
+                params.dob_bound_m_s2,
+            )
+            disturbance = np.where(HORIZONTAL, w_hat, disturbance)
+        else:
+            disturbance = np.where(HORIZONTAL, 0.0, disturbance)
+
+    # 6. Eq. 30 and the limited inversion (Eq. 5), then Eq. 32.
+    desired = compensate_disturbance(law_accel, disturbance)
+    if params.estimate_thrust_effectiveness:
+        # The altitude disturbance is read as the thrust's shortfall: the vertical
+        # demand stays physical and the thrust is scaled instead (below).
+        desired[:, 2] = law_accel[:, 2]
+    thrust_low, thrust_high = params.specific_thrust_range_m_s2
+    roll, pitch, physical_thrust, commanded_accel = invert_acceleration(
+        desired,
+        yaw,
+        g,
+        params.tilt_max_rad,
+        effectiveness * thrust_low,
+        effectiveness * thrust_high,
+    )
+    specific_thrust = physical_thrust / effectiveness
+    thrust = np.clip(
+        mavlink_thrust_from_total(specific_thrust * params.mass_kg, params.thrust_curve),
+        params.thrust_min,
+        params.thrust_max,
+    )
+
+    # 7. Remember what was sent.
+    sent = np.stack((roll, pitch, specific_thrust), axis=-1)
+    new_history = np.concatenate((sent[:, None, :], history[:, :-1, :]), axis=1)
+    new_state = ControllerState(
+        td_position_m=td_position,
+        td_velocity_m_s=td_velocity,
+        z1=z1,
+        z2=z2,
+        z3=z3,
+        attitude_rad=attitude,
+        history=new_history,
+        actuator_accel_m_s2=accel_now,
+        kalman=kalman,
+        dob_integral_m_s=state.dob_integral_m_s + h * commanded_accel,
+        dob_initial_velocity_m_s=state.dob_initial_velocity_m_s,
+        elapsed_s=state.elapsed_s + h,
+    )
+    command = Command(
+        roll_rad=roll,
+        pitch_rad=pitch,
+        yaw_rad=yaw,
+        thrust=thrust,
+        quaternion=quaternion_from_euler(roll, pitch, yaw),
+        specific_thrust_m_s2=specific_thrust,
+    )
+    telemetry = Telemetry(
+        td_position_m=td_position,
+        td_velocity_m_s=td_velocity,
+        td_accel_m_s2=td_accel,
+        eso_position_m=z1,
+        eso_velocity_m_s=z2,
+        disturbance_m_s2=disturbance,
+        predicted_position_m=predicted_position,
+        predicted_velocity_m_s=predicted_velocity,
+        kalman_velocity_m_s=kalman.velocity_m_s,
+        velocity_target_m_s=velocity_target,
+        law_accel_m_s2=law_accel,
+        commanded_accel_m_s2=commanded_accel,
+    )
+    return new_state, command, telemetry

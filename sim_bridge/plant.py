@@ -1,0 +1,356 @@
+"""The delayed quadrotor of Section 2, in NED/FRD, for N vehicles at once.
+
+Pure: ``step(params, state, command, attitude_noise)`` returns the next state;
+noise comes in as arrays (``draw_noise``), so a run is reproducible from its
+seed and every controller in a study can be flown through the same noise.
+
+Model, integrated at ``substeps`` per control period (default 10 → 500 Hz):
+
+- Translation with the full rotation (DESIGN.md), thrust U1 along body −z:
+  a = g·e_D − (U1/m)·R(φ+δφ, θ+δθ, ψ)·e_z + d + a_wind, semi-implicit Euler.
+  (δφ, δθ) is the attitude zero-drift of Section 5.1: the thrust axis is off
+  the attitude the autopilot regulates, by a constant angle.
+- Attitude loop (Eq. 6): each of roll, pitch and yaw follows its command through
+  1/(Ts+1)·e^(−τs), T = 0.08 s, τ = 0.12 s. Commands are held for one control
+  period; the delay is applied at substep resolution, so τ need not be a
+  multiple of the period. The attitude noise of Section 4 ("white noise of
+  amplitude 0.02 on the dynamics of the attitude") enters the loop's input,
+  one sample per control period, on roll and pitch (see ``draw_noise``).
+- Thrust: MAVLink thrust ∈ [0, 1] → rotor command Tc = 2·thrust → U1 by Fig. 11's
+  quadratic (the inverse of Eq. 32), delayed by N_U periods (Section 2.2),
+  scaled by ``thrust_scale`` to model a wrong thrust map. Zero when disarmed.
+- Constant disturbance acceleration d (Fig. 9) and the wind of a draft blower
+  (Section 5.3, Fig. 19): a round jet whose centreline speed is constant over a
+  core length and then decays as 1/distance, with a Gaussian cross-section that
+  widens linearly; drag ½ρ·CdA·|w − v|(w − v)/m.
+- Ground contact at down = ``ground_down_m``: the vehicle rests there and does
+  not slide while the thrust cannot lift it.
+
+Measurement (``observe``): position with white noise (Section 4: amplitude 0.005 m),
+true velocity, the attitude the autopilot reports (without the zero-drift).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import cached_property
+
+import numpy as np
+
+from madrc_offboard.control.attitude import actuator_acceleration
+from madrc_offboard.control.thrust_map import (
+    ThrustCurve,
+    mavlink_thrust_from_total,
+    total_from_mavlink_thrust,
+)
+
+
+@dataclass(frozen=True)
+class Blower:
+    """A draft blower's jet (Section 5.3, Fig. 19). Positions NED m, speeds m/s."""
+
+    position_ned_m: tuple[float, float, float] = (-1.4, 0.0, -0.5)
+    direction_ned: tuple[float, float, float] = (1.0, 0.0, 0.0)
+    exit_speed_m_s: float = 20.8
+    core_length_m: float = 0.3
+    exit_radius_m: float = 0.15
+    spread_per_m: float = 0.1
+    drag_area_m2: float = 0.01
+    air_density_kg_m3: float = 1.225
+
+    def __post_init__(self) -> None:
+        norm = math.sqrt(sum(c * c for c in self.direction_ned))
+        if not norm > 0.0:
+            raise ValueError(f"blower direction must be non-zero, got {self.direction_ned}")
+        for name in ("core_length_m", "exit_radius_m", "drag_area_m2", "air_density_kg_m3"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"blower {name} must be > 0, got {getattr(self, name)}")
+        for name in ("exit_speed_m_s", "spread_per_m"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"blower {name} must be >= 0, got {getattr(self, name)}")
+
+    def wind_m_s(self, position_ned_m: np.ndarray) -> np.ndarray:
+        """Wind velocity (N, 3) in NED m/s at the given positions."""
+        direction = np.asarray(self.direction_ned, dtype=float)
+        direction = direction / np.linalg.norm(direction)
+        offset = position_ned_m - np.asarray(self.position_ned_m, dtype=float)
+        axial = offset @ direction
+        radial = np.linalg.norm(offset - axial[:, None] * direction, axis=1)
+        centreline = self.exit_speed_m_s * np.minimum(
+            1.0, self.core_length_m / np.maximum(axial, 1e-9)
+        )
+        width = self.exit_radius_m + self.spread_per_m * np.maximum(axial, 0.0)
+        speed = np.where(axial > 0.0, centreline * np.exp(-((radial / width) ** 2)), 0.0)
+        return speed[:, None] * direction
+
+
+NOISE_DISTRIBUTIONS = ("uniform", "gaussian")
+
+
+def _per_vehicle(value: object, vehicles: int, width: int | None = None) -> np.ndarray:
+    shape = (vehicles,) if width is None else (vehicles, width)
+    return np.broadcast_to(np.asarray(value, dtype=float), shape).copy()
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """The plant of N vehicles. Per-vehicle fields broadcast to (N,) or (N, k).
+
+    Units: kg, s, rad, m/s², m. Defaults are the paper's Hummingbird.
+    """
+
+    vehicles: int = 1
+    step_s: float = 0.02
+    substeps: int = 10
+    gravity_m_s2: float = 9.81
+    thrust_curve: ThrustCurve = field(default_factory=ThrustCurve)
+    mass_kg: object = 0.69
+    thrust_scale: object = 1.0
+    attitude_time_constant_s: object = 0.08
+    attitude_delay_s: object = 0.12
+    thrust_delay_s: object = 0.04
+    attitude_zero_drift_rad: object = (0.0, 0.0)
+    disturbance_accel_m_s2: object = (0.0, 0.0, 0.0)
+    blower: Blower | None = None
+    ground_down_m: float = 0.0
+    position_noise_m: float = 0.005
+    attitude_noise_rad: float = 0.02
+    noise_distribution: str = "uniform"
+
+    def __post_init__(self) -> None:
+        n = self.vehicles
+        if n < 1:
+            raise ValueError(f"plant vehicles must be >= 1, got {n}")
+        if not self.step_s > 0.0:
+            raise ValueError(f"plant step_s must be > 0 s, got {self.step_s}")
+        if self.substeps < 1 or self.step_s / self.substeps > 0.002 + 1e-12:
+            raise ValueError(
+                f"plant substeps must integrate at >= 500 Hz, got {self.substeps} per "
+                f"{self.step_s} s"
+            )
+        checks = {
+            "mass_kg": (_per_vehicle(self.mass_kg, n), 0.0),
+            "thrust_scale": (_per_vehicle(self.thrust_scale, n), 0.0),
+            "attitude_time_constant_s": (_per_vehicle(self.attitude_time_constant_s, n), 0.0),
+        }
+        for name, (values, low) in checks.items():
+            if not np.all(np.isfinite(values)) or np.any(values <= low):
+                raise ValueError(f"plant {name} must be finite and > {low}, got {values}")
+        for name in ("attitude_delay_s", "thrust_delay_s"):
+            values = _per_vehicle(getattr(self, name), n)
+            if not np.all(np.isfinite(values)) or np.any(values < 0.0):
+                raise ValueError(f"plant {name} must be finite and >= 0 s, got {values}")
+        for name, width in (("attitude_zero_drift_rad", 2), ("disturbance_accel_m_s2", 3)):
+            values = _per_vehicle(getattr(self, name), n, width)
+            if not np.all(np.isfinite(values)):
+                raise ValueError(f"plant {name} must be finite, got {values}")
+        if self.noise_distribution not in NOISE_DISTRIBUTIONS:
+            raise ValueError(
+                f"plant noise_distribution must be one of {NOISE_DISTRIBUTIONS}, "
+                f"got {self.noise_distribution!r}"
+            )
+        for name in ("position_noise_m", "attitude_noise_rad"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"plant {name} must be >= 0, got {getattr(self, name)}")
+
+    @property
+    def substep_s(self) -> float:
+        return self.step_s / self.substeps
+
+    @cached_property
+    def arrays(self) -> dict[str, np.ndarray]:
+        """Per-vehicle parameters as arrays, and the per-substep delay indices."""
+        n = self.vehicles
+        tau = _per_vehicle(self.attitude_delay_s, n)
+        tau_thrust = _per_vehicle(self.thrust_delay_s, n)
+        offsets = np.arange(self.substeps) * self.substep_s
+        # Command index (periods back) whose hold interval contains t − delay.
+        attitude_back = np.ceil((tau[None, :] - offsets[:, None]) / self.step_s - 1e-9)
+        thrust_back = np.ceil((tau_thrust[None, :] - offsets[:, None]) / self.step_s - 1e-9)
+        time_constant = _per_vehicle(self.attitude_time_constant_s, n)
+        return {
+            "mass_kg": _per_vehicle(self.mass_kg, n),
+            "thrust_scale": _per_vehicle(self.thrust_scale, n),
+            "lag_gain": 1.0 - np.exp(-self.substep_s / time_constant),
+            "attitude_back": np.maximum(attitude_back, 0).astype(int),
+            "thrust_back": np.maximum(thrust_back, 0).astype(int),
+            "drift_rad": _per_vehicle(self.attitude_zero_drift_rad, n, 2),
+            "disturbance_m_s2": _per_vehicle(self.disturbance_accel_m_s2, n, 3),
+        }
+
+    @cached_property
+    def history_length(self) -> int:
+        a = self.arrays
+        return int(max(a["attitude_back"].max(), a["thrust_back"].max())) + 1
+
+    def hover_thrust(self) -> np.ndarray:
+        """MAVLink thrust that holds each vehicle level (N,)."""
+        a = self.arrays
+        weight = a["mass_kg"] * self.gravity_m_s2 / a["thrust_scale"]
+        return mavlink_thrust_from_total(weight, self.thrust_curve)
+
+
+@dataclass(frozen=True)
+class PlantCommand:
+    """Commands of one control period (N,): attitude in rad, MAVLink thrust ∈ [0, 1]."""
+
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    yaw_rad: np.ndarray
+    thrust: np.ndarray
+    armed: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlantState:
+    """``history[:, j]`` holds the command of period k−j: roll, pitch, yaw, thrust."""
+
+    time_s: float
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    attitude_rad: np.ndarray
+    history: np.ndarray
+    armed: np.ndarray
+
+
+@dataclass(frozen=True)
+class PlantOutput:
+    """What the vehicle reports: noisy position, velocity, attitude (no drift)."""
+
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    attitude_rad: np.ndarray
+    on_ground: np.ndarray
+
+
+def initial_state(
+    params: PlantParams,
+    position_ned_m: np.ndarray,
+    yaw_rad: np.ndarray | float = 0.0,
+    hovering: bool = True,
+) -> PlantState:
+    """Vehicles at rest: hovering (armed, hover thrust in every history slot) or
+    disarmed on the ground."""
+    n = params.vehicles
+    position = _per_vehicle(position_ned_m, n, 3)
+    yaw = _per_vehicle(yaw_rad, n)
+    history = np.zeros((n, params.history_length, 4))
+    history[:, :, 2] = yaw[:, None]
+    if hovering:
+        history[:, :, 3] = params.hover_thrust()[:, None]
+    attitude = np.zeros((n, 3))
+    attitude[:, 2] = yaw
+    return PlantState(
+        time_s=0.0,
+        position_ned_m=position,
+        velocity_ned_m_s=np.zeros((n, 3)),
+        attitude_rad=attitude,
+        history=history,
+        armed=np.full(n, hovering),
+    )
+
+
+def draw_noise(
+    rng: np.random.Generator, params: PlantParams, steps: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """(position noise (steps, N, 3) in m, attitude noise (steps, N, 2) in rad).
+
+    ``uniform``: white noise of the given amplitude, uniform on [−A, A] (std A/√3)
+    — the paper gives amplitudes, and its "amplified up to 0.25 m/s" is
+    0.005 m / 0.02 s, a peak value. ``gaussian``: std = A, a harsher reading.
+    """
+    n = params.vehicles
+    shapes = ((steps, n, 3), (steps, n, 2))
+    amplitudes = (params.position_noise_m, params.attitude_noise_rad)
+    if params.noise_distribution == "uniform":
+        return tuple(rng.uniform(-a, a, size=s) for a, s in zip(amplitudes, shapes, strict=True))
+    return tuple(rng.normal(0.0, a, size=s) for a, s in zip(amplitudes, shapes, strict=True))
+
+
+def _wrap(angle: np.ndarray) -> np.ndarray:
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def step(
+    params: PlantParams,
+    state: PlantState,
+    command: PlantCommand,
+    attitude_noise_rad: np.ndarray | None = None,
+) -> PlantState:
+    """Advance one control period under ``command`` (held for the period)."""
+    a = params.arrays
+    n = params.vehicles
+    dt = params.substep_s
+    rows = np.arange(n)
+    new_command = np.stack(
+        (command.roll_rad, command.pitch_rad, command.yaw_rad, command.thrust), axis=-1
+    )
+    history = np.concatenate((new_command[:, None, :], state.history[:, :-1, :]), axis=1)
+    armed = np.asarray(command.armed, dtype=bool)
+    mass = a["mass_kg"]
+
+    # The attitude loop does not depend on the translation: run it over the period first.
+    delayed = history[rows, a["attitude_back"], :3]  # (substeps, N, 3)
+    if attitude_noise_rad is not None:
+        delayed = delayed.copy()
+        delayed[:, :, :2] += attitude_noise_rad
+    attitudes = np.empty_like(delayed)
+    attitude = state.attitude_rad
+    for j in range(params.substeps):
+        error = delayed[j] - attitude
+        error[:, 2] = _wrap(error[:, 2])
+        attitude = attitude + a["lag_gain"][:, None] * error
+        attitudes[j] = attitude
+    thrust = history[rows, a["thrust_back"], 3]  # (substeps, N)
+    total = np.where(
+        armed, a["thrust_scale"] * total_from_mavlink_thrust(thrust, params.thrust_curve), 0.0
+    )
+    accels = actuator_acceleration(
+        attitudes[..., 0] + a["drift_rad"][:, 0],
+        attitudes[..., 1] + a["drift_rad"][:, 1],
+        attitudes[..., 2],
+        total / mass,
+        params.gravity_m_s2,
+    )
+    accels += a["disturbance_m_s2"]
+
+    position = state.position_ned_m
+    velocity = state.velocity_ned_m_s
+    for j in range(params.substeps):
+        accel = accels[j]
+        if params.blower is not None:
+            relative = params.blower.wind_m_s(position) - velocity
+            drag = 0.5 * params.blower.air_density_kg_m3 * params.blower.drag_area_m2 / mass
+            accel = accel + (drag * np.linalg.norm(relative, axis=1))[:, None] * relative
+        velocity = velocity + dt * accel
+        position = position + dt * velocity
+        contact = position[:, 2] >= params.ground_down_m
+        if np.any(contact):
+            position = position.copy()
+            position[:, 2] = np.minimum(position[:, 2], params.ground_down_m)
+            resting = contact & (velocity[:, 2] > 0.0)
+            velocity = np.where(resting[:, None], 0.0, velocity)
+    attitude = attitude.copy()
+    attitude[:, 2] = _wrap(attitude[:, 2])
+    return PlantState(
+        time_s=state.time_s + params.step_s,
+        position_ned_m=position,
+        velocity_ned_m_s=velocity,
+        attitude_rad=attitude,
+        history=history,
+        armed=armed,
+    )
+
+
+def observe(
+    params: PlantParams, state: PlantState, position_noise_m: np.ndarray | None = None
+) -> PlantOutput:
+    """The vehicle's report of its state: position + noise, velocity, attitude."""
+    noise = 0.0 if position_noise_m is None else position_noise_m
+    return PlantOutput(
+        position_ned_m=state.position_ned_m + noise,
+        velocity_ned_m_s=state.velocity_ned_m_s.copy(),
+        attitude_rad=state.attitude_rad.copy(),
+        on_ground=state.position_ned_m[:, 2] >= params.ground_down_m - 1e-6,
+    )

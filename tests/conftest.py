@@ -1,0 +1,34 @@
+"""Shared fixtures: the packaged configurations and small builders."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from madrc_offboard.config import Config, controller_params, load_config, packaged_config_path
+
+
+@pytest.fixture(scope="session")
+def default_config() -> Config:
+    return load_config(None)
+
+
+@pytest.fixture(scope="session")
+def paper_config() -> Config:
+    return load_config(packaged_config_path("paper-simulation.yaml"))
+
+
+@pytest.fixture
+def default_params(default_config):
+    return controller_params(default_config)
+
+
+def with_controller(config: Config, **changes) -> Config:
+    return dataclasses.replace(config, controller=dataclasses.replace(config.controller, **changes))
+
+
+@pytest.fixture
+def rng() -> np.random.Generator:
+    return np.random.default_rng(12345)

@@ -1,0 +1,140 @@
+"""The core as a whole: one contract for every law and estimator, N vehicles at once, limits."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from madrc_offboard.config import controller_params
+from madrc_offboard.control import core
+from madrc_offboard.control.attitude import euler_from_quaternion, tilt_rad
+from madrc_offboard.study.scenarios import CONTROLLERS, START_NED_M
+from madrc_offboard.study.simulate import simulate
+from sim_bridge import plant
+
+H = 0.02
+
+
+def _fly(params, reference, vehicles=1, seed=3, noise=True):
+    plant_params = plant.PlantParams(
+        vehicles=vehicles,
+        position_noise_m=0.005 if noise else 0.0,
+        attitude_noise_rad=0.02 if noise else 0.0,
+    )
+    return simulate(params, plant_params, reference, START_NED_M, seed)
+
+
+def _ramp(ticks, vehicles=1, speed=1.0, start=50):
+    t = np.maximum(np.arange(ticks) - start, 0) * H
+    ref = np.tile(START_NED_M, (ticks, vehicles, 1))
+    ref[:, :, 0] = np.minimum(speed * t, 1.0)[:, None]
+    return ref
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_every_controller_flies_the_same_closed_loop(default_config, name):
+    """STYLE §1: one step signature, one loop; each law hovers, ramps and stays sane."""
+    law, estimator = CONTROLLERS[name]
+    params = dataclasses.replace(controller_params(default_config), law=law, estimator=estimator)
+    trace = _fly(params, _ramp(500))
+    assert np.all(np.isfinite(trace.position_ned_m))
+    final = trace.position_ned_m[-50:, 0]
+    assert np.mean(np.abs(final - [1.0, 0.0, -1.0]).sum(axis=1)) < 0.15  # P-P holds ~5 cm
+    assert np.all(
+        tilt_rad(trace.command_roll_rad, trace.command_pitch_rad)
+        <= math.radians(default_config.limits.tilt_max_deg) + 1e-9
+    )
+    assert np.all(
+        (trace.command_thrust >= default_config.limits.thrust_min - 1e-12)
+        & (trace.command_thrust <= default_config.limits.thrust_max + 1e-12)
+    )
+
+
+def test_n_vehicles_step_like_n_single_vehicles(default_params):
+    """Stepping three vehicles together gives, per vehicle, what stepping each alone gives."""
+    references = [np.array([[0.3 * i, -0.2 * i, -1.0 - 0.1 * i]]) for i in range(3)]
+    starts = [np.array([[0.1 * i, 0.0, -1.0]]) for i in range(3)]
+    batch = core.initial_state(default_params, np.concatenate(starts))
+    singles = [core.initial_state(default_params, s) for s in starts]
+    rng = np.random.default_rng(0)
+    for _ in range(60):
+        measured = [s + rng.normal(0, 0.005, (1, 3)) for s in starts]
+        attitude = rng.normal(0, 0.02, (3, 3))
+        batch, batch_cmd, _ = core.step(
+            default_params,
+            batch,
+            core.Reference(np.concatenate(references), np.array([0.0, 0.5, -2.0])),
+            core.Measurement(np.concatenate(measured), np.ones(3, bool), attitude),
+        )
+        for i in range(3):
+            singles[i], cmd, _ = core.step(
+                default_params,
+                singles[i],
+                core.Reference(references[i], np.array([[0.0, 0.5, -2.0][i]])),
+                core.Measurement(measured[i], np.ones(1, bool), attitude[i : i + 1]),
+            )
+            np.testing.assert_allclose(batch_cmd.quaternion[i], cmd.quaternion[0], atol=1e-12)
+            np.testing.assert_allclose(batch_cmd.thrust[i], cmd.thrust[0], atol=1e-12)
+
+
+def test_quaternion_matches_the_euler_command(default_params):
+    state = core.initial_state(default_params, np.array([[0.0, 0.0, -1.0]]))
+    for yaw in (0.0, math.radians(90), math.radians(225)):
+        _, command, _ = core.step(
+            default_params,
+            state,
+            core.Reference(np.array([[0.4, -0.3, -1.2]]), np.array([yaw])),
+            core.Measurement(np.array([[0.0, 0.0, -1.0]]), np.ones(1, bool)),
+        )
+        roll, pitch, yaw_out = euler_from_quaternion(command.quaternion)
+        np.testing.assert_allclose(
+            [roll[0], pitch[0]], [command.roll_rad[0], command.pitch_rad[0]], atol=1e-12
+        )
+        assert math.remainder(yaw_out[0] - yaw, 2 * math.pi) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_ticks_without_samples_still_command(default_params):
+    """A stale tick (fresh = False) ignores whatever the position field holds."""
+    state = core.initial_state(default_params, np.array([[0.0, 0.0, -1.0]]))
+    for k in range(60):
+        fresh = k < 10 or k % 5 == 0
+        sample = np.array([[0.0, 0.0, -1.0]]) if fresh else np.full((1, 3), np.nan)
+        state, command, _ = core.step(
+            default_params,
+            state,
+            core.Reference(np.array([[0.5, 0.0, -1.0]]), np.zeros(1)),
+            core.Measurement(sample, np.array([fresh])),
+        )
+        assert np.all(np.isfinite(command.quaternion)) and np.isfinite(command.thrust[0])
+    assert np.all(np.isfinite(state.z1)) and np.all(np.isfinite(state.kalman.position_m))
+
+
+@pytest.mark.parametrize("name", list(CONTROLLERS))
+def test_a_big_raw_step_stays_inside_the_limits_and_settles(default_config, name):
+    """NOTES §8: a 5 m raw step with a 30° limit, no noise: limited, no limit cycle."""
+    law, estimator = CONTROLLERS[name]
+    params = dataclasses.replace(controller_params(default_config), law=law, estimator=estimator)
+    ticks = 800
+    ref = np.tile(START_NED_M, (ticks, 1, 1))
+    ref[50:, 0, 0] = 5.0
+    trace = _fly(params, ref, noise=False)
+    tilt = tilt_rad(trace.command_roll_rad, trace.command_pitch_rad)
+    assert tilt.max() <= math.radians(30) + 1e-9
+    tail = trace.position_ned_m[-100:, 0, 0]
+    if name == "MADRC":
+        assert np.ptp(tail) < 0.005 and abs(tail[-1] - 5.0) < 0.01
+        assert trace.position_ned_m[:, 0, 0].max() < 5.05
+    else:
+        assert np.ptp(tail) < 0.5  # the baselines ring, but do not diverge
+
+
+def test_params_refuse_bad_choices(default_params):
+    with pytest.raises(ValueError, match="law"):
+        dataclasses.replace(default_params, law="pid")
+    with pytest.raises(ValueError, match="estimator"):
+        dataclasses.replace(default_params, estimator="ekf")
+    with pytest.raises(ValueError, match="horizon"):
+        dataclasses.replace(default_params, horizon_steps=np.array([0, 0, 2]))
+    with pytest.raises(ValueError, match="thrust delay"):
+        dataclasses.replace(default_params, thrust_delay_steps=0)
