@@ -15,14 +15,13 @@ from .errors import ConfigError
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
-STUDY_STEPS = 17  # batches flown by run_study, plus the figures
 
 
 def _study(args: argparse.Namespace) -> int:
     from .progress import ProgressBar
-    from .study.run import run_study
+    from .study.run import PROGRESS_STEPS, run_study
 
-    progress = ProgressBar(STUDY_STEPS)
+    progress = ProgressBar(PROGRESS_STEPS)
     study = run_study(args.config, Path(args.out), progress)
     progress.finish(f"wrote {args.out}/results.md")
     failed = [c for c in study["checks"] if not c["passed"]]

@@ -327,11 +327,9 @@ def step(
         position = position + dt * velocity
         contact = position[:, 2] >= params.ground_down_m
         if np.any(contact):
-            position = position.copy()
             position[:, 2] = np.minimum(position[:, 2], params.ground_down_m)
             resting = contact & (velocity[:, 2] > 0.0)
             velocity = np.where(resting[:, None], 0.0, velocity)
-    attitude = attitude.copy()
     attitude[:, 2] = _wrap(attitude[:, 2])
     return PlantState(
         time_s=state.time_s + params.step_s,

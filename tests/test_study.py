@@ -31,7 +31,12 @@ def study(tmp_path_factory):
     print(f"study took {time.perf_counter() - started:.1f} s")
     assert result.returncode == 0, result.stderr
     assert "checks passed" in result.stdout
-    assert "[" in result.stderr and "]" in result.stderr  # the progress bar
+    from madrc_offboard.study.run import PROGRESS_STEPS
+
+    # the progress bar counted every step: the figures are the last before "done"
+    steps = [line for line in result.stderr.splitlines() if line.startswith("[")]
+    assert f"{PROGRESS_STEPS - 1:2d}/{PROGRESS_STEPS}" in steps[-2] and "figures" in steps[-2]
+    assert f"{PROGRESS_STEPS}/{PROGRESS_STEPS}" in steps[-1]
     return (
         out,
         json.loads((out / "results.json").read_text()),

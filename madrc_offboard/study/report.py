@@ -88,6 +88,7 @@ def _paper_differences(study: dict) -> list[str]:
     tilt = max(madrc[s]["tilt_std_deg"] for s in TRACKING_SCENARIOS)
     ours_tilt = max(ours[s]["MADRC"]["tilt_std_deg"] for s in TRACKING_SCENARIOS)
     dob4 = paper["ramp_4"]["DOB-P-P"]
+    dob1, madrc1 = paper["ramp_1"]["DOB-P-P"], paper["ramp_1"]["MADRC"]
     lead = study["paper"]["velocity"]["predictor_lead_over_eso_s"]
     worst_text = "never, within the run" if worst_settle == float("inf") else f"{worst_settle} s"
     sse_text = "inside" if worst_sse <= 2.0 else "outside"
@@ -98,9 +99,9 @@ def _paper_differences(study: dict) -> list[str]:
         else "even without noise the same gains do not settle every scenario"
     )
     dob_settle = (
-        "does not settle within the run"
+        "does not settle within the run either"
         if dob4["settle_s"] is None
-        else f"settles after {dob4['settle_s']} s"
+        else f"settles after {dob4['settle_s']} s, unlike the paper's"
     )
     return [
         f"- **Settling.** The paper: MADRC settles in < 2.5 s with < 2 % error on every slope. "
@@ -114,6 +115,12 @@ def _paper_differences(study: dict) -> list[str]:
         f"second, against {ours_tilt}° with default.yaml. The paper's Fig. 7 shows a smooth "
         f"MADRC command; with its stated noise amplitudes we cannot reproduce that with its "
         f"gains, which is why default.yaml moves the observer poles (design-choice table).",
+        f"- **DOB-P-P on the unit ramp.** The paper (Fig. 3) finds it nearly the same as "
+        f"MADRC, both being tuned by ITAE on that ramp. With Table 1's k_cp = 2.5, k_cd = 4 "
+        f"and the Kalman filter's velocity we measure {dob1['overshoot_cm']} cm overshoot "
+        f"and ITAE {dob1['itae']} (MADRC: {madrc1['overshoot_cm']} cm, {madrc1['itae']}): "
+        f"the P-P cascade has no prediction, and 0.2 s of delay and lag in its inner loop "
+        f"leave it lightly damped. The paper does not say which velocity its DOB-P-P used.",
         f"- **DOB-P-P at 4 m/s.** The paper reports oscillations that never settle; we measure "
         f"{dob4['overshoot_cm']} cm overshoot, and it {dob_settle}. Its DOB estimate is the "
         f"running mean of Eq. 31, clipped to M_w = 0.5 m/s² (our reading, NOTES §3), which "

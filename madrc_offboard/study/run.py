@@ -43,6 +43,10 @@ Progress = Callable[[str], None]
 NOMINAL_RUNS = tuple((s, NOMINAL) for s in SCENARIOS)
 ROBUST_RUNS = tuple((SCENARIO_BY_NAME[name], m) for m in CORNERS for name in ("ramp_1", "step"))
 HORIZONS = (1, 5, 6, 7, 8)
+# Progress reports of run_study: the controllers twice (default, paper), robustness,
+# Gaussian noise, horizons, the design choices, NOTES §8 and the figures.
+DESIGN_CHOICES = 4
+PROGRESS_STEPS = 2 * len(CONTROLLERS) + 3 + DESIGN_CHOICES + 2
 VELOCITY_WINDOW_S = (0.0, 4.0)
 MAX_LAG_S = 0.5
 
