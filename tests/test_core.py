@@ -138,3 +138,36 @@ def test_params_refuse_bad_choices(default_params):
         dataclasses.replace(default_params, horizon_steps=np.array([0, 0, 2]))
     with pytest.raises(ValueError, match="thrust delay"):
         dataclasses.replace(default_params, thrust_delay_steps=0)
+
+
+def _settle_s(time_s, position, goal, band=0.02):
+    outside = np.nonzero(np.linalg.norm(position - goal, axis=1) > band)[0]
+    return None if outside[-1] == len(time_s) - 1 else time_s[outside[-1] + 1]
+
+
+def test_altitude_channel_climbs_a_metre(default_params):
+    """NOTES §6: TD + ESO/predictor (N_U = 2) + cascade on the thrust."""
+    ticks, start = 400, 50
+    ref = np.tile(START_NED_M, (ticks, 1, 1))
+    ref[start:, 0, 2] = START_NED_M[2] - 1.0
+    trace = _fly(default_params, ref)
+    goal = START_NED_M - [0.0, 0.0, 1.0]
+    settle = _settle_s(
+        trace.time_s[start:] - trace.time_s[start], trace.position_ned_m[start:, 0], goal
+    )
+    assert settle is not None and settle < 2.5
+    assert trace.position_ned_m[:, 0, 2].min() > goal[2] - 0.05  # overshoot above < 5 cm
+
+
+@pytest.mark.parametrize("yaw_deg", [45.0, 90.0, 225.0])
+def test_tracks_north_at_any_heading(default_params, yaw_deg):
+    """The horizontal channels go through G(ψ): a heading must not change the response."""
+    ticks = 400
+    plant_params = plant.PlantParams()
+    trace = simulate(
+        default_params, plant_params, _ramp(ticks), START_NED_M, 5, yaw_rad=math.radians(yaw_deg)
+    )
+    final = trace.position_ned_m[-50:, 0]
+    assert np.mean(np.linalg.norm(final - [1.0, 0.0, -1.0], axis=1)) < 0.01
+    assert trace.position_ned_m[:, 0, 0].max() < 1.05
+    assert np.abs(trace.position_ned_m[:, 0, 1]).max() < 0.03  # no cross-track excursion
