@@ -442,12 +442,7 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             limits.thrust_min,
             f"must be below limits.thrust_max = {limits.thrust_max}",
         )
-    curve = ThrustCurve(
-        vehicle.thrust_curve_a_n,
-        vehicle.thrust_curve_b_n,
-        vehicle.thrust_curve_c_n,
-        vehicle.rotor_count,
-    )
+    curve = thrust_curve(config)
     hover = float(mavlink_thrust_from_total(vehicle.mass_kg * vehicle.gravity_m_s2, curve))
     if not limits.thrust_min < hover < limits.thrust_max:
         culprit = "thrust_min" if hover <= limits.thrust_min else "thrust_max"

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -23,10 +21,6 @@ def paper_config() -> Config:
 @pytest.fixture
 def default_params(default_config):
     return controller_params(default_config)
-
-
-def with_controller(config: Config, **changes) -> Config:
-    return dataclasses.replace(config, controller=dataclasses.replace(config.controller, **changes))
 
 
 @pytest.fixture
