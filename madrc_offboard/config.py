@@ -20,7 +20,6 @@ from importlib import resources
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from .control.core import ESTIMATORS, LAWS, ControllerParams
 from .control.eso import EsoGains
@@ -28,35 +27,10 @@ from .control.kalman import KalmanNoise
 from .control.predictor import attitude_model_coefficients
 from .control.thrust_map import ThrustCurve, mavlink_thrust_from_total
 from .errors import ConfigError
+from .schema import build, iter_fields, load_yaml_with_lines, param
 
 PACKAGED_CONFIGS = "madrc_offboard.configs"
 DEFAULT_CONFIG_NAME = "default.yaml"
-
-
-def param(
-    default: object,
-    unit: str,
-    doc: str,
-    paper: str,
-    low: float | None = None,
-    high: float | None = None,
-    *,
-    low_open: bool = False,
-    choices: tuple[str, ...] | None = None,
-) -> typing.Any:
-    """A documented configuration field with its allowed range (closed unless ``low_open``)."""
-    return field(
-        default=default,
-        metadata={
-            "unit": unit,
-            "doc": doc,
-            "paper": paper,
-            "low": low,
-            "high": high,
-            "low_open": low_open,
-            "choices": choices,
-        },
-    )
 
 
 @dataclass(frozen=True)
@@ -329,107 +303,6 @@ class Config:
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
 
 
-# --- loading -----------------------------------------------------------------------------
-
-
-def _node_to_python(
-    node: yaml.Node, constructor: yaml.constructor.SafeConstructor, path: str, lines: dict
-) -> object:
-    """Build plain Python from a YAML node, remembering each dotted path's line."""
-    lines[path] = node.start_mark.line + 1
-    if isinstance(node, yaml.MappingNode):
-        result: dict[str, object] = {}
-        for key_node, value_node in node.value:
-            key = constructor.construct_object(key_node)
-            if not isinstance(key, str):
-                raise ConfigError(
-                    path or "(top)",
-                    key,
-                    "keys must be strings",
-                    f"line {key_node.start_mark.line + 1}",
-                )
-            child = f"{path}.{key}" if path else key
-            if key in result:
-                raise ConfigError(
-                    child, key, "duplicate key", f"line {key_node.start_mark.line + 1}"
-                )
-            result[key] = _node_to_python(value_node, constructor, child, lines)
-        return result
-    if isinstance(node, yaml.SequenceNode):
-        return [
-            _node_to_python(item, constructor, f"{path}[{i}]", lines)
-            for i, item in enumerate(node.value)
-        ]
-    return constructor.construct_object(node)
-
-
-def load_yaml_with_lines(text: str, source: str) -> tuple[object, dict[str, int]]:
-    """Parse YAML (safe) into Python and a map dotted path → line number."""
-    loader = yaml.SafeLoader(text)
-    try:
-        node = loader.get_single_node()
-    except yaml.YAMLError as error:
-        mark = getattr(error, "problem_mark", None)
-        where = f"{source}:{mark.line + 1}" if mark else source
-        raise ConfigError("(file)", None, f"not valid YAML: {error}", where) from None
-    finally:
-        loader.dispose()
-    lines: dict[str, int] = {}
-    if node is None:
-        return {}, lines
-    return _node_to_python(node, yaml.constructor.SafeConstructor(), "", lines), lines
-
-
-def _check_value(
-    spec: dataclasses.Field, kind: type, value: object, path: str, where: str
-) -> object:
-    meta = spec.metadata
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(path, value, "must be true or false", where)
-        return value
-    if kind is str:
-        choices = meta["choices"]
-        if not isinstance(value, str) or (choices and value not in choices):
-            raise ConfigError(path, value, f"must be one of {', '.join(choices)}", where)
-        return value
-    if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ConfigError(path, value, f"must be a number ({meta['unit']})", where)
-    if kind is int and not float(value).is_integer():
-        raise ConfigError(path, value, "must be a whole number", where)
-    if not math.isfinite(value):
-        raise ConfigError(path, value, "must be finite", where)
-    low, high = meta["low"], meta["high"]
-    low_ok = low is None or (value > low if meta["low_open"] else value >= low)
-    if not low_ok or (high is not None and value > high):
-        bracket = "(" if meta["low_open"] else "["
-        raise ConfigError(
-            path, value, f"allowed range {bracket}{low}, {high}] {meta['unit']}".rstrip(), where
-        )
-    return int(value) if kind is int else float(value)
-
-
-def _build(defaults: object, data: object, path: str, source: str, lines: dict[str, int]) -> object:
-    """``defaults`` with the keys present in ``data`` replaced, recursively, after validation."""
-    where = f"{source}:{lines.get(path, 1)}"
-    if not isinstance(data, dict):
-        raise ConfigError(path or "(top)", data, "must be a mapping of keys to values", where)
-    cls = type(defaults)
-    hints = typing.get_type_hints(cls)
-    known = {spec.name: spec for spec in dataclasses.fields(cls)}
-    values = {}
-    for key, value in data.items():
-        child = f"{path}.{key}" if path else key
-        here = f"{source}:{lines.get(child, 1)}"
-        if key not in known:
-            raise ConfigError(child, value, f"unknown key (allowed here: {', '.join(known)})", here)
-        if dataclasses.is_dataclass(hints[key]):
-            values[key] = _build(getattr(defaults, key), value, child, source, lines)
-        else:
-            values[key] = _check_value(known[key], hints[key], value, child, here)
-    return dataclasses.replace(defaults, **values)
-
-
 def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
     def fail(path: str, value: object, reason: str) -> typing.NoReturn:
         raise ConfigError(path, value, reason, f"{source}:{lines.get(path, 1)}")
@@ -488,27 +361,19 @@ def load_config(path: str | Path | None = None) -> Config:
 
 def parse_config(text: str, source: str = "<config>") -> Config:
     data, lines = load_yaml_with_lines(text, source)
-    config = _build(Config(), data, "", source, lines)
+    config = build(Config(), data, source, lines)
     _cross_checks(config, source, lines)
     return config
+
+
+def config_fields() -> typing.Iterator[tuple[str, dataclasses.Field]]:
+    """Every configuration field as (dotted path, field)."""
+    return iter_fields(Config)
 
 
 def packaged_config_path(name: str) -> Path:
     """A packaged configuration file (``default.yaml``, ``paper-simulation.yaml``, …)."""
     return Path(str(resources.files(PACKAGED_CONFIGS).joinpath(name)))
-
-
-def iter_fields(
-    cls: type = Config, prefix: str = ""
-) -> typing.Iterator[tuple[str, dataclasses.Field]]:
-    """Every leaf field as (dotted path, field): for documentation and its tests."""
-    hints = typing.get_type_hints(cls)
-    for spec in dataclasses.fields(cls):
-        path = f"{prefix}{spec.name}"
-        if dataclasses.is_dataclass(hints[spec.name]):
-            yield from iter_fields(hints[spec.name], f"{path}.")
-        else:
-            yield path, spec
 
 
 # --- the edge into the pure core ---------------------------------------------------------

@@ -9,8 +9,8 @@ import pytest
 
 from madrc_offboard.config import (
     Config,
+    config_fields,
     controller_params,
-    iter_fields,
     load_config,
     packaged_config_path,
     parse_config,
@@ -46,7 +46,7 @@ def test_paper_files_hold_the_tables(paper_config):
 
 
 def test_every_field_is_documented():
-    for path, spec in iter_fields():
+    for path, spec in config_fields():
         meta = spec.metadata
         assert meta.get("doc") and meta.get("unit") and meta.get("paper"), path
         if spec.type in ("float", "int"):
@@ -59,7 +59,7 @@ def test_every_field_is_written_out_with_its_comment(name):
     keyed = [line for line in text.splitlines() if re.match(r"^\s*\w+:", line)]
     assert all("#" in line for line in keyed), [line for line in keyed if "#" not in line]
     names = {re.match(r"^\s*(\w+):", line).group(1) for line in keyed}
-    assert {path.rsplit(".", 1)[-1] for path, _ in iter_fields()} <= names
+    assert {path.rsplit(".", 1)[-1] for path, _ in config_fields()} <= names
 
 
 def test_partial_file_keeps_the_other_defaults():
