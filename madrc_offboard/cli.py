@@ -34,6 +34,12 @@ def _study(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _emulator(args: argparse.Namespace) -> int:
+    from sim_bridge.cli import main
+
+    return main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="madrc-offboard",
@@ -50,6 +56,16 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default="study-out", help="output directory (default: study-out)")
     study.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
     study.set_defaults(handler=_study)
+    emulator = commands.add_parser(
+        "emulator",
+        help="the bundled MAVLink vehicle: the delayed quadrotor behind a PX4 or ArduPilot",
+        description="Fly the simulated delayed quadrotor behind an emulated PX4 (default) or "
+        "ArduPilot Copter, over a real MAVLink 2 link.",
+    )
+    from sim_bridge.cli import add_arguments
+
+    add_arguments(emulator)
+    emulator.set_defaults(handler=_emulator)
     return parser
 
 

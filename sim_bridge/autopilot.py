@@ -1,0 +1,752 @@
+"""The emulated autopilot: what a PX4 or ArduPilot Copter does on the wire, over the plant.
+
+No sockets and no clocks: every call gets the simulated time; messages in and
+out are pymavlink message objects (the shell in ``emulator.py`` decodes,
+encodes, delays and sends them). What it emulates, by flavour:
+
+PX4 (default) — HEARTBEAT with ``custom_mode = main << 16 | sub << 24``; modes
+through MAV_CMD_DO_SET_MODE: OFFBOARD (refused unless setpoints have streamed
+for ``offboard_prestream_s``), POSCTL, ALTCTL, MANUAL (held as ALTCTL: no
+sticks), AUTO.LOITER, AUTO.LAND. In OFFBOARD a silence of COM_OF_LOSS_T sends it
+to AUTO.LAND, which descends at MPC_LAND_SPEED and disarms on touchdown.
+Attitude setpoints are tilt-limited to MPC_TILTMAX_AIR; the thrust is the
+collective thrust, 0..1.
+
+ArduPilot — ``custom_mode`` is the mode number; GUIDED_NOGPS (20), LAND (9),
+STABILIZE, ALT_HOLD, LOITER, GUIDED. In GUIDED_NOGPS SET_ATTITUDE_TARGET's
+thrust is thrust only with GUID_OPTIONS bit 3; otherwise it is a climb rate
+(0.5 holds altitude, 1 climbs at PILOT_SPEED_UP, 0 sinks at PILOT_SPEED_DN), as
+the real one reads it. No target for GUID_TIMEOUT: level and hold altitude.
+Tilt limited to ANGLE_MAX. Parameters GUID_OPTIONS, GUID_TIMEOUT, ANGLE_MAX
+are readable and settable (PARAM_REQUEST_READ / PARAM_SET → PARAM_VALUE).
+
+Both — arming with MAV_CMD_COMPONENT_ARM_DISARM on the ground; disarming in the
+air refused unless forced (param2 = 21196); every COMMAND_LONG / COMMAND_INT is
+answered (UNSUPPORTED when we do not emulate it); TIMESYNC answered;
+AUTOPILOT_VERSION on request; streams at a low default rate until
+MAV_CMD_SET_MESSAGE_INTERVAL asks (up to ``max_stream_hz``); setpoints with a
+quaternion that cannot be normalised, or a non-finite thrust, are refused and
+counted. The autopilot's own modes (hold, land) fly the plant with a small
+cascaded PD controller of their own.
+"""
+
+from __future__ import annotations
+
+import math
+import struct
+from collections import Counter
+from dataclasses import dataclass
+
+import numpy as np
+
+from madrc_offboard.control.attitude import (
+    actuator_acceleration,
+    euler_from_quaternion,
+    invert_acceleration,
+    quaternion_from_euler,
+)
+from madrc_offboard.control.thrust_map import mavlink_thrust_from_total
+from madrc_offboard.mavlink import (
+    ARDUPILOT_ALT_HOLD,
+    ARDUPILOT_GUIDED,
+    ARDUPILOT_GUIDED_NOGPS,
+    ARDUPILOT_LAND,
+    ARDUPILOT_LOITER,
+    ARDUPILOT_STABILIZE,
+    FORCE_DISARM_MAGIC,
+    PX4_MAIN_ALTCTL,
+    PX4_MAIN_AUTO,
+    PX4_MAIN_MANUAL,
+    PX4_MAIN_OFFBOARD,
+    PX4_MAIN_POSCTL,
+    PX4_SUB_AUTO_LAND,
+    PX4_SUB_AUTO_LOITER,
+    mavlink,
+    px4_custom_mode,
+)
+
+from .plant import PlantParams
+from .scenario import Scenario
+
+G = 9.81
+LANDED_DETECT_S = 0.3  # a land detector needs a moment on the ground before it says so
+LAND_DISARM_S = 0.5  # after touchdown in a land mode
+DISARM_AFTER_LANDING_S = 2.0  # PX4 COM_DISARM_LAND
+SETPOINT_FRESH_S = 0.5  # a stream with a gap longer than this starts again
+IDLE_THRUST = 0.05  # armed on the ground, no setpoint
+
+MODE_NAMES_PX4 = {
+    px4_custom_mode(PX4_MAIN_MANUAL): "MANUAL",
+    px4_custom_mode(PX4_MAIN_ALTCTL): "ALTCTL",
+    px4_custom_mode(PX4_MAIN_POSCTL): "POSCTL",
+    px4_custom_mode(PX4_MAIN_OFFBOARD): "OFFBOARD",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER): "AUTO.LOITER",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND): "AUTO.LAND",
+}
+MODE_NAMES_ARDUPILOT = {
+    ARDUPILOT_STABILIZE: "STABILIZE",
+    ARDUPILOT_ALT_HOLD: "ALT_HOLD",
+    ARDUPILOT_GUIDED: "GUIDED",
+    ARDUPILOT_LOITER: "LOITER",
+    ARDUPILOT_LAND: "LAND",
+    ARDUPILOT_GUIDED_NOGPS: "GUIDED_NOGPS",
+}
+# How each mode flies when the autopilot flies it itself.
+HOLD_POSITION, HOLD_ALTITUDE, LAND, EXTERNAL = "position", "altitude", "land", "external"
+BEHAVIOUR = {
+    "MANUAL": HOLD_ALTITUDE,
+    "ALTCTL": HOLD_ALTITUDE,
+    "POSCTL": HOLD_POSITION,
+    "AUTO.LOITER": HOLD_POSITION,
+    "AUTO.LAND": LAND,
+    "OFFBOARD": EXTERNAL,
+    "STABILIZE": HOLD_ALTITUDE,
+    "ALT_HOLD": HOLD_ALTITUDE,
+    "GUIDED": HOLD_POSITION,
+    "LOITER": HOLD_POSITION,
+    "LAND": LAND,
+    "GUIDED_NOGPS": EXTERNAL,
+}
+
+STREAMS = {
+    mavlink.MAVLINK_MSG_ID_HEARTBEAT: "heartbeat",
+    mavlink.MAVLINK_MSG_ID_SYS_STATUS: "sys_status",
+    mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: "extended_sys_state",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE: "attitude",
+    mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "attitude_quaternion",
+    mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "local_position_ned",
+    mavlink.MAVLINK_MSG_ID_ODOMETRY: "odometry",
+}
+SENSORS = (
+    mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+    | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG
+    | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+    | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+    | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+)
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+DENIED = mavlink.MAV_RESULT_DENIED
+REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+
+
+@dataclass(frozen=True)
+class VehicleView:
+    """What the autopilot's estimator reports of the vehicle (plant.observe)."""
+
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    attitude_rad: np.ndarray
+    on_ground: bool
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    thrust: float
+    received_s: float
+
+
+@dataclass(frozen=True)
+class Actuation:
+    """One control period's command to the plant."""
+
+    roll_rad: float
+    pitch_rad: float
+    yaw_rad: float
+    thrust: float
+    armed: bool
+
+
+@dataclass
+class Parameter:
+    value: float
+    kind: int  # MAV_PARAM_TYPE_*
+
+
+def _text(severity: int, text: str) -> mavlink.MAVLink_statustext_message:
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
+
+
+class Autopilot:
+    """One emulated vehicle's autopilot. ``counters`` keeps what was refused and why."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        plant_params: PlantParams,
+        system_id: int = 1,
+        component_id: int = 1,
+    ) -> None:
+        self.scenario = scenario
+        self.flavour = scenario.autopilot.flavour
+        self.system_id = system_id
+        self.component_id = component_id
+        self.plant_params = plant_params
+        self.armed = False
+        self.counters: Counter[str] = Counter()
+        self.setpoint: Setpoint | None = None
+        self.stream_start_s: float | None = None
+        self.hold_target: np.ndarray | None = None
+        self.hold_yaw_rad = math.radians(scenario.initial.yaw_deg)
+        self.armed_at_s = 0.0
+        self.has_flown = False
+        self.ground_since_s: float | None = 0.0
+        self.previous_attitude: np.ndarray | None = None
+        a = scenario.autopilot
+        self.params: dict[str, Parameter] = (
+            {
+                "COM_OF_LOSS_T": Parameter(a.offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                "MPC_TILTMAX_AIR": Parameter(a.tilt_max_deg, mavlink.MAV_PARAM_TYPE_REAL32),
+                "MPC_LAND_SPEED": Parameter(a.land_speed_m_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                "COM_DISARM_PRFLT": Parameter(a.disarm_preflight_s, mavlink.MAV_PARAM_TYPE_REAL32),
+            }
+            if self.flavour == "px4"
+            else {
+                "GUID_OPTIONS": Parameter(a.guid_options, mavlink.MAV_PARAM_TYPE_INT32),
+                "GUID_TIMEOUT": Parameter(a.guid_timeout_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                "ANGLE_MAX": Parameter(round(a.angle_max_deg * 100), mavlink.MAV_PARAM_TYPE_INT16),
+                "LAND_SPEED": Parameter(
+                    round(a.land_speed_m_s * 100), mavlink.MAV_PARAM_TYPE_INT16
+                ),
+                "PILOT_SPEED_UP": Parameter(
+                    round(a.climb_rate_max_m_s * 100), mavlink.MAV_PARAM_TYPE_INT16
+                ),
+                "PILOT_SPEED_DN": Parameter(
+                    round(a.descent_rate_max_m_s * 100), mavlink.MAV_PARAM_TYPE_INT16
+                ),
+                "DISARM_DELAY": Parameter(round(a.disarm_preflight_s), mavlink.MAV_PARAM_TYPE_INT8),
+            }
+        )
+        self.custom_mode = (
+            px4_custom_mode(PX4_MAIN_POSCTL) if self.flavour == "px4" else ARDUPILOT_STABILIZE
+        )
+        default = 1.0 / a.default_stream_hz
+        self.intervals_s: dict[int, float | None] = {
+            mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: default,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: default,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: None,
+            mavlink.MAVLINK_MSG_ID_ODOMETRY: None,
+        }
+        self.default_intervals_s = dict(self.intervals_s)
+        self.next_due_s = dict.fromkeys(self.intervals_s, 0.0)
+
+    # --- state --------------------------------------------------------------------------
+
+    @property
+    def mode_name(self) -> str:
+        names = MODE_NAMES_PX4 if self.flavour == "px4" else MODE_NAMES_ARDUPILOT
+        return names.get(self.custom_mode, f"mode {self.custom_mode}")
+
+    def landed_state(self, now_s: float, view: VehicleView) -> int:
+        if self.ground_since_s is not None and now_s - self.ground_since_s >= LANDED_DETECT_S:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if not self.armed and view.on_ground:
+            return mavlink.MAV_LANDED_STATE_ON_GROUND
+        if BEHAVIOUR.get(self.mode_name) == LAND:
+            return mavlink.MAV_LANDED_STATE_LANDING
+        return mavlink.MAV_LANDED_STATE_IN_AIR
+
+    def _landed(self, now_s: float, view: VehicleView) -> bool:
+        return self.landed_state(now_s, view) == mavlink.MAV_LANDED_STATE_ON_GROUND
+
+    def _param(self, name: str) -> float:
+        return self.params[name].value
+
+    @property
+    def tilt_max_rad(self) -> float:
+        if self.flavour == "px4":
+            return math.radians(self._param("MPC_TILTMAX_AIR"))
+        return math.radians(self._param("ANGLE_MAX") / 100.0)
+
+    def _set_mode(self, custom_mode: int, now_s: float, view: VehicleView) -> list:
+        self.custom_mode = custom_mode
+        self.hold_target = view.position_ned_m.copy()
+        self.hold_yaw_rad = float(view.attitude_rad[2])
+        return [_text(mavlink.MAV_SEVERITY_INFO, f"Mode: {self.mode_name}")]
+
+    def _disarm(self, reason: str) -> list:
+        self.armed = False
+        self.has_flown = False
+        return [_text(mavlink.MAV_SEVERITY_INFO, f"Disarmed: {reason}")]
+
+    # --- messages in ------------------------------------------------------------------------
+
+    def handle(self, message, now_s: float, view: VehicleView) -> list:
+        """React to one decoded message; return the replies."""
+        kind = message.get_type()
+        target = getattr(message, "target_system", self.system_id)
+        if target not in (0, self.system_id):
+            return []
+        if kind == "SET_ATTITUDE_TARGET":
+            return self._setpoint(message, now_s)
+        if kind in ("COMMAND_LONG", "COMMAND_INT"):
+            if getattr(message, "target_component", 0) not in (0, self.component_id):
+                return []
+            result, replies = self._command(message, now_s, view)
+            ack = mavlink.MAVLink_command_ack_message(
+                message.command, result, 0, 0, message.get_srcSystem(), message.get_srcComponent()
+            )
+            return [ack, *replies]
+        if kind == "SET_MODE":
+            result, replies = self._mode_request(message.custom_mode, 0, now_s, view)
+            return [
+                mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result),
+                *replies,
+            ]
+        if kind == "TIMESYNC":
+            if message.tc1 == 0:
+                return [mavlink.MAVLink_timesync_message(round(now_s * 1e9), message.ts1)]
+            return []
+        if kind == "PARAM_REQUEST_READ":
+            return self._param_read(message)
+        if kind == "PARAM_REQUEST_LIST":
+            return [self._param_value(name) for name in self.params]
+        if kind == "PARAM_SET":
+            return self._param_set(message)
+        return []
+
+    def _setpoint(self, message, now_s: float) -> list:
+        q = np.asarray(message.q, dtype=float)
+        norm = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else float("nan")
+        if not math.isfinite(message.thrust) or not (0.1 < norm < 10.0):
+            self.counters["setpoints_refused"] += 1
+            return []
+        mask = message.type_mask
+        previous = self.setpoint
+        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
+            roll, pitch, yaw = (
+                (previous.roll_rad, previous.pitch_rad, previous.yaw_rad)
+                if previous
+                else (0.0, 0.0, self.hold_yaw_rad)
+            )
+        else:
+            roll, pitch, yaw = (float(v) for v in euler_from_quaternion(q / norm))
+        if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
+            thrust = previous.thrust if previous else 0.0
+        else:
+            thrust = float(message.thrust)
+            if not 0.0 <= thrust <= 1.0:
+                self.counters["thrust_clipped"] += 1
+                thrust = min(max(thrust, 0.0), 1.0)
+        if (mask & 0b111) != 0b111:
+            self.counters["body_rates_ignored"] += 1
+        if previous is None or now_s - previous.received_s > SETPOINT_FRESH_S:
+            self.stream_start_s = now_s
+        self.setpoint = Setpoint(roll, pitch, yaw, thrust, now_s)
+        self.counters["setpoints"] += 1
+        return []
+
+    def _command(self, message, now_s: float, view: VehicleView) -> tuple[int, list]:
+        command = message.command
+        # MAVLink allows NaN for a parameter that is not used: read it as "not given".
+        p = tuple(
+            v if math.isfinite(v) else 0.0 for v in (message.param1, message.param2, message.param3)
+        )
+        if command == mavlink.MAV_CMD_COMPONENT_ARM_DISARM:
+            return self._arm(p[0] >= 0.5, round(p[1]) == FORCE_DISARM_MAGIC, now_s, view)
+        if command == mavlink.MAV_CMD_DO_SET_MODE:
+            return self._mode_request(round(p[1]), round(p[2]), now_s, view)
+        if command == mavlink.MAV_CMD_NAV_LAND:
+            mode = (
+                px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+                if self.flavour == "px4"
+                else ARDUPILOT_LAND
+            )
+            return ACCEPTED, self._set_mode(mode, now_s, view)
+        if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
+            return self._set_interval(round(p[0]), p[1]), []
+        if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
+            interval = self.intervals_s.get(round(p[0]))
+            if round(p[0]) not in self.intervals_s:
+                return UNSUPPORTED, []
+            micros = -1 if interval is None else round(interval * 1e6)
+            return ACCEPTED, [mavlink.MAVLink_message_interval_message(round(p[0]), micros)]
+        if command == mavlink.MAV_CMD_REQUEST_MESSAGE:
+            wanted = round(p[0])
+            if wanted == mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+                return ACCEPTED, [self.autopilot_version()]
+            if wanted in STREAMS:
+                return ACCEPTED, [self._stream_message(wanted, now_s, view)]
+            return UNSUPPORTED, []
+        if command == mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return ACCEPTED, [self.autopilot_version()]
+        self.counters["commands_unsupported"] += 1
+        return UNSUPPORTED, []
+
+    def _arm(self, arm: bool, forced: bool, now_s: float, view: VehicleView) -> tuple[int, list]:
+        if arm:
+            if self.armed:
+                return ACCEPTED, []
+            if not self._landed(now_s, view) or BEHAVIOUR.get(self.mode_name) == LAND:
+                return DENIED, [_text(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: not landed")]
+            self.armed = True
+            self.armed_at_s = now_s
+            self.has_flown = False
+            self.hold_target = view.position_ned_m.copy()
+            self.hold_yaw_rad = float(view.attitude_rad[2])
+            return ACCEPTED, [_text(mavlink.MAV_SEVERITY_INFO, "Armed")]
+        if not self.armed:
+            return ACCEPTED, []
+        if forced:
+            return ACCEPTED, self._disarm("forced")
+        if not self._landed(now_s, view):
+            return DENIED, [_text(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")]
+        return ACCEPTED, self._disarm("commanded")
+
+    def _mode_request(self, main: int, sub: int, now_s: float, view: VehicleView):
+        if self.flavour == "px4":
+            wanted = px4_custom_mode(main, sub if main == PX4_MAIN_AUTO else 0)
+            if wanted not in MODE_NAMES_PX4:
+                return UNSUPPORTED, []
+            if main == PX4_MAIN_OFFBOARD and not self._stream_ready(now_s):
+                return REJECTED, [
+                    _text(
+                        mavlink.MAV_SEVERITY_CRITICAL,
+                        "Switching to Offboard is currently not available",
+                    )
+                ]
+        else:
+            wanted = main
+            if wanted not in MODE_NAMES_ARDUPILOT:
+                return DENIED, []
+        if wanted == self.custom_mode:
+            return ACCEPTED, []
+        return ACCEPTED, self._set_mode(wanted, now_s, view)
+
+    def _stream_ready(self, now_s: float) -> bool:
+        s = self.setpoint
+        return (
+            s is not None
+            and self.stream_start_s is not None
+            and now_s - s.received_s <= SETPOINT_FRESH_S
+            and now_s - self.stream_start_s >= self.scenario.autopilot.offboard_prestream_s
+        )
+
+    def _set_interval(self, message_id: int, interval_us: float) -> int:
+        if message_id not in self.intervals_s or message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return UNSUPPORTED
+        if not math.isfinite(interval_us):
+            return DENIED
+        if interval_us < 0:
+            self.intervals_s[message_id] = None
+        elif interval_us == 0:
+            self.intervals_s[message_id] = self.default_intervals_s[message_id]
+        else:
+            fastest = 1.0 / self.scenario.autopilot.max_stream_hz
+            self.intervals_s[message_id] = max(interval_us / 1e6, fastest)
+        self.next_due_s[message_id] = 0.0
+        return ACCEPTED
+
+    # --- parameters ---------------------------------------------------------------------
+
+    def _encode_param(self, p: Parameter) -> float:
+        if p.kind == mavlink.MAV_PARAM_TYPE_REAL32:
+            return float(p.value)
+        if self.flavour == "px4":  # PARAM_ENCODE_BYTEWISE: the int's bytes in the float
+            return struct.unpack("<f", struct.pack("<i", int(p.value)))[0]
+        return float(p.value)  # ArduPilot: PARAM_ENCODE_C_CAST
+
+    def _decode_param(self, p: Parameter, value: float) -> float:
+        if p.kind == mavlink.MAV_PARAM_TYPE_REAL32:
+            return float(value)
+        if self.flavour == "px4":
+            return struct.unpack("<i", struct.pack("<f", value))[0]
+        return round(value)
+
+    def _param_value(self, name: str) -> mavlink.MAVLink_param_value_message:
+        p = self.params[name]
+        index = list(self.params).index(name)
+        return mavlink.MAVLink_param_value_message(
+            name.encode(), self._encode_param(p), p.kind, len(self.params), index
+        )
+
+    def _param_read(self, message) -> list:
+        name = message.param_id.rstrip("\x00") if isinstance(message.param_id, str) else ""
+        if message.param_index >= 0:
+            names = list(self.params)
+            if message.param_index >= len(names):
+                return []
+            name = names[message.param_index]
+        if name not in self.params:
+            self.counters["params_unknown"] += 1
+            return []
+        return [self._param_value(name)]
+
+    def _param_set(self, message) -> list:
+        name = message.param_id.rstrip("\x00") if isinstance(message.param_id, str) else ""
+        p = self.params.get(name)
+        if p is None:
+            self.counters["params_unknown"] += 1
+            return []
+        value = self._decode_param(p, message.param_value)
+        if not math.isfinite(value) or value < 0:
+            self.counters["params_refused"] += 1
+            return [self._param_value(name)]
+        p.value = value
+        return [self._param_value(name)]
+
+    # --- control --------------------------------------------------------------------------
+
+    def control(self, now_s: float, view: VehicleView) -> tuple[Actuation, list]:
+        """The plant command for the coming period, and any messages the autopilot emits."""
+        events = self._supervise(now_s, view)
+        if not self.armed:
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, 0.0, False), events
+        behaviour = BEHAVIOUR[self.mode_name]
+        if behaviour == EXTERNAL:
+            return self._external(now_s, view), events
+        if self._landed(now_s, view) and behaviour != LAND and not self.has_flown:
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True), events
+        return self._fly_itself(behaviour, view), events
+
+    def _supervise(self, now_s: float, view: VehicleView) -> list:
+        """Land detector, failsafes and automatic disarms."""
+        events: list = []
+        if view.on_ground:
+            if self.ground_since_s is None:
+                self.ground_since_s = now_s
+        else:
+            self.ground_since_s = None
+            if self.armed:
+                self.has_flown = True
+        if not self.armed:
+            return events
+        landed = self._landed(now_s, view)
+        grounded_for = 0.0 if self.ground_since_s is None else now_s - self.ground_since_s
+        if BEHAVIOUR[self.mode_name] == LAND and landed and grounded_for >= LAND_DISARM_S:
+            return events + self._disarm("landed")
+        if landed and self.has_flown and grounded_for >= DISARM_AFTER_LANDING_S:
+            return events + self._disarm("landed")
+        preflight = self.params.get("COM_DISARM_PRFLT") or self.params.get("DISARM_DELAY")
+        if landed and not self.has_flown and preflight.value > 0:
+            idle = self.setpoint is None or self.setpoint.thrust <= IDLE_THRUST
+            if idle and now_s - self.armed_at_s >= preflight.value:
+                return events + self._disarm("no take-off")
+        if self.flavour == "px4" and self.mode_name == "OFFBOARD":
+            last = self.setpoint.received_s if self.setpoint else -math.inf
+            if now_s - last > self._param("COM_OF_LOSS_T"):
+                self.counters["offboard_lost"] += 1
+                events.append(
+                    _text(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, landing")
+                )
+                events += self._set_mode(
+                    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND), now_s, view
+                )
+        return events
+
+    def _limit_tilt(self, roll: float, pitch: float, yaw: float) -> tuple[float, float]:
+        axis = actuator_acceleration(
+            np.array(roll), np.array(pitch), np.array(yaw), np.array(1.0), 0.0
+        )
+        limited_roll, limited_pitch, _, _ = invert_acceleration(
+            axis, np.array(yaw), 0.0, self.tilt_max_rad, 0.0, 10.0
+        )
+        return float(limited_roll), float(limited_pitch)
+
+    def _external(self, now_s: float, view: VehicleView) -> Actuation:
+        s = self.setpoint
+        if self.flavour == "ardupilot":
+            timed_out = s is None or now_s - s.received_s > self._param("GUID_TIMEOUT")
+            if timed_out:
+                return self._climb_rate(0.0, 0.0, self.hold_yaw_rad, 0.0, view)
+            roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad, s.yaw_rad)
+            self.hold_yaw_rad = s.yaw_rad
+            if int(self._param("GUID_OPTIONS")) & 8:
+                return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
+            a = self.scenario.autopilot
+            rate = (
+                (s.thrust - 0.5)
+                * 2.0
+                * (a.climb_rate_max_m_s if s.thrust >= 0.5 else a.descent_rate_max_m_s)
+            )
+            return self._climb_rate(roll, pitch, s.yaw_rad, rate, view)
+        if s is None:
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True)
+        roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad, s.yaw_rad)
+        self.hold_yaw_rad = s.yaw_rad
+        return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
+
+    def _thrust_for(self, specific_thrust_m_s2: float) -> float:
+        """MAVLink thrust for a specific thrust: the autopilot knows its own vehicle."""
+        a = self.plant_params.arrays
+        total = specific_thrust_m_s2 * float(a["mass_kg"][0]) / float(a["thrust_scale"][0])
+        return float(mavlink_thrust_from_total(np.array(total), self.plant_params.thrust_curve))
+
+    def _climb_rate(
+        self, roll: float, pitch: float, yaw: float, climb_m_s: float, view: VehicleView
+    ) -> Actuation:
+        up_accel = 2.5 * (climb_m_s + float(view.velocity_ned_m_s[2]))
+        tilt = math.cos(roll) * math.cos(pitch)
+        return Actuation(roll, pitch, yaw, self._thrust_for((G + up_accel) / max(tilt, 0.3)), True)
+
+    def _fly_itself(self, behaviour: str, view: VehicleView) -> Actuation:
+        """A small cascaded PD on the estimator's state: hold a point, hold a height, land."""
+        target = self.hold_target if self.hold_target is not None else view.position_ned_m
+        p, v = view.position_ned_m, view.velocity_ned_m_s
+        accel = np.zeros(3)
+        if behaviour in (HOLD_POSITION, LAND):
+            accel[:2] = 1.0 * (target[:2] - p[:2]) - 1.6 * v[:2]
+        else:
+            accel[:2] = -1.6 * v[:2]
+        if behaviour == LAND:
+            accel[2] = 2.5 * (self.scenario.autopilot.land_speed_m_s - v[2])
+        else:
+            accel[2] = 2.0 * (target[2] - p[2]) - 2.5 * v[2]
+        roll, pitch, specific, _ = invert_acceleration(
+            accel[None, :], np.array([self.hold_yaw_rad]), G, self.tilt_max_rad, 1.0, 3.0 * G
+        )
+        return Actuation(
+            float(roll[0]),
+            float(pitch[0]),
+            self.hold_yaw_rad,
+            self._thrust_for(float(specific[0])),
+            True,
+        )
+
+    # --- messages out -----------------------------------------------------------------------
+
+    def heartbeat(self) -> mavlink.MAVLink_heartbeat_message:
+        base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_STABILIZE_ENABLED
+        if self.armed:
+            base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        if BEHAVIOUR[self.mode_name] == EXTERNAL:
+            base |= mavlink.MAV_MODE_FLAG_GUIDED_ENABLED
+        autopilot = (
+            mavlink.MAV_AUTOPILOT_PX4
+            if self.flavour == "px4"
+            else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        )
+        status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        return mavlink.MAVLink_heartbeat_message(
+            mavlink.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode, status, 3
+        )
+
+    def autopilot_version(self) -> mavlink.MAVLink_autopilot_version_message:
+        caps = (
+            mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+            | mavlink.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+            | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+            | (
+                mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE
+                if self.flavour == "px4"
+                else mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
+            )
+        )
+        version = (1 << 24) | (15 << 16) | (0 << 8) | 255  # 1.15.0 release
+        if self.flavour == "ardupilot":
+            version = (4 << 24) | (5 << 16) | (0 << 8) | 255
+        return mavlink.MAVLink_autopilot_version_message(
+            caps,
+            version,
+            0,
+            0,
+            0,
+            [0] * 8,
+            [0] * 8,
+            [0] * 8,
+            0x26AC,
+            0x0011,
+            0x4D41445243000000 + self.system_id,
+        )
+
+    def _stream_message(self, message_id: int, now_s: float, view: VehicleView):
+        boot_ms = round(now_s * 1000) & 0xFFFFFFFF
+        p, v, att = view.position_ned_m, view.velocity_ned_m_s, view.attitude_rad
+        rates = self._rates(att)
+        if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+            return self.heartbeat()
+        if message_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            return mavlink.MAVLink_sys_status_message(
+                SENSORS,
+                SENSORS,
+                SENSORS,
+                250,
+                12_600,
+                -1,
+                80,
+                0,
+                min(self.counters["malformed"], 65535),
+                0,
+                0,
+                0,
+                0,
+            )
+        if message_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mavlink.MAVLink_extended_sys_state_message(0, self.landed_state(now_s, view))
+        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
+            return mavlink.MAVLink_attitude_message(boot_ms, *att, *rates)
+        if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(boot_ms, *p, *v)
+        q = _quaternion(att)
+        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            return mavlink.MAVLink_attitude_quaternion_message(boot_ms, *q, *rates)
+        body_velocity = _rotation(att).T @ v  # ODOMETRY's velocity is in the child (body) frame
+        nan21 = [float("nan")] + [0.0] * 20
+        return mavlink.MAVLink_odometry_message(
+            round(now_s * 1e6),
+            mavlink.MAV_FRAME_LOCAL_NED,
+            mavlink.MAV_FRAME_BODY_FRD,
+            *p,
+            q,
+            *body_velocity,
+            *rates,
+            nan21,
+            nan21,
+            0,
+            0,
+            100,
+        )
+
+    def _rates(self, attitude: np.ndarray) -> tuple[float, float, float]:
+        if self.previous_attitude is None:
+            return 0.0, 0.0, 0.0
+        change = [
+            math.remainder(float(a - b), math.tau)
+            for a, b in zip(attitude, self.previous_attitude, strict=True)
+        ]
+        return tuple(c / self.plant_params.step_s for c in change)
+
+    def telemetry(self, now_s: float, view: VehicleView) -> list:
+        """The stream messages due at ``now_s``."""
+        due = []
+        for message_id, interval in self.intervals_s.items():
+            if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
+                continue
+            due.append(self._stream_message(message_id, now_s, view))
+            previous = self.next_due_s[message_id]
+            # keep the rate exact in simulated time, without bursts after a change
+            self.next_due_s[message_id] = max(previous + interval, now_s + interval - 1e-9)
+        self.previous_attitude = view.attitude_rad.copy()
+        return due
+
+
+def _rotation(attitude: np.ndarray) -> np.ndarray:
+    """Body FRD → NED rotation matrix for ZYX (roll, pitch, yaw)."""
+    r, p, y = (float(a) for a in attitude)
+    cr, sr, cp, sp, cy, sy = (
+        math.cos(r),
+        math.sin(r),
+        math.cos(p),
+        math.sin(p),
+        math.cos(y),
+        math.sin(y),
+    )
+    return np.array(
+        [
+            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
+            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
+            [-sp, sr * cp, cr * cp],
+        ]
+    )
+
+
+def _quaternion(attitude: np.ndarray) -> list[float]:
+    return [float(c) for c in quaternion_from_euler(*(np.asarray(a) for a in attitude))]

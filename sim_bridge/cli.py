@@ -1,0 +1,169 @@
+"""``madrc-offboard emulator``'s flags: a scenario file, then single fields on top.
+
+Every flag that changes the scenario is turned into the same nested mapping a
+scenario file holds and validated by the same schema, so ``--loss 2`` is refused
+exactly as ``link.uplink.loss: 2`` in a file would be.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from madrc_offboard.errors import ConfigError
+from madrc_offboard.schema import build
+
+from .emulator import EmulatorOptions, run_emulator
+from .scenario import FLAVOURS, Scenario, load_scenario
+
+
+def _floats(text: str) -> list[float]:
+    try:
+        return [float(part) for part in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected comma-separated numbers, got {text!r}"
+        ) from None
+
+
+def _blackout(text: str) -> dict[str, float]:
+    start, sep, duration = text.partition(":")
+    try:
+        if not sep:
+            raise ValueError
+        return {"start_s": float(start), "duration_s": float(duration)}
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"expected START:DURATION in seconds, got {text!r}"
+        ) from None
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    link = parser.add_argument_group("the link and the clock")
+    link.add_argument(
+        "--connect",
+        default=EmulatorOptions.connect,
+        help="pymavlink connection string (default: %(default)s, PX4 SITL's offboard port)",
+    )
+    link.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default: 1)")
+    link.add_argument("--compid", type=int, default=1, help="MAVLink component id (default: 1)")
+    link.add_argument(
+        "--lockstep",
+        action="store_true",
+        help="step only when the controller has answered the last state",
+    )
+    link.add_argument(
+        "--lockstep-timeout",
+        type=float,
+        default=0.25,
+        metavar="S",
+        help="wall seconds to wait for an answer in lockstep (default: 0.25)",
+    )
+    link.add_argument(
+        "--speed",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="simulated seconds per wall second when pacing (default: 1)",
+    )
+    link.add_argument(
+        "--duration", type=float, metavar="S", help="stop after this much simulated time"
+    )
+    link.add_argument(
+        "--truth", type=Path, metavar="FILE.csv", help="write the true state every step (CSV)"
+    )
+    scenario = parser.add_argument_group("the scenario (flags override --scenario)")
+    scenario.add_argument("--scenario", type=Path, metavar="FILE.yaml", help="scenario file")
+    scenario.add_argument(
+        "--autopilot", choices=FLAVOURS, help="behave as PX4 (default) or ArduPilot Copter"
+    )
+    scenario.add_argument("--seed", type=int, help="seed of all noise and link faults")
+    scenario.add_argument(
+        "--position",
+        type=_floats,
+        metavar="N,E,D",
+        help="start position, local NED m (the ground is at D)",
+    )
+    scenario.add_argument("--yaw-deg", type=float, help="start heading")
+    scenario.add_argument("--mass-kg", type=float, help="true mass")
+    scenario.add_argument("--thrust-scale", type=float, help="true thrust / the thrust map's")
+    scenario.add_argument(
+        "--noise-position", type=float, metavar="M", help="position noise amplitude"
+    )
+    scenario.add_argument(
+        "--noise-attitude", type=float, metavar="RAD", help="attitude noise amplitude"
+    )
+    scenario.add_argument(
+        "--disturbance",
+        type=_floats,
+        metavar="N,E,D",
+        help="constant disturbance acceleration, m/s²",
+    )
+    scenario.add_argument(
+        "--zero-drift-deg", type=_floats, metavar="ROLL,PITCH", help="attitude zero-drift"
+    )
+    scenario.add_argument("--loss", type=float, metavar="P", help="packet loss, both directions")
+    scenario.add_argument("--latency-ms", type=float, help="added latency, both directions")
+    scenario.add_argument("--jitter-ms", type=float, help="added jitter, both directions")
+    scenario.add_argument(
+        "--blackout",
+        type=_blackout,
+        action="append",
+        metavar="START:DURATION",
+        help="no link in this window (repeatable)",
+    )
+    scenario.add_argument("--guid-options", type=int, help="ArduPilot GUID_OPTIONS")
+
+
+def _overrides(args: argparse.Namespace) -> dict:
+    data: dict = {}
+
+    def put(path: str, value: object) -> None:
+        if value is None:
+            return
+        node = data
+        *parents, leaf = path.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+
+    put("autopilot.flavour", args.autopilot)
+    put("autopilot.guid_options", args.guid_options)
+    put("noise.seed", args.seed)
+    put("noise.position_m", args.noise_position)
+    put("noise.attitude_rad", args.noise_attitude)
+    put("initial.position_ned_m", args.position)
+    put("initial.yaw_deg", args.yaw_deg)
+    put("vehicle.mass_kg", args.mass_kg)
+    put("vehicle.thrust_scale", args.thrust_scale)
+    put("disturbance.accel_ned_m_s2", args.disturbance)
+    put("disturbance.attitude_zero_drift_deg", args.zero_drift_deg)
+    for direction in ("uplink", "downlink"):
+        put(f"link.{direction}.loss", args.loss)
+        put(f"link.{direction}.latency_ms", args.latency_ms)
+        put(f"link.{direction}.jitter_ms", args.jitter_ms)
+    put("link.blackouts", args.blackout)
+    return data
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    return build(load_scenario(args.scenario), _overrides(args), "command line", {})
+
+
+def main(args: argparse.Namespace) -> int:
+    scenario = scenario_from_args(args)
+    try:
+        options = EmulatorOptions(
+            connect=args.connect,
+            system_id=args.sysid,
+            component_id=args.compid,
+            lockstep=args.lockstep,
+            lockstep_timeout_s=args.lockstep_timeout,
+            speed=args.speed,
+            duration_s=args.duration,
+            truth_path=args.truth,
+        )
+    except ValueError as error:
+        raise ConfigError("(flags)", None, str(error)) from None
+    run_emulator(scenario, options)
+    return 0

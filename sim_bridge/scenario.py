@@ -1,0 +1,287 @@
+"""The emulator's scenario: which vehicle, where, in what weather, behind which link.
+
+One YAML file (``--scenario``), validated like the service's configuration
+(``madrc_offboard.schema``); command-line flags override single fields. Every
+field documents its meaning, unit and where it comes from.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from madrc_offboard.control.thrust_map import ThrustCurve
+from madrc_offboard.errors import ConfigError
+from madrc_offboard.schema import build, load_yaml_with_lines, param
+
+from . import plant
+
+FLAVOURS = ("px4", "ardupilot")
+
+
+@dataclass(frozen=True)
+class VehicleScenario:
+    """The simulated vehicle (the truth; the controller's model may differ)."""
+
+    mass_kg: float = param(0.69, "kg", "true mass", "Section 5.2", 0.05, 100.0)
+    thrust_scale: float = param(
+        1.0, "-", "true thrust / Fig. 11's map (thrust-map mismatch)", "Eq. 32", 0.2, 5.0
+    )
+    attitude_time_constant_s: float = param(
+        0.08, "s", "attitude loop time constant T", "Eq. 6", 0.005, 1.0
+    )
+    attitude_delay_s: float = param(0.12, "s", "attitude loop delay τ", "Eq. 6", 0.0, 1.0)
+    thrust_delay_s: float = param(0.04, "s", "thrust delay (N_U·h)", "Section 2.2", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class InitialScenario:
+    """Where the vehicle starts: on the ground, disarmed."""
+
+    position_ned_m: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0),
+        "m",
+        "start position, local NED; the ground is at its down value",
+        "-",
+        -1e4,
+        1e4,
+    )
+    yaw_deg: float = param(0.0, "deg", "start heading", "-", -360.0, 360.0)
+
+
+@dataclass(frozen=True)
+class NoiseScenario:
+    """Measurement and attitude noise (Section 4's levels by default)."""
+
+    position_m: float = param(0.005, "m", "position noise amplitude", "Section 4", 0.0, 1.0)
+    attitude_rad: float = param(
+        0.02, "rad", "noise amplitude on the attitude dynamics", "Section 4", 0.0, 0.5
+    )
+    distribution: str = param(
+        "uniform",
+        "-",
+        "uniform on ±amplitude or gaussian (std = amplitude)",
+        "Section 4",
+        choices=plant.NOISE_DISTRIBUTIONS,
+    )
+    seed: int = param(1, "-", "seed of every random draw (noise and link faults)", "-", 0, 2**31)
+
+
+@dataclass(frozen=True)
+class DisturbanceScenario:
+    """Constant disturbances (Fig. 9, Section 5.1)."""
+
+    accel_ned_m_s2: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), "m/s²", "constant disturbance acceleration", "Fig. 9", -20.0, 20.0
+    )
+    attitude_zero_drift_deg: tuple[float, float] = param(
+        (0.0, 0.0),
+        "deg",
+        "thrust axis off the reported attitude (roll, pitch)",
+        "Section 5.1 (≈ 2.5°)",
+        -20.0,
+        20.0,
+    )
+
+
+@dataclass(frozen=True)
+class WindScenario:
+    """A draft blower's jet (Section 5.3, Fig. 19)."""
+
+    enabled: bool = param(False, "-", "blow at all", "Section 5.3")
+    position_ned_m: tuple[float, float, float] = param(
+        (-1.4, 0.0, -0.5), "m", "blower outlet", "Section 5.3", -1e4, 1e4
+    )
+    direction_ned: tuple[float, float, float] = param(
+        (1.0, 0.0, 0.0), "-", "jet direction (normalised)", "Section 5.3", -1.0, 1.0
+    )
+    exit_speed_m_s: float = param(
+        20.8, "m/s", "centreline speed over the core (≈10.4 m/s at 0.6 m)", "Fig. 19", 0.0, 60.0
+    )
+    core_length_m: float = param(
+        0.3, "m", "length of constant centreline speed", "Fig. 19", 0.0, 10.0, low_open=True
+    )
+    exit_radius_m: float = param(
+        0.15, "m", "jet radius at the outlet", "-", 0.0, 5.0, low_open=True
+    )
+    spread_per_m: float = param(0.1, "m/m", "jet widening per metre", "-", 0.0, 1.0)
+    drag_area_m2: float = param(0.01, "m²", "drag coefficient × area", "-", 0.0, 1.0, low_open=True)
+
+
+@dataclass(frozen=True)
+class LinkDirection:
+    """Faults of one direction of the radio link; times in simulated ms."""
+
+    loss: float = param(0.0, "-", "probability a datagram is lost", "-", 0.0, 1.0)
+    latency_ms: float = param(0.0, "ms", "added one-way latency", "-", 0.0, 5000.0)
+    jitter_ms: float = param(0.0, "ms", "extra latency, uniform in [0, jitter]", "-", 0.0, 5000.0)
+    duplicate: float = param(0.0, "-", "probability a datagram arrives twice", "-", 0.0, 1.0)
+    reorder: float = param(
+        0.0, "-", "probability a datagram is held back behind later ones", "-", 0.0, 1.0
+    )
+    corrupt: float = param(0.0, "-", "probability one byte of a datagram is flipped", "-", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class Blackout:
+    """A window in which nothing gets through, either way."""
+
+    start_s: float = param(0.0, "s", "start, simulated time since boot", "-", 0.0, 1e6)
+    duration_s: float = param(0.0, "s", "length", "-", 0.0, 1e6)
+
+
+@dataclass(frozen=True)
+class LinkScenario:
+    uplink: LinkDirection = field(default_factory=LinkDirection)
+    downlink: LinkDirection = field(default_factory=LinkDirection)
+    blackouts: tuple[Blackout, ...] = ()
+
+
+@dataclass(frozen=True)
+class AutopilotScenario:
+    """How the emulated autopilot behaves; names in brackets are the real parameters."""
+
+    flavour: str = param("px4", "-", "which autopilot to behave as", "-", choices=FLAVOURS)
+    default_stream_hz: float = param(
+        4.0, "Hz", "ATTITUDE / LOCAL_POSITION_NED rate until asked for more", "-", 0.1, 50.0
+    )
+    max_stream_hz: float = param(
+        50.0, "Hz", "fastest stream SET_MESSAGE_INTERVAL gets", "-", 1.0, 500.0
+    )
+    offboard_loss_s: float = param(
+        1.0,
+        "s",
+        "PX4: no setpoint this long leaves OFFBOARD for AUTO.LAND [COM_OF_LOSS_T]",
+        "PX4",
+        0.1,
+        60.0,
+    )
+    offboard_prestream_s: float = param(
+        1.0, "s", "PX4: setpoints must have streamed this long before OFFBOARD", "PX4", 0.0, 10.0
+    )
+    tilt_max_deg: float = param(45.0, "deg", "PX4: tilt limit [MPC_TILTMAX_AIR]", "PX4", 5.0, 89.0)
+    angle_max_deg: float = param(
+        30.0, "deg", "ArduPilot: tilt limit [ANGLE_MAX/100]", "ArduPilot", 5.0, 80.0
+    )
+    guid_options: int = param(
+        0,
+        "-",
+        "ArduPilot: bit 3 (8) = SET_ATTITUDE_TARGET thrust is thrust [GUID_OPTIONS]",
+        "ArduPilot",
+        0,
+        2**16,
+    )
+    guid_timeout_s: float = param(
+        3.0,
+        "s",
+        "ArduPilot: no target this long → level and hold altitude [GUID_TIMEOUT]",
+        "ArduPilot",
+        0.1,
+        60.0,
+    )
+    land_speed_m_s: float = param(
+        0.7,
+        "m/s",
+        "descent rate of the autopilot's own landing [MPC_LAND_SPEED]",
+        "PX4",
+        0.1,
+        5.0,
+    )
+    climb_rate_max_m_s: float = param(
+        2.5,
+        "m/s",
+        "ArduPilot: climb rate at thrust 1 without GUID_OPTIONS bit 3 [PILOT_SPEED_UP]",
+        "ArduPilot",
+        0.1,
+        10.0,
+    )
+    descent_rate_max_m_s: float = param(
+        1.5,
+        "m/s",
+        "ArduPilot: descent rate at thrust 0 without bit 3 [PILOT_SPEED_DN]",
+        "ArduPilot",
+        0.1,
+        10.0,
+    )
+    disarm_preflight_s: float = param(
+        10.0,
+        "s",
+        "disarm if armed on the ground this long without taking off [COM_DISARM_PRFLT]",
+        "PX4",
+        0.0,
+        600.0,
+    )
+
+
+@dataclass(frozen=True)
+class Scenario:
+    vehicle: VehicleScenario = field(default_factory=VehicleScenario)
+    initial: InitialScenario = field(default_factory=InitialScenario)
+    noise: NoiseScenario = field(default_factory=NoiseScenario)
+    disturbance: DisturbanceScenario = field(default_factory=DisturbanceScenario)
+    wind: WindScenario = field(default_factory=WindScenario)
+    link: LinkScenario = field(default_factory=LinkScenario)
+    autopilot: AutopilotScenario = field(default_factory=AutopilotScenario)
+
+
+def parse_scenario(text: str, source: str = "<scenario>") -> Scenario:
+    data, lines = load_yaml_with_lines(text, source)
+    scenario = build(Scenario(), data, source, lines)
+    direction = np.asarray(scenario.wind.direction_ned)
+    if scenario.wind.enabled and not np.linalg.norm(direction) > 0.0:
+        raise ConfigError(
+            "wind.direction_ned",
+            scenario.wind.direction_ned,
+            "must not be zero",
+            f"{source}:{lines.get('wind.direction_ned', 1)}",
+        )
+    return scenario
+
+
+def load_scenario(path: str | Path | None) -> Scenario:
+    if path is None:
+        return Scenario()
+    try:
+        text = Path(path).read_text()
+    except OSError as error:
+        raise ConfigError("(file)", str(path), f"cannot be read: {error.strerror}") from None
+    return parse_scenario(text, str(path))
+
+
+def plant_params(scenario: Scenario, step_s: float = 0.02) -> plant.PlantParams:
+    """The plant of one emulated vehicle."""
+    v, w = scenario.vehicle, scenario.wind
+    blower = None
+    if w.enabled:
+        blower = plant.Blower(
+            position_ned_m=w.position_ned_m,
+            direction_ned=w.direction_ned,
+            exit_speed_m_s=w.exit_speed_m_s,
+            core_length_m=w.core_length_m,
+            exit_radius_m=w.exit_radius_m,
+            spread_per_m=w.spread_per_m,
+            drag_area_m2=w.drag_area_m2,
+        )
+    return plant.PlantParams(
+        vehicles=1,
+        step_s=step_s,
+        substeps=max(1, math.ceil(step_s / 0.002 - 1e-9)),
+        thrust_curve=ThrustCurve(),
+        mass_kg=v.mass_kg,
+        thrust_scale=v.thrust_scale,
+        attitude_time_constant_s=v.attitude_time_constant_s,
+        attitude_delay_s=v.attitude_delay_s,
+        thrust_delay_s=v.thrust_delay_s,
+        attitude_zero_drift_rad=tuple(
+            math.radians(d) for d in scenario.disturbance.attitude_zero_drift_deg
+        ),
+        disturbance_accel_m_s2=scenario.disturbance.accel_ned_m_s2,
+        blower=blower,
+        ground_down_m=scenario.initial.position_ned_m[2],
+        position_noise_m=scenario.noise.position_m,
+        attitude_noise_rad=scenario.noise.attitude_rad,
+        noise_distribution=scenario.noise.distribution,
+    )

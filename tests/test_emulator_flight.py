@@ -1,0 +1,137 @@
+"""The emulator flown by a plain scripted pymavlink client, both flavours, real UDP, lockstep.
+
+pre-stream → mode → arm → climb → hover → land → disarm, with the refusals a
+real autopilot makes along the way; the flight is then scored from the
+emulator's ground-truth file, not from what the client saw.
+"""
+
+import pytest
+from mavclient import (
+    ARDUPILOT_GUIDED_NOGPS,
+    PX4_OFFBOARD,
+    ScriptedClient,
+    altitude_hold,
+    emulator,
+    read_truth,
+)
+
+from madrc_offboard.mavlink import FORCE_DISARM_MAGIC, mavlink
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
+
+
+@pytest.fixture
+def client():
+    c = ScriptedClient()
+    yield c
+    c.close()
+
+
+def _enter_external_mode(c: ScriptedClient, flavour: str) -> None:
+    if flavour == "px4":
+        c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)
+        c.wait(lambda: c.custom_mode() == PX4_OFFBOARD, 10)
+    else:
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ARDUPILOT_GUIDED_NOGPS) == ACCEPTED
+        c.wait(lambda: c.custom_mode() == ARDUPILOT_GUIDED_NOGPS, 10)
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_scripted_flight(client, tmp_path, flavour):
+    truth = tmp_path / "truth.csv"
+    c = client
+    with emulator(c.port, "--lockstep", "--autopilot", flavour, "--truth", str(truth)) as run:
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        hb = c.heartbeat()
+        assert hb.type == mavlink.MAV_TYPE_QUADROTOR
+        expected = (
+            mavlink.MAV_AUTOPILOT_PX4 if flavour == "px4" else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
+        )
+        assert hb.autopilot == expected and not c.armed()
+        for message_id in (
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        ):
+            assert c.set_rate(message_id, 50) == ACCEPTED
+        if flavour == "px4":
+            # OFFBOARD is refused before setpoints have streamed for more than a second
+            assert (
+                c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)
+                == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            )
+        else:
+            # thrust is thrust only with GUID_OPTIONS bit 3
+            assert c.read_param("GUID_OPTIONS") == 0
+            assert c.set_param("GUID_OPTIONS", 8, mavlink.MAV_PARAM_TYPE_INT32) == 8
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)  # the pre-stream: level, idle
+        c.fly_for(1.5)
+        _enter_external_mode(c, flavour)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+        c.wait(c.armed, 5)
+        c.controller = altitude_hold(-1.0)
+        c.fly_for(6.0)
+        assert abs(c.position[2] + 1.0) < 0.1, c.position
+        # a plain disarm in the air is refused
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
+        assert c.armed()
+        start = c.sim_s
+        c.controller = lambda p, v, t: altitude_hold(min(-1.0 + 0.5 * (t - start), 0.3))(p, v, t)
+        c.wait(lambda: c.landed_state() == ON_GROUND and c.sim_s > start + 2.0, 60)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == ACCEPTED
+        c.wait(lambda: not c.armed(), 5)
+        c.controller = None
+    assert run.summary["steps"] > 0
+    assert run.summary["autopilot"].get("setpoints_refused", 0) == 0
+    assert run.summary["counters"].get("malformed", 0) == 0
+    t = read_truth(truth)
+    assert min(t["down_m"]) == pytest.approx(-1.0, abs=0.15)  # climbed to about 1 m
+    assert t["down_m"][-1] == pytest.approx(0.0, abs=1e-6)  # and is back on the ground
+    assert t["armed"][-1] == 0
+    modes = set(t["mode"])
+    assert ("OFFBOARD" if flavour == "px4" else "GUIDED_NOGPS") in modes
+
+
+def test_forced_disarm_in_the_air_cuts_the_motors(client, tmp_path):
+    truth = tmp_path / "truth.csv"
+    c = client
+    with emulator(c.port, "--lockstep", "--truth", str(truth)):
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        c.set_rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        c.fly_for(1.5)
+        _enter_external_mode(c, "px4")
+        c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        c.controller = altitude_hold(-2.0)
+        c.fly_for(4.0)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, FORCE_DISARM_MAGIC) == ACCEPTED
+        c.wait(lambda: not c.armed(), 5)
+        c.fly_for(1.0)
+    t = read_truth(truth)
+    assert t["down_m"][-1] == pytest.approx(0.0, abs=1e-6)  # it fell
+
+
+def test_offboard_loss_lands_and_disarms(client, tmp_path):
+    truth = tmp_path / "truth.csv"
+    c = client
+    with emulator(c.port, "--lockstep", "--speed", "5", "--truth", str(truth)):
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        c.set_rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50)
+        c.set_rate(mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        c.fly_for(1.5)
+        _enter_external_mode(c, "px4")
+        c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+        c.controller = altitude_hold(-1.5)
+        c.fly_for(5.0)
+        c.controller = None  # the controller goes silent
+        c.wait(lambda: c.custom_mode() == (4 << 16 | 6 << 24), 20)  # AUTO.LAND
+        c.wait(lambda: not c.armed(), 30)
+        texts = [m.text for m in c.received if m.get_type() == "STATUSTEXT"]
+    assert any("offboard lost" in text for text in texts)
+    t = read_truth(truth)
+    assert t["down_m"][-1] == pytest.approx(0.0, abs=1e-6)
+    assert "AUTO.LAND" in set(t["mode"])
+    # it landed, it did not fall: the descent never exceeded the land speed by much
+    speeds = [v for v, m in zip(t["vd_m_s"], t["mode"], strict=True) if m == "AUTO.LAND"]
+    assert max(speeds) < 1.2
