@@ -29,6 +29,7 @@ study: demo
 
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
+	$(BIN)/python benchmarks/bench_lockstep.py
 
 clean:
 	rm -rf $(VENV) demo-out study-out build dist *.egg-info .pytest_cache .ruff_cache

@@ -39,12 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from madrc_offboard.control.attitude import (
-    actuator_acceleration,
-    euler_from_quaternion,
-    invert_acceleration,
-    quaternion_from_euler,
-)
+from madrc_offboard.control.attitude import invert_acceleration, quaternion_from_euler
 from madrc_offboard.control.thrust_map import mavlink_thrust_from_total
 from madrc_offboard.mavlink import (
     ARDUPILOT_ALT_HOLD,
@@ -313,8 +308,8 @@ class Autopilot:
         return []
 
     def _setpoint(self, message, now_s: float) -> list:
-        q = np.asarray(message.q, dtype=float)
-        norm = float(np.linalg.norm(q)) if np.all(np.isfinite(q)) else float("nan")
+        q = [float(c) for c in message.q]
+        norm = math.sqrt(sum(c * c for c in q)) if all(map(math.isfinite, q)) else math.nan
         if not math.isfinite(message.thrust) or not (0.1 < norm < 10.0):
             self.counters["setpoints_refused"] += 1
             return []
@@ -327,7 +322,7 @@ class Autopilot:
                 else (0.0, 0.0, self.hold_yaw_rad)
             )
         else:
-            roll, pitch, yaw = (float(v) for v in euler_from_quaternion(q / norm))
+            roll, pitch, yaw = _euler(*(c / norm for c in q))
         if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             thrust = previous.thrust if previous else 0.0
         else:
@@ -541,14 +536,19 @@ class Autopilot:
                 )
         return events
 
-    def _limit_tilt(self, roll: float, pitch: float, yaw: float) -> tuple[float, float]:
-        axis = actuator_acceleration(
-            np.array(roll), np.array(pitch), np.array(yaw), np.array(1.0), 0.0
-        )
-        limited_roll, limited_pitch, _, _ = invert_acceleration(
-            axis, np.array(yaw), 0.0, self.tilt_max_rad, 0.0, 10.0
-        )
-        return float(limited_roll), float(limited_pitch)
+    def _limit_tilt(self, roll: float, pitch: float) -> tuple[float, float]:
+        """Keep the thrust axis inside the tilt cone, pointing the same way (scalar math:
+        one vehicle, every period)."""
+        tilt_max = self.tilt_max_rad
+        if math.cos(roll) * math.cos(pitch) >= math.cos(tilt_max):
+            return roll, pitch
+        # thrust axis in the heading frame: forward −cφ·sθ, right sφ, up cφ·cθ
+        forward, right = -math.cos(roll) * math.sin(pitch), math.sin(roll)
+        azimuth = math.atan2(right, forward)
+        forward = math.sin(tilt_max) * math.cos(azimuth)
+        right = math.sin(tilt_max) * math.sin(azimuth)
+        up = math.cos(tilt_max)
+        return math.atan2(right, math.hypot(forward, up)), math.atan2(-forward, up)
 
     def _external(self, now_s: float, view: VehicleView) -> Actuation:
         s = self.setpoint
@@ -556,7 +556,7 @@ class Autopilot:
             timed_out = s is None or now_s - s.received_s > self._param("GUID_TIMEOUT")
             if timed_out:
                 return self._climb_rate(0.0, 0.0, self.hold_yaw_rad, 0.0, view)
-            roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad, s.yaw_rad)
+            roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad)
             self.hold_yaw_rad = s.yaw_rad
             if int(self._param("GUID_OPTIONS")) & 8:
                 return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
@@ -569,7 +569,7 @@ class Autopilot:
             return self._climb_rate(roll, pitch, s.yaw_rad, rate, view)
         if s is None:
             return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True)
-        roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad, s.yaw_rad)
+        roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad)
         self.hold_yaw_rad = s.yaw_rad
         return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
 
@@ -657,10 +657,10 @@ class Autopilot:
             0x4D41445243000000 + self.system_id,
         )
 
-    def _stream_message(self, message_id: int, now_s: float, view: VehicleView):
+    def _stream_message(self, message_id: int, now_s: float, view: VehicleView, rates=None):
         boot_ms = round(now_s * 1000) & 0xFFFFFFFF
         p, v, att = view.position_ned_m, view.velocity_ned_m_s, view.attitude_rad
-        rates = self._rates(att)
+        rates = self._rates(att) if rates is None else rates
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
         if message_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
@@ -717,15 +717,26 @@ class Autopilot:
     def telemetry(self, now_s: float, view: VehicleView) -> list:
         """The stream messages due at ``now_s``."""
         due = []
+        rates = self._rates(view.attitude_rad)
         for message_id, interval in self.intervals_s.items():
             if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
                 continue
-            due.append(self._stream_message(message_id, now_s, view))
+            due.append(self._stream_message(message_id, now_s, view, rates))
             previous = self.next_due_s[message_id]
             # keep the rate exact in simulated time, without bursts after a change
             self.next_due_s[message_id] = max(previous + interval, now_s + interval - 1e-9)
         self.previous_attitude = view.attitude_rad.copy()
         return due
+
+
+def _euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
+    """Unit quaternion → ZYX Euler angles, scalar (``attitude.euler_from_quaternion``'s
+    formulas, for one setpoint at a time)."""
+    return (
+        math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
+        math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x)))),
+        math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+    )
 
 
 def _rotation(attitude: np.ndarray) -> np.ndarray:

@@ -48,6 +48,7 @@ SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ENGAGED_S = 0.5  # lockstep waits for a controller that sent a setpoint this recently
 NOISE_BLOCK = 1000  # noise samples drawn at a time
+DATAGRAM_BYTES = 1400  # frames that fall due together share a datagram up to this size
 TRUTH_FIELDS = (
     "time_s",
     "north_m",
@@ -92,6 +93,16 @@ class EmulatorOptions:
             raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s}")
+
+
+def _batches(frames: list[bytes]) -> list[bytes]:
+    batches, current = [], b""
+    for frame in frames:
+        if current and len(current) + len(frame) > DATAGRAM_BYTES:
+            batches.append(current)
+            current = b""
+        current += frame
+    return [*batches, current] if current else batches
 
 
 class TruthLog:
@@ -150,6 +161,7 @@ class Emulator:
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
         self.stop_requested = False
+        self.idle_s = 0.0  # wall time spent waiting for the link
         self.truth = (
             TruthLog(options.truth_path, max(1, round(1.0 / self.step_s)))
             if options.truth_path
@@ -226,9 +238,17 @@ class Emulator:
         self.downlink.push(pack(self.connection.mav, message), self.sim_s)
 
     def flush(self) -> bool:
-        """Write the datagrams due now; True if a state (LOCAL_POSITION_NED) went out."""
+        """Write the frames due now; True if a state (LOCAL_POSITION_NED) went out.
+
+        Over UDP the frames due together share datagrams of up to ``DATAGRAM_BYTES``,
+        as PX4's MAVLink module sends them; faults were already applied frame by frame.
+        """
+        frames = self.downlink.pop_due(self.sim_s)
+        if not frames:
+            return False
+        datagrams = _batches(frames) if self.datagrams else frames
         state_sent = False
-        for data in self.downlink.pop_due(self.sim_s):
+        for data in datagrams:
             try:
                 self.connection.write(data)
             except OSError:
@@ -290,10 +310,12 @@ class Emulator:
 
     def _wait(self, timeout_s: float) -> None:
         timeout_s = max(0.0, timeout_s)
+        waited_from = time.perf_counter()
         try:
             select.select([self.connection.fd], [], [], timeout_s)
         except (OSError, ValueError):
             time.sleep(timeout_s)
+        self.idle_s += time.perf_counter() - waited_from
         self.read()
 
     def run(self) -> dict:
@@ -313,7 +335,10 @@ class Emulator:
                             time.perf_counter() - waited_from
                         )
                         if remaining <= 0:
+                            # a controller that misses an answer is no longer driving the
+                            # clock: pace in real time until its next setpoint
                             self.counters["lockstep_timeouts"] += 1
+                            self.last_setpoint_datagram_s = -math.inf
                             break
                         self._wait(remaining)
                     self.read()
@@ -339,6 +364,10 @@ class Emulator:
             "sim_s": round(self.sim_s, 3),
             "wall_s": round(wall_s, 3),
             "speed_x": round(self.sim_s / wall_s, 2) if wall_s > 0 else None,
+            # what the emulator alone could do: simulated time per wall second it was busy
+            "busy_speed_x": round(self.sim_s / (wall_s - self.idle_s), 2)
+            if wall_s > self.idle_s
+            else None,
             "counters": dict(self.counters),
             "autopilot": dict(self.autopilot.counters),
             "uplink": asdict(self.uplink.stats),

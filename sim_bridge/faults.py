@@ -41,10 +41,12 @@ class FaultyChannel:
     _order: itertools.count = field(default_factory=itertools.count)
     _last_release_s: float = 0.0
 
-    @property
-    def transparent(self) -> bool:
+    _ready: list = field(default_factory=list)
+
+    def __post_init__(self) -> None:
         s = self.spec
-        return not (
+        # a fault-free channel only passes datagrams on: no clock, no queue, no draws
+        self._transparent = not (
             self.blackouts
             or s.loss
             or s.latency_ms
@@ -59,6 +61,9 @@ class FaultyChannel:
 
     def push(self, data: bytes, now_s: float) -> None:
         self.stats.offered += 1
+        if self._transparent:
+            self._ready.append(data)
+            return
         if self.in_blackout(now_s):
             self.stats.blacked_out += 1
             return
@@ -94,6 +99,10 @@ class FaultyChannel:
         heapq.heappush(self._queue, (release_s, next(self._order), data))
 
     def pop_due(self, now_s: float) -> list[bytes]:
+        if self._transparent:
+            due, self._ready = self._ready, []
+            self.stats.delivered += len(due)
+            return due
         due = []
         while self._queue and self._queue[0][0] <= now_s + 1e-12:
             due.append(heapq.heappop(self._queue)[2])

@@ -173,6 +173,7 @@ class PlantParams:
             "mass_kg": _per_vehicle(self.mass_kg, n),
             "thrust_scale": _per_vehicle(self.thrust_scale, n),
             "lag_gain": 1.0 - np.exp(-self.substep_s / time_constant),
+            **_lag_weights(1.0 - np.exp(-self.substep_s / time_constant), self.substeps),
             "attitude_back": np.maximum(attitude_back, 0).astype(int),
             "thrust_back": np.maximum(thrust_back, 0).astype(int),
             "drift_rad": _per_vehicle(self.attitude_zero_drift_rad, n, 2),
@@ -272,6 +273,58 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
+def _lag_weights(gain: np.ndarray, substeps: int) -> dict[str, np.ndarray]:
+    """The first-order lag x ← x + g(u − x) over ``substeps``, in closed form.
+
+    After substep j: x_j = (1−g)^(j+1)·x_0 + Σ_{m≤j} g(1−g)^(j−m)·u_m, so one
+    multiply-add (``lag_decay``, ``lag_input``: (N, j, m)) replaces a Python loop.
+    """
+    keep = 1.0 - gain  # (N,)
+    j = np.arange(substeps)
+    power = j[:, None] - j[None, :]  # j − m
+    weights = np.where(
+        power >= 0, gain[:, None, None] * keep[:, None, None] ** np.maximum(power, 0), 0.0
+    )
+    return {"lag_decay": keep[None, :] ** (j[:, None] + 1), "lag_input": weights}
+
+
+def _translate(
+    params: PlantParams, position: np.ndarray, velocity: np.ndarray, accels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Semi-implicit Euler over the substeps: v += a·dt, then p += v·dt.
+
+    In closed form (cumulative sums) unless the wind, which depends on where the
+    vehicle is, or the ground, which stops it, needs the substeps one by one.
+    """
+    dt = params.substep_s
+    if params.blower is None:
+        velocities = velocity + dt * np.cumsum(accels, axis=0)
+        positions = position + dt * np.cumsum(velocities, axis=0)
+        if not (positions[:, :, 2] >= params.ground_down_m).any():
+            return positions[-1], velocities[-1]
+    return _translate_stepwise(params, position, velocity, accels)
+
+
+def _translate_stepwise(
+    params: PlantParams, position: np.ndarray, velocity: np.ndarray, accels: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    dt = params.substep_s
+    mass = params.arrays["mass_kg"]
+    for accel in accels:
+        if params.blower is not None:
+            relative = params.blower.wind_m_s(position) - velocity
+            drag = 0.5 * params.blower.air_density_kg_m3 * params.blower.drag_area_m2 / mass
+            accel = accel + (drag * np.linalg.norm(relative, axis=1))[:, None] * relative
+        velocity = velocity + dt * accel
+        position = position + dt * velocity
+        contact = position[:, 2] >= params.ground_down_m
+        if contact.any():
+            position[:, 2] = np.minimum(position[:, 2], params.ground_down_m)
+            resting = contact & (velocity[:, 2] > 0.0)
+            velocity = np.where(resting[:, None], 0.0, velocity)
+    return position, velocity
+
+
 def step(
     params: PlantParams,
     state: PlantState,
@@ -280,9 +333,7 @@ def step(
 ) -> PlantState:
     """Advance one control period under ``command`` (held for the period)."""
     a = params.arrays
-    n = params.vehicles
-    dt = params.substep_s
-    rows = np.arange(n)
+    rows = np.arange(params.vehicles)
     new_command = np.stack(
         (command.roll_rad, command.pitch_rad, command.yaw_rad, command.thrust), axis=-1
     )
@@ -290,18 +341,17 @@ def step(
     armed = np.asarray(command.armed, dtype=bool)
     mass = a["mass_kg"]
 
-    # The attitude loop does not depend on the translation: run it over the period first.
+    # The attitude loop does not depend on the translation: solve it over the period first.
     delayed = history[rows, a["attitude_back"], :3]  # (substeps, N, 3)
     if attitude_noise_rad is not None:
         delayed = delayed.copy()
         delayed[:, :, :2] += attitude_noise_rad
-    attitudes = np.empty_like(delayed)
-    attitude = state.attitude_rad
-    for j in range(params.substeps):
-        error = delayed[j] - attitude
-        error[:, 2] = _wrap(error[:, 2])
-        attitude = attitude + a["lag_gain"][:, None] * error
-        attitudes[j] = attitude
+    attitude_0 = state.attitude_rad
+    # yaw commands taken the short way round from where the vehicle points
+    delayed[:, :, 2] = attitude_0[:, 2] + _wrap(delayed[:, :, 2] - attitude_0[:, 2])
+    attitudes = a["lag_decay"][:, :, None] * attitude_0 + np.matmul(
+        a["lag_input"], delayed.transpose(1, 0, 2)
+    ).transpose(1, 0, 2)
     thrust = history[rows, a["thrust_back"], 3]  # (substeps, N)
     total = np.where(
         armed, a["thrust_scale"] * total_from_mavlink_thrust(thrust, params.thrust_curve), 0.0
@@ -315,21 +365,8 @@ def step(
     )
     accels += a["disturbance_m_s2"]
 
-    position = state.position_ned_m
-    velocity = state.velocity_ned_m_s
-    for j in range(params.substeps):
-        accel = accels[j]
-        if params.blower is not None:
-            relative = params.blower.wind_m_s(position) - velocity
-            drag = 0.5 * params.blower.air_density_kg_m3 * params.blower.drag_area_m2 / mass
-            accel = accel + (drag * np.linalg.norm(relative, axis=1))[:, None] * relative
-        velocity = velocity + dt * accel
-        position = position + dt * velocity
-        contact = position[:, 2] >= params.ground_down_m
-        if np.any(contact):
-            position[:, 2] = np.minimum(position[:, 2], params.ground_down_m)
-            resting = contact & (velocity[:, 2] > 0.0)
-            velocity = np.where(resting[:, None], 0.0, velocity)
+    position, velocity = _translate(params, state.position_ned_m, state.velocity_ned_m_s, accels)
+    attitude = attitudes[-1].copy()
     attitude[:, 2] = _wrap(attitude[:, 2])
     return PlantState(
         time_s=state.time_s + params.step_s,

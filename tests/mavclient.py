@@ -134,16 +134,26 @@ class ScriptedClient:
         end = self.sim_s + sim_seconds
         self.wait(lambda: self.sim_s >= end, timeout_s)
 
-    def command(self, command: int, *params: float, timeout_s: float = 10.0) -> int:
-        """COMMAND_LONG; the result of its COMMAND_ACK."""
+    def command(
+        self, command: int, *params: float, timeout_s: float = 10.0, retry_s: float = 1.0
+    ) -> int:
+        """COMMAND_LONG, resent every ``retry_s`` as a GCS does; the result of its ACK."""
         values = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
         before = len(self.acks)
-        self.conn.mav.command_long_send(self.target_system, 1, command, 0, *values)
+        deadline = time.monotonic() + timeout_s
+        confirmation = 0
 
         def answered() -> bool:
             return any(a.command == command for a in self.acks[before:])
 
-        self.wait(answered, timeout_s)
+        while not answered():
+            self.conn.mav.command_long_send(self.target_system, 1, command, confirmation, *values)
+            confirmation = min(confirmation + 1, 255)
+            try:
+                self.wait(answered, min(retry_s, max(deadline - time.monotonic(), 0.0)))
+            except TimeoutError:
+                if time.monotonic() >= deadline:
+                    raise
         return next(a.result for a in self.acks[before:] if a.command == command)
 
     def heartbeat(self):

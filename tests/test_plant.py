@@ -158,3 +158,27 @@ def test_noise_distributions(rng):
 def test_refuses_bad_parameters_by_name(field, value):
     with pytest.raises(ValueError, match=field):
         plant.PlantParams(**{field: value})
+
+
+def test_closed_forms_equal_the_stepwise_recursions(rng):
+    """The attitude lag and the translation are solved over a period in closed form;
+    they must equal the substep-by-substep recursion they replace."""
+    params = plant.PlantParams(vehicles=3, attitude_time_constant_s=[0.05, 0.08, 0.2])
+    a = params.arrays
+    inputs = rng.normal(0.0, 0.3, (params.substeps, 3, 3))
+    start = rng.normal(0.0, 0.3, (3, 3))
+    x = start.copy()
+    expected = []
+    for u in inputs:
+        x = x + a["lag_gain"][:, None] * (u - x)
+        expected.append(x)
+    closed = a["lag_decay"][:, :, None] * start + np.matmul(
+        a["lag_input"], inputs.transpose(1, 0, 2)
+    ).transpose(1, 0, 2)
+    np.testing.assert_allclose(closed, np.array(expected), atol=1e-12)
+    accels = rng.normal(0.0, 2.0, (params.substeps, 3, 3))
+    position, velocity = np.full((3, 3), -5.0), rng.normal(0.0, 1.0, (3, 3))
+    fast = plant._translate(params, position, velocity, accels)
+    slow = plant._translate_stepwise(params, position.copy(), velocity, accels)
+    np.testing.assert_allclose(fast[0], slow[0], atol=1e-12)
+    np.testing.assert_allclose(fast[1], slow[1], atol=1e-12)

@@ -1,0 +1,234 @@
+"""What the emulator does on the wire beyond a nominal flight: hostile input, protocol
+details a GCS relies on, ArduPilot's guided semantics, the link faults."""
+
+import math
+import random
+import time
+
+import numpy as np
+import pytest
+from mavclient import HOVER_THRUST, ScriptedClient, altitude_hold, emulator, read_truth
+
+from madrc_offboard.mavlink import mavlink, pack
+
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+POSITION = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+
+
+@pytest.fixture
+def client():
+    c = ScriptedClient()
+    yield c
+    c.close()
+
+
+def _frame(c: ScriptedClient, message) -> bytes:
+    return pack(c.conn.mav, message)
+
+
+def _attitude_target(q, thrust, target=1):
+    return mavlink.MAVLink_set_attitude_target_message(0, target, 1, 0b111, q, 0, 0, 0, thrust)
+
+
+def _airborne(c: ScriptedClient, flavour: str, down_m: float = -2.0) -> None:
+    c.wait(lambda: c.heartbeat() is not None, 10)
+    c.set_rate(POSITION, 50)
+    if flavour == "ardupilot":
+        c.set_param("GUID_OPTIONS", 8, mavlink.MAV_PARAM_TYPE_INT32)
+    c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+    c.fly_for(1.5)
+    c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6 if flavour == "px4" else 20)
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+    c.controller = altitude_hold(down_m)
+    c.fly_for(5.0)
+
+
+def test_hostile_input_is_dropped_and_counted(client):
+    c = client
+    rng = random.Random(7)
+    with emulator(c.port, "--speed", "10") as run:
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        good = _frame(c, mavlink.MAVLink_command_long_message(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0))
+        bad_crc = bytearray(good)
+        bad_crc[-1] ^= 0xFF
+        hostile = [
+            bytes(rng.getrandbits(8) for _ in range(200)),
+            good[: len(good) // 2],
+            bytes(bad_crc),
+            bytes(10_000),
+            _frame(c, _attitude_target([0.0, 0.0, 0.0, 0.0], 0.5)),
+            _frame(c, _attitude_target([math.nan, 0.0, 0.0, 0.0], 0.5)),
+            _frame(c, _attitude_target([1.0, 0.0, 0.0, 0.0], math.inf)),
+            _frame(c, _attitude_target([1.0, 0.0, 0.0, 0.0], 0.5, target=42)),  # not for us
+            _frame(c, mavlink.MAVLink_command_long_message(1, 1, 400, 0, *([math.nan] * 7))),
+            _frame(c, mavlink.MAVLink_param_set_message(1, 1, b"NO_SUCH_PARAM", 1.0, 9)),
+            _frame(c, mavlink.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", math.nan, 9)),
+            _frame(c, mavlink.MAVLink_param_request_read_message(1, 1, b"", 999)),
+        ]
+        # and a thousand valid frames with a bit flipped somewhere
+        for _ in range(1000):
+            frame = bytearray(good)
+            frame[rng.randrange(len(frame))] ^= 1 << rng.randrange(8)
+            hostile.append(bytes(frame))
+        for i, data in enumerate(hostile):
+            c.conn.write(data)
+            if i % 50 == 49:  # paced, so that the kernel's socket buffer does not drop any
+                time.sleep(0.02)
+        # an unknown command is answered, not ignored
+        assert c.command(31337) == mavlink.MAV_RESULT_UNSUPPORTED
+        # and the vehicle still works: a valid stream and a mode change go through
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        c.set_rate(POSITION, 50)
+        c.fly_for(1.5)
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6) == ACCEPTED
+    counters, autopilot = run.summary["counters"], run.summary["autopilot"]
+    assert run.summary["uplink"]["offered"] >= len(hostile)  # every datagram was read
+    assert counters["malformed"] >= 800  # most bit flips break the CRC
+    assert autopilot["setpoints_refused"] == 3
+    assert autopilot["params_unknown"] >= 1 and autopilot["params_refused"] == 1
+    assert run.process.returncode == 0
+
+
+def test_protocol_details(client):
+    c = client
+    with emulator(c.port, "--speed", "10"):
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        # the low default rate before anyone asks, counted in simulated time
+        c.fly_for(0.2)
+        first = c.sim_s
+        before = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
+        c.fly_for(3.0)
+        after = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
+        assert 3.0 <= (after - before) / (c.sim_s - first) <= 5.0
+        assert (
+            c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+            == ACCEPTED
+        )
+        c.wait(lambda: "AUTOPILOT_VERSION" in c.latest, 5)
+        assert c.latest["AUTOPILOT_VERSION"].capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+        c.conn.mav.timesync_send(0, 123456789)
+        c.wait(lambda: "TIMESYNC" in c.latest, 5)
+        assert c.latest["TIMESYNC"].ts1 == 123456789 and c.latest["TIMESYNC"].tc1 > 0
+        odometry = mavlink.MAVLINK_MSG_ID_ODOMETRY
+        assert c.set_rate(odometry, 50) == ACCEPTED
+        c.wait(lambda: "ODOMETRY" in c.latest, 5)
+        o = c.latest["ODOMETRY"]
+        assert (o.frame_id, o.child_frame_id) == (
+            mavlink.MAV_FRAME_LOCAL_NED,
+            mavlink.MAV_FRAME_BODY_FRD,
+        )
+        assert c.command(mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, odometry) == ACCEPTED
+        c.wait(lambda: "MESSAGE_INTERVAL" in c.latest, 5)
+        assert c.latest["MESSAGE_INTERVAL"].interval_us == 20000
+        assert c.set_rate(99999, 50) == mavlink.MAV_RESULT_UNSUPPORTED
+        assert c.set_rate(POSITION, 1000) == ACCEPTED  # granted, but clamped to 50 Hz
+        c.fly_for(1.0)
+        t0 = c.sim_s
+        n0 = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
+        c.fly_for(1.0)
+        n1 = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
+        assert (n1 - n0) / (c.sim_s - t0) == pytest.approx(50, rel=0.1)
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 42) == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_ardupilot_guided_nogps_semantics(client, tmp_path):
+    """Without GUID_OPTIONS bit 3 thrust is a climb rate; GUID_TIMEOUT levels and holds."""
+    truth = tmp_path / "truth.csv"
+    c = client
+    with emulator(
+        c.port,
+        "--lockstep",
+        "--speed",
+        "10",
+        "--autopilot",
+        "ardupilot",
+        "--truth",
+        str(truth),
+        "--noise-position",
+        "0",
+        "--noise-attitude",
+        "0",
+    ):
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        c.set_rate(POSITION, 50)
+        assert c.read_param("GUID_OPTIONS") == 0
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.5)  # climb rate 0: stays down
+        c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 20)
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
+        c.fly_for(1.0)
+        assert c.position[2] == pytest.approx(0.0, abs=0.01)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.8)  # (0.8 − 0.5)·2·2.5 = 1.5 m/s up
+        c.fly_for(2.0)
+        assert c.velocity[2] == pytest.approx(-1.5, abs=0.15)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.5)
+        c.fly_for(2.0)
+        held = c.position[2]
+        assert abs(c.velocity[2]) < 0.1
+        assert c.set_param("GUID_TIMEOUT", 1.0, mavlink.MAV_PARAM_TYPE_REAL32) == 1.0
+        c.controller = lambda p, v, t: (0.15, 0.0, 0.0, 0.5)  # roll right, then go silent
+        c.fly_for(1.0)
+        c.controller = None
+        c.fly_for(2.5)
+    t = read_truth(truth)
+    last = -1
+    assert abs(t["cmd_roll_rad"][last]) < 1e-9  # levelled after GUID_TIMEOUT
+    assert t["down_m"][last] == pytest.approx(held, abs=0.3)  # and held its altitude
+
+
+def test_ardupilot_land_mode_descends_and_disarms(client):
+    c = client
+    with emulator(c.port, "--lockstep", "--autopilot", "ardupilot", "--speed", "20"):
+        _airborne(c, "ardupilot")
+        assert c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 9) == ACCEPTED
+        c.controller = None
+        c.wait(lambda: not c.armed(), 60)
+        assert c.position[2] == pytest.approx(0.0, abs=0.05)
+
+
+def test_downlink_loss_and_blackout(client, tmp_path):
+    c = client
+    scenario = tmp_path / "lossy.yaml"
+    scenario.write_text(
+        "link:\n  downlink: {loss: 0.3}\n  blackouts: [{start_s: 6.0, duration_s: 2.0}]\n"
+    )
+    with emulator(
+        c.port, "--lockstep", "--speed", "20", "--seed", "3", "--scenario", str(scenario)
+    ) as run:
+        c.wait(lambda: c.heartbeat() is not None, 20)
+        c.set_rate(POSITION, 50)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        c.wait(lambda: c.sim_s > 10.0, 60)
+    times = sorted({m.time_boot_ms for m in c.received if m.get_type() == "LOCAL_POSITION_NED"})
+    in_blackout = [t for t in times if 6000 <= t < 8000]
+    assert not in_blackout
+    steady = [t for t in times if 2000 <= t < 6000]
+    assert 0.6 < len(steady) / 200 < 0.8  # 50 Hz × 4 s, 30 % lost
+    stats = run.summary["downlink"]
+    assert stats["lost"] > 0 and stats["blacked_out"] > 0
+
+
+def test_hover_thrust_constant_matches_the_plant():
+    from sim_bridge.plant import PlantParams
+
+    assert float(PlantParams().hover_thrust()[0]) == pytest.approx(HOVER_THRUST, abs=1e-3)
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_tilt_limit_keeps_the_direction(flavour):
+    """A setpoint beyond the autopilot's tilt limit is flown at the limit, same direction."""
+    from madrc_offboard.control.attitude import actuator_acceleration, tilt_rad
+    from sim_bridge.autopilot import Autopilot
+    from sim_bridge.scenario import Scenario, parse_scenario, plant_params
+
+    scenario = parse_scenario(f"autopilot: {{flavour: {flavour}}}\n") if flavour else Scenario()
+    pilot = Autopilot(scenario, plant_params(scenario))
+    limit = pilot.tilt_max_rad
+    for roll, pitch in [(0.9, 0.0), (0.0, -1.0), (0.6, 0.7), (-0.8, 0.5)]:
+        limited = pilot._limit_tilt(roll, pitch)
+        assert float(tilt_rad(*limited)) == pytest.approx(limit, abs=1e-9)
+        wanted = actuator_acceleration(roll, pitch, 0.3, 1.0, 0.0)[:2]
+        got = actuator_acceleration(*limited, 0.3, 1.0, 0.0)[:2]
+        assert float(wanted @ got) / (
+            float(np.linalg.norm(wanted)) * float(np.linalg.norm(got))
+        ) == pytest.approx(1.0)
+    assert pilot._limit_tilt(0.1, -0.2) == (0.1, -0.2)
