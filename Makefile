@@ -12,6 +12,9 @@ $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test]'
+	# MAVProxy as a router between emulator and clients (tests): without its GUI
+	# dependencies (vtk, opencv: ~1 GB), which a headless router does not use.
+	$(BIN)/python -m pip install --quiet --no-deps 'MAVProxy>=1.8' 'pyserial>=3.5'
 	touch $(STAMP)
 
 lint: install

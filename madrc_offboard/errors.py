@@ -16,4 +16,5 @@ class ConfigError(ValueError):
         self.reason = reason
         self.source = source
         where = f"{source}: " if source else ""
-        super().__init__(f"{where}{path} = {value!r}: {reason}")
+        shown = "" if value is None else f" = {value!r}"
+        super().__init__(f"{where}{path}{shown}: {reason}")

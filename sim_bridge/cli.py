@@ -164,6 +164,6 @@ def main(args: argparse.Namespace) -> int:
             truth_path=args.truth,
         )
     except ValueError as error:
-        raise ConfigError("(flags)", None, str(error)) from None
+        raise ConfigError("command line", None, str(error)) from None
     run_emulator(scenario, options)
     return 0

@@ -37,6 +37,7 @@ from typing import TextIO
 
 import numpy as np
 
+from madrc_offboard.errors import ConfigError
 from madrc_offboard.mavlink import frame_message_ids, mavlink, mavutil, pack, reset_parser
 
 from . import plant
@@ -151,22 +152,31 @@ class Emulator:
         self._draw_noise()
         self.view = self._observe()
         self.actuation = Actuation(0.0, 0.0, math.radians(initial.yaw_deg), 0.0, False)
-        self.connection = mavutil.mavlink_connection(
-            options.connect,
-            source_system=options.system_id,
-            source_component=options.component_id,
-        )
+        try:
+            self.connection = mavutil.mavlink_connection(
+                options.connect,
+                source_system=options.system_id,
+                source_component=options.component_id,
+            )
+        except Exception as error:  # pymavlink raises whatever its transport raises
+            raise ConfigError("--connect", options.connect, f"cannot open: {error}") from None
         self.connection.mav.robust_parsing = True
         self.datagrams = isinstance(self.connection, mavutil.mavudp)
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
         self.stop_requested = False
         self.idle_s = 0.0  # wall time spent waiting for the link
-        self.truth = (
-            TruthLog(options.truth_path, max(1, round(1.0 / self.step_s)))
-            if options.truth_path
-            else None
-        )
+        try:
+            self.truth = (
+                TruthLog(options.truth_path, max(1, round(1.0 / self.step_s)))
+                if options.truth_path
+                else None
+            )
+        except OSError as error:
+            self.connection.close()
+            raise ConfigError(
+                "--truth", str(options.truth_path), f"cannot be written: {error.strerror}"
+            ) from None
 
     # --- noise and the plant --------------------------------------------------------------
 

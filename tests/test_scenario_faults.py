@@ -189,3 +189,41 @@ def test_blackouts_drop_everything_inside_the_window():
     out = _send(channel, 200)
     times = [int.from_bytes(d, "little") * 0.02 for _, d in out]
     assert not [t for t in times if 1.0 <= t < 1.5] and channel.stats.blacked_out == 25
+
+
+def test_the_example_scenario_loads():
+    from pathlib import Path
+
+    from sim_bridge.scenario import load_scenario
+
+    path = (
+        Path(__file__).resolve().parents[1] / "sim_bridge" / "scenarios" / "windy-hummingbird.yaml"
+    )
+    scenario = load_scenario(path)
+    assert scenario.wind.enabled and scenario.vehicle.mass_kg == 0.83
+    assert plant_params(scenario).blower is not None
+
+
+@pytest.mark.parametrize(
+    ("flags", "pattern"),
+    [
+        (["--connect", "udpout:not a host"], r"--connect = 'udpout:not a host': cannot open"),
+        (
+            ["--truth", "/nonexistent/dir/truth.csv"],
+            r"--truth = '/nonexistent/dir/truth.csv': cannot be written",
+        ),
+        (["--sysid", "0"], r"system and component ids must be 1\.\.255"),
+        (["--speed", "0"], r"speed must be a positive number"),
+    ],
+)
+def test_bad_emulator_options_are_one_line(flags, pattern):
+    import re
+
+    result = subprocess.run(
+        [str(EXECUTABLE), "emulator", "--duration", "0.1", *flags],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert result.returncode == 2, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and re.search(pattern, result.stderr)
