@@ -232,3 +232,58 @@ def test_tilt_limit_keeps_the_direction(flavour):
             float(np.linalg.norm(wanted)) * float(np.linalg.norm(got))
         ) == pytest.approx(1.0)
     assert pilot._limit_tilt(0.1, -0.2) == (0.1, -0.2)
+
+
+def test_type_mask_is_honoured():
+    """ATTITUDE_IGNORE keeps the previous attitude, THROTTLE_IGNORE the previous thrust."""
+    from sim_bridge.autopilot import Autopilot
+    from sim_bridge.scenario import Scenario, plant_params
+
+    scenario = Scenario()
+    pilot = Autopilot(scenario, plant_params(scenario))
+    rolled = [math.cos(0.1), math.sin(0.1), 0.0, 0.0]  # roll 0.2 rad
+
+    def send(q, thrust, mask, now):
+        pilot.handle(
+            mavlink.MAVLink_set_attitude_target_message(0, 1, 1, mask, q, 0, 0, 0, thrust),
+            now,
+            None,
+        )
+        return pilot.setpoint
+
+    first = send(rolled, 0.6, 0b111, 0.0)
+    assert (round(first.roll_rad, 9), first.thrust) == (0.2, 0.6)
+    same_attitude = send(
+        [1.0, 0.0, 0.0, 0.0], 0.3, 0b111 | mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE, 0.02
+    )
+    assert (round(same_attitude.roll_rad, 9), same_attitude.thrust) == (0.2, 0.3)
+    same_thrust = send(
+        [1.0, 0.0, 0.0, 0.0], 0.9, 0b111 | mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE, 0.04
+    )
+    assert (same_thrust.roll_rad, same_thrust.thrust) == (0.0, 0.3)
+    clipped = send([1.0, 0.0, 0.0, 0.0], 1.7, 0b111, 0.06)
+    assert clipped.thrust == 1.0 and pilot.counters["thrust_clipped"] == 1
+    send([0.5, 0.0, 0.0, 0.0], 0.5, 0, 0.08)  # body rates asked for: flown as attitude, counted
+    assert pilot.counters["body_rates_ignored"] == 1
+
+
+def test_lockstep_flight_through_a_bad_link(client, tmp_path):
+    """Latency, jitter, loss, duplicates, reordering and corruption both ways: still flies."""
+    scenario = tmp_path / "bad-link.yaml"
+    direction = (
+        "{loss: 0.05, latency_ms: 30, jitter_ms: 10, duplicate: 0.05, reorder: 0.05, corrupt: 0.02}"
+    )
+    scenario.write_text(f"link:\n  uplink: {direction}\n  downlink: {direction}\n")
+    truth = tmp_path / "truth.csv"
+    with emulator(
+        client.port, "--lockstep", "--scenario", str(scenario), "--truth", str(truth)
+    ) as run:
+        _airborne(client, "px4", down_m=-1.5)
+        client.fly_for(5.0)
+    t = read_truth(truth)
+    tail = t["down_m"][-100:]
+    assert max(abs(d + 1.5) for d in tail) < 0.2
+    for direction in ("uplink", "downlink"):
+        stats = run.summary[direction]
+        assert stats["lost"] and stats["duplicated"] and stats["reordered"] and stats["corrupted"]
+    assert run.summary["counters"]["malformed"] > 0  # the corrupted ones, dropped
