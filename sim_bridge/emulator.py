@@ -340,6 +340,8 @@ class Emulator:
                     break
                 if self.options.lockstep and self.engaged:
                     waited_from = time.perf_counter()
+                    if self.answered:  # no wait: still take what has arrived meanwhile
+                        self.read()
                     while not self.answered and not self.stop_requested:
                         remaining = self.options.lockstep_timeout_s - (
                             time.perf_counter() - waited_from
@@ -351,7 +353,6 @@ class Emulator:
                             self.last_setpoint_datagram_s = -math.inf
                             break
                         self._wait(remaining)
-                    self.read()
                     self.step()
                     next_step = time.perf_counter() + period
                     continue
