@@ -93,3 +93,33 @@ simulation:  # The simulated vehicle of ``study`` (and the emulator's defaults):
   attitude_noise_rad: 0.02  # noise amplitude on the attitude dynamics [rad] [0.0, 0.5]; Section 4
   noise_distribution: uniform  # uniform on ±amplitude, or gaussian with std = amplitude [-] uniform | gaussian; Section 4
   seed: 1  # noise seed (every controller sees the same noise) [-] [0, 2147483648]; -
+service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
+  system_id: 255  # our MAVLink system id [-] [1, 255]; DESIGN.md
+  component_id: 190  # our MAVLink component id [-] [1, 255]; DESIGN.md
+  clock: realtime  # tick on a monotonic 50 Hz deadline, or on each fresh LOCAL_POSITION_NED (lockstep) [-] realtime | vehicle; -
+  stream_hz: 50.0  # LOCAL_POSITION_NED and ATTITUDE rate asked of the vehicle [Hz] [1.0, 200.0]; DESIGN.md
+  control_socket: ""  # control socket path; empty: $RUNTIME_DIRECTORY/control.sock, else /run/madrc-offboard/control.sock [-] ; -
+  log_dir: ""  # flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights [-] ; -
+vehicles:  # a list; One vehicle the service flies.
+  - name: vehicle1  # its name in status, logs and control commands [-] ; -
+    connect: udpin:127.0.0.1:14540  # pymavlink connection string (PX4 SITL's offboard port) [-] ; DESIGN.md
+    autopilot: auto  # px4, ardupilot, or auto: from the HEARTBEAT's autopilot field [-] auto | px4 | ardupilot; DESIGN.md
+    system_id: 0  # the vehicle's system id; 0: the first autopilot heard on the link [-] [0, 255]; -
+flight:  # How a flight is begun and ended.
+  prestream_s: 1.5  # setpoints streamed before OFFBOARD (PX4 wants more than 1 s) [s] [0.0, 10.0]; DESIGN.md
+  command_timeout_s: 1.0  # wait for a COMMAND_ACK (or the heartbeat showing the change) [s] [0.05, 30.0]; -
+  command_retries: 3  # resends of a command before the flight is refused [-] [0, 20]; -
+  spool_up_s: 1.0  # thrust ramp from idle to hover before the climb [s] [0.0, 10.0]; -
+  takeoff_speed_m_s: 0.5  # climb speed of the take-off [m/s] [0.05, 5.0]; -
+  land_speed_m_s: 0.5  # descent speed of the landing [m/s] [0.05, 3.0]; -
+  touchdown_s: 0.5  # on the ground this long before disarming [s] [0.0, 10.0]; -
+  yaw_rate_deg_s: 45.0  # fastest heading change asked [deg/s] [1.0, 360.0]; -
+safety:  # What the service does when things go wrong.
+  stale_position_s: 0.3  # no fresh position this long: hold level at hover thrust [s] [0.02, 10.0]; issue 4
+  stale_land_s: 2.0  # still no position after this long: land [s] [0.1, 60.0]; issue 4
+  max_speed_m_s: 20.0  # a position sample implying more than this is refused as implausible [m/s] [1.0, 200.0]; -
+  geofence_min_ned_m: [-50.0, -50.0, -30.0]  # geofence box, lower corner, local NED [m] [-100000.0, 100000.0]; -
+  geofence_max_ned_m: [50.0, 50.0, 10.0]  # geofence box, upper corner, local NED [m] [-100000.0, 100000.0]; -
+  ceiling_m: 20.0  # highest altitude above the take-off point [m] [0.5, 1000.0]; -
+  link_lost_s: 3.0  # no HEARTBEAT this long: the link is lost [s] [0.5, 60.0]; -
+  shutdown_s: 60.0  # SIGTERM: bound on landing before the service exits regardless [s] [1.0, 600.0]; -

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from importlib import resources
@@ -295,12 +296,141 @@ class SimulationConfig:
     seed: int = param(1, "-", "noise seed (every controller sees the same noise)", "-", 0, 2**31)
 
 
+CLOCKS = ("realtime", "vehicle")
+AUTOPILOTS = ("auto", "px4", "ardupilot")
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    """The ground station itself (DESIGN.md: MAVLink behaviour)."""
+
+    system_id: int = param(255, "-", "our MAVLink system id", "DESIGN.md", 1, 255)
+    component_id: int = param(190, "-", "our MAVLink component id", "DESIGN.md", 1, 255)
+    clock: str = param(
+        "realtime",
+        "-",
+        "tick on a monotonic 50 Hz deadline, or on each fresh LOCAL_POSITION_NED (lockstep)",
+        "-",
+        choices=CLOCKS,
+    )
+    stream_hz: float = param(
+        50.0,
+        "Hz",
+        "LOCAL_POSITION_NED and ATTITUDE rate asked of the vehicle",
+        "DESIGN.md",
+        1.0,
+        200.0,
+    )
+    control_socket: str = param(
+        "",
+        "-",
+        "control socket path; empty: $RUNTIME_DIRECTORY/control.sock, else "
+        "/run/madrc-offboard/control.sock",
+        "-",
+    )
+    log_dir: str = param(
+        "", "-", "flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights", "-"
+    )
+
+
+@dataclass(frozen=True)
+class VehicleLinkConfig:
+    """One vehicle the service flies."""
+
+    name: str = param("vehicle1", "-", "its name in status, logs and control commands", "-")
+    connect: str = param(
+        "udpin:127.0.0.1:14540",
+        "-",
+        "pymavlink connection string (PX4 SITL's offboard port)",
+        "DESIGN.md",
+    )
+    autopilot: str = param(
+        "auto",
+        "-",
+        "px4, ardupilot, or auto: from the HEARTBEAT's autopilot field",
+        "DESIGN.md",
+        choices=AUTOPILOTS,
+    )
+    system_id: int = param(
+        0, "-", "the vehicle's system id; 0: the first autopilot heard on the link", "-", 0, 255
+    )
+
+
+@dataclass(frozen=True)
+class FlightConfig:
+    """How a flight is begun and ended."""
+
+    prestream_s: float = param(
+        1.5,
+        "s",
+        "setpoints streamed before OFFBOARD (PX4 wants more than 1 s)",
+        "DESIGN.md",
+        0.0,
+        10.0,
+    )
+    command_timeout_s: float = param(
+        1.0, "s", "wait for a COMMAND_ACK (or the heartbeat showing the change)", "-", 0.05, 30.0
+    )
+    command_retries: int = param(
+        3, "-", "resends of a command before the flight is refused", "-", 0, 20
+    )
+    spool_up_s: float = param(
+        1.0, "s", "thrust ramp from idle to hover before the climb", "-", 0.0, 10.0
+    )
+    takeoff_speed_m_s: float = param(0.5, "m/s", "climb speed of the take-off", "-", 0.05, 5.0)
+    land_speed_m_s: float = param(0.5, "m/s", "descent speed of the landing", "-", 0.05, 3.0)
+    touchdown_s: float = param(0.5, "s", "on the ground this long before disarming", "-", 0.0, 10.0)
+    yaw_rate_deg_s: float = param(45.0, "deg/s", "fastest heading change asked", "-", 1.0, 360.0)
+
+
+@dataclass(frozen=True)
+class SafetyConfig:
+    """What the service does when things go wrong."""
+
+    stale_position_s: float = param(
+        0.3, "s", "no fresh position this long: hold level at hover thrust", "issue 4", 0.02, 10.0
+    )
+    stale_land_s: float = param(
+        2.0, "s", "still no position after this long: land", "issue 4", 0.1, 60.0
+    )
+    max_speed_m_s: float = param(
+        20.0,
+        "m/s",
+        "a position sample implying more than this is refused as implausible",
+        "-",
+        1.0,
+        200.0,
+    )
+    geofence_min_ned_m: tuple[float, float, float] = param(
+        (-50.0, -50.0, -30.0), "m", "geofence box, lower corner, local NED", "-", -1e5, 1e5
+    )
+    geofence_max_ned_m: tuple[float, float, float] = param(
+        (50.0, 50.0, 10.0), "m", "geofence box, upper corner, local NED", "-", -1e5, 1e5
+    )
+    ceiling_m: float = param(
+        20.0, "m", "highest altitude above the take-off point", "-", 0.5, 1000.0
+    )
+    link_lost_s: float = param(3.0, "s", "no HEARTBEAT this long: the link is lost", "-", 0.5, 60.0)
+    shutdown_s: float = param(
+        60.0,
+        "s",
+        "SIGTERM: bound on landing before the service exits regardless",
+        "-",
+        1.0,
+        600.0,
+    )
+
+
 @dataclass(frozen=True)
 class Config:
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    service: ServiceConfig = field(default_factory=ServiceConfig)
+    vehicles: tuple[VehicleLinkConfig, ...] = (VehicleLinkConfig(),)
+    flight: FlightConfig = field(default_factory=FlightConfig)
+    safety: SafetyConfig = field(default_factory=SafetyConfig)
 
 
 def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
@@ -333,6 +463,27 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             r0,
             f"exceeds the reachable horizontal acceleration g·tan(limits.tilt_max_deg) = "
             f"{reachable:.2f} m/s² (Remark 2)",
+        )
+    names = [v.name for v in config.vehicles]
+    for i, name in enumerate(names):
+        if not re.fullmatch(r"[A-Za-z0-9_-]{1,32}", name):
+            fail(f"vehicles[{i}].name", name, "must be 1–32 letters, digits, '_' or '-'")
+        if names.index(name) != i:
+            fail(f"vehicles[{i}].name", name, "is used by another vehicle")
+    if not config.vehicles:
+        fail("vehicles", [], "must list at least one vehicle")
+    low, high = config.safety.geofence_min_ned_m, config.safety.geofence_max_ned_m
+    if any(a >= b for a, b in zip(low, high, strict=True)):
+        fail(
+            "safety.geofence_max_ned_m",
+            high,
+            f"must exceed safety.geofence_min_ned_m = {low} on every axis",
+        )
+    if config.safety.stale_land_s <= config.safety.stale_position_s:
+        fail(
+            "safety.stale_land_s",
+            config.safety.stale_land_s,
+            f"must exceed safety.stale_position_s = {config.safety.stale_position_s}",
         )
     step_s = 1.0 / config.controller.rate_hz
     delay_steps = vehicle.attitude_delay_s / step_s

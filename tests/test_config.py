@@ -56,9 +56,9 @@ def test_every_field_is_documented():
 @pytest.mark.parametrize("name", FILES)
 def test_every_field_is_written_out_with_its_comment(name):
     text = (ROOT / "config" / name).read_text()
-    keyed = [line for line in text.splitlines() if re.match(r"^\s*\w+:", line)]
+    keyed = [line for line in text.splitlines() if re.match(r"^\s*(?:- )?\w+:", line)]
     assert all("#" in line for line in keyed), [line for line in keyed if "#" not in line]
-    names = {re.match(r"^\s*(\w+):", line).group(1) for line in keyed}
+    names = {re.match(r"^\s*(?:- )?(\w+):", line).group(1) for line in keyed}
     assert {path.rsplit(".", 1)[-1] for path, _ in config_fields()} <= names
 
 

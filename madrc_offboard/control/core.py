@@ -37,7 +37,7 @@ loop there cost half of the tick.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
@@ -172,10 +172,18 @@ class Measurement:
 
 @dataclass(frozen=True)
 class Reference:
-    """The raw reference: position (N, 3) in local NED m and heading (N,) in rad."""
+    """The reference: position (N, 3) in local NED m and heading (N,) in rad.
+
+    Raw by default: the core's TD shapes it axis by axis. With ``velocity_ned_m_s``
+    (and optionally ``accel_ned_m_s2``) it is taken as already shaped — by
+    ``madrc_offboard.reference``, which shapes straight pieces along their path — and
+    the core's TD just follows it, so that a later raw reference starts bumplessly.
+    """
 
     position_ned_m: np.ndarray
     yaw_rad: np.ndarray
+    velocity_ned_m_s: np.ndarray | None = None
+    accel_ned_m_s2: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -266,6 +274,22 @@ def thrust_effectiveness(
     return np.clip(1.0 - z3[:, 2] / np.maximum(vertical, 1e-6), *EFFECTIVENESS_RANGE)
 
 
+def record_sent(
+    state: ControllerState,
+    roll_rad: np.ndarray,
+    pitch_rad: np.ndarray,
+    specific_thrust_m_s2: np.ndarray,
+) -> ControllerState:
+    """Replace the newest remembered command by the one that was really sent.
+
+    When the shell overrides the core — a spool-up before lift-off, a level hold on a
+    stale position — the predictor must still roll out what the vehicle got.
+    """
+    history = state.history.copy()
+    history[:, 0] = np.stack((roll_rad, pitch_rad, specific_thrust_m_s2), axis=-1)
+    return replace(state, history=history)
+
+
 def _actuator_model(
     attitude_rad: np.ndarray,
     yaw_rad: np.ndarray,
@@ -342,10 +366,23 @@ def step(
         velocity_estimate = predicted_velocity
         disturbance = z3
 
-    # 4. TD (Eqs. 25–26).
-    td_position, td_velocity, td_accel = td_step(
-        state.td_position_m, state.td_velocity_m_s, reference.position_ned_m, params.td_r0_m_s2, h
-    )
+    # 4. TD (Eqs. 25–26), unless the reference comes shaped already.
+    if reference.velocity_ned_m_s is None:
+        td_position, td_velocity, td_accel = td_step(
+            state.td_position_m,
+            state.td_velocity_m_s,
+            reference.position_ned_m,
+            params.td_r0_m_s2,
+            h,
+        )
+    else:
+        td_position = reference.position_ned_m
+        td_velocity = reference.velocity_ned_m_s
+        td_accel = (
+            np.zeros_like(td_position)
+            if reference.accel_ned_m_s2 is None
+            else reference.accel_ned_m_s2
+        )
 
     # 5. Laws. The vertical channel is always the MADRC cascade.
     velocity_target, law_accel = madrc_law(
