@@ -34,6 +34,32 @@ def _study(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _fly(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from .config import load_config
+    from .fly import fly
+    from .logs import configure
+    from .mission import load_mission
+
+    configure()
+    config = load_config(args.config)
+    mission = load_mission(args.mission)
+    result = asyncio.run(fly(config, mission, args.connect, args.log_dir))
+    where = f"; log {result.log_directory}" if result.log_directory else ""
+    loop = result.status["loop"]
+    timing = (
+        f"; tick latency p50 {loop['latency_ms']['p50']} ms, p99 {loop['latency_ms']['p99']} ms"
+        if loop["latency_ms"]["p50"] is not None
+        else ""
+    )
+    line = f"fly: {result.ending} after {result.duration_s:.1f} s"
+    if result.ending != "LANDED" or result.reason:
+        line += f": {result.reason}"
+    print(line + where + timing, file=sys.stdout if result.exit_code == 0 else sys.stderr)
+    return result.exit_code
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from sim_bridge.cli import main
 
@@ -56,6 +82,20 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default="study-out", help="output directory (default: study-out)")
     study.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
     study.set_defaults(handler=_study)
+    fly = commands.add_parser(
+        "fly",
+        help="one process, no daemon: take off, fly a mission, land, disarm, exit",
+        description="Connect, take off, fly the mission, land and disarm; exit 0, or non-zero "
+        "with one line saying why.",
+    )
+    fly.add_argument("--mission", required=True, help="mission file (YAML)")
+    fly.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
+    fly.add_argument(
+        "--connect",
+        help="pymavlink connection string (default: the first vehicle's in the configuration)",
+    )
+    fly.add_argument("--log-dir", help="where the flight log directory goes")
+    fly.set_defaults(handler=_fly)
     emulator = commands.add_parser(
         "emulator",
         help="the bundled MAVLink vehicle: the delayed quadrotor behind a PX4 or ArduPilot",

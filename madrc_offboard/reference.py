@@ -58,6 +58,7 @@ class _Line:
     def step(self, h: float):
         self.t += h
         raw = self.length if math.isinf(self.speed) else min(self.speed * self.t, self.length)
+        self.raw_point = self.start + raw * self.unit
         s, rate, accel = td_step(self.s, self.rate, raw, self.r0, h)
         self.s, self.rate = float(s), float(rate)
         done = (
@@ -83,6 +84,7 @@ class _Curve:
     def step(self, h: float):
         self.t += h
         target = self.raw(min(self.t, self.duration))
+        self.raw_point = target
         self.position, self.velocity, accel = td_step(
             self.position, self.velocity, target, self.r0, h
         )
@@ -97,6 +99,7 @@ class _Curve:
 class _Dwell:
     def __init__(self, position, duration_s: float):
         self.position = np.asarray(position, dtype=float).copy()
+        self.raw_point = self.position
         self.duration = duration_s
         self.t = 0.0
 
@@ -146,6 +149,7 @@ class Shaper:
         self.yaw_target = yaw_rad
         self._queue: deque = deque()
         self._piece = None
+        self.raw_target = self.position.copy()  # the raw reference of the last step, for logs
 
     @property
     def idle(self) -> bool:
@@ -157,6 +161,10 @@ class Shaper:
 
     def line_to(self, point_ned_m, speed_m_s: float) -> None:
         self._queue.append(("line", np.asarray(point_ned_m, dtype=float), speed_m_s))
+
+    def descend_to(self, down_m: float, speed_m_s: float) -> None:
+        """Straight down (or up) to ``down_m`` from wherever the queue has brought it."""
+        self._queue.append(("vertical", down_m, speed_m_s))
 
     def stop(self) -> None:
         """Forget the rest; brake time-optimally along the current velocity and hold."""
@@ -186,8 +194,12 @@ class Shaper:
 
     def _begin(self, item):
         if isinstance(item, tuple):
-            _, point, speed = item
-            return _Line(self.position, point, speed, self.r0)
+            kind, target, speed = item
+            if kind == "vertical":
+                point = self.position.copy()
+                point[2] = target
+                return _Line(self.position, point, speed, self.r0)
+            return _Line(self.position, target, speed, self.r0)
         if item.yaw_deg is not None:
             self.yaw_target = math.radians(item.yaw_deg)
         if isinstance(item, Hold):
@@ -218,6 +230,7 @@ class Shaper:
             self._piece = self._begin(self._queue.popleft())
         if self._piece is not None:
             position, velocity, accel, done = self._piece.step(h)
+            self.raw_target = np.asarray(self._piece.raw_point, dtype=float).copy()
             self.position = np.asarray(position, dtype=float).copy()
             self.velocity = np.asarray(velocity, dtype=float).copy()
             self.accel = np.asarray(accel, dtype=float).copy()
@@ -225,6 +238,8 @@ class Shaper:
                 self._piece = None
                 self.velocity = np.zeros(3)
                 self.accel = np.zeros(3)
+        else:
+            self.raw_target = self.position.copy()
         turn = math.remainder(self.yaw_target - self.yaw, math.tau)
         limit = self.yaw_rate * h
         self.yaw = math.remainder(self.yaw + max(-limit, min(limit, turn)), math.tau)

@@ -1,0 +1,124 @@
+"""``madrc-offboard fly``: one process, no daemon — connect, take off, fly the mission,
+land, disarm, exit 0; any failure exits non-zero with one line saying why.
+
+SIGTERM or SIGINT while airborne lands the vehicle (bounded by
+``safety.shutdown_s``) before exiting.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from .config import Config
+from .mission import Mission
+from .vehicle import Ending, FlightRefused, VehicleAgent, replace_connect
+
+EXIT_CODES = {
+    Ending.LANDED: 0,
+    Ending.REFUSED: 3,
+    Ending.LINK_LOST: 4,
+    Ending.GEOFENCE: 5,
+    Ending.POSITION_LOST: 6,
+    Ending.PILOT_TOOK_OVER: 7,
+    Ending.DISARMED: 8,
+    Ending.KILLED: 9,
+    Ending.SIGTERM: 10,
+}
+DISCOVERY_S = 30.0
+
+
+@dataclass(frozen=True)
+class FlightResult:
+    ending: Ending
+    reason: str
+    duration_s: float
+    log_directory: Path | None
+    status: dict
+
+    @property
+    def exit_code(self) -> int:
+        return EXIT_CODES[self.ending]
+
+
+def default_log_root(config: Config, override: str | Path | None) -> Path:
+    import os
+
+    if override:
+        return Path(override)
+    if config.service.log_dir:
+        return Path(config.service.log_dir)
+    state = os.environ.get("STATE_DIRECTORY")
+    return Path(state.split(":")[0]) / "flights" if state else Path("flights")
+
+
+async def fly(
+    config: Config, mission: Mission, connect: str | None = None, log_dir: str | Path | None = None
+) -> FlightResult:
+    link_config = replace_connect(config.vehicles[0], connect)
+    agent = VehicleAgent(link_config, config, default_log_root(config, log_dir))
+    started = time.monotonic()
+    stop = asyncio.Event()
+    loop = asyncio.get_running_loop()
+    for signum in (signal.SIGTERM, signal.SIGINT):
+        loop.add_signal_handler(signum, stop.set)
+    await agent.start()
+    log_directory = None
+    try:
+        flight = asyncio.create_task(_flight(agent, mission))
+        stopper = asyncio.create_task(stop.wait())
+        done, _ = await asyncio.wait({flight, stopper}, return_when=asyncio.FIRST_COMPLETED)
+        log_directory = agent.flight_directory
+        if stopper in done:
+            flight.cancel()
+            await asyncio.gather(flight, return_exceptions=True)
+            await _land_on_signal(agent, config.safety.shutdown_s)
+        else:
+            stopper.cancel()
+            try:
+                flight.result()
+            except FlightRefused as error:
+                if agent.ending is None:
+                    agent.ending, agent.ending_reason = Ending.REFUSED, str(error)
+                elif not agent.ending_reason:
+                    agent.ending_reason = str(error)
+        log_directory = log_directory or agent.flight_directory
+    finally:
+        for signum in (signal.SIGTERM, signal.SIGINT):
+            loop.remove_signal_handler(signum)
+        status = agent.status()
+        await agent.stop()
+    ending = agent.ending or Ending.REFUSED
+    return FlightResult(
+        ending, agent.ending_reason, time.monotonic() - started, log_directory, status
+    )
+
+
+async def _flight(agent: VehicleAgent, mission: Mission) -> None:
+    deadline = time.monotonic() + DISCOVERY_S
+    while agent.heartbeat is None or agent.sample is None:
+        if time.monotonic() > deadline:
+            raise FlightRefused(
+                f"{agent.name}: no vehicle (HEARTBEAT and LOCAL_POSITION_NED) "
+                f"on {agent.link.url} within {DISCOVERY_S:g} s"
+            )
+        await asyncio.sleep(0.05)
+    await agent.takeoff(mission.takeoff_altitude_m)
+    await agent.fly_mission(mission)
+    if mission.land:
+        await agent.land()
+
+
+async def _land_on_signal(agent: VehicleAgent, bound_s: float) -> None:
+    """SIGTERM: land if airborne, within ``bound_s``; past it, the autopilot lands it."""
+    if agent.airborne:
+        agent._event("shutdown_landing", bound_s=bound_s)
+        try:
+            await asyncio.wait_for(agent.land(), bound_s)
+        except (TimeoutError, FlightRefused):
+            agent._autopilot_land()
+    agent.ending = Ending.SIGTERM
+    agent.ending_reason = agent.ending_reason or "stopped by a signal"

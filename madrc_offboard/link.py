@@ -1,0 +1,268 @@
+"""One MAVLink link to one vehicle, on the asyncio loop.
+
+Choice (issue 4): pymavlink opens the transport — so every connection string it
+knows works, ``udpin:``, ``udpout:``, ``tcp:``, a serial device — and frames and
+parses; the event loop watches the connection's file descriptor
+(``loop.add_reader``) and parses each datagram on the loop's own thread the
+moment it is readable. No reader thread, so no hand-over queue and no lock, and
+the message is in the controller's hands with nothing but the loop's wake-up
+between the socket and the tick (measured in ``benchmarks/bench_link.py``: the
+median datagram-to-callback time is a few tens of µs on these machines; a
+reader thread handing over with ``call_soon_threadsafe`` adds a thread switch on
+every message). The price is that parsing happens on the loop: ≈ 10 µs a
+message with pymavlink's Python codec, about 0.05 % of a 20 ms period at 50 Hz.
+
+Commands are retried a bounded number of times; a mode or arming change counts
+as done when the vehicle's HEARTBEAT shows it, even if every ACK was lost.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import struct
+import time
+from collections import Counter
+from collections.abc import Callable
+from pathlib import Path
+
+from .mavlink import mavlink, mavutil, pack, reset_parser
+
+ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
+RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
+RESULT_NAMES = {
+    value: name[len("MAV_RESULT_") :]
+    for name, value in vars(mavlink).items()
+    if name.startswith("MAV_RESULT_") and isinstance(value, int) and not name.endswith("ENUM_END")
+}
+
+
+class LinkError(RuntimeError):
+    """The link could not be opened or a command could not be carried out."""
+
+
+class CommandRefused(LinkError):
+    def __init__(self, command: str, result: int) -> None:
+        self.command = command
+        self.result = result
+        super().__init__(f"{command} refused by the vehicle: {RESULT_NAMES.get(result, result)}")
+
+
+class CommandTimeout(LinkError, TimeoutError):
+    def __init__(self, command: str, attempts: int) -> None:
+        self.command = command
+        super().__init__(f"{command}: no answer after {attempts} attempts")
+
+
+class Tlog:
+    """Every message in and out, pymavlink's tlog format (8-byte big-endian µs, then the
+    frame), readable by mavlogdump.py; flushed at least once a second."""
+
+    def __init__(self, path: Path) -> None:
+        self.file = path.open("wb")
+        self.last_flush = time.monotonic()
+
+    def write(self, frame: bytes) -> None:
+        self.file.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
+        now = time.monotonic()
+        if now - self.last_flush >= 1.0:
+            self.file.flush()
+            self.last_flush = now
+
+    def close(self) -> None:
+        self.file.close()
+
+
+class VehicleLink:
+    """The link: receive (dispatching to ``on_message``), send, command with retries."""
+
+    def __init__(
+        self,
+        url: str,
+        source_system: int,
+        source_component: int,
+        target_system: int,
+        on_message: Callable[[object, float], None],
+    ) -> None:
+        self.url = url
+        self.source_system = source_system
+        self.source_component = source_component
+        self.target_system = target_system  # 0: adopt the first autopilot heard
+        self.target_component = 1
+        self.on_message = on_message
+        self.counters: Counter[str] = Counter()
+        self.tlog: Tlog | None = None
+        self.connection = None
+        self._acks: dict[int, asyncio.Future] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    def open(self) -> None:
+        try:
+            self.connection = mavutil.mavlink_connection(
+                self.url,
+                source_system=self.source_system,
+                source_component=self.source_component,
+            )
+        except Exception as error:  # pymavlink raises whatever its transport raises
+            raise LinkError(f"cannot open {self.url}: {error}") from None
+        self.connection.mav.robust_parsing = True
+        self._datagrams = isinstance(self.connection, mavutil.mavudp)
+        self._loop = asyncio.get_running_loop()
+        self._loop.add_reader(self.connection.fd, self._readable)
+
+    def close(self) -> None:
+        if self.connection is not None and self._loop is not None:
+            self._loop.remove_reader(self.connection.fd)
+            self.connection.close()
+            self.connection = None
+        for future in self._acks.values():
+            if not future.done():
+                future.cancel()
+
+    # --- receiving ----------------------------------------------------------------------
+
+    def _readable(self) -> None:
+        while self.connection is not None:
+            try:
+                data = self.connection.recv(65535)
+            except OSError:
+                self.counters["read_errors"] += 1
+                return
+            if not data:
+                return
+            arrived = time.monotonic()
+            if self._datagrams:
+                reset_parser(self.connection.mav)
+            try:
+                messages = self.connection.mav.parse_buffer(data) or []
+            except Exception:  # a hostile frame must not stop the link
+                self.counters["malformed"] += 1
+                continue
+            for message in messages:
+                self._dispatch(message, arrived)
+
+    def _dispatch(self, message, arrived: float) -> None:
+        kind = message.get_type()
+        if kind == "BAD_DATA":
+            self.counters["malformed"] += 1
+            return
+        source = message.get_srcSystem()
+        if self.target_system == 0:
+            if (
+                kind == "HEARTBEAT"
+                and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+                and message.type != mavlink.MAV_TYPE_GCS
+            ):
+                self.target_system = source
+                self.target_component = message.get_srcComponent()
+            else:
+                return
+        if source != self.target_system:
+            self.counters["other_systems"] += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write(bytes(message.get_msgbuf()))
+        self.counters["messages_in"] += 1
+        if kind == "COMMAND_ACK":
+            future = self._acks.get(message.command)
+            if future is not None and not future.done():
+                future.set_result(message.result)
+        self.on_message(message, arrived)
+
+    # --- sending -----------------------------------------------------------------------------
+
+    def send(self, message) -> None:
+        if self.connection is None:
+            return
+        data = pack(self.connection.mav, message)
+        try:
+            self.connection.write(data)
+        except OSError:
+            self.counters["write_errors"] += 1
+            return
+        if self.tlog is not None:
+            self.tlog.write(data)
+
+    def heartbeat(self) -> None:
+        self.send(
+            mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS,
+                mavlink.MAV_AUTOPILOT_INVALID,
+                0,
+                0,
+                mavlink.MAV_STATE_ACTIVE,
+                3,
+            )
+        )
+
+    def attitude_target(self, boot_ms: int, quaternion, thrust: float) -> None:
+        """SET_ATTITUDE_TARGET, type_mask 0b00000111: attitude and thrust, no body rates."""
+        self.send(
+            mavlink.MAVLink_set_attitude_target_message(
+                boot_ms & 0xFFFFFFFF,
+                self.target_system,
+                self.target_component,
+                0b00000111,
+                [float(c) for c in quaternion],
+                0.0,
+                0.0,
+                0.0,
+                float(thrust),
+            )
+        )
+
+    async def command(
+        self,
+        name: str,
+        command: int,
+        params: tuple[float, ...],
+        timeout_s: float,
+        retries: int,
+        done: Callable[[], bool] | None = None,
+    ) -> int:
+        """COMMAND_LONG with bounded retries; returns the accepting result.
+
+        ``done`` (e.g. "the heartbeat shows OFFBOARD") also ends it successfully — the
+        state, not the ACK, is what counts. TEMPORARILY_REJECTED is retried; any
+        other refusal raises CommandRefused; silence raises CommandTimeout.
+        """
+        values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        last_refusal = None
+        for attempt in range(retries + 1):
+            if done is not None and done():
+                return mavlink.MAV_RESULT_ACCEPTED
+            future = asyncio.get_running_loop().create_future()
+            self._acks[command] = future
+            self.send(
+                mavlink.MAVLink_command_long_message(
+                    self.target_system, self.target_component, command, min(attempt, 255), *values
+                )
+            )
+            result = await self._wait(future, timeout_s, done)
+            if result is None:
+                self.counters["command_timeouts"] += 1
+                continue
+            if result in ACCEPTED:
+                return result
+            last_refusal = result
+            if result not in RETRYABLE:
+                raise CommandRefused(name, result)
+            self.counters["command_rejections"] += 1
+            await asyncio.sleep(timeout_s)
+        if done is not None and done():
+            return mavlink.MAV_RESULT_ACCEPTED
+        if last_refusal is not None:
+            raise CommandRefused(name, last_refusal)
+        raise CommandTimeout(name, retries + 1)
+
+    async def _wait(self, future: asyncio.Future, timeout_s: float, done) -> int | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if future.done():
+                return future.result()
+            if done is not None and done():
+                return mavlink.MAV_RESULT_ACCEPTED
+            try:
+                return await asyncio.wait_for(asyncio.shield(future), min(0.02, timeout_s))
+            except TimeoutError:
+                continue
+        return future.result() if future.done() else None

@@ -1,0 +1,975 @@
+"""One vehicle: its link, its controller, its reference, its flight, its safety.
+
+The tick (50 Hz, on a monotonic deadline or on each fresh LOCAL_POSITION_NED in
+lockstep) takes the freshest accepted position and the measured attitude, steps
+the pure core with the shaped reference, and sends SET_ATTITUDE_TARGET. A tick
+with no fresh sample still runs: the observer predicts without a correction.
+
+Flights are sequences (``takeoff``, ``fly_mission``, ``land``) that run beside the
+tick and change its phase; ``_supervise`` watches, every tick, for what must end
+or change a flight whatever the sequence is doing: a stale or implausible
+position, the geofence, the vehicle leaving our mode, a lost link, a disarm.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from collections import deque
+from dataclasses import dataclass, replace
+from enum import StrEnum
+from pathlib import Path
+
+import numpy as np
+import structlog
+
+from .config import Config, VehicleLinkConfig, controller_params
+from .control import core
+from .control.thrust_map import mavlink_thrust_from_total, total_from_mavlink_thrust
+from .errors import ConfigError
+from .flightlog import FlightLog, flight_directory
+from .link import LinkError, VehicleLink
+from .mavlink import (
+    ARDUPILOT_GUIDED_NOGPS,
+    FORCE_DISARM_MAGIC,
+    PX4_MAIN_OFFBOARD,
+    mavlink,
+    px4_mode_parts,
+)
+from .mission import Mission, check_mission
+from .reference import Shaper
+
+log = structlog.get_logger("madrc_offboard")
+
+LANDING_BELOW_GROUND_M = 0.3  # the landing aims this far into the ground, so that it touches
+TOUCHDOWN_HEIGHT_M = 0.08
+TOUCHDOWN_SPEED_M_S = 0.15
+PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
+TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
+
+
+class Phase(StrEnum):
+    IDLE = "idle"  # on the ground, nothing streamed
+    FOREIGN = "foreign"  # armed when we first saw it: not ours to fly
+    PRESTREAM = "prestream"  # level, idle thrust setpoints before the mode change
+    SPOOL_UP = "spool_up"  # armed on the ground, thrust ramping to hover
+    FLYING = "flying"  # our controller, following the reference
+    STALE_HOLD = "stale_hold"  # no position: level at the hover thrust
+    LANDING = "landing"  # our controller, descending to touchdown
+    TOUCHDOWN = "touchdown"  # on the ground, idle thrust, disarming
+    RELEASED = "released"  # the vehicle is in someone else's hands: we send nothing
+
+
+class Ending(StrEnum):
+    LANDED = "LANDED"
+    REFUSED = "REFUSED"
+    LINK_LOST = "LINK_LOST"
+    GEOFENCE = "GEOFENCE"
+    POSITION_LOST = "POSITION_LOST"
+    PILOT_TOOK_OVER = "PILOT_TOOK_OVER"
+    DISARMED = "DISARMED"
+    KILLED = "KILLED"
+    SIGTERM = "SIGTERM"
+
+
+class FlightRefused(Exception):
+    """A request that cannot be carried out now; the message says why, in one line."""
+
+
+@dataclass(frozen=True)
+class Sample:
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    boot_ms: int
+    arrived: float
+    seq: int
+
+
+def _percentiles(values) -> dict[str, float | None]:
+    if not values:
+        return {"p50": None, "p99": None, "max": None}
+    array = np.asarray(values)
+    return {
+        "p50": round(float(np.percentile(array, 50)), 3),
+        "p99": round(float(np.percentile(array, 99)), 3),
+        "max": round(float(array.max()), 3),
+    }
+
+
+class VehicleAgent:
+    def __init__(
+        self,
+        link_config: VehicleLinkConfig,
+        config: Config,
+        log_root: Path | None,
+        connect: str | None = None,
+    ) -> None:
+        self.name = link_config.name
+        self.config = config
+        self.link_config = link_config
+        self.log_root = log_root
+        self.params = controller_params(config)
+        self.step_s = self.params.step_s
+        self.link = VehicleLink(
+            connect or link_config.connect,
+            config.service.system_id,
+            config.service.component_id,
+            link_config.system_id,
+            self._on_message,
+        )
+        self.log = log.bind(vehicle=self.name)
+        self.flavour: str | None = (
+            None if link_config.autopilot == "auto" else link_config.autopilot
+        )
+        self.heartbeat = None
+        self.heartbeat_at = -math.inf
+        self.attitude = np.zeros(3)
+        self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
+        self.sample: Sample | None = None
+        self._seq = 0
+        self._used_seq = 0
+        self._fresh = asyncio.Event()
+        self.counters: dict[str, int] = {"samples_refused": 0, "ticks": 0, "stale_ticks": 0}
+        self.phase = Phase.IDLE
+        self.state: core.ControllerState | None = None
+        self.shaper: Shaper | None = None
+        self.ground_down_m = 0.0
+        self.our_mode: int | None = None
+        self.flight: FlightLog | None = None
+        self.flight_started = 0.0
+        self.ending: Ending | None = None
+        self.ending_reason = ""
+        self.mission: Mission | None = None
+        self.mission_active = False
+        self.spool_started = 0.0
+        self.touchdown_since: float | None = None
+        self.stale_since: float | None = None
+        self.phase_before_stale = Phase.FLYING
+        self.latencies_ms: deque = deque(maxlen=TIMING_WINDOW)
+        self.periods_ms: deque = deque(maxlen=TIMING_WINDOW)
+        self.last_tick = None
+        self._tasks: list[asyncio.Task] = []
+        self._sequence: asyncio.Task | None = None
+        self._running = False
+        self.last_command = (0.0, 0.0, 0.0, 0.0)
+        self.events: deque = deque(maxlen=50)
+        self._armed_confirmed = False
+        self._param_waiters: dict[str, asyncio.Future] = {}
+        # Control time: ticks × h. Sequences and staleness count it, not the wall clock,
+        # so that a lockstep vehicle (faster than real time) sees the same flight.
+        self.clock_s = 0.0
+        self.sample_clock_s = -math.inf
+
+    # --- lifecycle ---------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        self.link.open()
+        self._running = True
+        self._tasks = [
+            asyncio.create_task(self._heartbeat_loop(), name=f"{self.name}-heartbeat"),
+            asyncio.create_task(self._tick_loop(), name=f"{self.name}-tick"),
+        ]
+        self._event("link_opened", connect=self.link.url)
+
+    async def stop(self) -> None:
+        self._running = False
+        for task in [*self._tasks, self._sequence]:
+            if task is not None and not task.done():
+                task.cancel()
+        for task in [*self._tasks, self._sequence]:
+            if task is not None:
+                try:
+                    await task
+                except (asyncio.CancelledError, Exception):
+                    pass
+        self._end_flight_log()
+        self.link.close()
+
+    def _event(self, event: str, level: str = "info", **fields) -> None:
+        getattr(self.log, level)(event, phase=str(self.phase), **fields)
+        self.events.append({"t": round(time.time(), 3), "event": event, **fields})
+
+    def _set_phase(self, phase: Phase, **fields) -> None:
+        if phase != self.phase:
+            self.phase = phase
+            self._event("phase", **fields)
+
+    # --- telemetry in ----------------------------------------------------------------------
+
+    def _on_message(self, message, arrived: float) -> None:
+        kind = message.get_type()
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(message, arrived)
+        elif kind == "LOCAL_POSITION_NED":
+            self._on_position(message, arrived)
+        elif kind == "ATTITUDE":
+            values = (message.roll, message.pitch, message.yaw)
+            if all(map(math.isfinite, values)):
+                self.attitude = np.array(values)
+        elif kind == "EXTENDED_SYS_STATE":
+            self.landed_state = message.landed_state
+        elif kind == "STATUSTEXT":
+            self._event("vehicle_says", text=message.text)
+        elif kind == "PARAM_VALUE":
+            future = self._param_waiters.get(message.param_id)
+            if future is not None and not future.done() and math.isfinite(message.param_value):
+                future.set_result(float(message.param_value))
+
+    def _on_heartbeat(self, message, arrived: float) -> None:
+        first = self.heartbeat is None
+        self.heartbeat = message
+        self.heartbeat_at = arrived
+        if self.flavour is None:
+            self.flavour = "px4" if message.autopilot == mavlink.MAV_AUTOPILOT_PX4 else "ardupilot"
+        if first:
+            self._event(
+                "vehicle_found",
+                autopilot=self.flavour,
+                system_id=self.link.target_system,
+                armed=self.armed,
+            )
+            if self.armed:
+                self._set_phase(Phase.FOREIGN, reason="armed before we flew it")
+
+    def _on_position(self, message, arrived: float) -> None:
+        position = np.array([message.x, message.y, message.z], dtype=float)
+        velocity = np.array([message.vx, message.vy, message.vz], dtype=float)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+            self._refuse_sample("not finite")
+            return
+        previous = self.sample
+        if previous is not None:
+            elapsed = max(arrived - previous.arrived, self.step_s)
+            jump = float(np.linalg.norm(position - previous.position_ned_m))
+            limit = self.config.safety.max_speed_m_s * elapsed + PLAUSIBLE_SLACK_M
+            if jump > limit or float(np.linalg.norm(velocity)) > self.config.safety.max_speed_m_s:
+                self._refuse_sample(f"jump of {jump:.2f} m in {elapsed:.3f} s")
+                return
+        self._seq += 1
+        self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
+        self._fresh.set()
+
+    def _refuse_sample(self, why: str) -> None:
+        self.counters["samples_refused"] += 1
+        if self.counters["samples_refused"] in (1, 10, 100, 1000):
+            self._event(
+                "sample_refused", level="warning", why=why, refused=self.counters["samples_refused"]
+            )
+
+    @property
+    def armed(self) -> bool:
+        hb = self.heartbeat
+        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def custom_mode(self) -> int | None:
+        return None if self.heartbeat is None else self.heartbeat.custom_mode
+
+    def link_up(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        return now - self.heartbeat_at <= self.config.safety.link_lost_s
+
+    @property
+    def airborne(self) -> bool:
+        return self.phase in (Phase.FLYING, Phase.STALE_HOLD, Phase.LANDING)
+
+    # --- the loops -------------------------------------------------------------------------
+
+    async def _heartbeat_loop(self) -> None:
+        while self._running:
+            self.link.heartbeat()
+            await asyncio.sleep(1.0)
+
+    async def _tick_loop(self) -> None:
+        loop = asyncio.get_running_loop()
+        deadline = loop.time() + self.step_s
+        lockstep = self.config.service.clock == "vehicle"
+        while self._running:
+            if lockstep:
+                try:
+                    await asyncio.wait_for(self._fresh.wait(), 2 * self.step_s)
+                except TimeoutError:
+                    pass
+                self._fresh.clear()
+            else:
+                delay = deadline - loop.time()
+                if delay > 0:
+                    await asyncio.sleep(delay)
+                deadline += self.step_s
+                if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
+                    deadline = loop.time() + self.step_s
+            try:
+                self._tick()
+            except Exception as error:  # the loop must outlive a bug in one tick
+                self._event("tick_failed", level="error", error=repr(error))
+
+    def _tick(self) -> None:
+        now = time.monotonic()
+        self.counters["ticks"] += 1
+        self.clock_s += self.step_s
+        if self.last_tick is not None:
+            self.periods_ms.append(1000.0 * (now - self.last_tick))
+        self.last_tick = now
+        sample = self.sample
+        fresh = sample is not None and sample.seq != self._used_seq
+        if fresh:
+            self._used_seq = sample.seq
+            self.sample_clock_s = self.clock_s
+        self._supervise(now, fresh)
+        command = self._setpoint(now, fresh)
+        if command is None:
+            return
+        roll, pitch, yaw, thrust, telemetry = command
+        quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
+        boot_ms = sample.boot_ms if sample is not None else 0
+        self.link.attitude_target(boot_ms, quaternion, thrust)
+        sent = time.monotonic()
+        latency = 1000.0 * (sent - sample.arrived) if fresh else None
+        if latency is not None:
+            self.latencies_ms.append(latency)
+        self.last_command = (roll, pitch, yaw, thrust)
+        if self.flight is not None:
+            self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency)
+
+    # --- what to send ------------------------------------------------------------------------
+
+    def _hover_thrust(self) -> float:
+        """MAVLink thrust that holds the vehicle, as the controller now believes it."""
+        specific = self.params.gravity_m_s2
+        if self.state is not None:
+            kappa = core.thrust_effectiveness(
+                self.params, self.state.z3, self.state.attitude_rad, np.array([specific])
+            )
+            specific = specific / float(kappa[0])
+        return float(
+            mavlink_thrust_from_total(
+                np.array(specific * self.params.mass_kg), self.params.thrust_curve
+            )
+        )
+
+    def _specific(self, thrust: float) -> float:
+        return float(total_from_mavlink_thrust(np.array(thrust), self.params.thrust_curve)) / (
+            self.params.mass_kg
+        )
+
+    def _setpoint(self, now: float, fresh: bool):
+        """(roll, pitch, yaw, thrust, telemetry) for this tick, or None to send nothing."""
+        phase = self.phase
+        yaw = self.shaper.yaw if self.shaper is not None else float(self.attitude[2])
+        idle = self.config.limits.thrust_min
+        if phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
+            return None
+        if phase in (Phase.PRESTREAM, Phase.TOUCHDOWN):
+            return 0.0, 0.0, yaw, idle, None
+        if phase == Phase.SPOOL_UP:
+            elapsed = self.clock_s - self.spool_started
+            share = min(elapsed / max(self.config.flight.spool_up_s, 1e-6), 1.0)
+            thrust = idle + share * (self._hover_thrust() - idle)
+            if self.sample is not None:
+                self.state = core.initial_state(
+                    self.params,
+                    self.sample.position_ned_m[None, :],
+                    specific_thrust_m_s2=self._specific(thrust),
+                )
+            return 0.0, 0.0, yaw, thrust, None
+        # flying: the core, with the shaped reference
+        shaped = self.shaper.step()
+        position = self.sample.position_ned_m if self.sample is not None else self.state.z1[0]
+        measurement = core.Measurement(position[None, :], np.array([fresh]), self.attitude[None, :])
+        reference = core.Reference(
+            shaped.position_ned_m[None, :],
+            np.array([shaped.yaw_rad]),
+            shaped.velocity_ned_m_s[None, :],
+            shaped.accel_ned_m_s2[None, :],
+        )
+        self.state, command, telemetry = core.step(self.params, self.state, reference, measurement)
+        if phase == Phase.STALE_HOLD:
+            thrust = self._hover_thrust()
+            self.state = core.record_sent(
+                self.state, np.zeros(1), np.zeros(1), np.array([self._specific(thrust)])
+            )
+            return 0.0, 0.0, shaped.yaw_rad, thrust, telemetry
+        return (
+            float(command.roll_rad[0]),
+            float(command.pitch_rad[0]),
+            float(command.yaw_rad[0]),
+            float(command.thrust[0]),
+            telemetry,
+        )
+
+    def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency) -> None:
+        def three(values) -> list[str]:
+            return [f"{v:.5f}" for v in values]
+
+        empty = [""] * 3
+        row = [
+            f"{now - self.flight_started:.4f}",
+            f"{sample.boot_ms / 1000.0:.3f}" if sample else "",
+            str(self.phase),
+            int(fresh),
+        ]
+        row += three(sample.position_ned_m) if sample else empty
+        if telemetry is not None and self.shaper is not None:
+            row += three(self.shaper.raw_target)
+            row += three(telemetry.td_position_m[0]) + three(telemetry.td_velocity_m_s[0])
+            row += three(telemetry.eso_position_m[0]) + three(telemetry.eso_velocity_m_s[0])
+            row += three(telemetry.predicted_position_m[0])
+            row += three(telemetry.predicted_velocity_m_s[0])
+            row += three(telemetry.disturbance_m_s2[0])
+        else:
+            row += [""] * 24
+        row += [f"{roll:.5f}", f"{pitch:.5f}", f"{yaw:.5f}", f"{thrust:.5f}"]
+        row += three(self.attitude)
+        row += [
+            f"{latency:.3f}" if latency is not None else "",
+            f"{self.periods_ms[-1]:.3f}" if self.periods_ms else "",
+        ]
+        self.flight.row(row)
+
+    # --- supervision -------------------------------------------------------------------------
+
+    def _supervise(self, now: float, fresh: bool) -> None:
+        if self.phase in (Phase.IDLE, Phase.FOREIGN):
+            if self.phase == Phase.FOREIGN and self.heartbeat is not None and not self.armed:
+                self._set_phase(Phase.IDLE, reason="disarmed")
+            return
+        if not self.link_up(now):
+            self._finish(
+                Ending.LINK_LOST,
+                f"no HEARTBEAT for {self.config.safety.link_lost_s:g} s",
+                release=True,
+            )
+            return
+        if self.phase == Phase.PRESTREAM:
+            return
+        if not self.armed and self.our_mode is not None:
+            if self.phase == Phase.TOUCHDOWN:
+                return  # our own disarm: _disarm_after_landing closes the flight
+            if self._armed_confirmed and self.phase == Phase.LANDING and self._on_ground():
+                # the autopilot's own land detector was quicker than ours: that is a landing
+                self._finish(
+                    Ending.LANDED if self.ending is None else self.ending,
+                    self.ending_reason or "touched down; the vehicle disarmed itself",
+                )
+            elif self._armed_confirmed:
+                self._finish(Ending.DISARMED, "the vehicle disarmed", release=True)
+            return
+        if self.our_mode is not None and self.custom_mode != self.our_mode:
+            self._finish(
+                Ending.PILOT_TOOK_OVER,
+                f"the vehicle left our mode (custom_mode {self.custom_mode}): not fighting it",
+                release=True,
+            )
+            return
+        if not self.airborne:
+            return
+        self._supervise_position(now, fresh)
+        if self.phase == Phase.LANDING:
+            self._watch_touchdown(now)
+
+    def _supervise_position(self, now: float, fresh: bool) -> None:
+        safety = self.config.safety
+        sample = self.sample
+        age = self.clock_s - self.sample_clock_s
+        if age > safety.stale_position_s:
+            self.counters["stale_ticks"] += 1
+            if self.phase != Phase.STALE_HOLD:
+                self.phase_before_stale = self.phase
+                self._set_phase(Phase.STALE_HOLD, level="warning", age_s=round(age, 3))
+            elif age > safety.stale_land_s:
+                self._autopilot_land()
+                self._finish(
+                    Ending.POSITION_LOST,
+                    f"no position for {age:.1f} s: the autopilot lands it",
+                    release=True,
+                )
+            return
+        if self.phase == Phase.STALE_HOLD:
+            self._set_phase(self.phase_before_stale, reason="position back")
+        p = sample.position_ned_m
+        low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
+        outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
+        above = self.ground_down_m - p[2] > safety.ceiling_m
+        if (outside or above) and self.phase == Phase.FLYING:
+            self.ending = Ending.GEOFENCE
+            self.ending_reason = f"at {np.round(p, 2).tolist()}: " + (
+                "above the ceiling" if above else "outside the geofence"
+            )
+            self._event("geofence", level="warning", position=np.round(p, 3).tolist())
+            self.mission_active = False
+            self._begin_landing()
+
+    def _on_ground(self) -> bool:
+        """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still."""
+        sample = self.sample
+        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND or (
+            sample is not None
+            and sample.position_ned_m[2] >= self.ground_down_m - TOUCHDOWN_HEIGHT_M
+            and abs(sample.velocity_ned_m_s[2]) < TOUCHDOWN_SPEED_M_S
+        )
+
+    def _watch_touchdown(self, now: float) -> None:
+        on_ground = self._on_ground()
+        if not on_ground:
+            self.touchdown_since = None
+            return
+        if self.touchdown_since is None:
+            self.touchdown_since = self.clock_s
+        elif self.clock_s - self.touchdown_since >= self.config.flight.touchdown_s:
+            self._set_phase(Phase.TOUCHDOWN)
+            if self._sequence is None or self._sequence.done():
+                self._sequence = asyncio.create_task(self._disarm_after_landing())
+
+    def _autopilot_land(self) -> None:
+        """Hand the vehicle to the autopilot's own landing (it has its own estimator)."""
+        if self.flavour == "px4":
+            self.link.send(
+                mavlink.MAVLink_command_long_message(
+                    self.link.target_system,
+                    self.link.target_component,
+                    mavlink.MAV_CMD_NAV_LAND,
+                    0,
+                    0,
+                    0,
+                    0,
+                    math.nan,
+                    0,
+                    0,
+                    0,
+                )
+            )
+        else:
+            self.link.send(
+                mavlink.MAVLink_command_long_message(
+                    self.link.target_system,
+                    self.link.target_component,
+                    mavlink.MAV_CMD_DO_SET_MODE,
+                    0,
+                    1,
+                    9,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            )
+
+    def _finish(self, ending: Ending, reason: str, release: bool = False) -> None:
+        if self.phase in (Phase.IDLE, Phase.RELEASED) and self.flight is None and self.ending:
+            return  # finished already
+        if self.ending is None or ending in (
+            Ending.KILLED,
+            Ending.LINK_LOST,
+            Ending.PILOT_TOOK_OVER,
+            Ending.POSITION_LOST,
+            Ending.DISARMED,
+        ):
+            self.ending = ending
+            self.ending_reason = reason
+        self.mission_active = False
+        self._event(
+            "flight_ended",
+            level="info" if ending == Ending.LANDED else "warning",
+            ending=str(self.ending),
+            reason=self.ending_reason,
+        )
+        self._set_phase(Phase.RELEASED if release else Phase.IDLE)
+        self._end_flight_log()
+        self.our_mode = None
+        self._armed_confirmed = False
+
+    # --- flights ---------------------------------------------------------------------------------
+
+    def _require_link(self) -> None:
+        if self.heartbeat is None or not self.link_up():
+            raise FlightRefused(f"{self.name}: no vehicle heard on {self.link.url}")
+        if self.sample is None or time.monotonic() - self.sample.arrived > 2.0:
+            raise FlightRefused(f"{self.name}: no position (LOCAL_POSITION_NED) from the vehicle")
+
+    async def _until(self, condition, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                raise FlightRefused(f"{self.name}: {what}")
+            await asyncio.sleep(self.step_s)
+
+    async def _for_control_time(self, seconds: float) -> None:
+        """Wait ``seconds`` of control time (ticks × h) — wall time in real time, less in
+        lockstep — but never more than a generous wall bound (a stalled link)."""
+        end = self.clock_s + seconds
+        await self._until(
+            lambda: self.clock_s >= end, 10.0 * seconds + 30.0, "the control loop stalled"
+        )
+
+    def _command_budget(self) -> float:
+        f = self.config.flight
+        return f.command_timeout_s * (f.command_retries + 1)
+
+    async def _command(self, name: str, command: int, params: tuple, done=None) -> None:
+        f = self.config.flight
+        try:
+            await self.link.command(
+                name, command, params, f.command_timeout_s, f.command_retries, done
+            )
+        except LinkError as error:
+            raise FlightRefused(f"{self.name}: {error}") from None
+        if done is not None:
+            await self._until(
+                done, self._command_budget(), f"{name} accepted, but the vehicle never showed it"
+            )
+
+    async def _read_param(self, name: str) -> float:
+        f = self.config.flight
+        future = asyncio.get_running_loop().create_future()
+        previous = self._param_waiters.get(name)
+        if previous is not None and not previous.done():
+            previous.cancel()
+        self._param_waiters[name] = future
+        for _ in range(f.command_retries + 1):
+            self.link.send(
+                mavlink.MAVLink_param_request_read_message(
+                    self.link.target_system, self.link.target_component, name.encode(), -1
+                )
+            )
+            try:
+                return await asyncio.wait_for(asyncio.shield(future), f.command_timeout_s)
+            except TimeoutError:
+                continue
+        raise FlightRefused(f"{self.name}: no answer to PARAM_REQUEST_READ {name}")
+
+    def _start_flight_log(self, what: str) -> None:
+        if self.log_root is None or self.flight is not None:
+            return
+        directory = flight_directory(self.log_root, self.name)
+        self.flight = FlightLog(
+            directory,
+            {
+                "vehicle": self.name,
+                "flight": what,
+                "autopilot": self.flavour,
+                "connect": self.link.url,
+            },
+        )
+        self.flight_started = time.monotonic()
+        self.link.tlog = self.flight.tlog
+        self._event("flight_log", directory=str(directory))
+
+    def _end_flight_log(self) -> None:
+        if self.flight is not None:
+            self.link.tlog = None
+            self.flight.close(
+                ending=str(self.ending) if self.ending else None,
+                reason=self.ending_reason,
+                counters=dict(self.counters),
+                latency_ms=_percentiles(self.latencies_ms),
+                period_ms=_percentiles(self.periods_ms),
+            )
+            self.flight = None
+
+    @property
+    def flight_directory(self) -> Path | None:
+        return None if self.flight is None else self.flight.directory
+
+    async def takeoff(self, altitude_m: float) -> None:
+        """Pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns hovering."""
+        if self.phase == Phase.FOREIGN:
+            raise FlightRefused(
+                f"{self.name}: the vehicle was armed before this service flew it; "
+                "it is not ours to fly (wait until it has landed and disarmed)"
+            )
+        if self.phase != Phase.IDLE:
+            raise FlightRefused(f"{self.name}: cannot take off while {self.phase}")
+        if not 0.0 < altitude_m <= self.config.safety.ceiling_m:
+            raise FlightRefused(
+                f"{self.name}: take-off altitude {altitude_m} m must be in "
+                f"(0, {self.config.safety.ceiling_m}] (safety.ceiling_m)"
+            )
+        self._require_link()
+        if self.armed:
+            raise FlightRefused(f"{self.name}: already armed by someone else")
+        self.ending, self.ending_reason = None, ""
+        self._start_flight_log(f"takeoff to {altitude_m} m")
+        try:
+            await self._prepare(self.flavour)
+            await self._arm_and_climb(altitude_m)
+        except (FlightRefused, asyncio.CancelledError) as error:
+            if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
+                if self.armed:  # never leave it armed on the ground after a refusal
+                    self.link.send(
+                        mavlink.MAVLink_command_long_message(
+                            self.link.target_system,
+                            self.link.target_component,
+                            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                            0,
+                            0,
+                            0,
+                            0,
+                            0,
+                            0,
+                            0,
+                            0,
+                        )
+                    )
+                self._finish(Ending.REFUSED, str(error) or "cancelled")
+            elif self.phase == Phase.IDLE and self.ending is None:
+                self.ending, self.ending_reason = Ending.REFUSED, str(error) or "cancelled"
+                self._end_flight_log()
+            raise
+
+    async def _prepare(self, flavour: str) -> None:
+        service = self.config.service
+        interval_us = 1e6 / service.stream_hz
+        for message_id in (
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE,
+        ):
+            try:
+                await self._command(
+                    "SET_MESSAGE_INTERVAL",
+                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    (message_id, interval_us),
+                )
+            except FlightRefused as error:  # some autopilots stream regardless: go on, but say so
+                self._event("stream_rate_refused", level="warning", error=str(error))
+        try:
+            await self._command(
+                "SET_MESSAGE_INTERVAL",
+                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
+                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6 / 5),
+            )
+        except FlightRefused:
+            pass
+        if flavour == "ardupilot":
+            options = await self._read_param("GUID_OPTIONS")
+            if not int(options) & 8:
+                raise FlightRefused(
+                    f"{self.name}: ArduPilot GUID_OPTIONS = {int(options)} lacks bit 3 (8): "
+                    "SET_ATTITUDE_TARGET thrust would be read as a climb rate; set GUID_OPTIONS"
+                )
+        self._set_phase(Phase.PRESTREAM)
+        await self._for_control_time(self.config.flight.prestream_s)
+        if flavour == "px4":
+            wanted = PX4_MAIN_OFFBOARD
+            await self._command(
+                "DO_SET_MODE OFFBOARD",
+                mavlink.MAV_CMD_DO_SET_MODE,
+                (1, wanted, 0),
+                lambda: px4_mode_parts(self.custom_mode or 0)[0] == wanted,
+            )
+        else:
+            await self._command(
+                "DO_SET_MODE GUIDED_NOGPS",
+                mavlink.MAV_CMD_DO_SET_MODE,
+                (1, ARDUPILOT_GUIDED_NOGPS, 0),
+                lambda: self.custom_mode == ARDUPILOT_GUIDED_NOGPS,
+            )
+        self.our_mode = self.custom_mode
+
+    async def _arm_and_climb(self, altitude_m: float) -> None:
+        await self._command("ARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0), lambda: self.armed)
+        self._armed_confirmed = True
+        self.ground_down_m = float(self.sample.position_ned_m[2])
+        self.spool_started = self.clock_s
+        self._set_phase(Phase.SPOOL_UP)
+        await self._for_control_time(self.config.flight.spool_up_s)
+        start = self.sample.position_ned_m.copy()
+        r0 = self.params.td_r0_m_s2
+        self.shaper = Shaper(
+            start,
+            float(self.attitude[2]),
+            float(r0[0]),
+            float(r0[2]),
+            self.step_s,
+            math.radians(self.config.flight.yaw_rate_deg_s),
+        )
+        self.state = core.initial_state(
+            self.params, start[None, :], specific_thrust_m_s2=self._specific(self._hover_thrust())
+        )
+        target = start.copy()
+        target[2] = self.ground_down_m - altitude_m
+        self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
+        self._set_phase(Phase.FLYING, target=np.round(target, 3).tolist())
+        await self._until(
+            lambda: self.shaper.idle or self.phase != Phase.FLYING,
+            60.0 + altitude_m / self.config.flight.takeoff_speed_m_s,
+            "the take-off climb did not finish",
+        )
+        if self.phase != Phase.FLYING:
+            raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
+        self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
+
+    def start_mission(self, mission: Mission) -> None:
+        """Begin a mission from the hover; refuses (FlightRefused) when it cannot be flown."""
+        if self.phase != Phase.FLYING:
+            raise FlightRefused(
+                f"{self.name}: a mission needs the vehicle in the air (it is "
+                f"{self.phase}); take off first"
+            )
+        if self.mission_active:
+            raise FlightRefused(f"{self.name}: a mission is already running; stop it first")
+        s = self.config.safety
+        try:
+            check_mission(
+                mission,
+                self.shaper.position,
+                self.ground_down_m,
+                s.geofence_min_ned_m,
+                s.geofence_max_ned_m,
+                s.ceiling_m,
+            )
+        except ConfigError as error:
+            raise FlightRefused(str(error)) from None
+        self.mission = mission
+        self.mission_active = True
+        self.shaper.fly(mission.segments)
+        self._event("mission_started", source=mission.source, segments=len(mission.segments))
+
+    async def fly_mission(self, mission: Mission) -> None:
+        self.start_mission(mission)
+        await self._until(
+            lambda: self.shaper.idle or not self.mission_active, 86_400.0, "mission did not end"
+        )
+        if self.mission_active:
+            self.mission_active = False
+            self._event("mission_done")
+        elif self.phase not in (Phase.FLYING,):
+            raise FlightRefused(f"{self.name}: mission ended: {self.ending_reason}")
+
+    def stop_mission(self) -> None:
+        if not self.airborne:
+            raise FlightRefused(f"{self.name}: nothing to stop ({self.phase})")
+        was = self.mission_active
+        self.mission_active = False
+        self.shaper.stop()
+        self._event("mission_stopped", was_running=was)
+
+    def _begin_landing(self) -> None:
+        """Brake, then straight down — aiming into the ground, so that it touches."""
+        self.shaper.stop()
+        self.shaper.descend_to(
+            self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
+        )
+        self.touchdown_since = None
+        self._set_phase(Phase.LANDING)
+
+    async def land(self) -> None:
+        """Land with our controller, detect touchdown, disarm; returns on the ground."""
+        if self.phase == Phase.STALE_HOLD:
+            self.phase_before_stale = Phase.LANDING
+        elif self.phase != Phase.FLYING and self.phase != Phase.LANDING:
+            raise FlightRefused(f"{self.name}: not flying ({self.phase})")
+        if self.phase == Phase.FLYING:
+            self.mission_active = False
+            self._begin_landing()
+        await self.until_landed()
+
+    async def until_landed(self, timeout_s: float = 600.0) -> None:
+        await self._until(
+            lambda: self.phase not in (Phase.LANDING, Phase.TOUCHDOWN, Phase.STALE_HOLD),
+            timeout_s,
+            "the landing did not finish",
+        )
+
+    async def _disarm_after_landing(self) -> None:
+        try:
+            await self._command(
+                "DISARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0), lambda: not self.armed
+            )
+        except FlightRefused as error:
+            self._event("disarm_failed", level="error", error=str(error))
+            return
+        self._finish(
+            Ending.LANDED if self.ending is None else self.ending,
+            self.ending_reason or "touched down and disarmed",
+        )
+
+    async def kill(self) -> None:
+        """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
+        self.link.send(
+            mavlink.MAVLink_command_long_message(
+                self.link.target_system,
+                self.link.target_component,
+                mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                0,
+                0,
+                FORCE_DISARM_MAGIC,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+        )
+        self._finish(Ending.KILLED, "kill: forced disarm", release=True)
+        await self._command(
+            "KILL",
+            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+            (0, FORCE_DISARM_MAGIC),
+            lambda: not self.armed,
+        )
+        self._set_phase(Phase.IDLE)
+
+    # --- status ------------------------------------------------------------------------------
+
+    def status(self) -> dict:
+        sample = self.sample
+        now = time.monotonic()
+        return {
+            "name": self.name,
+            "link": "up" if self.link_up(now) else ("down" if self.heartbeat else "waiting"),
+            "connect": self.link.url,
+            "autopilot": self.flavour,
+            "system_id": self.link.target_system,
+            "mode": mode_name(self.flavour, self.custom_mode),
+            "armed": self.armed,
+            "phase": str(self.phase),
+            "landed_state": self.landed_state,
+            "position_ned_m": None
+            if sample is None
+            else np.round(sample.position_ned_m, 3).tolist(),
+            "position_age_s": None if sample is None else round(now - sample.arrived, 3),
+            "mission": None
+            if not self.mission_active or self.mission is None
+            else self.mission.source,
+            "ending": str(self.ending) if self.ending else None,
+            "reason": self.ending_reason or None,
+            "loop": {
+                "latency_ms": _percentiles(self.latencies_ms),
+                "period_ms": _percentiles(self.periods_ms),
+            },
+            "counters": {**self.counters, **self.link.counters},
+            "flight_log": None if self.flight is None else str(self.flight.directory),
+        }
+
+
+def mode_name(flavour: str | None, custom_mode: int | None) -> str | None:
+    if custom_mode is None:
+        return None
+    if flavour == "px4":
+        main, sub = px4_mode_parts(custom_mode)
+        names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
+        if main == 4:
+            return {
+                2: "AUTO.TAKEOFF",
+                3: "AUTO.LOITER",
+                4: "AUTO.MISSION",
+                5: "AUTO.RTL",
+                6: "AUTO.LAND",
+            }.get(sub, f"AUTO.{sub}")
+        return names.get(main, f"main {main}")
+    names = {
+        0: "STABILIZE",
+        2: "ALT_HOLD",
+        4: "GUIDED",
+        5: "LOITER",
+        6: "RTL",
+        9: "LAND",
+        20: "GUIDED_NOGPS",
+    }
+    return names.get(custom_mode, f"mode {custom_mode}")
+
+
+def replace_connect(link_config: VehicleLinkConfig, connect: str | None) -> VehicleLinkConfig:
+    return link_config if connect is None else replace(link_config, connect=connect)
