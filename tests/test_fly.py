@@ -1,0 +1,111 @@
+"""`madrc-offboard fly` against the emulator (real processes, real UDP, lockstep), scored
+from the emulator's ground truth: the issue's flights, both autopilot flavours."""
+
+import math
+
+import numpy as np
+import pytest
+from flights import fly_mission, score, truth_arrays
+
+RAMP = """\
+takeoff_altitude: 1.0
+segments:
+  - hold: {duration: 3.0}
+  - ramp: {to: [1.0, 0.0, -1.0], speed: 1.0}
+  - hold: {duration: 5.0}
+land: true
+"""
+
+
+def _landed(flight):
+    assert flight.returncode == 0, flight.stderr[-2000:]
+    assert "LANDED" in flight.stdout
+    _, p, _, _ = truth_arrays(flight)
+    assert p[-1, 2] == pytest.approx(0.0, abs=1e-6)  # back on the ground
+    assert flight.truth[-1]["armed"] == "0"
+
+
+@pytest.mark.parametrize("flavour", ["px4", "ardupilot"])
+def test_unit_ramp(tmp_path, flavour):
+    flags = ["--autopilot", flavour] + (["--guid-options", "8"] if flavour == "ardupilot" else [])
+    flight = fly_mission(tmp_path, RAMP, *flags)
+    _landed(flight)
+    s = score(flight, (1.0, 0.0, -1.0))
+    print(flavour, s)
+    assert s.settle_after_moving_s is not None and s.settle_after_moving_s <= 2.0, s
+    assert s.sse_cm <= 1.0 and s.overshoot_cm <= 5.0, s
+    assert s.tilt_std_deg <= 2.0, s
+    assert (flight.log_directory / "flight.tlog").stat().st_size > 10_000
+
+
+def test_ardupilot_without_guid_options_bit_3_is_refused(tmp_path):
+    flight = fly_mission(tmp_path, RAMP, "--autopilot", "ardupilot")
+    assert flight.returncode == 3
+    lines = flight.stderr.strip().splitlines()
+    assert "GUID_OPTIONS = 0 lacks bit 3 (8)" in lines[-1]
+    _, p, _, _ = truth_arrays(flight)
+    assert np.all(p[:, 2] == 0.0) and all(r["armed"] == "0" for r in flight.truth)
+
+
+def test_diagonal_at_heading_45_stays_on_the_line(tmp_path):
+    mission = RAMP.replace("[1.0, 0.0, -1.0]", "[1.0, 1.0, -1.0]")
+    flight = fly_mission(tmp_path, mission, "--yaw-deg", "45")
+    _landed(flight)
+    s = score(flight, (1.0, 1.0, -1.0))
+    print(s)
+    assert s.cross_track_cm <= 3.0, s
+    assert s.settle_after_moving_s is not None and s.settle_after_moving_s <= 2.0, s
+    assert s.sse_cm <= 1.0 and s.overshoot_cm <= 5.0 and s.tilt_std_deg <= 2.0, s
+    headings = [float(r["yaw_rad"]) for r in flight.truth[-200:]]
+    assert np.mean(headings) == pytest.approx(math.radians(45), abs=0.02)
+
+
+@pytest.mark.parametrize(
+    ("flags", "name"),
+    [(["--zero-drift-deg", "0,2.5"], "zero-drift"), (["--disturbance", "0.5,0,0"], "disturbance")],
+)
+def test_diagonal_with_drift_or_disturbance(tmp_path, flags, name):
+    mission = RAMP.replace("[1.0, 0.0, -1.0]", "[1.0, 1.0, -1.0]")
+    flight = fly_mission(tmp_path, mission, "--yaw-deg", "45", *flags)
+    _landed(flight)
+    s = score(flight, (1.0, 1.0, -1.0))
+    print(name, s)
+    assert s.sse_cm <= 2.0, s
+    assert s.cross_track_cm <= 3.0, s
+
+
+def test_sine_cross_track(tmp_path):
+    mission = """\
+takeoff_altitude: 1.0
+segments:
+  - hold: {duration: 3.0}
+  - sine: {axis: y, amplitude: 1.0, omega: 1.0, periods: 1}
+  - hold: {duration: 2.0}
+land: true
+"""
+    flight = fly_mission(tmp_path, mission)
+    _landed(flight)
+    t, p, _, _ = truth_arrays(flight)
+    from flights import move_start
+
+    t0 = move_start(flight)
+    window = (t >= t0) & (t < t0 + 2 * math.pi)
+    start = p[np.searchsorted(t, t0)]
+    cross = np.abs(p[window, 0] - start[0])  # y = sin(t) moves east only: north is across
+    along = np.abs(p[window, 1] - (start[1] + np.sin(t[window] - t0)))
+    print(
+        f"sine: cross-track max {100 * cross.max():.2f} cm, along-track max {100 * along.max():.1f} cm"
+    )
+    assert cross.max() <= 0.03
+    assert np.ptp(p[window, 1]) > 1.8  # it really flew the sine
+
+
+def test_raw_step(tmp_path):
+    mission = RAMP.replace(
+        "ramp: {to: [1.0, 0.0, -1.0], speed: 1.0}", "step: {to: [1.0, 0.0, -1.0]}"
+    )
+    flight = fly_mission(tmp_path, mission)
+    _landed(flight)
+    s = score(flight, (1.0, 0.0, -1.0))
+    print(s)
+    assert s.overshoot_cm <= 5.0 and s.sse_cm <= 1.0, s
