@@ -24,11 +24,13 @@ lint: install
 test: lint
 	$(BIN)/python -m pytest
 
-# Until the flying demo (emulator + `fly`) exists, the demo is the simulation study.
+# The emulator plus `fly` of the unit ramp: figures printed, plots written.
 demo: install
-	$(BIN)/madrc-offboard study --out demo-out
+	$(BIN)/madrc-offboard demo --out demo-out
 
-study: demo
+# The paper's simulation study (Figs. 3-9) without MAVLink.
+study: install
+	$(BIN)/madrc-offboard study --out study-out
 
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py

@@ -60,6 +60,24 @@ def _fly(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+def _report(args: argparse.Namespace) -> int:
+    from .flight_report import report, summary_lines
+
+    figures, paths = report(Path(args.log_dir), Path(args.out) if args.out else None)
+    for line in summary_lines(figures):
+        print(line)
+    print("plots: " + ", ".join(str(p) for p in paths))
+    return EXIT_OK
+
+
+def _demo(args: argparse.Namespace) -> int:
+    from .demo import run_demo
+    from .logs import configure
+
+    configure("warning")
+    return run_demo(Path(args.out))
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from sim_bridge.cli import main
 
@@ -96,6 +114,21 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_argument("--log-dir", help="where the flight log directory goes")
     fly.set_defaults(handler=_fly)
+    report = commands.add_parser(
+        "report",
+        help="figures and plots from a flight log",
+        description="Score a flight log directory and plot it.",
+    )
+    report.add_argument("log_dir", metavar="LOG_DIR", help="a flight's log directory")
+    report.add_argument("--out", help="where the plots go (default: LOG_DIR)")
+    report.set_defaults(handler=_report)
+    demo = commands.add_parser(
+        "demo",
+        help="the emulator plus fly of the unit ramp, with figures",
+        description="Fly the unit ramp against the emulator and report.",
+    )
+    demo.add_argument("--out", default="demo-out", help="output directory (default: demo-out)")
+    demo.set_defaults(handler=_demo)
     emulator = commands.add_parser(
         "emulator",
         help="the bundled MAVLink vehicle: the delayed quadrotor behind a PX4 or ArduPilot",

@@ -137,6 +137,7 @@ class VehicleAgent:
         self.ground_down_m = 0.0
         self.our_mode: int | None = None
         self.flight: FlightLog | None = None
+        self.last_flight_directory: Path | None = None
         self.flight_started = 0.0
         self.ending: Ending | None = None
         self.ending_reason = ""
@@ -653,6 +654,7 @@ class VehicleAgent:
             },
         )
         self.flight_started = time.monotonic()
+        self.last_flight_directory = directory
         self.link.tlog = self.flight.tlog
         self._event("flight_log", directory=str(directory))
 
@@ -670,7 +672,8 @@ class VehicleAgent:
 
     @property
     def flight_directory(self) -> Path | None:
-        return None if self.flight is None else self.flight.directory
+        """The log directory of the current flight, or of the last one."""
+        return self.last_flight_directory
 
     async def takeoff(self, altitude_m: float) -> None:
         """Pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns hovering."""

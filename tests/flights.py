@@ -44,12 +44,21 @@ class Flight:
 
     def phase_start(self, phase: str) -> float:
         """Vehicle time (s) at which the service entered ``phase``."""
-        return next(float(r["vehicle_time_s"]) for r in self.control
-                    if r["phase"] == phase and r["vehicle_time_s"])  # fmt: skip
+        return next(
+            float(r["vehicle_time_s"])
+            for r in self.control
+            if r["phase"] == phase and r["vehicle_time_s"]
+        )
 
 
-def fly_mission(tmp_path: Path, mission: str, *emulator_flags: str, config: str = "",
-                files: dict[str, str] | None = None, timeout_s: float = 180.0) -> Flight:  # fmt: skip
+def fly_mission(
+    tmp_path: Path,
+    mission: str,
+    *emulator_flags: str,
+    config: str = "",
+    files: dict[str, str] | None = None,
+    timeout_s: float = 180.0,
+) -> Flight:
     port = free_udp_port()
     (tmp_path / "mission.yaml").write_text(mission)
     for name, text in (files or {}).items():
@@ -57,25 +66,53 @@ def fly_mission(tmp_path: Path, mission: str, *emulator_flags: str, config: str 
     (tmp_path / "config.yaml").write_text(LOCKSTEP_CONFIG + config)
     truth = tmp_path / "truth.csv"
     emulator = subprocess.Popen(
-        [str(EXECUTABLE), "emulator", "--lockstep", "--connect", f"udpout:127.0.0.1:{port}",
-         "--truth", str(truth), *emulator_flags],
-        stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True,
-    )  # fmt: skip
+        [
+            str(EXECUTABLE),
+            "emulator",
+            "--lockstep",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--truth",
+            str(truth),
+            *emulator_flags,
+        ],
+        stderr=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        text=True,
+    )
     try:
         result = subprocess.run(
-            [str(EXECUTABLE), "fly", "--mission", str(tmp_path / "mission.yaml"), "--config",
-             str(tmp_path / "config.yaml"), "--connect", f"udpin:127.0.0.1:{port}",
-             "--log-dir", str(tmp_path / "logs")],
-            capture_output=True, text=True, timeout=timeout_s,
-        )  # fmt: skip
+            [
+                str(EXECUTABLE),
+                "fly",
+                "--mission",
+                str(tmp_path / "mission.yaml"),
+                "--config",
+                str(tmp_path / "config.yaml"),
+                "--connect",
+                f"udpin:127.0.0.1:{port}",
+                "--log-dir",
+                str(tmp_path / "logs"),
+            ],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
     finally:
         emulator.terminate()
         _, emulator_stderr = emulator.communicate(timeout=30)
     directories = sorted((tmp_path / "logs").glob("*")) if (tmp_path / "logs").exists() else []
     directory = directories[-1] if directories else None
     control = read_csv(directory / "control.csv") if directory else []
-    return Flight(result.returncode, result.stdout, result.stderr, emulator_stderr,
-                  read_csv(truth) if truth.exists() else [], control, directory)  # fmt: skip
+    return Flight(
+        result.returncode,
+        result.stdout,
+        result.stderr,
+        emulator_stderr,
+        read_csv(truth) if truth.exists() else [],
+        control,
+        directory,
+    )
 
 
 @dataclass(frozen=True)
@@ -87,15 +124,18 @@ class MoveScore:
     tilt_std_deg: float
 
     def __str__(self) -> str:
-        return (f"settle {self.settle_after_moving_s} s after moving, SSE {self.sse_cm:.2f} cm, "
-                f"overshoot {self.overshoot_cm:.2f} cm, cross-track {self.cross_track_cm:.2f} cm, "
-                f"tilt std {self.tilt_std_deg:.2f}°")  # fmt: skip
+        return (
+            f"settle {self.settle_after_moving_s} s after moving, SSE {self.sse_cm:.2f} cm, "
+            f"overshoot {self.overshoot_cm:.2f} cm, cross-track {self.cross_track_cm:.2f} cm, "
+            f"tilt std {self.tilt_std_deg:.2f}°"
+        )
 
 
 def truth_arrays(flight: Flight):
     t = np.array([float(r["time_s"]) for r in flight.truth])
-    p = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])]
-                  for r in flight.truth])  # fmt: skip
+    p = np.array(
+        [[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in flight.truth]
+    )
     roll = np.array([float(r["cmd_roll_rad"]) for r in flight.truth])
     pitch = np.array([float(r["cmd_pitch_rad"]) for r in flight.truth])
     return t, p, roll, pitch
@@ -112,31 +152,25 @@ def move_start(flight: Flight) -> float:
     raise AssertionError("the reference never moved sideways")
 
 
-def score(flight: Flight, goal_ned_m, start_time_s: float | None = None,
-          end_time_s: float | None = None) -> MoveScore:  # fmt: skip
+def score(
+    flight: Flight, goal_ned_m, start_time_s: float | None = None, end_time_s: float | None = None
+) -> MoveScore:
     """A move from where the vehicle was when its reference started, to ``goal_ned_m``,
-    scored until ``end_time_s`` (default: the landing's start)."""
-    goal = np.asarray(goal_ned_m, dtype=float)
+    scored on the emulator's truth until ``end_time_s`` (default: the landing's start),
+    with the same function the service's report uses."""
+    from madrc_offboard.flight_report import score_move
+
     t, p, roll, pitch = truth_arrays(flight)
     t0 = move_start(flight) if start_time_s is None else start_time_s
     t1 = flight.phase_start("landing") if end_time_s is None else end_time_s
-    start = p[np.searchsorted(t, t0)]
     window = (t >= t0) & (t < t1)
-    tw, pw = t[window], p[window]
-    moved = np.linalg.norm(pw - start, axis=1) > 0.01
-    moving_from = tw[np.argmax(moved)]
-    error = np.linalg.norm(pw - goal, axis=1)
-    outside = np.nonzero(error > 0.02)[0]
-    settle = None
-    if outside.size == 0 or outside[-1] < len(tw) - 1:
-        settle = 0.0 if outside.size == 0 else round(float(tw[outside[-1] + 1] - moving_from), 3)
-    last = tw >= t1 - 1.0
-    travel = goal - start
-    unit = travel / max(float(np.linalg.norm(travel)), 1e-9)
-    overshoot = max(0.0, float(((pw - goal) @ unit).max()))
-    relative = pw - start
-    cross = np.linalg.norm(relative - (relative @ unit)[:, None] * unit, axis=1)
+    figures = score_move(t[window], p[window], p[np.searchsorted(t, t0)], np.asarray(goal_ned_m))
     hold = (t >= t1 - 1.0) & (t < t1)
     tilt_std = np.degrees(np.sqrt(np.var(roll[hold]) + np.var(pitch[hold])))
-    return MoveScore(settle, 100 * float(error[last].mean()), 100 * overshoot,
-                     100 * float(cross.max()), float(tilt_std))  # fmt: skip
+    return MoveScore(
+        figures["settle_after_moving_s"],
+        figures["sse_cm"],
+        figures["overshoot_cm"],
+        figures["cross_track_max_cm"],
+        float(tilt_std),
+    )

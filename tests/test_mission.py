@@ -60,21 +60,51 @@ def test_yaw_per_segment():
     [
         ("segments: []\n", r"m\.yaml:1: takeoff_altitude: .*required"),
         ("takeoff_altitude: -1\n", r"m\.yaml:1: takeoff_altitude = -1: allowed range"),
-        ("takeoff_altitude: 1\nsegments:\n  - jump: {to: [1, 0, -1]}\n", r"m\.yaml:3: segments\[0\]\.jump .*unknown segment"),
-        ("takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0], speed: 1}\n", r"m\.yaml:3: segments\[0\]\.ramp\.to .*3 numbers"),
-        ("takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0, -1]}\n", r"m\.yaml:3: .*speed is required"),
-        ("takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0, -1], speed: 0}\n", r"speed = 0: allowed range \(0\.0"),
-        ("takeoff_altitude: 1\nsegments:\n\n\n  - ramp: {to: [1, .nan, -1], speed: 1}\n", r"m\.yaml:5: .*must be finite"),
-        ("takeoff_altitude: 1\nsegments:\n  - sine: {axis: w, amplitude: 1, omega: 1, periods: 1}\n", r"axis = 'w': must be x, y or z"),
-        ("takeoff_altitude: 1\nsegments:\n  - hold: {duration: 1, speed: 2}\n", r"hold\.speed .*unknown key"),
-        ("takeoff_altitude: 1\nsegments:\n  - hold: {duration: 1}\n    ramp: {to: [0, 0, -1], speed: 1}\n", r"a segment is one of"),
-        ("takeoff_altitude: 1\nsegments:\n  - waypoints: {points: [], speed: 1}\n", r"points .*non-empty"),
-        ("takeoff_altitude: 1\nsegments:\n  - file: {path: missing.csv}\n", r"missing\.csv.*cannot be read"),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - jump: {to: [1, 0, -1]}\n",
+            r"m\.yaml:3: segments\[0\]\.jump .*unknown segment",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0], speed: 1}\n",
+            r"m\.yaml:3: segments\[0\]\.ramp\.to .*3 numbers",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0, -1]}\n",
+            r"m\.yaml:3: .*speed is required",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0, -1], speed: 0}\n",
+            r"speed = 0: allowed range \(0\.0",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n\n\n  - ramp: {to: [1, .nan, -1], speed: 1}\n",
+            r"m\.yaml:5: .*must be finite",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - sine: {axis: w, amplitude: 1, omega: 1, periods: 1}\n",
+            r"axis = 'w': must be x, y or z",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - hold: {duration: 1, speed: 2}\n",
+            r"hold\.speed .*unknown key",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - hold: {duration: 1}\n    ramp: {to: [0, 0, -1], speed: 1}\n",
+            r"a segment is one of",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - waypoints: {points: [], speed: 1}\n",
+            r"points .*non-empty",
+        ),
+        (
+            "takeoff_altitude: 1\nsegments:\n  - file: {path: missing.csv}\n",
+            r"missing\.csv.*cannot be read",
+        ),
         ("takeoff_altitude: 1\nland: maybe\n", r"land = 'maybe': must be true or false"),
         ("takeoff_altitude: 1\nsegmnts: []\n", r"segmnts .*unknown key"),
         ("takeoff_altitude: [1\n", r"not valid YAML"),
     ],
-)  # fmt: skip
+)
 def test_bad_missions_are_refused_with_file_line_and_reason(text, pattern, tmp_path):
     path = tmp_path / "m.yaml"
     path.write_text(text)

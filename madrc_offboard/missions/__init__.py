@@ -1,0 +1,1 @@
+"""Packaged mission files (``unit-ramp.yaml`` is the demo's)."""
