@@ -78,6 +78,118 @@ def _demo(args: argparse.Namespace) -> int:
     return run_demo(Path(args.out))
 
 
+EXIT_REFUSED = 3
+EXIT_DAEMON_DOWN = 4
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from .config import load_config
+    from .logs import configure
+    from .service import serve
+
+    configure()
+    return serve(load_config(args.config), Path(args.socket) if args.socket else None)
+
+
+def _socket_for(args: argparse.Namespace) -> Path:
+    from .control_socket import socket_path
+
+    if args.socket:
+        return Path(args.socket)
+    if args.config:
+        from .config import load_config
+
+        return socket_path(load_config(args.config).service.control_socket)
+    return socket_path()
+
+
+def _ask(args: argparse.Namespace, request: dict) -> dict | int:
+    from .control_socket import DaemonUnavailable
+    from .control_socket import request as send
+
+    if args.vehicle:
+        request["vehicle"] = args.vehicle
+    try:
+        answer = send(_socket_for(args), request, args.timeout)
+    except DaemonUnavailable as error:
+        print(f"madrc-offboard {args.command}: {error}", file=sys.stderr)
+        return EXIT_DAEMON_DOWN
+    if not answer.get("ok"):
+        print(f"madrc-offboard {args.command}: {answer.get('error', 'refused')}", file=sys.stderr)
+        return EXIT_REFUSED
+    return answer
+
+
+def _format_status(answer: dict) -> list[str]:
+    lines = [
+        f"service: {answer['service']['status']} (up {answer['service']['uptime_s']} s, "
+        f"logs in {answer['service']['log_dir']})"
+    ]
+    for v in answer["vehicles"]:
+        where = (
+            "no position"
+            if v["position_ned_m"] is None
+            else (f"at {v['position_ned_m']} ({v['position_age_s']} s old)")
+        )
+        lat, per = v["loop"]["latency_ms"], v["loop"]["period_ms"]
+        lines.append(
+            f"{v['name']}: {v['phase']}, link {v['link']} ({v['connect']}), {v['autopilot']} "
+            f"mode {v['mode']}, {'armed' if v['armed'] else 'disarmed'}, {where}"
+            + (f", mission {v['mission']}" if v["mission"] else "")
+            + (f", last flight {v['ending']}: {v['reason']}" if v["ending"] else "")
+        )
+        lines.append(
+            f"  loop latency p50/p99/max {lat['p50']}/{lat['p99']}/{lat['max']} ms, "
+            f"period p50/p99/max {per['p50']}/{per['p99']}/{per['max']} ms"
+        )
+    return lines
+
+
+def _status(args: argparse.Namespace) -> int:
+    import json
+
+    answer = _ask(args, {"command": "status"})
+    if isinstance(answer, int):
+        return answer
+    print(json.dumps(answer, indent=2) if args.json else "\n".join(_format_status(answer)))
+    return EXIT_OK
+
+
+def _takeoff(args: argparse.Namespace) -> int:
+    answer = _ask(args, {"command": "takeoff", "altitude_m": args.alt})
+    if isinstance(answer, int):
+        return answer
+    print(f"takeoff: {', '.join(answer['taking_off'])} to {args.alt} m")
+    return EXIT_OK
+
+
+def _simple(name: str, key: str, verb: str):
+    def handler(args: argparse.Namespace) -> int:
+        answer = _ask(args, {"command": name})
+        if isinstance(answer, int):
+            return answer
+        print(f"{args.command}: {', '.join(answer[key])} {verb}")
+        return EXIT_OK
+
+    return handler
+
+
+def _mission(args: argparse.Namespace) -> int:
+    if args.action == "stop":
+        return _simple("mission_stop", "holding", "holding where they are")(args)
+    from .mission import load_mission, mission_to_json
+
+    if not args.file:
+        print("madrc-offboard mission start: needs a mission FILE", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    mission = load_mission(args.file)  # file, line and reason on a bad file: exit 2
+    answer = _ask(args, {"command": "mission_start", "mission": mission_to_json(mission)})
+    if isinstance(answer, int):
+        return answer
+    print(f"mission: {answer['mission']} started on {', '.join(answer['vehicles'])}")
+    return EXIT_OK
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from sim_bridge.cli import main
 
@@ -100,6 +212,48 @@ def build_parser() -> argparse.ArgumentParser:
     study.add_argument("--out", default="study-out", help="output directory (default: study-out)")
     study.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
     study.set_defaults(handler=_study)
+    serve = commands.add_parser(
+        "serve",
+        help="the daemon (systemd's ExecStart)",
+        description="Connect to the configured vehicles, run their control "
+        "loops, serve the control socket.",
+    )
+    serve.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
+    serve.add_argument("--socket", help="control socket path (default: from the configuration)")
+    serve.set_defaults(handler=_serve)
+
+    def client(name: str, help_text: str) -> argparse.ArgumentParser:
+        sub = commands.add_parser(name, help=help_text, description=help_text)
+        sub.add_argument("--vehicle", help="the vehicle (default: every vehicle)")
+        sub.add_argument(
+            "--socket",
+            help="control socket (default: the configuration's, else "
+            "$RUNTIME_DIRECTORY/control.sock, else /run/madrc-offboard/control.sock)",
+        )
+        sub.add_argument("--config", help="read the control socket path from this configuration")
+        sub.add_argument(
+            "--timeout", type=float, default=10.0, help="seconds to wait for the daemon"
+        )
+        return sub
+
+    status = client("status", "state of the daemon and each vehicle")
+    status.add_argument("--json", action="store_true", help="the daemon's answer, as JSON")
+    status.set_defaults(handler=_status)
+    takeoff = client("takeoff", "take off (pre-stream, mode, arm, climb) and hover")
+    takeoff.add_argument(
+        "--alt", type=float, default=1.0, help="metres above the ground (default 1)"
+    )
+    takeoff.set_defaults(handler=_takeoff)
+    client("land", "land where it is and disarm").set_defaults(
+        handler=_simple("land", "landing", "landing")
+    )
+    client("kill", "emergency: forced disarm at once, in the air too").set_defaults(
+        handler=_simple("kill", "killed", "disarmed (forced)")
+    )
+    mission = client("mission", "mission start FILE / mission stop (hold where it is)")
+    mission.add_argument("action", choices=("start", "stop"))
+    mission.add_argument("file", nargs="?", help="the mission file (for start)")
+    mission.set_defaults(handler=_mission)
     fly = commands.add_parser(
         "fly",
         help="one process, no daemon: take off, fly a mission, land, disarm, exit",

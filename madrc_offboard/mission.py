@@ -317,3 +317,101 @@ def check_mission(
                 f"is above the ceiling of {ceiling_m} m over the take-off point",
                 mission.source,
             )
+
+
+_KINDS = {cls.__name__: cls for cls in (Hold, Ramp, Step, Sine, Waypoints, FileReference)}
+
+
+def mission_to_json(mission: Mission) -> dict:
+    """A parsed mission as plain JSON: the CLI parses and validates the file (it can read
+    it; the hardened service may not), the service receives this."""
+    from dataclasses import asdict
+
+    return {
+        "takeoff_altitude_m": mission.takeoff_altitude_m,
+        "land": mission.land,
+        "source": mission.source,
+        "segments": [{"kind": type(s).__name__, **asdict(s)} for s in mission.segments],
+    }
+
+
+def mission_from_json(data: dict) -> Mission:
+    """The inverse of ``mission_to_json``; refuses (ConfigError) anything it does not know."""
+    try:
+        segments = []
+        for item in data["segments"]:
+            fields = dict(item)
+            cls = _KINDS[fields.pop("kind")]
+            for name, value in fields.items():
+                if isinstance(value, list):  # JSON lists back to the tuples we keep
+                    fields[name] = tuple(tuple(v) if isinstance(v, list) else v for v in value)
+            segments.append(cls(**fields))
+        mission = Mission(
+            float(data["takeoff_altitude_m"]),
+            tuple(segments),
+            bool(data["land"]),
+            str(data["source"]),
+        )
+    except (KeyError, TypeError, ValueError) as error:
+        raise ConfigError("mission", None, f"not a mission: {error!r}") from None
+    for segment in mission.segments:
+        if isinstance(segment, FileReference):
+            _check_samples(segment)
+    # everything else goes through the file parser again: one validator for both paths
+    parse_mission(_reencode(mission), mission.source)
+    return mission
+
+
+def _check_samples(segment: FileReference) -> None:
+    times = np.asarray(segment.times_s, dtype=float)
+    points = np.asarray(segment.points_ned_m, dtype=float)
+    valid = (
+        times.ndim == 1
+        and times.size >= 2
+        and points.shape == (times.size, 3)
+        and times[0] == 0.0
+        and bool(np.all(np.diff(times) > 0))
+        and bool(np.all(np.isfinite(points)))
+        and float(np.abs(points).max()) <= MAX_EXTENT_M
+    )
+    if not valid:
+        raise ConfigError("mission", segment.path, "not a valid sampled reference")
+
+
+def _reencode(mission: Mission) -> str:
+    """Mission text for re-validation; sampled (file) segments are checked on their own."""
+    import json
+
+    lines = [f"takeoff_altitude: {json.dumps(mission.takeoff_altitude_m)}", "segments:"]
+    names = {v: k for k, v in AXES.items()}
+    for s in mission.segments:
+        yaw = {} if s.yaw_deg is None else {"yaw_deg": s.yaw_deg}
+        if isinstance(s, Hold):
+            body = {"hold": {"duration": s.duration_s, **yaw}}
+        elif isinstance(s, Ramp):
+            body = {"ramp": {"to": list(s.to_ned_m), "speed": s.speed_m_s, **yaw}}
+        elif isinstance(s, Step):
+            body = {"step": {"to": list(s.to_ned_m), **yaw}}
+        elif isinstance(s, Sine):
+            body = {
+                "sine": {
+                    "axis": names[s.axis],
+                    "amplitude": s.amplitude_m,
+                    "omega": s.omega_rad_s,
+                    "periods": s.periods,
+                    **yaw,
+                }
+            }
+        elif isinstance(s, Waypoints):
+            body = {
+                "waypoints": {
+                    "points": [list(p) for p in s.points_ned_m],
+                    "speed": s.speed_m_s,
+                    **yaw,
+                }
+            }
+        else:
+            continue
+        lines.append(f"  - {json.dumps(body)}")
+    lines.append(f"land: {json.dumps(mission.land)}")
+    return "\n".join(lines) + "\n"

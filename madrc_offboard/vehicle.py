@@ -161,6 +161,7 @@ class VehicleAgent:
         # so that a lockstep vehicle (faster than real time) sees the same flight.
         self.clock_s = 0.0
         self.sample_clock_s = -math.inf
+        self.on_tick = None  # the daemon's hook: watchdog and status
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -318,6 +319,8 @@ class VehicleAgent:
             self._used_seq = sample.seq
             self.sample_clock_s = self.clock_s
         self._supervise(now, fresh)
+        if self.on_tick is not None:
+            self.on_tick(self)
         command = self._setpoint(now, fresh)
         if command is None:
             return

@@ -112,6 +112,7 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "local_position_ned",
     mavlink.MAVLINK_MSG_ID_ODOMETRY: "odometry",
 }
+POSITION_MESSAGES = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY)
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -718,8 +719,15 @@ class Autopilot:
         """The stream messages due at ``now_s``."""
         due = []
         rates = self._rates(view.attitude_rad)
+        dropped = any(
+            w.start_s <= now_s < w.start_s + w.duration_s
+            for w in self.scenario.autopilot.position_dropouts
+        )
         for message_id, interval in self.intervals_s.items():
             if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
+                continue
+            if dropped and message_id in POSITION_MESSAGES:  # its local position is invalid
+                self.next_due_s[message_id] = now_s + interval
                 continue
             due.append(self._stream_message(message_id, now_s, view, rates))
             previous = self.next_due_s[message_id]

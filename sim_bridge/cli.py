@@ -62,9 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     link.add_argument(
         "--speed",
         type=float,
-        default=1.0,
+        default=None,
         metavar="X",
-        help="simulated seconds per wall second when pacing (default: 1)",
+        help="simulated seconds per wall second (default: real time); with --lockstep a ceiling",
     )
     link.add_argument(
         "--duration", type=float, metavar="S", help="stop after this much simulated time"

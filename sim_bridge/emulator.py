@@ -10,8 +10,9 @@ per 20 ms / ``--speed``. ``--lockstep``: while a controller is streaming
 setpoints, each step waits until a SET_ATTITUDE_TARGET has arrived after the
 LOCAL_POSITION_NED it last sent (or ``--lockstep-timeout`` of wall time has
 passed, so that a silent controller cannot hang it), then steps at once —
-tests fly many times faster than real time. With no controller streaming, it
-paces as in real time. ``time_boot_ms`` is always simulated time, and every
+tests fly many times faster than real time — but never faster than
+``--speed`` when one is given. With no controller streaming, it paces as in
+real time (or ``--speed``). ``time_boot_ms`` is always simulated time, and every
 fault (latency, blackouts) is scheduled in simulated time, so lockstep and real
 time see the same link.
 
@@ -24,6 +25,7 @@ summary printed (JSON, on stderr) when the emulator stops (SIGINT, SIGTERM or
 from __future__ import annotations
 
 import csv
+import dataclasses
 import json
 import math
 import select
@@ -78,7 +80,7 @@ class EmulatorOptions:
     component_id: int = 1
     lockstep: bool = False
     lockstep_timeout_s: float = 0.25
-    speed: float = 1.0
+    speed: float | None = None  # pacing multiple; in lockstep a ceiling (None: none)
     duration_s: float | None = None
     truth_path: Path | None = None
 
@@ -88,7 +90,7 @@ class EmulatorOptions:
                 f"system and component ids must be 1..255, got {self.system_id}, "
                 f"{self.component_id}"
             )
-        if not (self.speed > 0 and math.isfinite(self.speed)):
+        if self.speed is not None and not (self.speed > 0 and math.isfinite(self.speed)):
             raise ValueError(f"speed must be a positive number, got {self.speed}")
         if not self.lockstep_timeout_s > 0:
             raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s}")
@@ -136,6 +138,18 @@ class Emulator:
         self.state = plant.initial_state(
             self.params, initial.position_ned_m, math.radians(initial.yaw_deg), hovering=False
         )
+        # a gust is the constant disturbance plus the gust's, for its window
+        base = np.asarray(scenario.disturbance.accel_ned_m_s2)
+        self.gusts = [
+            (
+                g.start_s,
+                g.start_s + g.duration_s,
+                dataclasses.replace(
+                    self.params, disturbance_accel_m_s2=tuple(base + g.accel_ned_m_s2)
+                ),
+            )
+            for g in scenario.disturbance.gusts
+        ]
         seeds = np.random.SeedSequence(scenario.noise.seed).spawn(3)
         self.noise_rng = np.random.default_rng(seeds[0])
         self.uplink = FaultyChannel(
@@ -208,9 +222,8 @@ class Emulator:
             np.array([actuation.thrust]),
             np.array([actuation.armed]),
         )
-        self.state = plant.step(
-            self.params, self.state, command, self.attitude_noise[self.noise_index]
-        )
+        params = next((p for start, end, p in self.gusts if start <= self.sim_s < end), self.params)
+        self.state = plant.step(params, self.state, command, self.attitude_noise[self.noise_index])
         self.steps += 1
         self.sim_s = self.steps * self.step_s
         self.noise_index += 1
@@ -330,7 +343,8 @@ class Emulator:
 
     def run(self) -> dict:
         started = time.perf_counter()
-        period = self.step_s / self.options.speed
+        period = self.step_s / (self.options.speed or 1.0)
+        ceiling = self.options.speed is not None  # in lockstep too: no faster than --speed
         next_step = started + period
         self.send(self.autopilot.heartbeat())
         self.flush()
@@ -353,8 +367,10 @@ class Emulator:
                             self.last_setpoint_datagram_s = -math.inf
                             break
                         self._wait(remaining)
+                    if ceiling and time.perf_counter() < next_step:
+                        self._wait(next_step - time.perf_counter())
                     self.step()
-                    next_step = time.perf_counter() + period
+                    next_step = max(next_step + period, time.perf_counter() - period)
                     continue
                 now = time.perf_counter()
                 if now < next_step:

@@ -71,8 +71,19 @@ class NoiseScenario:
 
 
 @dataclass(frozen=True)
+class Gust:
+    """A gust: an extra constant acceleration for a while."""
+
+    start_s: float = param(0.0, "s", "start, simulated time since boot", "-", 0.0, 1e6)
+    duration_s: float = param(0.0, "s", "length", "-", 0.0, 1e6)
+    accel_ned_m_s2: tuple[float, float, float] = param(
+        (0.0, 0.0, 0.0), "m/s²", "the gust's acceleration", "-", -50.0, 50.0
+    )
+
+
+@dataclass(frozen=True)
 class DisturbanceScenario:
-    """Constant disturbances (Fig. 9, Section 5.1)."""
+    """Constant disturbances (Fig. 9, Section 5.1) and gusts."""
 
     accel_ned_m_s2: tuple[float, float, float] = param(
         (0.0, 0.0, 0.0), "m/s²", "constant disturbance acceleration", "Fig. 9", -20.0, 20.0
@@ -85,6 +96,7 @@ class DisturbanceScenario:
         -20.0,
         20.0,
     )
+    gusts: tuple[Gust, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -206,6 +218,7 @@ class AutopilotScenario:
         0.1,
         10.0,
     )
+    position_dropouts: tuple[Blackout, ...] = ()
     disarm_preflight_s: float = param(
         10.0,
         "s",

@@ -1,0 +1,129 @@
+"""Test helpers: `madrc-offboard serve` and its CLI as real processes, emulators beside it."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+from flights import EXECUTABLE, free_udp_port, read_csv
+
+
+class Emulator:
+    def __init__(
+        self, tmp_path: Path, name: str, *flags: str, lockstep: bool = True, speed: float = 3.0
+    ) -> None:
+        self.port = free_udp_port()
+        self.truth_path = tmp_path / f"truth-{name}.csv"
+        command = [
+            str(EXECUTABLE),
+            "emulator",
+            "--connect",
+            f"udpout:127.0.0.1:{self.port}",
+            "--truth",
+            str(self.truth_path),
+            *flags,
+        ]
+        if lockstep:
+            # a ceiling, so that a flight does not outrun the CLI commands aimed at it
+            command[2:2] = ["--lockstep", "--speed", str(speed)]
+        self.process = subprocess.Popen(
+            command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
+        )
+        self.stderr = ""
+
+    def stop(self) -> None:
+        if self.process.poll() is None:
+            self.process.terminate()
+        _, self.stderr = self.process.communicate(timeout=30)
+
+    @property
+    def truth(self) -> list[dict]:
+        return read_csv(self.truth_path)
+
+
+class Daemon:
+    """`serve` with its own socket and log directory; `cli()` runs the real CLI against it."""
+
+    def __init__(
+        self,
+        tmp_path: Path,
+        vehicles: dict[str, int],
+        config: str = "",
+        clock: str = "vehicle",
+        env: dict | None = None,
+    ) -> None:
+        self.tmp_path = tmp_path
+        self.socket = tmp_path / "control.sock"
+        lines = [
+            f"service: {{clock: {clock}, control_socket: {self.socket}, "
+            f"log_dir: {tmp_path / 'flights'}}}",
+            "vehicles:",
+        ]
+        for name, port in vehicles.items():
+            lines.append(f'  - {{name: {name}, connect: "udpin:127.0.0.1:{port}"}}')
+        self.config = tmp_path / "daemon.yaml"
+        self.config.write_text("\n".join(lines) + "\n" + config)
+        self.env = {**os.environ, **(env or {})}
+        self.process: subprocess.Popen | None = None
+        self.stderr = ""
+
+    def start(self, timeout_s: float = 20.0) -> Daemon:
+        self.process = subprocess.Popen(
+            [str(EXECUTABLE), "serve", "--config", str(self.config)],
+            stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+            text=True,
+            env=self.env,
+        )
+        deadline = time.monotonic() + timeout_s
+        while not self.socket.exists():
+            if self.process.poll() is not None or time.monotonic() > deadline:
+                raise AssertionError(f"serve did not start: {self.process.communicate()[1]}")
+            time.sleep(0.05)
+        return self
+
+    def cli(self, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
+        return subprocess.run(
+            [str(EXECUTABLE), *args, "--socket", str(self.socket)],
+            capture_output=True,
+            text=True,
+            timeout=timeout_s,
+        )
+
+    def status(self, vehicle: str | None = None) -> dict:
+        extra = ("--vehicle", vehicle) if vehicle else ()
+        result = self.cli("status", "--json", *extra)
+        assert result.returncode == 0, result.stderr
+        return json.loads(result.stdout)
+
+    def vehicle(self, name: str) -> dict:
+        return next(v for v in self.status()["vehicles"] if v["name"] == name)
+
+    def wait(self, predicate, timeout_s: float = 60.0, what: str = "") -> None:
+        deadline = time.monotonic() + timeout_s
+        while not predicate():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out waiting for {what}: {self.status()}")
+            time.sleep(0.1)
+
+    def wait_phase(self, name: str, phase: str, timeout_s: float = 60.0) -> None:
+        self.wait(lambda: self.vehicle(name)["phase"] == phase, timeout_s, f"{name} {phase}")
+
+    def stop(self, signum: int = signal.SIGTERM, timeout_s: float = 120.0) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(signum)
+        _, self.stderr = self.process.communicate(timeout=timeout_s)
+        return self.process.returncode
+
+    def events(self) -> list[dict]:
+        out = []
+        for line in self.stderr.splitlines():
+            try:
+                out.append(json.loads(line))
+            except ValueError:
+                continue
+        return out

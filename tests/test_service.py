@@ -1,0 +1,189 @@
+"""`madrc-offboard serve` driven through its control socket by the real CLI; emulators
+as the vehicles (real processes, real UDP, lockstep unless stated)."""
+
+import json
+import os
+import signal
+import stat
+import time
+
+import pytest
+from flights import EXECUTABLE
+from services import Daemon, Emulator
+
+LONG = """\
+takeoff_altitude: 1.0
+segments:
+  - ramp: {to: [3.0, 0.0, -1.0], speed: 0.5}
+  - hold: {duration: 60.0}
+land: false
+"""
+
+
+@pytest.fixture
+def vehicles(tmp_path):
+    started = []
+
+    def start(name, *flags, lockstep=True):
+        emulator = Emulator(tmp_path, name, *flags, lockstep=lockstep)
+        started.append(emulator)
+        return emulator
+
+    yield start
+    for emulator in started:
+        emulator.stop()
+
+
+def _on_ground_disarmed(truth):
+    return float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
+
+
+def test_a_flight_through_the_socket(tmp_path, vehicles):
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    try:
+        assert stat.S_IMODE(os.stat(daemon.socket).st_mode) == 0o660
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        mission = tmp_path / "long.yaml"
+        mission.write_text(LONG)
+        # refusals, each one clear line and a non-zero exit
+        on_ground = daemon.cli("mission", "start", str(mission))
+        assert on_ground.returncode == 3 and "take off first" in on_ground.stderr
+        bad = tmp_path / "bad.yaml"
+        bad.write_text("takeoff_altitude: 1\nsegments:\n  - ramp: {to: [1, 0], speed: 1}\n")
+        refused = daemon.cli("mission", "start", str(bad))
+        assert refused.returncode == 2 and f"{bad}:3: segments[0].ramp.to" in refused.stderr
+        assert daemon.cli("land").returncode == 3
+        unknown = daemon.cli("takeoff", "--vehicle", "bravo")
+        assert unknown.returncode == 3 and "no vehicle named 'bravo'" in unknown.stderr
+
+        took_off = daemon.cli("takeoff", "--alt", "1.0")
+        assert took_off.returncode == 0 and "alpha" in took_off.stdout
+        daemon.wait_phase("alpha", "flying", 60)
+        daemon.wait(
+            lambda: abs(daemon.vehicle("alpha")["position_ned_m"][2] + 1.0) < 0.05,
+            60,
+            "hover at 1 m",
+        )
+        started = daemon.cli("mission", "start", str(mission))
+        assert started.returncode == 0, started.stderr
+        status = daemon.vehicle("alpha")
+        assert status["mission"] and status["armed"] and status["mode"] == "OFFBOARD"
+        again = daemon.cli("mission", "start", str(mission))
+        assert again.returncode == 3 and "already running" in again.stderr
+        daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][0] > 0.5, 60, "moving")
+        human = daemon.cli("status")
+        assert "alpha: flying" in human.stdout and "latency p50/p99/max" in human.stdout
+        assert daemon.cli("mission", "stop").returncode == 0
+        time.sleep(0.5)
+        first = daemon.vehicle("alpha")["position_ned_m"][0]
+        time.sleep(1.0)
+        held = daemon.vehicle("alpha")
+        assert held["mission"] is None and abs(held["position_ned_m"][0] - first) < 0.05
+        assert first < 2.9  # it stopped short of the mission's end
+        assert daemon.cli("land").returncode == 0
+        daemon.wait_phase("alpha", "idle", 60)
+        final = daemon.vehicle("alpha")
+        assert final["ending"] == "LANDED" and not final["armed"]
+    finally:
+        assert daemon.stop() == 0
+    assert _on_ground_disarmed(alpha.truth)
+    logs = list((tmp_path / "flights").glob("alpha-*"))
+    assert logs and (logs[0] / "flight.tlog").exists() and (logs[0] / "control.csv").exists()
+    events = {e.get("event") for e in daemon.events()}
+    assert {"service_ready", "mission_started", "mission_stopped", "flight_ended"} <= events
+
+
+def test_two_vehicles_in_one_daemon(tmp_path, vehicles):
+    alpha, bravo = (
+        vehicles("alpha"),
+        vehicles("bravo", "--autopilot", "ardupilot", "--guid-options", "8"),
+    )
+    daemon = Daemon(tmp_path, {"alpha": alpha.port, "bravo": bravo.port}).start()
+    try:
+        daemon.wait(lambda: all(v["link"] == "up" for v in daemon.status()["vehicles"]), 20)
+        assert daemon.cli("takeoff", "--alt", "1.5").returncode == 0
+        daemon.wait(
+            lambda: all(
+                v["phase"] == "flying" and abs(v["position_ned_m"][2] + 1.5) < 0.05
+                for v in daemon.status()["vehicles"]
+            ),
+            90,
+            "both hovering",
+        )
+        autopilots = {v["name"]: v["autopilot"] for v in daemon.status()["vehicles"]}
+        assert autopilots == {"alpha": "px4", "bravo": "ardupilot"}
+        assert daemon.cli("land", "--vehicle", "bravo").returncode == 0
+        daemon.wait_phase("bravo", "idle", 60)
+        assert daemon.vehicle("alpha")["phase"] == "flying"  # the other one is untouched
+        assert daemon.cli("land").returncode == 0
+        daemon.wait_phase("alpha", "idle", 60)
+    finally:
+        assert daemon.stop() == 0
+    assert _on_ground_disarmed(alpha.truth) and _on_ground_disarmed(bravo.truth)
+
+
+def test_sigterm_lands_then_exits(tmp_path, vehicles):
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20)
+    assert daemon.cli("takeoff", "--alt", "2.0").returncode == 0
+    daemon.wait(
+        lambda: (
+            daemon.vehicle("alpha")["phase"] == "flying"
+            and daemon.vehicle("alpha")["position_ned_m"][2] < -1.9
+        ),
+        60,
+        "hover",
+    )
+    started = time.monotonic()
+    assert daemon.stop(signal.SIGTERM, timeout_s=90) == 0
+    print(f"SIGTERM to exit: {time.monotonic() - started:.1f} s")
+    assert _on_ground_disarmed(alpha.truth)
+    events = [e.get("event") for e in daemon.events()]
+    assert (
+        events.index("service_stopping")
+        < events.index("flight_ended")
+        < events.index("service_stopped")
+    )
+
+
+def test_cli_when_the_daemon_is_down(tmp_path):
+    import subprocess
+
+    result = subprocess.run(
+        [str(EXECUTABLE), "status", "--socket", str(tmp_path / "none.sock")],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert result.returncode == 4
+    assert result.stderr.strip() == (
+        f"madrc-offboard status: the daemon is not running (no socket at {tmp_path / 'none.sock'})"
+    )
+
+
+def test_hostile_control_requests(tmp_path, vehicles):
+    """Garbage on the socket gets an error line; the daemon stays up and answers status."""
+    import socket as sockets
+
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    try:
+        with sockets.socket(sockets.AF_UNIX, sockets.SOCK_STREAM) as client:
+            client.settimeout(10)
+            client.connect(str(daemon.socket))
+            for request in (
+                b"not json\n",
+                b"[1, 2]\n",
+                b'{"command": "fly_away"}\n',
+                b'{"command": "takeoff", "altitude_m": "high"}\n',
+                b'{"command": "mission_start", "mission": {"segments": 3}}\n',
+                b'{"command": "takeoff", "altitude_m": 1e9}\n',
+            ):
+                client.sendall(request)
+                answer = json.loads(client.makefile().readline())
+                assert answer["ok"] is False and answer["error"]
+        assert daemon.status()["vehicles"][0]["phase"] == "idle"
+    finally:
+        assert daemon.stop() == 0
