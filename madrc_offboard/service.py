@@ -66,8 +66,14 @@ class Service:
     async def run(self) -> int:
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
+
+        def on_signal(signum: int) -> None:
+            if stop.is_set():  # a second one does not abandon a landing: SIGKILL does
+                log.warning("already_stopping", signal=signal.Signals(signum).name)
+            stop.set()
+
         for signum in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(signum, stop.set)
+            loop.add_signal_handler(signum, on_signal, signum)
         self.log_root.mkdir(parents=True, exist_ok=True)
         for agent in self.agents.values():
             await agent.start()
@@ -82,9 +88,9 @@ class Service:
         try:
             await stop.wait()
         finally:
+            await self._shutdown(server)
             for signum in (signal.SIGTERM, signal.SIGINT):
                 loop.remove_signal_handler(signum)
-            await self._shutdown(server)
         return 0
 
     async def _listen(self) -> asyncio.AbstractServer:
@@ -211,10 +217,8 @@ class Service:
                 altitude = request.get("altitude_m")
                 if not isinstance(altitude, int | float) or isinstance(altitude, bool):
                     return {"ok": False, "error": "takeoff needs altitude_m, a number"}
-                for agent in targets:
-                    if agent.phase != Phase.IDLE:
-                        raise FlightRefused(f"{agent.name}: cannot take off while {agent.phase}")
-                    agent._require_link()
+                for agent in targets:  # all or none
+                    agent.check_takeoff(float(altitude))
                 for agent in targets:
                     self._spawn(agent.takeoff(float(altitude)))
                 return {"ok": True, "taking_off": [a.name for a in targets]}

@@ -4,6 +4,10 @@ The tick (50 Hz, on a monotonic deadline or on each fresh LOCAL_POSITION_NED in
 lockstep) takes the freshest accepted position and the measured attitude, steps
 the pure core with the shaped reference, and sends SET_ATTITUDE_TARGET. A tick
 with no fresh sample still runs: the observer predicts without a correction.
+The deadline clock is phase-locked, gently, to a 50 Hz position stream so that
+it ticks just after each sample (``_phase_correction``): measured in real time
+against the emulator, position-in → setpoint-out latency p50 3 ms instead of the
+~10 ms a free-running clock gives, with the period at 20 ms ± 0.5 ms of slew.
 
 Flights are sequences (``takeoff``, ``fly_mission``, ``land``) that run beside the
 tick and change its phase; ``_supervise`` watches, every tick, for what must end
@@ -46,6 +50,12 @@ LANDING_BELOW_GROUND_M = 0.3  # the landing aims this far into the ground, so th
 TOUCHDOWN_HEIGHT_M = 0.08
 TOUCHDOWN_SPEED_M_S = 0.15
 PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
+PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
+PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
+PHASE_SLEW_S = 0.0005  # … by at most this much per tick
+FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
+FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
+FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
 
 
@@ -129,8 +139,15 @@ class VehicleAgent:
         self.sample: Sample | None = None
         self._seq = 0
         self._used_seq = 0
+        self._phased_seq = 0  # the sample the real-time clock last locked to
+        self._stream_period_s: float | None = None  # boot-time step of the last two samples
         self._fresh = asyncio.Event()
-        self.counters: dict[str, int] = {"samples_refused": 0, "ticks": 0, "stale_ticks": 0}
+        self.counters: dict[str, int] = {
+            "samples_refused": 0,
+            "ticks": 0,
+            "stale_ticks": 0,
+            "setpoints_sent": 0,
+        }
         self.phase = Phase.IDLE
         self.state: core.ControllerState | None = None
         self.shaper: Shaper | None = None
@@ -140,6 +157,7 @@ class VehicleAgent:
         self.last_flight_directory: Path | None = None
         self.flight_started = 0.0
         self.ending: Ending | None = None
+        self.fence_hold_since: float | None = None  # control time the geofence hold began
         self.ending_reason = ""
         self.mission: Mission | None = None
         self.mission_active = False
@@ -250,6 +268,9 @@ class VehicleAgent:
                 return
         self._seq += 1
         self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
+        self._stream_period_s = (
+            None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
+        )
         self._fresh.set()
 
     def _refuse_sample(self, why: str) -> None:
@@ -299,12 +320,32 @@ class VehicleAgent:
                 if delay > 0:
                     await asyncio.sleep(delay)
                 deadline += self.step_s
+                deadline += self._phase_correction(deadline)
                 if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
                     deadline = loop.time() + self.step_s
             try:
                 self._tick()
             except Exception as error:  # the loop must outlive a bug in one tick
                 self._event("tick_failed", level="error", error=repr(error))
+
+    def _phase_correction(self, next_tick: float) -> float:
+        """Seconds to move the next real-time tick so that it lands just after a sample.
+
+        A free-running 50 Hz clock beside a 50 Hz stream would use each position up
+        to 20 ms old (10 ms on average). Pulled gently towards PHASE_LEAD_S after the
+        arrivals — by at most PHASE_SLEW_S a tick, so the control period stays 20 ms
+        within that — it keeps the period steady and the latency small. Locks only to
+        a stream at our own rate (the boot-time step between samples says so).
+        """
+        sample, period = self.sample, self._stream_period_s
+        if sample is None or sample.seq == self._phased_seq or period is None:
+            return 0.0
+        self._phased_seq = sample.seq
+        if abs(period - self.step_s) > 0.1 * self.step_s:
+            return 0.0
+        target = sample.arrived + PHASE_LEAD_S
+        error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
+        return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))
 
     def _tick(self) -> None:
         now = time.monotonic()
@@ -328,6 +369,7 @@ class VehicleAgent:
         quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
         boot_ms = sample.boot_ms if sample is not None else 0
         self.link.attitude_target(boot_ms, quaternion, thrust)
+        self.counters["setpoints_sent"] += 1
         sent = time.monotonic()
         latency = 1000.0 * (sent - sample.arrived) if fresh else None
         if latency is not None:
@@ -434,8 +476,9 @@ class VehicleAgent:
     # --- supervision -------------------------------------------------------------------------
 
     def _supervise(self, now: float, fresh: bool) -> None:
-        if self.phase in (Phase.IDLE, Phase.FOREIGN):
-            if self.phase == Phase.FOREIGN and self.heartbeat is not None and not self.armed:
+        if self.phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
+            # someone else's flight is over once the vehicle is heard disarmed: ours again
+            if self.phase != Phase.IDLE and self.link_up(now) and not self.armed:
                 self._set_phase(Phase.IDLE, reason="disarmed")
             return
         if not self.link_up(now):
@@ -495,14 +538,27 @@ class VehicleAgent:
         low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
         outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
         above = self.ground_down_m - p[2] > safety.ceiling_m
-        if (outside or above) and self.phase == Phase.FLYING:
+        if self.phase != Phase.FLYING:
+            return
+        if self.fence_hold_since is not None:
+            # hold first — a vehicle still being blown out must not be descending — then land
+            settled = (
+                self.shaper.idle
+                and np.linalg.norm(p - self.shaper.position) < FENCE_SETTLED_M
+                and np.linalg.norm(sample.velocity_ned_m_s) < FENCE_SETTLED_M_S
+            )
+            if settled or self.clock_s - self.fence_hold_since > FENCE_HOLD_MAX_S:
+                self.fence_hold_since = None
+                self._begin_landing()
+        elif outside or above:
             self.ending = Ending.GEOFENCE
             self.ending_reason = f"at {np.round(p, 2).tolist()}: " + (
                 "above the ceiling" if above else "outside the geofence"
             )
             self._event("geofence", level="warning", position=np.round(p, 3).tolist())
             self.mission_active = False
-            self._begin_landing()
+            self.shaper.stop()
+            self.fence_hold_since = self.clock_s
 
     def _on_ground(self) -> bool:
         """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still."""
@@ -678,8 +734,8 @@ class VehicleAgent:
         """The log directory of the current flight, or of the last one."""
         return self.last_flight_directory
 
-    async def takeoff(self, altitude_m: float) -> None:
-        """Pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns hovering."""
+    def check_takeoff(self, altitude_m: float) -> None:
+        """Refuse (FlightRefused, one line) a take-off that must not start now."""
         if self.phase == Phase.FOREIGN:
             raise FlightRefused(
                 f"{self.name}: the vehicle was armed before this service flew it; "
@@ -695,7 +751,20 @@ class VehicleAgent:
         self._require_link()
         if self.armed:
             raise FlightRefused(f"{self.name}: already armed by someone else")
+        safety = self.config.safety
+        hover = self.sample.position_ned_m.copy()
+        hover[2] -= altitude_m
+        if not np.all((safety.geofence_min_ned_m <= hover) & (hover <= safety.geofence_max_ned_m)):
+            raise FlightRefused(
+                f"{self.name}: the hover point {np.round(hover, 2).tolist()} is outside the "
+                f"geofence {list(safety.geofence_min_ned_m)}..{list(safety.geofence_max_ned_m)}"
+            )
+
+    async def takeoff(self, altitude_m: float) -> None:
+        """Pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns hovering."""
+        self.check_takeoff(altitude_m)
         self.ending, self.ending_reason = None, ""
+        self.fence_hold_since = None
         self._start_flight_log(f"takeoff to {altitude_m} m")
         try:
             await self._prepare(self.flavour)
@@ -815,6 +884,8 @@ class VehicleAgent:
             )
         if self.mission_active:
             raise FlightRefused(f"{self.name}: a mission is already running; stop it first")
+        if self.fence_hold_since is not None:
+            raise FlightRefused(f"{self.name}: holding after the geofence; it lands next")
         s = self.config.safety
         try:
             check_mission(

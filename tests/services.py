@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import signal
+import socket
 import subprocess
 import time
 from pathlib import Path
@@ -80,11 +81,19 @@ class Daemon:
             env=self.env,
         )
         deadline = time.monotonic() + timeout_s
-        while not self.socket.exists():
+        while not self._listening():  # a killed daemon's socket file may still be there
             if self.process.poll() is not None or time.monotonic() > deadline:
                 raise AssertionError(f"serve did not start: {self.process.communicate()[1]}")
             time.sleep(0.05)
         return self
+
+    def _listening(self) -> bool:
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as client:
+            try:
+                client.connect(str(self.socket))
+            except OSError:
+                return False
+        return True
 
     def cli(self, *args: str, timeout_s: float = 30.0) -> subprocess.CompletedProcess:
         return subprocess.run(

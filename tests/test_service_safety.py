@@ -1,0 +1,240 @@
+"""The daemon's safety behaviour against emulators: stale position, the geofence, a
+daemon killed and restarted in flight, and sd_notify against a real NOTIFY_SOCKET."""
+
+import itertools
+import signal
+import socket
+import threading
+import time
+
+import pytest
+from services import Daemon, Emulator
+
+
+@pytest.fixture
+def vehicles(tmp_path):
+    started = []
+
+    def start(name, *flags, **options):
+        emulator = Emulator(tmp_path, name, *flags, **options)
+        started.append(emulator)
+        return emulator
+
+    yield start
+    for emulator in started:
+        emulator.stop()
+
+
+def _phases(daemon: Daemon, vehicle: str = "alpha") -> list[str]:
+    return [
+        e["phase"]
+        for e in daemon.events()
+        if e.get("event") == "phase" and e.get("vehicle") == vehicle
+    ]
+
+
+def _ending(daemon: Daemon) -> dict:
+    return next(e for e in daemon.events() if e.get("event") == "flight_ended")
+
+
+def _hover(daemon: Daemon, altitude_m: float, timeout_s: float = 60.0) -> None:
+    daemon.wait(
+        lambda: (
+            daemon.vehicle("alpha")["phase"] == "flying"
+            and abs(daemon.vehicle("alpha")["position_ned_m"][2] + altitude_m) < 0.05
+        ),
+        timeout_s,
+        f"hover at {altitude_m} m",
+    )
+
+
+def _rows_between(truth: list[dict], start_s: float, end_s: float) -> list[dict]:
+    return [r for r in truth if start_s <= float(r["time_s"]) < end_s]
+
+
+def test_stale_position_holds_then_lands_in_real_time(tmp_path, vehicles):
+    """Real time (not lockstep) on both sides: the loop's latency and jitter from `status`,
+    a 0.8 s position dropout held level and resumed, a 4 s one handed to the autopilot."""
+    scenario = tmp_path / "dropouts.yaml"
+    scenario.write_text(
+        "autopilot:\n  position_dropouts:\n"
+        "    - {start_s: 14.0, duration_s: 0.8}\n"
+        "    - {start_s: 19.0, duration_s: 4.0}\n"
+    )
+    alpha = vehicles("alpha", "--scenario", str(scenario), lockstep=False)
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}, clock="realtime").start()
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        _hover(daemon, 1.0, 13.0)  # before the first dropout
+        time.sleep(2.0)  # a stretch of undisturbed hover for the loop's figures
+        loop = daemon.vehicle("alpha")["loop"]
+        print(f"real-time loop: latency_ms {loop['latency_ms']}, period_ms {loop['period_ms']}")
+        human = daemon.cli("status").stdout
+        assert "latency p50/p99/max" in human
+        assert loop["latency_ms"]["p99"] < 10.0  # position in → setpoint out
+        assert loop["period_ms"]["p50"] == pytest.approx(20.0, abs=0.5)
+        assert loop["period_ms"]["p99"] < 25.0
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "released", 30, "released")
+        final = daemon.vehicle("alpha")
+        assert final["ending"] == "POSITION_LOST" and "autopilot lands it" in final["reason"]
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 30, "landed, disarmed")
+        print("stale-position counters:", daemon.vehicle("alpha")["counters"])
+    finally:
+        assert daemon.stop() == 0
+    phases = _phases(daemon)
+    held = phases.index("stale_hold")
+    assert phases[held : held + 3] == ["stale_hold", "flying", "stale_hold"], phases
+    assert phases[held + 3] == "released"
+    truth = alpha.truth
+    # the short dropout: level at the hover thrust, little drift, then back on the reference
+    during = _rows_between(truth, 14.0, 14.9)
+    drift = max(
+        (
+            (float(r["north_m"]) - float(during[0]["north_m"])) ** 2
+            + (float(r["east_m"]) - float(during[0]["east_m"])) ** 2
+            + (float(r["down_m"]) - float(during[0]["down_m"])) ** 2
+        )
+        ** 0.5
+        for r in during
+    )
+    print(f"drift during the 0.8 s dropout: {100 * drift:.1f} cm")
+    assert drift < 0.10
+    assert all(r["mode"] == "OFFBOARD" for r in _rows_between(truth, 14.0, 19.0))
+    # the long one: our hold, then the autopilot's own landing
+    assert any(r["mode"] == "AUTO.LAND" for r in _rows_between(truth, 19.0, 23.0))
+    assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
+
+
+def test_geofence_stops_the_mission_and_lands(tmp_path, vehicles):
+    """A gust pushes the vehicle through a tight fence: mission stopped, hold, land."""
+    scenario = tmp_path / "gust.yaml"
+    # PX4 boots, pre-streams, arms, spools and climbs within 8 s of simulated time
+    scenario.write_text(
+        "disturbance:\n  gusts: [{start_s: 11.0, duration_s: 1.0, accel_ned_m_s2: [3.0, 0, 0]}]\n"
+    )
+    alpha = vehicles("alpha", "--scenario", str(scenario), "--noise-position", "0")
+    daemon = Daemon(
+        tmp_path,
+        {"alpha": alpha.port},
+        config="safety: {geofence_min_ned_m: [-0.3, -1.0, -3.0], "
+        "geofence_max_ned_m: [0.3, 1.0, 1.0]}\n",
+    ).start()
+    mission = tmp_path / "hold.yaml"
+    mission.write_text(
+        "takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: 60.0}\nland: false\n"
+    )
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        _hover(daemon, 1.0)
+        assert daemon.cli("mission", "start", str(mission)).returncode == 0
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "landing", 60, "landing")
+        assert daemon.vehicle("alpha")["mission"] is None
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
+        final = daemon.vehicle("alpha")
+        assert final["ending"] == "GEOFENCE" and "outside the geofence" in final["reason"]
+    finally:
+        assert daemon.stop() == 0
+    truth = alpha.truth
+    north = [float(r["north_m"]) for r in truth]
+    beyond = max(north)
+    print(f"geofence 0.3 m: furthest north {beyond:.3f} m")
+    assert 0.3 < beyond < 0.8  # it crossed, it stopped soon after
+    # it came down by our controller (OFFBOARD), and disarmed on the ground
+    assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
+    airborne = [r for r in truth if float(r["down_m"]) < -0.05]
+    assert {r["mode"] for r in airborne} == {"OFFBOARD"}
+    geofence = next(e for e in daemon.events() if e.get("event") == "geofence")
+    assert geofence["position"][0] > 0.3
+
+
+def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(tmp_path, vehicles):
+    """SIGKILL while hovering, restarted at once (systemd's Restart=on-failure): the new
+    daemon finds the vehicle armed and not its own — it sends nothing, refuses a take-off,
+    and PX4's offboard-loss failsafe lands it; once disarmed it is ours again."""
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+    assert daemon.cli("takeoff", "--alt", "1.5").returncode == 0
+    _hover(daemon, 1.5)
+    assert daemon.stop(signal.SIGKILL) == -signal.SIGKILL
+    restarted = Daemon(tmp_path, {"alpha": alpha.port}).start()  # the stale socket is replaced
+    try:
+        restarted.wait(lambda: restarted.vehicle("alpha")["link"] == "up", 20, "link")
+        status = restarted.vehicle("alpha")
+        assert status["phase"] == "foreign" and status["armed"]
+        refused = restarted.cli("takeoff", "--alt", "1.0")
+        assert refused.returncode == 3 and "not ours to fly" in refused.stderr
+        assert restarted.cli("land").returncode == 3
+        restarted.wait(lambda: restarted.vehicle("alpha")["phase"] == "idle", 60, "disarmed")
+        assert restarted.vehicle("alpha")["counters"]["setpoints_sent"] == 0
+    finally:
+        assert restarted.stop() == 0
+    truth = alpha.truth
+    modes = [r["mode"] for r in truth]
+    last_offboard = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
+    assert modes[last_offboard + 1] == "AUTO.LAND"
+    assert "OFFBOARD" not in modes[last_offboard + 1 :]  # nobody took it back
+    descent = [float(r["vd_m_s"]) for r in truth[last_offboard:]]
+    assert max(descent) < 1.2  # it was landed, it did not fall
+    assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
+
+
+def test_sd_notify_against_a_real_notify_socket(tmp_path, vehicles):
+    """READY=1 (with STATUS=) once the links are up, STATUS= on changes, WATCHDOG=1 at
+    WATCHDOG_USEC / 4 from the control loop, STOPPING=1 on SIGTERM."""
+    address = tmp_path / "notify.sock"
+    listener = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    listener.bind(str(address))
+    listener.settimeout(0.2)
+    alpha = vehicles("alpha")
+    daemon = Daemon(
+        tmp_path,
+        {"alpha": alpha.port},
+        env={"NOTIFY_SOCKET": str(address), "WATCHDOG_USEC": "400000"},
+    )
+    messages: list[tuple[float, list[str]]] = []
+    listening = True
+
+    def receive() -> None:  # in a thread, so that arrival times are send times
+        while listening:
+            try:
+                data = listener.recv(4096)
+            except TimeoutError:
+                continue
+            messages.append((time.monotonic(), data.decode().split("\n")))
+
+    receiver = threading.Thread(target=receive, daemon=True)
+    receiver.start()
+    try:
+        daemon.start()
+        time.sleep(2.0)
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        time.sleep(3.0)
+        daemon.process.send_signal(signal.SIGTERM)
+        time.sleep(1.0)
+        assert daemon.stop(timeout_s=90) == 0  # a second SIGTERM
+        time.sleep(0.3)
+    finally:
+        listening = False
+        receiver.join()
+        listener.close()
+    lines = [line for _, message in messages for line in message]
+    ready = next(i for i, (_, m) in enumerate(messages) if "READY=1" in m)
+    assert any(line.startswith("STATUS=alpha: ") for line in messages[ready][1])
+    statuses = [line for line in lines if line.startswith("STATUS=")]
+    assert any("prestream" in s or "spool_up" in s or "flying" in s for s in statuses)
+    # on change, not per tick
+    assert all(a != b for a, b in itertools.pairwise(statuses)) and len(statuses) < 30
+    pings = [t for t, m in messages if m == ["WATCHDOG=1"]]
+    assert len(pings) >= 20
+    gaps = [b - a for a, b in itertools.pairwise(pings)]
+    assert max(gaps) < 0.4  # never a gap that would let WatchdogSec=0.4 s fire
+    assert min(gaps) > 0.05  # throttled to WATCHDOG_USEC / 4, not one per tick
+    stopping = next(i for i, (_, m) in enumerate(messages) if "STOPPING=1" in m)
+    assert stopping > ready
+    assert any(line.startswith("STATUS=stopping") for line in messages[stopping][1])
+    # the second SIGTERM (from stop()) did not abandon the landing
+    assert any(e.get("event") == "already_stopping" for e in daemon.events())
+    assert any(e.get("event") == "flight_ended" for e in daemon.events())
