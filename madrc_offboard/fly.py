@@ -8,13 +8,13 @@ SIGTERM or SIGINT while airborne lands the vehicle (bounded by
 from __future__ import annotations
 
 import asyncio
-import signal
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from .config import Config
 from .mission import Mission
+from .signals import stop_on_signals
 from .vehicle import Ending, FlightRefused, VehicleAgent, replace_connect
 
 EXIT_CODES = {
@@ -63,8 +63,7 @@ async def fly(
     started = time.monotonic()
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
-    for signum in (signal.SIGTERM, signal.SIGINT):
-        loop.add_signal_handler(signum, stop.set)
+    restore_signals = stop_on_signals(loop, stop)
     await agent.start()
     log_directory = None
     try:
@@ -87,8 +86,7 @@ async def fly(
                     agent.ending_reason = str(error)
         log_directory = log_directory or agent.flight_directory
     finally:
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            loop.remove_signal_handler(signum)
+        restore_signals()
         status = agent.status()
         await agent.stop()
     ending = agent.ending or Ending.REFUSED
@@ -115,10 +113,9 @@ async def _flight(agent: VehicleAgent, mission: Mission) -> None:
 async def _land_on_signal(agent: VehicleAgent, bound_s: float) -> None:
     """SIGTERM: land if airborne, within ``bound_s``; past it, the autopilot lands it."""
     if agent.airborne:
-        agent._event("shutdown_landing", bound_s=bound_s)
         try:
-            await asyncio.wait_for(agent.land(), bound_s)
+            await agent.land_within(bound_s)
         except (TimeoutError, FlightRefused):
-            agent._autopilot_land()
+            pass  # the autopilot lands it
     agent.ending = Ending.SIGTERM
     agent.ending_reason = agent.ending_reason or "stopped by a signal"

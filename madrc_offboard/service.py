@@ -14,7 +14,6 @@ from __future__ import annotations
 import asyncio
 import json
 import os
-import signal
 import stat
 import time
 from pathlib import Path
@@ -27,6 +26,7 @@ from .errors import ConfigError
 from .fly import default_log_root
 from .mission import mission_from_json
 from .notify import Notifier
+from .signals import ignore_stop_signals, stop_on_signals
 from .vehicle import FlightRefused, Phase, VehicleAgent
 
 log = structlog.get_logger("madrc_offboard")
@@ -67,13 +67,7 @@ class Service:
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
 
-        def on_signal(signum: int) -> None:
-            if stop.is_set():  # a second one does not abandon a landing: SIGKILL does
-                log.warning("already_stopping", signal=signal.Signals(signum).name)
-            stop.set()
-
-        for signum in (signal.SIGTERM, signal.SIGINT):
-            loop.add_signal_handler(signum, on_signal, signum)
+        stop_on_signals(loop, stop)
         self.log_root.mkdir(parents=True, exist_ok=True)
         for agent in self.agents.values():
             await agent.start()
@@ -89,8 +83,7 @@ class Service:
             await stop.wait()
         finally:
             await self._shutdown(server)
-            for signum in (signal.SIGTERM, signal.SIGINT):
-                loop.remove_signal_handler(signum)
+            ignore_stop_signals()
         return 0
 
     async def _listen(self) -> asyncio.AbstractServer:
@@ -140,10 +133,7 @@ class Service:
 
     async def _land_within(self, agent: VehicleAgent, bound_s: float) -> None:
         try:
-            await asyncio.wait_for(agent.land(), bound_s)
-        except (TimeoutError, FlightRefused):
-            agent._autopilot_land()
-            raise
+            await agent.land_within(bound_s)
         finally:
             if agent.ending is None or str(agent.ending) == "LANDED":
                 agent.ending_reason = "SIGTERM: landed before stopping"

@@ -942,6 +942,15 @@ class VehicleAgent:
             self._begin_landing()
         await self.until_landed()
 
+    async def land_within(self, bound_s: float) -> None:
+        """Shutdown: land within ``bound_s``; past it, or refused, the autopilot lands it."""
+        self._event("shutdown_landing", bound_s=bound_s)
+        try:
+            await asyncio.wait_for(self.land(), bound_s)
+        except (TimeoutError, FlightRefused):
+            self._autopilot_land()
+            raise
+
     async def until_landed(self, timeout_s: float = 600.0) -> None:
         await self._until(
             lambda: self.phase not in (Phase.LANDING, Phase.TOUCHDOWN, Phase.STALE_HOLD),

@@ -187,3 +187,50 @@ def test_hostile_control_requests(tmp_path, vehicles):
         assert daemon.status()["vehicles"][0]["phase"] == "idle"
     finally:
         assert daemon.stop() == 0
+
+
+def test_fly_lands_on_sigterm(tmp_path, vehicles):
+    """`fly` stopped by SIGTERM mid-mission lands, disarms and exits non-zero saying so."""
+    import subprocess
+
+    alpha = vehicles("alpha")
+    (tmp_path / "config.yaml").write_text("service: {clock: vehicle}\n")
+    mission = tmp_path / "long.yaml"
+    mission.write_text(LONG)
+    logs = tmp_path / "logs"
+    fly = subprocess.Popen(
+        [
+            str(EXECUTABLE),
+            "fly",
+            "--mission",
+            str(mission),
+            "--config",
+            str(tmp_path / "config.yaml"),
+            "--connect",
+            f"udpin:127.0.0.1:{alpha.port}",
+            "--log-dir",
+            str(logs),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 60
+
+    def moving() -> bool:
+        try:  # the file is being written: its last line may be partial
+            return any(float(r["north_m"]) > 0.5 for r in alpha.truth[-5:-1])
+        except (OSError, TypeError, ValueError):
+            return False
+
+    while not moving():
+        assert fly.poll() is None and time.monotonic() < deadline, fly.communicate()
+        time.sleep(0.2)
+    fly.send_signal(signal.SIGTERM)
+    _, err = fly.communicate(timeout=90)
+    assert fly.returncode != 0
+    assert "fly: SIGTERM" in err
+    truth = alpha.truth
+    assert _on_ground_disarmed(truth)
+    assert float(truth[-1]["north_m"]) < 2.9  # it landed where it was, mission abandoned
+    assert {r["mode"] for r in truth if float(r["down_m"]) < -0.05} == {"OFFBOARD"}
