@@ -35,6 +35,7 @@ study: install
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
 	$(BIN)/python benchmarks/bench_lockstep.py
+	$(BIN)/python benchmarks/bench_link.py
 
 clean:
 	rm -rf $(VENV) demo-out study-out build dist *.egg-info .pytest_cache .ruff_cache

@@ -105,10 +105,11 @@ flight:  # How a flight is begun and ended.
   yaw_rate_deg_s: 45.0  # fastest heading change asked [deg/s] [1.0, 360.0]; -
 safety:  # What the service does when things go wrong.
   stale_position_s: 0.3  # no fresh position this long: hold level at hover thrust [s] [0.02, 10.0]; issue 4
-  stale_land_s: 2.0  # still no position after this long: land [s] [0.1, 60.0]; issue 4
+  stale_land_s: 2.0  # still no position after this long: the autopilot lands it [s] [0.1, 60.0]; issue 4
   max_speed_m_s: 20.0  # a position sample implying more than this is refused as implausible [m/s] [1.0, 200.0]; -
   geofence_min_ned_m: [-50.0, -50.0, -30.0]  # geofence box, lower corner, local NED [m] [-100000.0, 100000.0]; -
   geofence_max_ned_m: [50.0, 50.0, 10.0]  # geofence box, upper corner, local NED [m] [-100000.0, 100000.0]; -
   ceiling_m: 20.0  # highest altitude above the take-off point [m] [0.5, 1000.0]; -
   link_lost_s: 3.0  # no HEARTBEAT this long: the link is lost [s] [0.5, 60.0]; -
   shutdown_s: 60.0  # SIGTERM: bound on landing before the service exits regardless [s] [1.0, 600.0]; -
+  orphan: land  # a vehicle found armed in our mode (our last run died): tell its autopilot to land it, or leave it (another program flies it) [-] land | leave; -

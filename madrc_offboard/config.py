@@ -391,7 +391,7 @@ class SafetyConfig:
         0.3, "s", "no fresh position this long: hold level at hover thrust", "issue 4", 0.02, 10.0
     )
     stale_land_s: float = param(
-        2.0, "s", "still no position after this long: land", "issue 4", 0.1, 60.0
+        2.0, "s", "still no position after this long: the autopilot lands it", "issue 4", 0.1, 60.0
     )
     max_speed_m_s: float = param(
         20.0,
@@ -418,6 +418,14 @@ class SafetyConfig:
         "-",
         1.0,
         600.0,
+    )
+    orphan: str = param(
+        "land",
+        "-",
+        "a vehicle found armed in our mode (our last run died): tell its autopilot to land "
+        "it, or leave it (another program flies it)",
+        "-",
+        choices=("land", "leave"),
     )
 
 

@@ -6,11 +6,13 @@ parses; the event loop watches the connection's file descriptor
 (``loop.add_reader``) and parses each datagram on the loop's own thread the
 moment it is readable. No reader thread, so no hand-over queue and no lock, and
 the message is in the controller's hands with nothing but the loop's wake-up
-between the socket and the tick (measured in ``benchmarks/bench_link.py``: the
-median datagram-to-callback time is a few tens of µs on these machines; a
-reader thread handing over with ``call_soon_threadsafe`` adds a thread switch on
-every message). The price is that parsing happens on the loop: ≈ 10 µs a
-message with pymavlink's Python codec, about 0.05 % of a 20 ms period at 50 Hz.
+between the socket and the tick. ``benchmarks/bench_link.py`` (200 Hz of
+LOCAL_POSITION_NED over loopback UDP from another process, a 50 Hz controller
+tick on the loop) measured send-to-callback p50 180 µs, p99 0.38–0.39 ms with
+``add_reader``; a reader thread handing over with ``call_soon_threadsafe`` gave
+p50 190–260 µs, p99 0.54–0.75 ms — the thread switch on every message. The
+price is that parsing happens on the loop: 5–8 µs a message with pymavlink's
+Python codec, well under 0.1 % of a 20 ms period at 50 Hz.
 
 Commands are retried a bounded number of times; a mode or arming change counts
 as done when the vehicle's HEARTBEAT shows it, even if every ACK was lost.
@@ -19,6 +21,7 @@ as done when the vehicle's HEARTBEAT shows it, even if every ACK was lost.
 from __future__ import annotations
 
 import asyncio
+import math
 import struct
 import time
 from collections import Counter
@@ -29,6 +32,7 @@ from .mavlink import mavlink, mavutil, pack, reset_parser
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
+PEER_SILENT_S = 3.0  # UDP: silence of the vehicle's address before another may replace it
 RESULT_NAMES = {
     value: name[len("MAV_RESULT_") :]
     for name, value in vars(mavlink).items()
@@ -94,6 +98,8 @@ class VehicleLink:
         self.connection = None
         self._acks: dict[int, asyncio.Future] = {}
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.peer = None  # UDP: the vehicle's address, from its HEARTBEAT
+        self.peer_heard = -math.inf
 
     def open(self) -> None:
         try:
@@ -123,7 +129,12 @@ class VehicleLink:
     def _readable(self) -> None:
         while self.connection is not None:
             try:
-                data = self.connection.recv(65535)
+                if self._datagrams:  # where it came from, too (pymavlink's recv drops it)
+                    data, address = self.connection.port.recvfrom(65535)
+                else:
+                    data, address = self.connection.recv(65535), None
+            except BlockingIOError:
+                return
             except OSError:
                 self.counters["read_errors"] += 1
                 return
@@ -137,8 +148,40 @@ class VehicleLink:
             except Exception:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1
                 continue
+            if address is not None and not self._from_vehicle(address, messages, arrived):
+                self.counters["foreign_datagrams"] += 1
+                continue
             for message in messages:
                 self._dispatch(message, arrived)
+
+    def _from_vehicle(self, address, messages, arrived: float) -> bool:
+        """UDP: only the vehicle's address is listened to, and only it is sent to.
+
+        pymavlink's ``udpin`` would answer every address that ever sent a datagram —
+        garbage included — and take messages from any of them. The address is pinned
+        to the one the vehicle's HEARTBEAT came from, and re-pinned only after
+        PEER_SILENT_S without a datagram from it (the vehicle restarted elsewhere).
+        """
+        if address == self.peer:
+            self.peer_heard = arrived
+            return True
+        if self.peer is not None and arrived - self.peer_heard < PEER_SILENT_S:
+            return False
+        if not any(self._is_vehicle_heartbeat(m) for m in messages):
+            return False
+        self.peer, self.peer_heard = address, arrived
+        if self.connection.udp_server:
+            self.connection.clients = {address}
+            self.connection.clients_last_alive = {address: time.time()}
+        return True
+
+    def _is_vehicle_heartbeat(self, message) -> bool:
+        return (
+            message.get_type() == "HEARTBEAT"
+            and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID
+            and message.type != mavlink.MAV_TYPE_GCS
+            and (self.target_system == 0 or message.get_srcSystem() == self.target_system)
+        )
 
     def _dispatch(self, message, arrived: float) -> None:
         kind = message.get_type()
@@ -147,11 +190,7 @@ class VehicleLink:
             return
         source = message.get_srcSystem()
         if self.target_system == 0:
-            if (
-                kind == "HEARTBEAT"
-                and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-                and message.type != mavlink.MAV_TYPE_GCS
-            ):
+            if self._is_vehicle_heartbeat(message):
                 self.target_system = source
                 self.target_component = message.get_srcComponent()
             else:

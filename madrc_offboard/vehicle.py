@@ -158,6 +158,7 @@ class VehicleAgent:
         self.flight_started = 0.0
         self.ending: Ending | None = None
         self.fence_hold_since: float | None = None  # control time the geofence hold began
+        self._handover: asyncio.Task | None = None  # the autopilot's landing, being asked
         self.ending_reason = ""
         self.mission: Mission | None = None
         self.mission_active = False
@@ -193,6 +194,11 @@ class VehicleAgent:
         self._event("link_opened", connect=self.link.url)
 
     async def stop(self) -> None:
+        if self._handover is not None and not self._handover.done():
+            try:  # a landing being handed to the autopilot is let finish asking
+                await asyncio.wait_for(self._handover, self._command_budget())
+            except (TimeoutError, asyncio.CancelledError):
+                pass
         self._running = False
         for task in [*self._tasks, self._sequence]:
             if task is not None and not task.done():
@@ -251,6 +257,12 @@ class VehicleAgent:
             )
             if self.armed:
                 self._set_phase(Phase.FOREIGN, reason="armed before we flew it")
+                if self._in_our_mode() and self.config.safety.orphan == "land":
+                    # left in OFFBOARD / GUIDED_NOGPS by a run of ours that died: PX4's
+                    # offboard-loss failsafe may land it, ArduPilot's GUID_TIMEOUT only
+                    # levels and holds — the autopilot's own landing, never our control
+                    self._event("orphan_landing", level="warning", mode=self.custom_mode)
+                    self._autopilot_land()
 
     def _on_position(self, message, arrived: float) -> None:
         position = np.array([message.x, message.y, message.z], dtype=float)
@@ -327,6 +339,11 @@ class VehicleAgent:
                 self._tick()
             except Exception as error:  # the loop must outlive a bug in one tick
                 self._event("tick_failed", level="error", error=repr(error))
+
+    def _in_our_mode(self) -> bool:
+        if self.flavour == "px4":
+            return px4_mode_parts(self.custom_mode or 0)[0] == PX4_MAIN_OFFBOARD
+        return self.custom_mode == ARDUPILOT_GUIDED_NOGPS
 
     def _phase_correction(self, next_tick: float) -> float:
         """Seconds to move the next real-time tick so that it lands just after a sample.
@@ -582,39 +599,24 @@ class VehicleAgent:
                 self._sequence = asyncio.create_task(self._disarm_after_landing())
 
     def _autopilot_land(self) -> None:
-        """Hand the vehicle to the autopilot's own landing (it has its own estimator)."""
+        """Hand the vehicle to the autopilot's own landing (it has its own estimator):
+        PX4 MAV_CMD_NAV_LAND, ArduPilot LAND (mode 9); resent like any command until the
+        heartbeat shows it out of our mode, in the background."""
         if self.flavour == "px4":
-            self.link.send(
-                mavlink.MAVLink_command_long_message(
-                    self.link.target_system,
-                    self.link.target_component,
-                    mavlink.MAV_CMD_NAV_LAND,
-                    0,
-                    0,
-                    0,
-                    0,
-                    math.nan,
-                    0,
-                    0,
-                    0,
-                )
-            )
+            name, command, params = "NAV_LAND", mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan)
         else:
-            self.link.send(
-                mavlink.MAVLink_command_long_message(
-                    self.link.target_system,
-                    self.link.target_component,
-                    mavlink.MAV_CMD_DO_SET_MODE,
-                    0,
-                    1,
-                    9,
-                    0,
-                    0,
-                    0,
-                    0,
-                    0,
+            name, command, params = "DO_SET_MODE LAND", mavlink.MAV_CMD_DO_SET_MODE, (1, 9, 0)
+
+        async def hand_over() -> None:
+            try:
+                await self._command(
+                    name, command, params, lambda: not self.armed or not self._in_our_mode()
                 )
-            )
+            except FlightRefused as error:
+                self._event("autopilot_land_failed", level="error", error=str(error))
+
+        if self._handover is None or self._handover.done():
+            self._handover = asyncio.create_task(hand_over())
 
     def _finish(self, ending: Ending, reason: str, release: bool = False) -> None:
         if self.phase in (Phase.IDLE, Phase.RELEASED) and self.flight is None and self.ending:

@@ -2,6 +2,7 @@
 daemon killed and restarted in flight, and sd_notify against a real NOTIFY_SOCKET."""
 
 import itertools
+import math
 import signal
 import socket
 import threading
@@ -151,11 +152,23 @@ def test_geofence_stops_the_mission_and_lands(tmp_path, vehicles):
     assert geofence["position"][0] > 0.3
 
 
-def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(tmp_path, vehicles):
+@pytest.mark.parametrize(
+    ("flags", "our_mode", "landing_mode"),
+    [
+        ((), "OFFBOARD", "AUTO.LAND"),
+        (("--autopilot", "ardupilot", "--guid-options", "8"), "GUIDED_NOGPS", "LAND"),
+    ],
+    ids=["px4", "ardupilot"],
+)
+def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(
+    tmp_path, vehicles, flags, our_mode, landing_mode
+):
     """SIGKILL while hovering, restarted at once (systemd's Restart=on-failure): the new
-    daemon finds the vehicle armed and not its own — it sends nothing, refuses a take-off,
-    and PX4's offboard-loss failsafe lands it; once disarmed it is ours again."""
-    alpha = vehicles("alpha")
+    daemon finds the vehicle armed in our mode with nobody flying it. It sends no setpoint,
+    refuses a take-off and a landing of its own, and hands the vehicle to the autopilot's
+    landing (ArduPilot's GUID_TIMEOUT would only level it and hold); once disarmed, it is
+    ours again."""
+    alpha = vehicles("alpha", *flags)
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
     daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
     assert daemon.cli("takeoff", "--alt", "1.5").returncode == 0
@@ -173,14 +186,35 @@ def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(tmp_path, vehi
         assert restarted.vehicle("alpha")["counters"]["setpoints_sent"] == 0
     finally:
         assert restarted.stop() == 0
+    assert any(e.get("event") == "orphan_landing" for e in restarted.events())
     truth = alpha.truth
     modes = [r["mode"] for r in truth]
-    last_offboard = max(i for i, m in enumerate(modes) if m == "OFFBOARD")
-    assert modes[last_offboard + 1] == "AUTO.LAND"
-    assert "OFFBOARD" not in modes[last_offboard + 1 :]  # nobody took it back
-    descent = [float(r["vd_m_s"]) for r in truth[last_offboard:]]
+    last_ours = max(i for i, m in enumerate(modes) if m == our_mode)
+    assert modes[last_ours + 1] == landing_mode
+    assert our_mode not in modes[last_ours + 1 :]  # nobody took it back
+    descent = [float(r["vd_m_s"]) for r in truth[last_ours:]]
     assert max(descent) < 1.2  # it was landed, it did not fall
     assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
+
+
+def test_an_orphan_is_left_alone_when_configured(tmp_path, vehicles):
+    """safety.orphan: leave — for a vehicle another program may be flying: nothing sent."""
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+    assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+    _hover(daemon, 1.0)
+    assert daemon.stop(signal.SIGKILL) == -signal.SIGKILL
+    restarted = Daemon(tmp_path, {"alpha": alpha.port}, config="safety: {orphan: leave}\n")
+    restarted.start()
+    try:
+        restarted.wait(lambda: restarted.vehicle("alpha")["link"] == "up", 20, "link")
+        assert restarted.vehicle("alpha")["phase"] == "foreign"
+        # PX4's own offboard-loss failsafe lands it
+        restarted.wait(lambda: restarted.vehicle("alpha")["phase"] == "idle", 60, "disarmed")
+    finally:
+        assert restarted.stop() == 0
+    assert not any(e.get("event") == "orphan_landing" for e in restarted.events())
 
 
 def test_sd_notify_against_a_real_notify_socket(tmp_path, vehicles):
@@ -240,3 +274,65 @@ def test_sd_notify_against_a_real_notify_socket(tmp_path, vehicles):
     # the second SIGTERM (from stop()) did not abandon the landing
     assert any(e.get("event") == "already_stopping" for e in daemon.events())
     assert any(e.get("event") == "flight_ended" for e in daemon.events())
+
+
+def test_hostile_datagrams_to_the_daemon(tmp_path, vehicles):
+    """While it hovers, another address sends garbage, truncated and corrupted frames,
+    NaN positions and a forged HEARTBEAT of the vehicle's own system id: all dropped and
+    counted, none of our setpoints goes to that address, the vehicle holds its hover."""
+    from madrc_offboard.mavlink import mavlink as dialect
+
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker.bind(("127.0.0.1", 0))
+    attacker.settimeout(0.05)
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        _hover(daemon, 1.0)
+        forger = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+        forger.WIRE_PROTOCOL_VERSION = "2.0"
+        nan_position = dialect.MAVLink_local_position_ned_message(
+            0, math.nan, 0, -30.0, 0, 0, 0
+        ).pack(forger)
+        far_position = dialect.MAVLink_local_position_ned_message(0, 40, 0, -30, 0, 0, 0).pack(
+            forger
+        )
+        heartbeat = dialect.MAVLink_heartbeat_message(
+            dialect.MAV_TYPE_QUADROTOR, dialect.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
+        ).pack(forger)
+        corrupted = bytearray(far_position)
+        corrupted[12] ^= 0xFF
+        hostile = [
+            b"\xfd" * 300,
+            bytes(range(256)),
+            far_position[:9],
+            bytes(corrupted),
+            nan_position,
+            far_position,
+            heartbeat + far_position,
+        ]
+        received = 0
+        target = ("127.0.0.1", alpha.port)
+        for _ in range(40):
+            for datagram in hostile:
+                attacker.sendto(datagram, target)
+            try:
+                while attacker.recv(4096):
+                    received += 1
+            except TimeoutError:
+                pass
+        status = daemon.vehicle("alpha")
+        assert status["phase"] == "flying"
+        assert abs(status["position_ned_m"][2] + 1.0) < 0.05
+        assert status["counters"]["foreign_datagrams"] >= 40 * len(hostile) - 5
+        assert received == 0  # nothing of ours went to the attacker
+        assert daemon.cli("land").returncode == 0
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
+        assert daemon.vehicle("alpha")["ending"] == "LANDED"
+    finally:
+        attacker.close()
+        assert daemon.stop() == 0
+    hover = [r for r in alpha.truth if float(r["down_m"]) < -0.95]
+    assert max(abs(float(r["north_m"])) for r in hover) < 0.05
