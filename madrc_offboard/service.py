@@ -184,8 +184,8 @@ class Service:
                 "ok": False,
                 "error": f"unknown command {command!r} (one of {', '.join(COMMANDS)})",
             }
-        if self.stopping and command != "status":
-            return {"ok": False, "error": "the service is stopping"}
+        if self.stopping and command not in ("status", "kill"):  # kill: the emergency, always
+            return {"ok": False, "error": "the service is stopping (landing first)"}
         try:
             targets = self._targets(request)
             if command == "status":

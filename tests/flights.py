@@ -51,6 +51,22 @@ class Flight:
         )
 
 
+def fly_command(mission: Path, config: Path, port: int, log_dir: Path) -> list[str]:
+    """`madrc-offboard fly` listening for the vehicle on 127.0.0.1:port."""
+    return [
+        str(EXECUTABLE),
+        "fly",
+        "--mission",
+        str(mission),
+        "--config",
+        str(config),
+        "--connect",
+        f"udpin:127.0.0.1:{port}",
+        "--log-dir",
+        str(log_dir),
+    ]
+
+
 def fly_mission(
     tmp_path: Path,
     mission: str,
@@ -82,18 +98,9 @@ def fly_mission(
     )
     try:
         result = subprocess.run(
-            [
-                str(EXECUTABLE),
-                "fly",
-                "--mission",
-                str(tmp_path / "mission.yaml"),
-                "--config",
-                str(tmp_path / "config.yaml"),
-                "--connect",
-                f"udpin:127.0.0.1:{port}",
-                "--log-dir",
-                str(tmp_path / "logs"),
-            ],
+            fly_command(
+                tmp_path / "mission.yaml", tmp_path / "config.yaml", port, tmp_path / "logs"
+            ),
             capture_output=True,
             text=True,
             timeout=timeout_s,

@@ -8,7 +8,7 @@ import stat
 import time
 
 import pytest
-from flights import EXECUTABLE
+from flights import EXECUTABLE, fly_command
 from services import Daemon, Emulator
 
 LONG = """\
@@ -137,8 +137,13 @@ def test_sigterm_lands_then_exits(tmp_path, vehicles):
         "hover",
     )
     started = time.monotonic()
-    assert daemon.stop(signal.SIGTERM, timeout_s=90) == 0
+    daemon.process.send_signal(signal.SIGTERM)
+    daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "landing", 10, "landing")
+    refused = daemon.cli("takeoff", "--alt", "1.0")  # while it lands, only status and kill
+    assert refused.returncode == 3 and "stopping" in refused.stderr
+    assert daemon.process.wait(timeout=90) == 0
     print(f"SIGTERM to exit: {time.monotonic() - started:.1f} s")
+    daemon.stop()
     assert _on_ground_disarmed(alpha.truth)
     events = [e.get("event") for e in daemon.events()]
     assert (
@@ -146,6 +151,31 @@ def test_sigterm_lands_then_exits(tmp_path, vehicles):
         < events.index("flight_ended")
         < events.index("service_stopped")
     )
+
+
+def test_kill_while_stopping(tmp_path, vehicles):
+    """SIGTERM starts a landing; `kill` still disarms at once — in the air."""
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20)
+    assert daemon.cli("takeoff", "--alt", "2.0").returncode == 0
+    daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][2] < -1.9, 60, "hover")
+    daemon.process.send_signal(signal.SIGTERM)
+    daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "landing", 10, "landing")
+    killed = daemon.cli("kill")
+    assert killed.returncode == 0, killed.stderr
+    assert daemon.process.wait(timeout=30) == 0
+    daemon.stop()
+    alpha.stop()  # the truth file complete
+    truth = alpha.truth
+    armed = next(i for i, r in enumerate(truth) if r["armed"] == "1")
+    disarmed = next(i for i in range(armed, len(truth)) if truth[i]["armed"] == "0")
+    assert float(truth[disarmed]["down_m"]) < -1.0  # disarmed in the air, as asked
+    assert _ending_of(daemon) == "KILLED"
+
+
+def _ending_of(daemon) -> str:
+    return next(e for e in daemon.events() if e.get("event") == "flight_ended")["ending"]
 
 
 def test_cli_when_the_daemon_is_down(tmp_path):
@@ -199,18 +229,7 @@ def test_fly_lands_on_sigterm(tmp_path, vehicles):
     mission.write_text(LONG)
     logs = tmp_path / "logs"
     fly = subprocess.Popen(
-        [
-            str(EXECUTABLE),
-            "fly",
-            "--mission",
-            str(mission),
-            "--config",
-            str(tmp_path / "config.yaml"),
-            "--connect",
-            f"udpin:127.0.0.1:{alpha.port}",
-            "--log-dir",
-            str(logs),
-        ],
+        fly_command(mission, tmp_path / "config.yaml", alpha.port, logs),
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,

@@ -155,7 +155,8 @@ def test_geofence_stops_the_mission_and_lands(tmp_path, vehicles):
 @pytest.mark.parametrize(
     ("flags", "our_mode", "landing_mode"),
     [
-        ((), "OFFBOARD", "AUTO.LAND"),
+        # COM_OF_LOSS_T 5 s: PX4's own failsafe must not beat the restarted daemon to it
+        (("--scenario", "slow-failsafe.yaml"), "OFFBOARD", "AUTO.LAND"),
         (("--autopilot", "ardupilot", "--guid-options", "8"), "GUIDED_NOGPS", "LAND"),
     ],
     ids=["px4", "ardupilot"],
@@ -168,6 +169,8 @@ def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(
     refuses a take-off and a landing of its own, and hands the vehicle to the autopilot's
     landing (ArduPilot's GUID_TIMEOUT would only level it and hold); once disarmed, it is
     ours again."""
+    (tmp_path / "slow-failsafe.yaml").write_text("autopilot: {offboard_loss_s: 5.0}\n")
+    flags = [str(tmp_path / f) if f.endswith(".yaml") else f for f in flags]
     alpha = vehicles("alpha", *flags)
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
     daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
@@ -245,12 +248,12 @@ def test_sd_notify_against_a_real_notify_socket(tmp_path, vehicles):
     receiver.start()
     try:
         daemon.start()
-        time.sleep(2.0)
-        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
-        time.sleep(3.0)
-        daemon.process.send_signal(signal.SIGTERM)
         time.sleep(1.0)
-        assert daemon.stop(timeout_s=90) == 0  # a second SIGTERM
+        assert daemon.cli("takeoff", "--alt", "2.0").returncode == 0
+        daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][2] < -1.9, 60, "hover")
+        daemon.process.send_signal(signal.SIGTERM)
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "landing", 10, "landing")
+        assert daemon.stop(timeout_s=90) == 0  # a second SIGTERM, while it lands
         time.sleep(0.3)
     finally:
         listening = False
