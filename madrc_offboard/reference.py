@@ -228,12 +228,16 @@ class Shaper:
         h = self.step_s
         if self._piece is None and self._queue:
             self._piece = self._begin(self._queue.popleft())
+        accel_now = np.zeros(3)
         if self._piece is not None:
             position, velocity, accel, done = self._piece.step(h)
             self.raw_target = np.asarray(self._piece.raw_point, dtype=float).copy()
             self.position = np.asarray(position, dtype=float).copy()
             self.velocity = np.asarray(velocity, dtype=float).copy()
             self.accel = np.asarray(accel, dtype=float).copy()
+            # the arriving step still decelerates (fst(k) brings x2 to 0): its
+            # acceleration is fed forward too, or the vehicle overshoots by its lack
+            accel_now = self.accel
             if done:
                 self._piece = None
                 self.velocity = np.zeros(3)
@@ -243,4 +247,4 @@ class Shaper:
         turn = math.remainder(self.yaw_target - self.yaw, math.tau)
         limit = self.yaw_rate * h
         self.yaw = math.remainder(self.yaw + max(-limit, min(limit, turn)), math.tau)
-        return Shaped(self.position.copy(), self.velocity.copy(), self.accel.copy(), self.yaw)
+        return Shaped(self.position.copy(), self.velocity.copy(), accel_now.copy(), self.yaw)

@@ -53,6 +53,8 @@ PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outli
 PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
 PHASE_SLEW_S = 0.0005  # … by at most this much per tick
+VEHICLE_SILENT_S = 0.2  # clock: vehicle — a tick anyway after this much wall time of silence
+MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
 FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
 FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
@@ -140,6 +142,8 @@ class VehicleAgent:
         self._seq = 0
         self._used_seq = 0
         self._phased_seq = 0  # the sample the real-time clock last locked to
+        self._tick_boot_ms: float | None = None  # clock: vehicle — the last tick's vehicle time
+        self._attitude_boot_ms: int | None = None
         self._stream_period_s: float | None = None  # boot-time step of the last two samples
         self._fresh = asyncio.Event()
         self.counters: dict[str, int] = {
@@ -233,6 +237,11 @@ class VehicleAgent:
             values = (message.roll, message.pitch, message.yaw)
             if all(map(math.isfinite, values)):
                 self.attitude = np.array(values)
+                self._attitude_boot_ms = message.time_boot_ms
+                if self.sample is None or self._tick_boot_ms is None:
+                    self._fresh.set()
+                elif message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s:
+                    self._fresh.set()  # positions are missing: attitude keeps the clock
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = message.landed_state
         elif kind == "STATUSTEXT":
@@ -323,10 +332,13 @@ class VehicleAgent:
         while self._running:
             if lockstep:
                 try:
-                    await asyncio.wait_for(self._fresh.wait(), 2 * self.step_s)
+                    await asyncio.wait_for(self._fresh.wait(), VEHICLE_SILENT_S)
                 except TimeoutError:
                     pass
                 self._fresh.clear()
+                for use_sample in self._vehicle_ticks_due():
+                    self._guarded_tick(use_sample)
+                continue
             else:
                 delay = deadline - loop.time()
                 if delay > 0:
@@ -335,10 +347,48 @@ class VehicleAgent:
                 deadline += self._phase_correction(deadline)
                 if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
                     deadline = loop.time() + self.step_s
-            try:
-                self._tick()
-            except Exception as error:  # the loop must outlive a bug in one tick
-                self._event("tick_failed", level="error", error=repr(error))
+            self._guarded_tick(True)
+
+    def _guarded_tick(self, use_sample: bool) -> None:
+        try:
+            self._tick(use_sample)
+        except Exception as error:  # the loop must outlive a bug in one tick
+            self._event("tick_failed", level="error", error=repr(error))
+
+    def _vehicle_ticks_due(self) -> list[bool]:
+        """``clock: vehicle`` — the ticks the vehicle's time_boot_ms says are due, each
+        flagged whether it may use the fresh position.
+
+        One per fresh LOCAL_POSITION_NED; where its time stamp skipped periods (a lost
+        packet), predict-only ticks for them first, so that the control period stays
+        20 ms of vehicle time. With no position, ATTITUDE's time stamp keeps the clock
+        (predict-only ticks: the stale-position hold runs on vehicle time); with the
+        vehicle silent for VEHICLE_SILENT_S of wall time, one tick for supervision.
+        The wall clock never adds ticks while the vehicle speaks — under load, a late
+        sample is late, not a missed period.
+        """
+        period_ms = 1000.0 * self.step_s
+        sample = self.sample
+        if sample is not None and sample.seq != self._used_seq:
+            stamp = sample.boot_ms
+            behind = (
+                1 if self._tick_boot_ms is None else round((stamp - self._tick_boot_ms) / period_ms)
+            )
+            self._tick_boot_ms = stamp
+            if behind < 1 or behind > MAX_CATCH_UP_TICKS:  # a reboot, or a long gap: restart
+                return [True]
+            return [False] * (behind - 1) + [True]
+        if self._attitude_boot_ms is not None and self._tick_boot_ms is not None:
+            behind = int((self._attitude_boot_ms - self._tick_boot_ms) // period_ms)
+            if behind >= 2:  # positions missing beyond a period: keep vehicle time
+                ticks = min(behind - 1, MAX_CATCH_UP_TICKS)
+                self._tick_boot_ms += ticks * period_ms
+                return [False] * ticks
+            if behind < 0:  # the vehicle rebooted
+                self._tick_boot_ms = self._attitude_boot_ms
+        if time.monotonic() - (self.last_tick or 0.0) >= VEHICLE_SILENT_S:
+            return [False]
+        return []
 
     def _in_our_mode(self) -> bool:
         if self.flavour == "px4":
@@ -364,7 +414,7 @@ class VehicleAgent:
         error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
         return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))
 
-    def _tick(self) -> None:
+    def _tick(self, use_sample: bool = True) -> None:
         now = time.monotonic()
         self.counters["ticks"] += 1
         self.clock_s += self.step_s
@@ -372,7 +422,7 @@ class VehicleAgent:
             self.periods_ms.append(1000.0 * (now - self.last_tick))
         self.last_tick = now
         sample = self.sample
-        fresh = sample is not None and sample.seq != self._used_seq
+        fresh = use_sample and sample is not None and sample.seq != self._used_seq
         if fresh:
             self._used_seq = sample.seq
             self.sample_clock_s = self.clock_s

@@ -151,7 +151,8 @@ class Emulator:
             for g in scenario.disturbance.gusts
         ]
         seeds = np.random.SeedSequence(scenario.noise.seed).spawn(3)
-        self.noise_rng = np.random.default_rng(seeds[0])
+        self.noise_seed = seeds[0]
+        self.noise_rng = np.random.default_rng(self.noise_seed)
         self.uplink = FaultyChannel(
             scenario.link.uplink, scenario.link.blackouts, np.random.default_rng(seeds[1])
         )
@@ -212,6 +213,12 @@ class Emulator:
     def step(self) -> None:
         """One control period: the autopilot decides, the plant moves, telemetry goes out."""
         actuation, events = self.autopilot.control(self.sim_s, self.view)
+        if actuation.armed and not self.actuation.armed:
+            # each flight's noise starts afresh at arming, from the seed and the flight's
+            # number: how long the vehicle idled first (wall time, before a lockstep
+            # client engaged) does not change what a flight sees — lockstep flights repeat
+            self.noise_rng = np.random.default_rng(self.noise_seed.spawn(1)[0])
+            self._draw_noise()
         self.actuation = actuation
         for message in events:
             self.send(message)

@@ -202,7 +202,9 @@ def test_a_daemon_killed_in_flight_does_not_fly_it_when_restarted(
 
 def test_an_orphan_is_left_alone_when_configured(tmp_path, vehicles):
     """safety.orphan: leave — for a vehicle another program may be flying: nothing sent."""
-    alpha = vehicles("alpha")
+    scenario = tmp_path / "slow-failsafe.yaml"  # still in OFFBOARD when the daemon is back
+    scenario.write_text("autopilot: {offboard_loss_s: 5.0}\n")
+    alpha = vehicles("alpha", "--scenario", str(scenario))
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
     daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
     assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
@@ -212,7 +214,8 @@ def test_an_orphan_is_left_alone_when_configured(tmp_path, vehicles):
     restarted.start()
     try:
         restarted.wait(lambda: restarted.vehicle("alpha")["link"] == "up", 20, "link")
-        assert restarted.vehicle("alpha")["phase"] == "foreign"
+        status = restarted.vehicle("alpha")
+        assert status["phase"] == "foreign" and status["mode"] == "OFFBOARD"
         # PX4's own offboard-loss failsafe lands it
         restarted.wait(lambda: restarted.vehicle("alpha")["phase"] == "idle", 60, "disarmed")
     finally:
