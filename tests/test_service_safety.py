@@ -112,9 +112,10 @@ def test_stale_position_holds_then_lands_in_real_time(tmp_path, vehicles):
 def test_geofence_stops_the_mission_and_lands(tmp_path, vehicles):
     """A gust pushes the vehicle through a tight fence: mission stopped, hold, land."""
     scenario = tmp_path / "gust.yaml"
-    # PX4 boots, pre-streams, arms, spools and climbs within 8 s of simulated time
+    # late enough for any start-up: before a client engages, the emulator paces at
+    # --speed 3, so a slow start costs up to 3 s of simulated time per wall second
     scenario.write_text(
-        "disturbance:\n  gusts: [{start_s: 11.0, duration_s: 1.0, accel_ned_m_s2: [3.0, 0, 0]}]\n"
+        "disturbance:\n  gusts: [{start_s: 40.0, duration_s: 1.0, accel_ned_m_s2: [3.0, 0, 0]}]\n"
     )
     alpha = vehicles("alpha", "--scenario", str(scenario), "--noise-position", "0")
     daemon = Daemon(
