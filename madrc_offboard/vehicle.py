@@ -5,9 +5,10 @@ lockstep) takes the freshest accepted position and the measured attitude, steps
 the pure core with the shaped reference, and sends SET_ATTITUDE_TARGET. A tick
 with no fresh sample still runs: the observer predicts without a correction.
 The deadline clock is phase-locked, gently, to a 50 Hz position stream so that
-it ticks just after each sample (``_phase_correction``): measured in real time
-against the emulator, position-in → setpoint-out latency p50 3 ms instead of the
-~10 ms a free-running clock gives, with the period at 20 ms ± 0.5 ms of slew.
+it ticks just after each sample (``_phase_correction``), and waits up to
+PHASE_GRACE_S for a sample that is a little late rather than using it a period
+later. Measured in real time against the emulator: position-in → setpoint-out
+latency p50 3 ms instead of the ~10 ms a free-running clock gives.
 
 Flights are sequences (``takeoff``, ``fly_mission``, ``land``) that run beside the
 tick and change its phase; ``_supervise`` watches, every tick, for what must end
@@ -53,6 +54,7 @@ PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outli
 PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
 PHASE_SLEW_S = 0.0005  # … by at most this much per tick
+PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
 VEHICLE_SILENT_S = 0.2  # clock: vehicle — a tick anyway after this much wall time of silence
 MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
@@ -142,6 +144,7 @@ class VehicleAgent:
         self._seq = 0
         self._used_seq = 0
         self._phased_seq = 0  # the sample the real-time clock last locked to
+        self._vehicle_clock = config.service.clock == "vehicle"
         self._tick_boot_ms: float | None = None  # clock: vehicle — the last tick's vehicle time
         self._attitude_boot_ms: int | None = None
         self._stream_period_s: float | None = None  # boot-time step of the last two samples
@@ -238,10 +241,13 @@ class VehicleAgent:
             if all(map(math.isfinite, values)):
                 self.attitude = np.array(values)
                 self._attitude_boot_ms = message.time_boot_ms
-                if self.sample is None or self._tick_boot_ms is None:
+                if self._vehicle_clock and (
+                    self.sample is None
+                    or self._tick_boot_ms is None
+                    # positions are missing: the attitude's time stamp keeps the clock
+                    or message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s
+                ):
                     self._fresh.set()
-                elif message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s:
-                    self._fresh.set()  # positions are missing: attitude keeps the clock
         elif kind == "EXTENDED_SYS_STATE":
             self.landed_state = message.landed_state
         elif kind == "STATUSTEXT":
@@ -328,7 +334,7 @@ class VehicleAgent:
     async def _tick_loop(self) -> None:
         loop = asyncio.get_running_loop()
         deadline = loop.time() + self.step_s
-        lockstep = self.config.service.clock == "vehicle"
+        lockstep = self._vehicle_clock
         while self._running:
             if lockstep:
                 try:
@@ -343,6 +349,13 @@ class VehicleAgent:
                 delay = deadline - loop.time()
                 if delay > 0:
                     await asyncio.sleep(delay)
+                if self._locked() and not self._fresh.is_set():
+                    # this period's sample is a little late: worth a few ms, not a period
+                    try:
+                        await asyncio.wait_for(self._fresh.wait(), PHASE_GRACE_S)
+                    except TimeoutError:
+                        pass
+                self._fresh.clear()
                 deadline += self.step_s
                 deadline += self._phase_correction(deadline)
                 if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
@@ -395,6 +408,11 @@ class VehicleAgent:
             return px4_mode_parts(self.custom_mode or 0)[0] == PX4_MAIN_OFFBOARD
         return self.custom_mode == ARDUPILOT_GUIDED_NOGPS
 
+    def _locked(self) -> bool:
+        """The position stream runs at our own rate: the real-time clock may lock to it."""
+        period = self._stream_period_s
+        return period is not None and abs(period - self.step_s) <= 0.1 * self.step_s
+
     def _phase_correction(self, next_tick: float) -> float:
         """Seconds to move the next real-time tick so that it lands just after a sample.
 
@@ -404,12 +422,10 @@ class VehicleAgent:
         within that — it keeps the period steady and the latency small. Locks only to
         a stream at our own rate (the boot-time step between samples says so).
         """
-        sample, period = self.sample, self._stream_period_s
-        if sample is None or sample.seq == self._phased_seq or period is None:
+        sample = self.sample
+        if sample is None or sample.seq == self._phased_seq or not self._locked():
             return 0.0
         self._phased_seq = sample.seq
-        if abs(period - self.step_s) > 0.1 * self.step_s:
-            return 0.0
         target = sample.arrived + PHASE_LEAD_S
         error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
         return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))
