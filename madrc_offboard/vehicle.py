@@ -55,7 +55,7 @@ PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
 PHASE_SLEW_S = 0.0005  # … by at most this much per tick
 PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
-VEHICLE_SILENT_S = 0.2  # clock: vehicle — a tick anyway after this much wall time of silence
+VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
 MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
 FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
@@ -342,8 +342,12 @@ class VehicleAgent:
                 except TimeoutError:
                     pass
                 self._fresh.clear()
-                for use_sample in self._vehicle_ticks_due():
-                    self._guarded_tick(use_sample)
+                due = self._vehicle_ticks_due()
+                if due is None:  # the vehicle is silent: watch it, but its time stands still
+                    self._supervise(time.monotonic(), False)
+                    continue
+                for index, use_sample in enumerate(due):  # only the present one is sent
+                    self._guarded_tick(use_sample, send=index == len(due) - 1)
                 continue
             else:
                 delay = deadline - loop.time()
@@ -362,23 +366,23 @@ class VehicleAgent:
                     deadline = loop.time() + self.step_s
             self._guarded_tick(True)
 
-    def _guarded_tick(self, use_sample: bool) -> None:
+    def _guarded_tick(self, use_sample: bool, send: bool = True) -> None:
         try:
-            self._tick(use_sample)
+            self._tick(use_sample, send)
         except Exception as error:  # the loop must outlive a bug in one tick
             self._event("tick_failed", level="error", error=repr(error))
 
-    def _vehicle_ticks_due(self) -> list[bool]:
+    def _vehicle_ticks_due(self) -> list[bool] | None:
         """``clock: vehicle`` — the ticks the vehicle's time_boot_ms says are due, each
         flagged whether it may use the fresh position.
 
         One per fresh LOCAL_POSITION_NED; where its time stamp skipped periods (a lost
         packet), predict-only ticks for them first, so that the control period stays
         20 ms of vehicle time. With no position, ATTITUDE's time stamp keeps the clock
-        (predict-only ticks: the stale-position hold runs on vehicle time); with the
-        vehicle silent for VEHICLE_SILENT_S of wall time, one tick for supervision.
-        The wall clock never adds ticks while the vehicle speaks — under load, a late
-        sample is late, not a missed period.
+        (predict-only ticks: the stale-position hold runs on vehicle time). The wall
+        clock never adds ticks — under load, or in lockstep, a late sample is late,
+        not a missed period; None when the vehicle has been silent VEHICLE_SILENT_S:
+        supervision only (a lost link is seen by its HEARTBEAT).
         """
         period_ms = 1000.0 * self.step_s
         sample = self.sample
@@ -400,7 +404,7 @@ class VehicleAgent:
             if behind < 0:  # the vehicle rebooted
                 self._tick_boot_ms = self._attitude_boot_ms
         if time.monotonic() - (self.last_tick or 0.0) >= VEHICLE_SILENT_S:
-            return [False]
+            return None
         return []
 
     def _in_our_mode(self) -> bool:
@@ -430,13 +434,17 @@ class VehicleAgent:
         error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
         return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))
 
-    def _tick(self, use_sample: bool = True) -> None:
+    def _tick(self, use_sample: bool = True, send: bool = True) -> None:
+        """One control period. ``send=False``: a period that has already passed on the
+        vehicle (clock: vehicle, catching up) — the core steps, but nothing is sent, and
+        the predictor remembers the command the vehicle really flew then, the last one."""
         now = time.monotonic()
         self.counters["ticks"] += 1
         self.clock_s += self.step_s
-        if self.last_tick is not None:
-            self.periods_ms.append(1000.0 * (now - self.last_tick))
-        self.last_tick = now
+        if send:
+            if self.last_tick is not None:
+                self.periods_ms.append(1000.0 * (now - self.last_tick))
+            self.last_tick = now
         sample = self.sample
         fresh = use_sample and sample is not None and sample.seq != self._used_seq
         if fresh:
@@ -449,6 +457,18 @@ class VehicleAgent:
         if command is None:
             return
         roll, pitch, yaw, thrust, telemetry = command
+        if not send:
+            if self.last_command is not None and self.state is not None:
+                roll, pitch, yaw, thrust = self.last_command
+                self.state = core.record_sent(
+                    self.state,
+                    np.array([roll]),
+                    np.array([pitch]),
+                    np.array([self._specific(thrust)]),
+                )
+            if self.flight is not None:
+                self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, None)
+            return
         quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
         boot_ms = sample.boot_ms if sample is not None else 0
         self.link.attitude_target(boot_ms, quaternion, thrust)

@@ -109,3 +109,39 @@ def test_raw_step(tmp_path):
     s = score(flight, (1.0, 0.0, -1.0))
     print(s)
     assert s.overshoot_cm <= 5.0 and s.sse_cm <= 1.0, s
+
+
+def test_a_lossy_link_retries_commands_and_still_flies(tmp_path):
+    """15 % of datagrams lost each way: ACKs and positions go missing; commands are resent
+    (or confirmed from HEARTBEAT), ticks without a sample predict, and the flight lands."""
+    flight = fly_mission(
+        tmp_path,
+        RAMP,
+        "--scenario",
+        str(tmp_path / "lossy.yaml"),
+        files={"lossy.yaml": "link:\n  uplink: {loss: 0.15}\n  downlink: {loss: 0.15}\n"},
+    )
+    _landed(flight)
+    predict_only = sum(1 for r in flight.control if r["fresh"] == "0" and r["phase"] == "flying")
+    print(
+        f"lossy link: {predict_only} ticks without a fresh position, {score(flight, (1.0, 0.0, -1.0))}"
+    )
+    assert predict_only > 50  # it really lost samples, and flew on
+    s = score(flight, (1.0, 0.0, -1.0))
+    assert s.sse_cm <= 2.0 and s.overshoot_cm <= 5.0, s
+
+
+def test_commands_never_answered_refuse_the_flight(tmp_path):
+    """Nothing reaches the vehicle: each command is sent 1 + command_retries times, then the
+    flight is refused with that reason, exit 3, and the vehicle never armed."""
+    flight = fly_mission(
+        tmp_path,
+        RAMP,
+        "--scenario",
+        str(tmp_path / "deaf.yaml"),
+        config="flight: {command_timeout_s: 0.2, command_retries: 2}\n",
+        files={"deaf.yaml": "link:\n  uplink: {loss: 1.0}\n"},
+    )
+    assert flight.returncode == 3, flight.stderr[-2000:]
+    assert "DO_SET_MODE OFFBOARD: no answer after 3 attempts" in flight.stderr
+    assert all(r["armed"] == "0" for r in flight.truth)
