@@ -1061,6 +1061,7 @@ class VehicleAgent:
 
     async def kill(self) -> None:
         """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
+        # sent before the flight log is closed (file I/O), then resent until it shows
         self.link.send(
             mavlink.MAVLink_command_long_message(
                 self.link.target_system,

@@ -51,6 +51,25 @@ class Flight:
         )
 
 
+def emulator_command(
+    port: int, truth: Path, *flags: str, lockstep: bool = True, speed: float | None = None
+) -> list[str]:
+    """`madrc-offboard emulator` sending to 127.0.0.1:port, its truth in ``truth``."""
+    timing = (["--lockstep"] if lockstep else []) + (
+        [] if speed is None else ["--speed", str(speed)]
+    )
+    return [
+        str(EXECUTABLE),
+        "emulator",
+        *timing,
+        "--connect",
+        f"udpout:127.0.0.1:{port}",
+        "--truth",
+        str(truth),
+        *flags,
+    ]
+
+
 def fly_command(mission: Path, config: Path, port: int, log_dir: Path) -> list[str]:
     """`madrc-offboard fly` listening for the vehicle on 127.0.0.1:port."""
     return [
@@ -82,16 +101,7 @@ def fly_mission(
     (tmp_path / "config.yaml").write_text(LOCKSTEP_CONFIG + config)
     truth = tmp_path / "truth.csv"
     emulator = subprocess.Popen(
-        [
-            str(EXECUTABLE),
-            "emulator",
-            "--lockstep",
-            "--connect",
-            f"udpout:127.0.0.1:{port}",
-            "--truth",
-            str(truth),
-            *emulator_flags,
-        ],
+        emulator_command(port, truth, *emulator_flags),
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         text=True,

@@ -10,7 +10,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from flights import EXECUTABLE, free_udp_port, read_csv
+from flights import EXECUTABLE, emulator_command, free_udp_port, read_csv
 
 
 class Emulator:
@@ -19,18 +19,10 @@ class Emulator:
     ) -> None:
         self.port = free_udp_port()
         self.truth_path = tmp_path / f"truth-{name}.csv"
-        command = [
-            str(EXECUTABLE),
-            "emulator",
-            "--connect",
-            f"udpout:127.0.0.1:{self.port}",
-            "--truth",
-            str(self.truth_path),
-            *flags,
-        ]
-        if lockstep:
-            # a ceiling, so that a flight does not outrun the CLI commands aimed at it
-            command[2:2] = ["--lockstep", "--speed", str(speed)]
+        # in lockstep --speed is a ceiling: a flight must not outrun the CLI aimed at it
+        command = emulator_command(
+            self.port, self.truth_path, *flags, lockstep=lockstep, speed=speed if lockstep else None
+        )
         self.process = subprocess.Popen(
             command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
         )
