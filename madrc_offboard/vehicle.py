@@ -48,8 +48,10 @@ from .reference import Shaper
 log = structlog.get_logger("madrc_offboard")
 
 LANDING_BELOW_GROUND_M = 0.3  # the landing aims this far into the ground, so that it touches
-TOUCHDOWN_HEIGHT_M = 0.08
-TOUCHDOWN_SPEED_M_S = 0.15
+TOUCHDOWN_HEIGHT_M = 0.08  # touchdown by position: this close to the take-off height …
+TOUCHDOWN_SPEED_M_S = 0.15  # … slower than this vertically …
+TOUCHDOWN_PUSH_M = 0.1  # … and the landing's reference this far below it: the ground holds it
+DISARM_PATIENCE_S = 10.0  # an autopilot's land detector may lag ours: ask again this long
 PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
 PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
@@ -664,12 +666,21 @@ class VehicleAgent:
             self.fence_hold_since = self.clock_s
 
     def _on_ground(self) -> bool:
-        """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still."""
+        """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still,
+        and held there while the landing's reference goes on into the ground. Height and
+        speed alone are not enough: a slow descent (0.1 m/s) crosses the height band slower
+        than the speed bound, still in the air, and its disarm is refused."""
+        if self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
+            return True
         sample = self.sample
-        return self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND or (
-            sample is not None
-            and sample.position_ned_m[2] >= self.ground_down_m - TOUCHDOWN_HEIGHT_M
+        if sample is None:
+            return False
+        down_m = sample.position_ned_m[2]
+        held_up = self.shaper is None or self.shaper.position[2] - down_m > TOUCHDOWN_PUSH_M
+        return (
+            down_m >= self.ground_down_m - TOUCHDOWN_HEIGHT_M
             and abs(sample.velocity_ned_m_s[2]) < TOUCHDOWN_SPEED_M_S
+            and held_up
         )
 
     def _watch_touchdown(self, now: float) -> None:
@@ -1047,13 +1058,31 @@ class VehicleAgent:
         )
 
     async def _disarm_after_landing(self) -> None:
-        try:
-            await self._command(
-                "DISARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0), lambda: not self.armed
-            )
-        except FlightRefused as error:
-            self._event("disarm_failed", level="error", error=str(error))
-            return
+        """On the ground at idle thrust: disarm. The autopilot's own land detector may not
+        agree yet ("Disarming denied: not landed"): ask again each second, and take it
+        disarming itself (PX4's COM_DISARM_LAND) as the same landing. Refused for
+        DISARM_PATIENCE_S: its own landing mode finishes the job."""
+        give_up_s = self.clock_s + DISARM_PATIENCE_S
+        while self.armed:
+            try:
+                await self._command(
+                    "DISARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0), lambda: not self.armed
+                )
+            except FlightRefused as error:
+                if not self.armed:
+                    break
+                if self.clock_s >= give_up_s:
+                    self._event("disarm_failed", level="error", error=str(error))
+                    self._autopilot_land()
+                    self._finish(
+                        Ending.LANDED if self.ending is None else self.ending,
+                        self.ending_reason
+                        or "touched down; the autopilot would not disarm: its landing mode will",
+                        release=True,
+                    )
+                    return
+                self._event("disarm_refused", level="warning", error=str(error))
+                await self._for_control_time(1.0)
         self._finish(
             Ending.LANDED if self.ending is None else self.ending,
             self.ending_reason or "touched down and disarmed",

@@ -64,9 +64,7 @@ from .plant import PlantParams
 from .scenario import Scenario
 
 G = 9.81
-LANDED_DETECT_S = 0.3  # a land detector needs a moment on the ground before it says so
 LAND_DISARM_S = 0.5  # after touchdown in a land mode
-DISARM_AFTER_LANDING_S = 2.0  # PX4 COM_DISARM_LAND
 SETPOINT_FRESH_S = 0.5  # a stream with a gap longer than this starts again
 IDLE_THRUST = 0.05  # armed on the ground, no setpoint
 
@@ -241,7 +239,8 @@ class Autopilot:
         return names.get(self.custom_mode, f"mode {self.custom_mode}")
 
     def landed_state(self, now_s: float, view: VehicleView) -> int:
-        if self.ground_since_s is not None and now_s - self.ground_since_s >= LANDED_DETECT_S:
+        detect_s = self.scenario.autopilot.land_detect_s
+        if self.ground_since_s is not None and now_s - self.ground_since_s >= detect_s:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if not self.armed and view.on_ground:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -518,7 +517,8 @@ class Autopilot:
         grounded_for = 0.0 if self.ground_since_s is None else now_s - self.ground_since_s
         if BEHAVIOUR[self.mode_name] == LAND and landed and grounded_for >= LAND_DISARM_S:
             return events + self._disarm("landed")
-        if landed and self.has_flown and grounded_for >= DISARM_AFTER_LANDING_S:
+        auto_disarm_s = self.scenario.autopilot.disarm_after_landing_s
+        if landed and self.has_flown and auto_disarm_s > 0 and grounded_for >= auto_disarm_s:
             return events + self._disarm("landed")
         preflight = self.params.get("COM_DISARM_PRFLT") or self.params.get("DISARM_DELAY")
         if landed and not self.has_flown and preflight.value > 0:

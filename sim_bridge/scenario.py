@@ -219,6 +219,22 @@ class AutopilotScenario:
         10.0,
     )
     position_dropouts: tuple[Blackout, ...] = ()
+    land_detect_s: float = param(
+        0.3,
+        "s",
+        "on the ground this long before the land detector says so (disarm is refused before)",
+        "PX4/ArduPilot land detector",
+        0.0,
+        60.0,
+    )
+    disarm_after_landing_s: float = param(
+        2.0,
+        "s",
+        "disarm itself this long after landing; 0: never [COM_DISARM_LAND]",
+        "PX4",
+        0.0,
+        600.0,
+    )
     disarm_preflight_s: float = param(
         10.0,
         "s",

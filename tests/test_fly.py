@@ -145,3 +145,42 @@ def test_commands_never_answered_refuse_the_flight(tmp_path):
     assert flight.returncode == 3, flight.stderr[-2000:]
     assert "DO_SET_MODE OFFBOARD: no answer after 3 attempts" in flight.stderr
     assert all(r["armed"] == "0" for r in flight.truth)
+
+
+HOP = """\
+takeoff_altitude: 0.5
+segments:
+  - hold: {duration: 1.0}
+land: true
+"""
+
+
+def test_a_slow_landing_touches_down_before_disarming(tmp_path):
+    """At 0.1 m/s the vehicle crosses the touchdown height band slower than the touchdown
+    speed, still in the air: touchdown is when the ground holds it up, not before (before
+    the fix our disarm was refused "not landed" and the flight never ended)."""
+    flight = fly_mission(tmp_path, HOP, config="flight: {land_speed_m_s: 0.1}\n")
+    _landed(flight)
+    assert "disarm_refused" not in flight.stderr, flight.stderr[-2000:]
+    assert "Disarming denied" not in flight.stderr
+    disarmed = next(i for i, r in enumerate(flight.truth) if i and r["armed"] == "0")
+    assert float(flight.truth[disarmed]["down_m"]) == 0.0  # on the ground when disarmed
+
+
+def test_disarm_waits_for_a_slower_land_detector(tmp_path):
+    """The autopilot's land detector takes 2.5 s and it never disarms itself: our disarm is
+    refused, asked again each second, and accepted once its detector agrees."""
+    flight = fly_mission(
+        tmp_path,
+        HOP,
+        "--scenario",
+        str(tmp_path / "slow-detector.yaml"),
+        files={
+            "slow-detector.yaml": ("autopilot: {land_detect_s: 2.5, disarm_after_landing_s: 0.0}\n")
+        },
+    )
+    _landed(flight)
+    refusals = flight.stderr.count('"disarm_refused"')
+    print(f"slow land detector: {refusals} disarm refusals before it agreed")
+    assert 1 <= refusals <= 4, flight.stderr[-3000:]
+    assert "disarm_failed" not in flight.stderr

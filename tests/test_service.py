@@ -11,10 +11,12 @@ import pytest
 from flights import EXECUTABLE, fly_command
 from services import Daemon, Emulator
 
+# slow enough that a stop sent once it is moving always lands mid-ramp: 15 s simulated,
+# 5 s of wall time at the emulator's speed ceiling of 3, however slowly the CLI starts
 LONG = """\
 takeoff_altitude: 1.0
 segments:
-  - ramp: {to: [3.0, 0.0, -1.0], speed: 0.5}
+  - ramp: {to: [3.0, 0.0, -1.0], speed: 0.2}
   - hold: {duration: 60.0}
 land: false
 """
@@ -71,10 +73,10 @@ def test_a_flight_through_the_socket(tmp_path, vehicles):
         assert status["mission"] and status["armed"] and status["mode"] == "OFFBOARD"
         again = daemon.cli("mission", "start", str(mission))
         assert again.returncode == 3 and "already running" in again.stderr
-        daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][0] > 0.5, 60, "moving")
+        daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][0] > 0.3, 60, "moving")
+        assert daemon.cli("mission", "stop").returncode == 0
         human = daemon.cli("status")
         assert "alpha: flying" in human.stdout and "latency p50/p99/max" in human.stdout
-        assert daemon.cli("mission", "stop").returncode == 0
         time.sleep(0.5)
         first = daemon.vehicle("alpha")["position_ned_m"][0]
         time.sleep(1.0)
@@ -156,7 +158,10 @@ def test_sigterm_lands_then_exits(tmp_path, vehicles):
 def test_kill_while_stopping(tmp_path, vehicles):
     """SIGTERM starts a landing; `kill` still disarms at once — in the air."""
     alpha = vehicles("alpha")
-    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    # a slow descent (1 m takes 10 s simulated) so that the kill reaches it in the air
+    # however slowly the CLI starts on a loaded machine
+    slow = "flight: {land_speed_m_s: 0.1}\n"
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}, config=slow).start()
     daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20)
     assert daemon.cli("takeoff", "--alt", "2.0").returncode == 0
     daemon.wait(lambda: daemon.vehicle("alpha")["position_ned_m"][2] < -1.9, 60, "hover")
@@ -238,7 +243,7 @@ def test_fly_lands_on_sigterm(tmp_path, vehicles):
 
     def moving() -> bool:
         try:  # the file is being written: its last line may be partial
-            return any(float(r["north_m"]) > 0.5 for r in alpha.truth[-5:-1])
+            return any(float(r["north_m"]) > 0.3 for r in alpha.truth[-5:-1])
         except (OSError, TypeError, ValueError):
             return False
 
