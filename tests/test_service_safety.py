@@ -53,21 +53,27 @@ def _rows_between(truth: list[dict], start_s: float, end_s: float) -> list[dict]
     return [r for r in truth if start_s <= float(r["time_s"]) < end_s]
 
 
+# emulator time: the daemon's start, take-off and climb must be over by then, with time
+# to spare on a loaded 2-core machine
+SHORT_DROPOUT_S = 20.0
+LONG_DROPOUT_S = SHORT_DROPOUT_S + 5.0
+
+
 def test_stale_position_holds_then_lands_in_real_time(tmp_path, vehicles):
     """Real time (not lockstep) on both sides: the loop's latency and jitter from `status`,
     a 0.8 s position dropout held level and resumed, a 4 s one handed to the autopilot."""
     scenario = tmp_path / "dropouts.yaml"
     scenario.write_text(
         "autopilot:\n  position_dropouts:\n"
-        "    - {start_s: 14.0, duration_s: 0.8}\n"
-        "    - {start_s: 19.0, duration_s: 4.0}\n"
+        f"    - {{start_s: {SHORT_DROPOUT_S}, duration_s: 0.8}}\n"
+        f"    - {{start_s: {LONG_DROPOUT_S}, duration_s: 4.0}}\n"
     )
     alpha = vehicles("alpha", "--scenario", str(scenario), lockstep=False)
     daemon = Daemon(tmp_path, {"alpha": alpha.port}, clock="realtime").start()
     try:
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
         assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
-        _hover(daemon, 1.0, 13.0)  # before the first dropout
+        _hover(daemon, 1.0, SHORT_DROPOUT_S - 3.0)  # before the first dropout
         time.sleep(2.0)  # a stretch of undisturbed hover for the loop's figures
         loop = daemon.vehicle("alpha")["loop"]
         print(f"real-time loop: latency_ms {loop['latency_ms']}, period_ms {loop['period_ms']}")
@@ -91,7 +97,7 @@ def test_stale_position_holds_then_lands_in_real_time(tmp_path, vehicles):
     assert phases[held + 3] == "released"
     truth = alpha.truth
     # the short dropout: level at the hover thrust, little drift, then back on the reference
-    during = _rows_between(truth, 14.0, 14.9)
+    during = _rows_between(truth, SHORT_DROPOUT_S, SHORT_DROPOUT_S + 0.9)
     drift = max(
         (
             (float(r["north_m"]) - float(during[0]["north_m"])) ** 2
@@ -103,9 +109,13 @@ def test_stale_position_holds_then_lands_in_real_time(tmp_path, vehicles):
     )
     print(f"drift during the 0.8 s dropout: {100 * drift:.1f} cm")
     assert drift < 0.10
-    assert all(r["mode"] == "OFFBOARD" for r in _rows_between(truth, 14.0, 19.0))
+    assert all(
+        r["mode"] == "OFFBOARD" for r in _rows_between(truth, SHORT_DROPOUT_S, LONG_DROPOUT_S)
+    )
     # the long one: our hold, then the autopilot's own landing
-    assert any(r["mode"] == "AUTO.LAND" for r in _rows_between(truth, 19.0, 23.0))
+    assert any(
+        r["mode"] == "AUTO.LAND" for r in _rows_between(truth, LONG_DROPOUT_S, LONG_DROPOUT_S + 4.0)
+    )
     assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
 
 
