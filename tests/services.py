@@ -12,6 +12,8 @@ from pathlib import Path
 
 from flights import EXECUTABLE, emulator_command, free_udp_port, read_csv
 
+from madrc_offboard import control_socket
+
 
 class Emulator:
     def __init__(
@@ -96,10 +98,13 @@ class Daemon:
         )
 
     def status(self, vehicle: str | None = None) -> dict:
-        extra = ("--vehicle", vehicle) if vehicle else ()
-        result = self.cli("status", "--json", *extra)
-        assert result.returncode == 0, result.stderr
-        return json.loads(result.stdout)
+        """The daemon's status, asked over its control socket as the CLI asks it. Polls go
+        this way, not through a CLI process each: ten Python start-ups a second would take
+        most of a 2-core machine from the processes under test."""
+        message = {"command": "status"} | ({"vehicle": vehicle} if vehicle else {})
+        answer = control_socket.request(self.socket, message, timeout_s=10.0)
+        assert answer["ok"], answer
+        return answer
 
     def vehicle(self, name: str) -> dict:
         return next(v for v in self.status()["vehicles"] if v["name"] == name)

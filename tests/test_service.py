@@ -77,6 +77,9 @@ def test_a_flight_through_the_socket(tmp_path, vehicles):
         assert daemon.cli("mission", "stop").returncode == 0
         human = daemon.cli("status")
         assert "alpha: flying" in human.stdout and "latency p50/p99/max" in human.stdout
+        as_json = json.loads(daemon.cli("status", "--json", "--vehicle", "alpha").stdout)
+        assert [v["name"] for v in as_json["vehicles"]] == ["alpha"]
+        assert as_json["vehicles"][0]["phase"] == "flying"
         time.sleep(0.5)
         first = daemon.vehicle("alpha")["position_ned_m"][0]
         time.sleep(1.0)
