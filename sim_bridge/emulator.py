@@ -377,7 +377,13 @@ class Emulator:
                     if ceiling and time.perf_counter() < next_step:
                         self._wait(next_step - time.perf_counter())
                     self.step()
-                    next_step = max(next_step + period, time.perf_counter() - period)
+                    if ceiling:
+                        next_step = max(next_step + period, time.perf_counter() - period)
+                    else:
+                        # the real-time pacing that takes over once the client falls
+                        # silent starts from now, not from a wall clock the simulation
+                        # ran ahead of (40× in lockstep: it froze for as long as it led)
+                        next_step = time.perf_counter() + period
                     continue
                 now = time.perf_counter()
                 if now < next_step:

@@ -5,6 +5,8 @@ real autopilot makes along the way; the flight is then scored from the
 emulator's ground-truth file, not from what the client saw.
 """
 
+import time
+
 import pytest
 from mavclient import (
     ARDUPILOT_GUIDED_NOGPS,
@@ -135,3 +137,25 @@ def test_offboard_loss_lands_and_disarms(client, tmp_path):
     # it landed, it did not fall: the descent never exceeded the land speed by much
     speeds = [v for v, m in zip(t["vd_m_s"], t["mode"], strict=True) if m == "AUTO.LAND"]
     assert max(speeds) < 1.2
+
+
+def test_a_silent_client_after_a_fast_lockstep_run_finds_it_in_real_time(client):
+    """Lockstep ran the simulation far ahead of the wall clock; when the controller falls
+    silent the emulator goes on in real time from there — positions and heartbeats, a
+    prompt exit on SIGTERM — instead of freezing for as long as it had run ahead."""
+    c = client
+    with emulator(c.port, "--lockstep") as run:
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        c.set_rate(mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 50)
+        c.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        started = time.monotonic()
+        c.fly_for(30.0)
+        assert time.monotonic() - started < 20.0  # lockstep ran ahead of the wall clock
+        c.controller = None
+        silent, sim_at_silence, seen = time.monotonic(), c.sim_s, len(c.received)
+        c.wait(lambda: time.monotonic() - silent > 3.0, 10)
+        since = c.received[seen:]
+        assert c.sim_s - sim_at_silence > 2.0, (c.sim_s, sim_at_silence)
+        assert sum(1 for m in since if m.get_type() == "HEARTBEAT") >= 2
+        stopping = time.monotonic()
+    assert time.monotonic() - stopping < 2.0 and run.summary, run.stderr[-2000:]

@@ -184,3 +184,20 @@ def test_disarm_waits_for_a_slower_land_detector(tmp_path):
     print(f"slow land detector: {refusals} disarm refusals before it agreed")
     assert 1 <= refusals <= 4, flight.stderr[-3000:]
     assert "disarm_failed" not in flight.stderr
+
+
+def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
+    """Its land detector needs 13 s: after 10 s of refusals the autopilot's own landing mode
+    is told to finish (it disarms when its detector agrees); the vehicle stays down."""
+    flight = fly_mission(
+        tmp_path,
+        HOP,
+        "--scenario",
+        str(tmp_path / "stubborn.yaml"),
+        files={"stubborn.yaml": "autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"},
+    )
+    assert flight.returncode == 0, flight.stderr[-2000:]
+    assert "its landing mode will" in flight.stdout
+    assert flight.stderr.count('"disarm_refused"') >= 8 and '"disarm_failed"' in flight.stderr
+    landed = next(i for i, r in enumerate(flight.truth) if r["mode"] == "AUTO.LAND")
+    assert all(float(r["down_m"]) == 0.0 for r in flight.truth[landed:])
