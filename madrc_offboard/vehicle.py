@@ -1133,6 +1133,9 @@ class VehicleAgent:
             "position_ned_m": None
             if sample is None
             else np.round(sample.position_ned_m, 3).tolist(),
+            "velocity_ned_m_s": None
+            if sample is None
+            else np.round(sample.velocity_ned_m_s, 3).tolist(),
             "position_age_s": None if sample is None else round(now - sample.arrived, 3),
             "mission": None
             if not self.mission_active or self.mission is None

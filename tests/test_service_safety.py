@@ -39,14 +39,17 @@ def _ending(daemon: Daemon) -> dict:
 
 
 def _hover(daemon: Daemon, altitude_m: float, timeout_s: float = 60.0) -> None:
-    daemon.wait(
-        lambda: (
-            daemon.vehicle("alpha")["phase"] == "flying"
-            and abs(daemon.vehicle("alpha")["position_ned_m"][2] + altitude_m) < 0.05
-        ),
-        timeout_s,
-        f"hover at {altitude_m} m",
-    )
+    """Until it hovers at ``altitude_m``: there, and still (the climb's braking is over)."""
+
+    def hovering() -> bool:
+        alpha = daemon.vehicle("alpha")
+        return (
+            alpha["phase"] == "flying"
+            and abs(alpha["position_ned_m"][2] + altitude_m) < 0.05
+            and max(abs(v) for v in alpha["velocity_ned_m_s"]) < 0.05
+        )
+
+    daemon.wait(hovering, timeout_s, f"hover at {altitude_m} m")
 
 
 def _rows_between(truth: list[dict], start_s: float, end_s: float) -> list[dict]:
