@@ -29,14 +29,25 @@ class Emulator:
             command, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL, text=True
         )
         self.stderr = ""
+        self.stopped = False
 
     def stop(self) -> None:
+        if self.stopped:
+            return
         if self.process.poll() is None:
             self.process.terminate()
         _, self.stderr = self.process.communicate(timeout=30)
+        self.stopped = True
 
     @property
     def truth(self) -> list[dict]:
+        """The whole ground truth: the emulator is stopped first, because it flushes the
+        file once a simulated second and the last rows (the disarm) may not be there yet."""
+        self.stop()
+        return read_csv(self.truth_path)
+
+    def truth_so_far(self) -> list[dict]:
+        """What the running emulator has flushed; its last line may be partial."""
         return read_csv(self.truth_path)
 
 

@@ -174,7 +174,6 @@ def test_kill_while_stopping(tmp_path, vehicles):
     assert killed.returncode == 0, killed.stderr
     assert daemon.process.wait(timeout=30) == 0
     daemon.stop()
-    alpha.stop()  # the truth file complete
     truth = alpha.truth
     armed = next(i for i, r in enumerate(truth) if r["armed"] == "1")
     disarmed = next(i for i in range(armed, len(truth)) if truth[i]["armed"] == "0")
@@ -246,7 +245,7 @@ def test_fly_lands_on_sigterm(tmp_path, vehicles):
 
     def moving() -> bool:
         try:  # the file is being written: its last line may be partial
-            return any(float(r["north_m"]) > 0.3 for r in alpha.truth[-5:-1])
+            return any(float(r["north_m"]) > 0.3 for r in alpha.truth_so_far()[-5:-1])
         except (OSError, TypeError, ValueError):
             return False
 
