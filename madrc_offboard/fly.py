@@ -27,6 +27,7 @@ EXIT_CODES = {
     Ending.DISARMED: 8,
     Ending.KILLED: 9,
     Ending.SIGTERM: 10,
+    Ending.NOT_DISARMED: 11,
 }
 DISCOVERY_S = 30.0
 

@@ -87,6 +87,7 @@ class Ending(StrEnum):
     DISARMED = "DISARMED"
     KILLED = "KILLED"
     SIGTERM = "SIGTERM"
+    NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
 
 
 class FlightRefused(Exception):
@@ -1075,9 +1076,9 @@ class VehicleAgent:
                     self._event("disarm_failed", level="error", error=str(error))
                     self._autopilot_land()
                     self._finish(
-                        Ending.LANDED if self.ending is None else self.ending,
-                        self.ending_reason
-                        or "touched down; the autopilot would not disarm: its landing mode will",
+                        Ending.NOT_DISARMED,
+                        f"touched down, but disarming was refused for {DISARM_PATIENCE_S:g} s:"
+                        " the autopilot's landing mode has it, armed",
                         release=True,
                     )
                     return

@@ -196,8 +196,8 @@ def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
         str(tmp_path / "stubborn.yaml"),
         files={"stubborn.yaml": "autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"},
     )
-    assert flight.returncode == 0, flight.stderr[-2000:]
-    assert "its landing mode will" in flight.stdout
+    assert flight.returncode == 11, flight.stderr[-2000:]  # not disarmed: not a clean end
+    assert "disarming was refused for 10 s" in flight.stderr.strip().splitlines()[-1]
     assert flight.stderr.count('"disarm_refused"') >= 8 and '"disarm_failed"' in flight.stderr
     landed = next(i for i, r in enumerate(flight.truth) if r["mode"] == "AUTO.LAND")
     assert all(float(r["down_m"]) == 0.0 for r in flight.truth[landed:])
