@@ -91,13 +91,16 @@ def fly_mission(
     mission: str,
     *emulator_flags: str,
     config: str = "",
-    files: dict[str, str] | None = None,
+    scenario: str = "",
     timeout_s: float = 180.0,
 ) -> Flight:
+    """Fly ``mission`` with `fly` against a lockstep emulator; ``scenario``, if given, is
+    the emulator's scenario YAML."""
     port = free_udp_port()
     (tmp_path / "mission.yaml").write_text(mission)
-    for name, text in (files or {}).items():
-        (tmp_path / name).write_text(text)
+    if scenario:
+        (tmp_path / "scenario.yaml").write_text(scenario)
+        emulator_flags = (*emulator_flags, "--scenario", str(tmp_path / "scenario.yaml"))
     (tmp_path / "config.yaml").write_text(LOCKSTEP_CONFIG + config)
     truth = tmp_path / "truth.csv"
     emulator = subprocess.Popen(

@@ -115,11 +115,7 @@ def test_a_lossy_link_retries_commands_and_still_flies(tmp_path):
     """15 % of datagrams lost each way: ACKs and positions go missing; commands are resent
     (or confirmed from HEARTBEAT), ticks without a sample predict, and the flight lands."""
     flight = fly_mission(
-        tmp_path,
-        RAMP,
-        "--scenario",
-        str(tmp_path / "lossy.yaml"),
-        files={"lossy.yaml": "link:\n  uplink: {loss: 0.15}\n  downlink: {loss: 0.15}\n"},
+        tmp_path, RAMP, scenario="link:\n  uplink: {loss: 0.15}\n  downlink: {loss: 0.15}\n"
     )
     _landed(flight)
     predict_only = sum(1 for r in flight.control if r["fresh"] == "0" and r["phase"] == "flying")
@@ -137,10 +133,8 @@ def test_commands_never_answered_refuse_the_flight(tmp_path):
     flight = fly_mission(
         tmp_path,
         RAMP,
-        "--scenario",
-        str(tmp_path / "deaf.yaml"),
         config="flight: {command_timeout_s: 0.2, command_retries: 2}\n",
-        files={"deaf.yaml": "link:\n  uplink: {loss: 1.0}\n"},
+        scenario="link:\n  uplink: {loss: 1.0}\n",
     )
     assert flight.returncode == 3, flight.stderr[-2000:]
     assert "DO_SET_MODE OFFBOARD: no answer after 3 attempts" in flight.stderr
@@ -171,13 +165,7 @@ def test_disarm_waits_for_a_slower_land_detector(tmp_path):
     """The autopilot's land detector takes 2.5 s and it never disarms itself: our disarm is
     refused, asked again each second, and accepted once its detector agrees."""
     flight = fly_mission(
-        tmp_path,
-        HOP,
-        "--scenario",
-        str(tmp_path / "slow-detector.yaml"),
-        files={
-            "slow-detector.yaml": ("autopilot: {land_detect_s: 2.5, disarm_after_landing_s: 0.0}\n")
-        },
+        tmp_path, HOP, scenario="autopilot: {land_detect_s: 2.5, disarm_after_landing_s: 0.0}\n"
     )
     _landed(flight)
     refusals = flight.stderr.count('"disarm_refused"')
@@ -190,11 +178,7 @@ def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
     """Its land detector needs 13 s: after 10 s of refusals the autopilot's own landing mode
     is told to finish (it disarms when its detector agrees); the vehicle stays down."""
     flight = fly_mission(
-        tmp_path,
-        HOP,
-        "--scenario",
-        str(tmp_path / "stubborn.yaml"),
-        files={"stubborn.yaml": "autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"},
+        tmp_path, HOP, scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"
     )
     assert flight.returncode == 11, flight.stderr[-2000:]  # not disarmed: not a clean end
     assert "disarming was refused for 10 s" in flight.stderr.strip().splitlines()[-1]
