@@ -1062,15 +1062,16 @@ class VehicleAgent:
         """On the ground at idle thrust: disarm. The autopilot's own land detector may not
         agree yet ("Disarming denied: not landed"): ask again each second, and take it
         disarming itself (PX4's COM_DISARM_LAND) as the same landing. Refused for
-        DISARM_PATIENCE_S: its own landing mode finishes the job."""
+        DISARM_PATIENCE_S: its own landing mode finishes the job. Anything else that ends
+        the touchdown (kill, lost link) ends the asking too."""
         give_up_s = self.clock_s + DISARM_PATIENCE_S
-        while self.armed:
+        while self.armed and self.phase == Phase.TOUCHDOWN:
             try:
                 await self._command(
                     "DISARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0), lambda: not self.armed
                 )
             except FlightRefused as error:
-                if not self.armed:
+                if not self.armed or self.phase != Phase.TOUCHDOWN:
                     break
                 if self.clock_s >= give_up_s:
                     self._event("disarm_failed", level="error", error=str(error))
@@ -1083,11 +1084,15 @@ class VehicleAgent:
                     )
                     return
                 self._event("disarm_refused", level="warning", error=str(error))
-                await self._for_control_time(1.0)
-        self._finish(
-            Ending.LANDED if self.ending is None else self.ending,
-            self.ending_reason or "touched down and disarmed",
-        )
+                try:
+                    await self._for_control_time(1.0)
+                except FlightRefused:
+                    return  # no control time passes: the link supervision ends the flight
+        if not self.armed and self.phase == Phase.TOUCHDOWN:
+            self._finish(
+                Ending.LANDED if self.ending is None else self.ending,
+                self.ending_reason or "touched down and disarmed",
+            )
 
     async def kill(self) -> None:
         """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
