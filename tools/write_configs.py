@@ -86,19 +86,32 @@ write(
 # tables show what each choice buys.
 """,
 )
-pc = R(
-    d.controller,
-    use_measured_attitude=True,
-    estimate_thrust_effectiveness=False,
-    horizontal=R(
-        d.controller.horizontal,
-        td=C.TdConfig(r0_m_s2=2.5),
-        eso=C.EsoConfig(beta1=1.0, beta2=3.54, beta3=8.75, alpha1=0.5, alpha2=0.25, delta_m=0.04),
-        predictor=C.PredictorConfig(horizon_steps=6),
-        madrc=C.MadrcConfig(kp=6.0, kv=6.0, alpha_p=0.75, delta_m=0.1, accel_feedforward=0.0),
-        adrc=C.AdrcConfig(kp=1.2, kd=5.1, alpha_p=0.75, alpha_d=1.0, delta_m=0.1),
-        pp=C.PpConfig(kcp=2.5, kcd=4.0, disturbance_bound_m_s2=0.5),
-    ),
+
+
+def paper_controller(eso, madrc, adrc, pp):
+    """The paper's horizontal channel (Tables 1 and 2 differ only in these gains): its TD
+    r0, Eq. 15's horizon, b = U1/m as modelled; the rest of default.yaml's controller."""
+    return R(
+        d.controller,
+        use_measured_attitude=True,
+        estimate_thrust_effectiveness=False,
+        horizontal=R(
+            d.controller.horizontal,
+            td=C.TdConfig(r0_m_s2=2.5),
+            eso=eso,
+            predictor=C.PredictorConfig(horizon_steps=6),
+            madrc=madrc,
+            adrc=adrc,
+            pp=pp,
+        ),
+    )
+
+
+pc = paper_controller(
+    eso=C.EsoConfig(beta1=1.0, beta2=3.54, beta3=8.75, alpha1=0.5, alpha2=0.25, delta_m=0.04),
+    madrc=C.MadrcConfig(kp=6.0, kv=6.0, alpha_p=0.75, delta_m=0.1, accel_feedforward=0.0),
+    adrc=C.AdrcConfig(kp=1.2, kd=5.1, alpha_p=0.75, alpha_d=1.0, delta_m=0.1),
+    pp=C.PpConfig(kcp=2.5, kcd=4.0, disturbance_bound_m_s2=0.5),
 )
 write(
     "paper-simulation.yaml",
@@ -114,19 +127,11 @@ write(
 # Not meant for flight: see config/default.yaml.
 """,
 )
-ec = R(
-    d.controller,
-    use_measured_attitude=True,
-    estimate_thrust_effectiveness=False,
-    horizontal=R(
-        d.controller.horizontal,
-        td=C.TdConfig(r0_m_s2=2.5),
-        eso=C.EsoConfig(beta1=1.0, beta2=5.0, beta3=0.8, alpha1=0.5, alpha2=0.25, delta_m=0.04),
-        predictor=C.PredictorConfig(horizon_steps=6),
-        madrc=C.MadrcConfig(kp=2.0, kv=5.0, alpha_p=0.9, delta_m=0.04, accel_feedforward=0.0),
-        adrc=C.AdrcConfig(kp=2.0, kd=5.0, alpha_p=0.9, alpha_d=1.0, delta_m=0.04),
-        pp=C.PpConfig(kcp=2.0, kcd=3.5, disturbance_bound_m_s2=0.5),
-    ),
+ec = paper_controller(
+    eso=C.EsoConfig(beta1=1.0, beta2=5.0, beta3=0.8, alpha1=0.5, alpha2=0.25, delta_m=0.04),
+    madrc=C.MadrcConfig(kp=2.0, kv=5.0, alpha_p=0.9, delta_m=0.04, accel_feedforward=0.0),
+    adrc=C.AdrcConfig(kp=2.0, kd=5.0, alpha_p=0.9, alpha_d=1.0, delta_m=0.04),
+    pp=C.PpConfig(kcp=2.0, kcd=3.5, disturbance_bound_m_s2=0.5),
 )
 write(
     "paper-experiment.yaml",
