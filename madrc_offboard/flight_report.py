@@ -173,26 +173,28 @@ def plot(directory: Path, out: Path) -> list[Path]:
     paths.append(_save(fig, out / "position.png"))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
-    for name, label in (("roll", "roll"), ("pitch", "pitch")):
-        ax.plot(t, np.degrees(data[f"cmd_{name}_rad"]), label=f"{label} command")
-        ax.plot(t, np.degrees(data[f"att_{name}_rad"]), label=f"{label} measured", alpha=0.7)
-    ax.set_xlabel("vehicle time (s)")
-    ax.set_ylabel("deg")
-    ax.grid(True, alpha=0.3)
-    ax.legend(fontsize=8)
-    ax.set_title(f"{directory.name}: attitude commands")
-    paths.append(_save(fig, out / "attitude.png"))
+    for name in ("roll", "pitch"):
+        ax.plot(t, np.degrees(data[f"cmd_{name}_rad"]), label=f"{name} command")
+        ax.plot(t, np.degrees(data[f"att_{name}_rad"]), label=f"{name} measured", alpha=0.7)
+    title = f"{directory.name}: attitude commands"
+    paths.append(_save_one(fig, ax, "deg", title, out / "attitude.png"))
 
     fig, ax = plt.subplots(figsize=(9, 4.5))
     for axis in "ned":
         ax.plot(t, data[f"dist_{axis}"], label=f"z3 {axis}")
+    title = f"{directory.name}: ESO disturbance estimate"
+    paths.append(_save_one(fig, ax, "m/s²", title, out / "disturbance.png"))
+    return paths
+
+
+def _save_one(fig, ax, ylabel: str, title: str, path: Path) -> Path:
+    """A one-axes figure against vehicle time: labels, grid, legend, title; saved."""
     ax.set_xlabel("vehicle time (s)")
-    ax.set_ylabel("m/s²")
+    ax.set_ylabel(ylabel)
     ax.grid(True, alpha=0.3)
     ax.legend(fontsize=8)
-    ax.set_title(f"{directory.name}: ESO disturbance estimate")
-    paths.append(_save(fig, out / "disturbance.png"))
-    return paths
+    ax.set_title(title)
+    return _save(fig, path)
 
 
 def _save(fig, path: Path) -> Path:
