@@ -28,7 +28,7 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from .mavlink import mavlink, mavutil, pack, reset_parser
+from .mavlink import mavlink, open_connection, pack, reset_parser
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
@@ -103,15 +103,11 @@ class VehicleLink:
 
     def open(self) -> None:
         try:
-            self.connection = mavutil.mavlink_connection(
-                self.url,
-                source_system=self.source_system,
-                source_component=self.source_component,
+            self.connection, self._datagrams = open_connection(
+                self.url, self.source_system, self.source_component
             )
-        except Exception as error:  # pymavlink raises whatever its transport raises
+        except OSError as error:
             raise LinkError(f"cannot open {self.url}: {error}") from None
-        self.connection.mav.robust_parsing = True
-        self._datagrams = isinstance(self.connection, mavutil.mavudp)
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self.connection.fd, self._readable)
 

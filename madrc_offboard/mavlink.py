@@ -41,6 +41,22 @@ ARDUPILOT_GUIDED_NOGPS = 20
 FORCE_DISARM_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that forces it
 
 
+def open_connection(url: str, source_system: int, source_component: int):
+    """A pymavlink connection for ``url`` that parses robustly (a bad frame is skipped,
+    not fatal), and whether it is UDP (one datagram = whole frames, from one address).
+
+    Raises OSError with pymavlink's reason: it raises whatever its transport raises.
+    """
+    try:
+        connection = mavutil.mavlink_connection(
+            url, source_system=source_system, source_component=source_component
+        )
+    except Exception as error:
+        raise OSError(str(error)) from None
+    connection.mav.robust_parsing = True
+    return connection, isinstance(connection, mavutil.mavudp)
+
+
 def px4_custom_mode(main: int, sub: int = 0) -> int:
     return (main << 16) | (sub << 24)
 

@@ -40,7 +40,13 @@ from typing import TextIO
 import numpy as np
 
 from madrc_offboard.errors import ConfigError
-from madrc_offboard.mavlink import frame_message_ids, mavlink, mavutil, pack, reset_parser
+from madrc_offboard.mavlink import (
+    frame_message_ids,
+    mavlink,
+    open_connection,
+    pack,
+    reset_parser,
+)
 
 from . import plant
 from .autopilot import Actuation, Autopilot, VehicleView
@@ -168,15 +174,11 @@ class Emulator:
         self.view = self._observe()
         self.actuation = Actuation(0.0, 0.0, math.radians(initial.yaw_deg), 0.0, False)
         try:
-            self.connection = mavutil.mavlink_connection(
-                options.connect,
-                source_system=options.system_id,
-                source_component=options.component_id,
+            self.connection, self.datagrams = open_connection(
+                options.connect, options.system_id, options.component_id
             )
-        except Exception as error:  # pymavlink raises whatever its transport raises
+        except OSError as error:
             raise ConfigError("--connect", options.connect, f"cannot open: {error}") from None
-        self.connection.mav.robust_parsing = True
-        self.datagrams = isinstance(self.connection, mavutil.mavudp)
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
         self.stop_requested = False
