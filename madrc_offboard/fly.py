@@ -13,6 +13,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from .config import Config
+from .errors import ConfigError
 from .mission import Mission
 from .signals import stop_on_signals
 from .vehicle import Ending, FlightRefused, VehicleAgent, replace_connect
@@ -65,7 +66,11 @@ async def fly(
     stop = asyncio.Event()
     loop = asyncio.get_running_loop()
     restore_signals = stop_on_signals(loop, stop)
-    await agent.start()
+    try:
+        await agent.start("--connect" if connect else "vehicles[0].connect")
+    except ConfigError:
+        restore_signals()
+        raise
     log_directory = None
     try:
         flight = asyncio.create_task(_flight(agent, mission))

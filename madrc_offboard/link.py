@@ -102,12 +102,10 @@ class VehicleLink:
         self.peer_heard = -math.inf
 
     def open(self) -> None:
-        try:
-            self.connection, self._datagrams = open_connection(
-                self.url, self.source_system, self.source_component
-            )
-        except OSError as error:
-            raise LinkError(f"cannot open {self.url}: {error}") from None
+        """Open the connection (OSError if pymavlink cannot) and start reading it."""
+        self.connection, self._datagrams = open_connection(
+            self.url, self.source_system, self.source_component
+        )
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self.connection.fd, self._readable)
 

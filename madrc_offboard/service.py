@@ -69,8 +69,8 @@ class Service:
 
         stop_on_signals(loop, stop)
         self.log_root.mkdir(parents=True, exist_ok=True)
-        for agent in self.agents.values():
-            await agent.start()
+        for index, agent in enumerate(self.agents.values()):  # in config.vehicles' order
+            await agent.start(f"vehicles[{index}].connect")
         server = await self._listen()
         self.notifier.ready(self.status_line())
         log.info(

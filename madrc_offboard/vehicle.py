@@ -194,8 +194,13 @@ class VehicleAgent:
 
     # --- lifecycle ---------------------------------------------------------------------------
 
-    async def start(self) -> None:
-        self.link.open()
+    async def start(self, connect_field: str = "connect") -> None:
+        """Open the link and start the heartbeat and tick loops. A connection string that
+        cannot be opened is bad input: ConfigError naming ``connect_field``."""
+        try:
+            self.link.open()
+        except OSError as error:
+            raise ConfigError(connect_field, self.link.url, f"cannot open: {error}") from None
         self._running = True
         self._tasks = [
             asyncio.create_task(self._heartbeat_loop(), name=f"{self.name}-heartbeat"),

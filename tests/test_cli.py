@@ -34,3 +34,27 @@ def test_bad_config_is_one_line_and_exit_2(tmp_path):
 
 def test_unknown_command_is_refused():
     assert _run("hover").returncode == 2
+
+
+def _last_line(result) -> str:
+    return result.stderr.strip().splitlines()[-1]
+
+
+def test_a_connection_that_cannot_be_opened_is_bad_input(tmp_path):
+    """No traceback: one line naming the connection field, exit 2 (before the fix, `fly`
+    died of an uncaught LinkError)."""
+    mission = tmp_path / "hop.yaml"
+    mission.write_text("takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: 1.0}\n")
+    fly = _run("fly", "--mission", str(mission), "--connect", "udpin:no-such-host.invalid:5")
+    assert fly.returncode == 2, fly.stderr
+    assert "Traceback" not in fly.stderr
+    assert "--connect = 'udpin:no-such-host.invalid:5': cannot open" in _last_line(fly)
+    config = tmp_path / "daemon.yaml"
+    config.write_text(
+        f"service: {{control_socket: {tmp_path / 'control.sock'}, log_dir: {tmp_path}}}\n"
+        "vehicles:\n  - {name: alpha, connect: 'udpin:no-such-host.invalid:5'}\n"
+    )
+    serve = _run("serve", "--config", str(config))
+    assert serve.returncode == 2, serve.stderr
+    assert "Traceback" not in serve.stderr
+    assert "vehicles[0].connect = 'udpin:no-such-host.invalid:5': cannot open" in _last_line(serve)
