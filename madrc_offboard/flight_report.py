@@ -62,7 +62,10 @@ def _stack(data, prefix: str) -> np.ndarray:
     return np.stack([data[f"{prefix}_n"], data[f"{prefix}_e"], data[f"{prefix}_d"]], axis=1)
 
 
-def _percentiles(values: np.ndarray) -> dict[str, float | None]:
+def percentiles(values) -> dict[str, float | None]:
+    """p50, p99 and max of the finite ``values`` (ms, as given), rounded to 3 decimals;
+    None each when there are none. The service's `status` and `report` both use it."""
+    values = np.asarray(values, dtype=float)
     values = values[np.isfinite(values)]
     if values.size == 0:
         return {"p50": None, "p99": None, "max": None}
@@ -83,8 +86,8 @@ def analyse(directory: Path) -> dict:
         "ticks": len(t),
         "duration_s": round(float(np.nanmax(t) - np.nanmin(t)), 3),
         "wall_s": round(float(data["time_s"][-1] - data["time_s"][0]), 3),
-        "latency_ms": _percentiles(data["latency_ms"]),
-        "period_ms": _percentiles(data["period_ms"]),
+        "latency_ms": percentiles(data["latency_ms"]),
+        "period_ms": percentiles(data["period_ms"]),
         "stale_ticks": int(np.sum(data["phase"] == "stale_hold")),
     }
     valid = flying & np.all(np.isfinite(td), axis=1) & np.all(np.isfinite(measured), axis=1)

@@ -184,14 +184,6 @@ class Shaper:
             self.position, self.position + distance * unit, math.inf, self.r0, initial_speed=speed
         )
 
-    def jump_to(self, position_ned_m) -> None:
-        """Hold at a point the vehicle already is at (after a take-off handover, say)."""
-        self.stop()
-        self._piece = None
-        self.position = np.asarray(position_ned_m, dtype=float).copy()
-        self.velocity = np.zeros(3)
-        self.accel = np.zeros(3)
-
     def _begin(self, item):
         if isinstance(item, tuple):
             kind, target, speed = item

@@ -48,7 +48,8 @@ class Service:
 
     def _on_tick(self, agent: VehicleAgent) -> None:
         self.notifier.tick(agent.name, len(self.agents))
-        self.notifier.status(self.status_line())
+        if self.notifier.enabled:  # outside systemd, no line to build each tick
+            self.notifier.status(self.status_line())
 
     def status_line(self) -> str:
         parts = []

@@ -33,6 +33,7 @@ from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
 from .control.thrust_map import mavlink_thrust_from_total, total_from_mavlink_thrust
 from .errors import ConfigError
+from .flight_report import percentiles
 from .flightlog import FlightLog, flight_directory
 from .link import LinkError, VehicleLink
 from .mavlink import (
@@ -103,24 +104,12 @@ class Sample:
     seq: int
 
 
-def _percentiles(values) -> dict[str, float | None]:
-    if not values:
-        return {"p50": None, "p99": None, "max": None}
-    array = np.asarray(values)
-    return {
-        "p50": round(float(np.percentile(array, 50)), 3),
-        "p99": round(float(np.percentile(array, 99)), 3),
-        "max": round(float(array.max()), 3),
-    }
-
-
 class VehicleAgent:
     def __init__(
         self,
         link_config: VehicleLinkConfig,
         config: Config,
         log_root: Path | None,
-        connect: str | None = None,
     ) -> None:
         self.name = link_config.name
         self.config = config
@@ -129,7 +118,7 @@ class VehicleAgent:
         self.params = controller_params(config)
         self.step_s = self.params.step_s
         self.link = VehicleLink(
-            connect or link_config.connect,
+            link_config.connect,
             config.service.system_id,
             config.service.component_id,
             link_config.system_id,
@@ -466,7 +455,7 @@ class VehicleAgent:
             return
         roll, pitch, yaw, thrust, telemetry = command
         if not send:
-            if self.last_command is not None and self.state is not None:
+            if self.state is not None:
                 roll, pitch, yaw, thrust = self.last_command
                 self.state = core.record_sent(
                     self.state,
@@ -829,8 +818,8 @@ class VehicleAgent:
                 ending=str(self.ending) if self.ending else None,
                 reason=self.ending_reason,
                 counters=dict(self.counters),
-                latency_ms=_percentiles(self.latencies_ms),
-                period_ms=_percentiles(self.periods_ms),
+                latency_ms=percentiles(self.latencies_ms),
+                period_ms=percentiles(self.periods_ms),
             )
             self.flight = None
 
@@ -1154,8 +1143,8 @@ class VehicleAgent:
             "ending": str(self.ending) if self.ending else None,
             "reason": self.ending_reason or None,
             "loop": {
-                "latency_ms": _percentiles(self.latencies_ms),
-                "period_ms": _percentiles(self.periods_ms),
+                "latency_ms": percentiles(self.latencies_ms),
+                "period_ms": percentiles(self.periods_ms),
             },
             "counters": {**self.counters, **self.link.counters},
             "flight_log": None if self.flight is None else str(self.flight.directory),
