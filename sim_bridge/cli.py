@@ -9,12 +9,15 @@ from __future__ import annotations
 
 import argparse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from madrc_offboard.errors import ConfigError
 from madrc_offboard.schema import build
 
-from .emulator import EmulatorOptions, run_emulator
-from .scenario import FLAVOURS, Scenario, load_scenario
+from .defaults import DEFAULT_CONNECT, FLAVOURS
+
+if TYPE_CHECKING:
+    from .scenario import Scenario
 
 
 def _floats(text: str) -> list[float]:
@@ -42,7 +45,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     link = parser.add_argument_group("the link and the clock")
     link.add_argument(
         "--connect",
-        default=EmulatorOptions.connect,
+        default=DEFAULT_CONNECT,
         help="pymavlink connection string (default: %(default)s, PX4 SITL's offboard port)",
     )
     link.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default: 1)")
@@ -147,10 +150,14 @@ def _overrides(args: argparse.Namespace) -> dict:
 
 
 def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    from .scenario import load_scenario  # here: the parser must stay light (defaults.py)
+
     return build(load_scenario(args.scenario), _overrides(args), "command line", {})
 
 
 def main(args: argparse.Namespace) -> int:
+    from .emulator import EmulatorOptions, run_emulator
+
     scenario = scenario_from_args(args)
     try:
         options = EmulatorOptions(

@@ -50,6 +50,7 @@ from madrc_offboard.mavlink import (
 
 from . import plant
 from .autopilot import Actuation, Autopilot, VehicleView
+from .defaults import DEFAULT_CONNECT
 from .faults import FaultyChannel
 from .scenario import Scenario, plant_params
 
@@ -81,7 +82,7 @@ TRUTH_FIELDS = (
 
 @dataclass(frozen=True)
 class EmulatorOptions:
-    connect: str = "udpout:127.0.0.1:14540"
+    connect: str = DEFAULT_CONNECT
     system_id: int = 1
     component_id: int = 1
     lockstep: bool = False

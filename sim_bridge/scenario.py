@@ -18,8 +18,7 @@ from madrc_offboard.errors import ConfigError
 from madrc_offboard.schema import build, load_yaml_with_lines, param
 
 from . import plant
-
-FLAVOURS = ("px4", "ardupilot")
+from .defaults import FLAVOURS
 
 
 @dataclass(frozen=True)

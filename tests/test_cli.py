@@ -58,3 +58,15 @@ def test_a_connection_that_cannot_be_opened_is_bad_input(tmp_path):
     assert serve.returncode == 2, serve.stderr
     assert "Traceback" not in serve.stderr
     assert "vehicles[0].connect = 'udpin:no-such-host.invalid:5': cannot open" in _last_line(serve)
+
+
+def test_the_parser_does_not_load_the_emulator():
+    """`kill` is an emergency command: building the parser must not import numpy or
+    pymavlink (the emulator's flags did, and cost every command ~0.2 s)."""
+    probe = (
+        "import sys; from madrc_offboard.cli import build_parser; build_parser(); "
+        "print(sorted(m for m in ('numpy', 'pymavlink') if m in sys.modules))"
+    )
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "[]"
