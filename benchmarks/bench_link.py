@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -23,6 +22,7 @@ import numpy as np
 
 from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.control import core
+from madrc_offboard.demo import free_udp_port
 from madrc_offboard.link import VehicleLink
 from madrc_offboard.mavlink import mavlink, mavutil, reset_parser
 
@@ -40,18 +40,17 @@ def send(port: int) -> None:
     for index in range(MESSAGES):
         while time.monotonic() < next_send:
             time.sleep(max(0.0, next_send - time.monotonic() - 0.0005))
+        if index % round(RATE_HZ) == 0:  # a vehicle's 1 Hz HEARTBEAT: the link listens
+            heartbeat = mavlink.MAVLink_heartbeat_message(  # only to where it comes from
+                mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
+            )
+            connection.write(heartbeat.pack(connection.mav))
         message = mavlink.MAVLink_local_position_ned_message(index, 0, 0, -1, 0, 0, 0)
         data = message.pack(connection.mav)
         sent.append(time.monotonic())
         connection.write(data)
         next_send += 1.0 / RATE_HZ
     print(json.dumps(sent))
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 async def _controller_ticks(stop: asyncio.Event) -> None:
@@ -66,7 +65,7 @@ async def _controller_ticks(stop: asyncio.Event) -> None:
 
 
 async def _measure(mode: str) -> np.ndarray:
-    port = _free_port()
+    port = free_udp_port()
     arrivals: dict[int, float] = {}
     done = asyncio.Event()
     loop = asyncio.get_running_loop()

@@ -26,7 +26,8 @@ from .mission import load_mission
 GOAL_NED_M = np.array([1.0, 0.0, -1.0])
 
 
-def _free_udp_port() -> int:
+def free_udp_port() -> int:
+    """A loopback UDP port free right now (the emulator, tests and benchmarks use it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
         probe.bind(("127.0.0.1", 0))
         return probe.getsockname()[1]
@@ -58,7 +59,7 @@ def run_demo(out: Path) -> int:
         config, service=dataclasses.replace(config.service, clock="vehicle")
     )
     mission = load_mission(Path(str(resources.files("madrc_offboard.missions") / "unit-ramp.yaml")))
-    port = _free_udp_port()
+    port = free_udp_port()
     truth = out / "truth.csv"
     emulator = subprocess.Popen(
         [

@@ -9,7 +9,6 @@ the service's control.csv only to find *when* the move's reference started.
 from __future__ import annotations
 
 import csv
-import socket
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -17,14 +16,10 @@ from pathlib import Path
 
 import numpy as np
 
+from madrc_offboard.demo import free_udp_port
+
 EXECUTABLE = Path(sys.executable).with_name("madrc-offboard")
 LOCKSTEP_CONFIG = "service: {clock: vehicle}\n"
-
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 def read_csv(path: Path) -> list[dict]:

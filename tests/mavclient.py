@@ -9,7 +9,6 @@ is set, which is what keeps a ``--lockstep`` emulator stepping.
 from __future__ import annotations
 
 import json
-import math
 import signal
 import subprocess
 import sys
@@ -206,7 +205,3 @@ def read_truth(path: Path) -> dict[str, list]:
             except ValueError:
                 columns[key].append(value)
     return columns
-
-
-def degrees(rad: float) -> float:
-    return math.degrees(rad)

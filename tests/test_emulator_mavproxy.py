@@ -1,10 +1,10 @@
 """MAVProxy, headless, between the emulator and a client: it routes, and lockstep still works."""
 
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
+from flights import free_udp_port
 from mavclient import ScriptedClient, altitude_hold, emulator, read_truth
 
 from madrc_offboard.mavlink import mavlink
@@ -12,16 +12,10 @@ from madrc_offboard.mavlink import mavlink
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 
 
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
-
-
 def test_a_flight_through_mavproxy(tmp_path):
     assert MAVPROXY.exists(), "`make install` installs MAVProxy (--no-deps)"
     client = ScriptedClient()
-    master = _free_udp_port()
+    master = free_udp_port()
     router = subprocess.Popen(
         [
             str(MAVPROXY),

@@ -4,10 +4,10 @@ Real time: MAVSDK has no lockstep. Its own UDP socket, its own MAVLink stack.
 """
 
 import asyncio
-import socket
 import time
 
 import pytest
+from flights import free_udp_port
 from mavclient import emulator, read_truth
 
 mavsdk = pytest.importorskip("mavsdk", minversion="4")
@@ -16,12 +16,6 @@ from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
 from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
 from mavsdk.plugins.offboard import Attitude  # noqa: E402
-
-
-def _free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return probe.getsockname()[1]
 
 
 async def _fly(port: int) -> dict:
@@ -68,7 +62,7 @@ async def _fly(port: int) -> dict:
 
 
 def test_mavsdk_discovers_reads_and_flies(tmp_path):
-    port = _free_udp_port()
+    port = free_udp_port()
     truth = tmp_path / "truth.csv"
     with emulator(port, "--truth", str(truth)) as run:
         figures = asyncio.run(asyncio.wait_for(_fly(port), 60))

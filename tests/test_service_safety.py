@@ -34,10 +34,6 @@ def _phases(daemon: Daemon, vehicle: str = "alpha") -> list[str]:
     ]
 
 
-def _ending(daemon: Daemon) -> dict:
-    return next(e for e in daemon.events() if e.get("event") == "flight_ended")
-
-
 def _hover(daemon: Daemon, altitude_m: float, timeout_s: float = 60.0) -> None:
     """Until it hovers at ``altitude_m``: there, and still (the climb's braking is over)."""
 
