@@ -169,11 +169,12 @@ class PlantParams:
         attitude_back = np.ceil((tau[None, :] - offsets[:, None]) / self.step_s - 1e-9)
         thrust_back = np.ceil((tau_thrust[None, :] - offsets[:, None]) / self.step_s - 1e-9)
         time_constant = _per_vehicle(self.attitude_time_constant_s, n)
+        lag_gain = 1.0 - np.exp(-self.substep_s / time_constant)
         return {
             "mass_kg": _per_vehicle(self.mass_kg, n),
             "thrust_scale": _per_vehicle(self.thrust_scale, n),
-            "lag_gain": 1.0 - np.exp(-self.substep_s / time_constant),
-            **_lag_weights(1.0 - np.exp(-self.substep_s / time_constant), self.substeps),
+            "lag_gain": lag_gain,
+            **_lag_weights(lag_gain, self.substeps),
             "attitude_back": np.maximum(attitude_back, 0).astype(int),
             "thrust_back": np.maximum(thrust_back, 0).astype(int),
             "drift_rad": _per_vehicle(self.attitude_zero_drift_rad, n, 2),
@@ -342,9 +343,9 @@ def step(
     mass = a["mass_kg"]
 
     # The attitude loop does not depend on the translation: solve it over the period first.
-    delayed = history[rows, a["attitude_back"], :3]  # (substeps, N, 3)
+    # (substeps, N, 3); advanced indexing copies, so it is ours to write into
+    delayed = history[rows, a["attitude_back"], :3]
     if attitude_noise_rad is not None:
-        delayed = delayed.copy()
         delayed[:, :, :2] += attitude_noise_rad
     attitude_0 = state.attitude_rad
     # yaw commands taken the short way round from where the vehicle points
