@@ -27,7 +27,7 @@ from .fly import default_log_root
 from .mission import mission_from_json
 from .notify import Notifier
 from .signals import ignore_stop_signals, stop_on_signals
-from .vehicle import FlightRefused, Phase, VehicleAgent
+from .vehicle import FlightRefused, VehicleAgent
 
 log = structlog.get_logger("madrc_offboard")
 COMMANDS = ("status", "takeoff", "mission_start", "mission_stop", "land", "kill")
@@ -216,15 +216,7 @@ class Service:
             if command == "mission_start":
                 mission = mission_from_json(request.get("mission") or {})
                 for agent in targets:  # all or none
-                    if agent.mission_active:
-                        raise FlightRefused(
-                            f"{agent.name}: a mission is already running; `mission stop` first"
-                        )
-                    if agent.phase != Phase.FLYING:
-                        raise FlightRefused(
-                            f"{agent.name}: a mission needs the vehicle in the "
-                            f"air (it is {agent.phase}); take off first"
-                        )
+                    agent.check_mission_start(mission)
                 for agent in targets:
                     agent.start_mission(mission)
                     self._spawn(self._mission_then_land(agent, mission))

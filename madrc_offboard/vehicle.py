@@ -969,15 +969,16 @@ class VehicleAgent:
             raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
 
-    def start_mission(self, mission: Mission) -> None:
-        """Begin a mission from the hover; refuses (FlightRefused) when it cannot be flown."""
+    def check_mission_start(self, mission: Mission) -> None:
+        """FlightRefused, with the reason, when ``mission`` cannot start now; else nothing
+        (the daemon checks every vehicle before it starts any: all or none)."""
         if self.phase != Phase.FLYING:
             raise FlightRefused(
                 f"{self.name}: a mission needs the vehicle in the air (it is "
                 f"{self.phase}); take off first"
             )
         if self.mission_active:
-            raise FlightRefused(f"{self.name}: a mission is already running; stop it first")
+            raise FlightRefused(f"{self.name}: a mission is already running; `mission stop` first")
         if self.fence_hold_since is not None:
             raise FlightRefused(f"{self.name}: holding after the geofence; it lands next")
         s = self.config.safety
@@ -992,6 +993,10 @@ class VehicleAgent:
             )
         except ConfigError as error:
             raise FlightRefused(str(error)) from None
+
+    def start_mission(self, mission: Mission) -> None:
+        """Begin a mission from the hover; refuses (FlightRefused) when it cannot be flown."""
+        self.check_mission_start(mission)
         self.mission = mission
         self.mission_active = True
         self.shaper.fly(mission.segments)

@@ -118,6 +118,13 @@ def test_two_vehicles_in_one_daemon(tmp_path, vehicles):
         )
         autopilots = {v["name"]: v["autopilot"] for v in daemon.status()["vehicles"]}
         assert autopilots == {"alpha": "px4", "bravo": "ardupilot"}
+        far = tmp_path / "far.yaml"  # the default fence is ±50 m
+        far.write_text(
+            "takeoff_altitude: 1.5\nsegments:\n  - ramp: {to: [60, 0, -1.5], speed: 1}\n"
+        )
+        refused = daemon.cli("mission", "start", str(far))
+        assert refused.returncode == 3 and "leaves the geofence" in refused.stderr
+        assert all(v["mission"] is None for v in daemon.status()["vehicles"])  # none started
         assert daemon.cli("land", "--vehicle", "bravo").returncode == 0
         daemon.wait_phase("bravo", "idle", 60)
         assert daemon.vehicle("alpha")["phase"] == "flying"  # the other one is untouched
