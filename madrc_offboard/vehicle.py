@@ -38,6 +38,7 @@ from .flightlog import FlightLog, flight_directory
 from .link import LinkError, VehicleLink
 from .mavlink import (
     ARDUPILOT_GUIDED_NOGPS,
+    ARDUPILOT_LAND,
     FORCE_DISARM_MAGIC,
     PX4_MAIN_OFFBOARD,
     mavlink,
@@ -697,7 +698,11 @@ class VehicleAgent:
         if self.flavour == "px4":
             name, command, params = "NAV_LAND", mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan)
         else:
-            name, command, params = "DO_SET_MODE LAND", mavlink.MAV_CMD_DO_SET_MODE, (1, 9, 0)
+            name, command, params = (
+                "DO_SET_MODE LAND",
+                mavlink.MAV_CMD_DO_SET_MODE,
+                (1, ARDUPILOT_LAND, 0),
+            )
 
         async def hand_over() -> None:
             try:
@@ -861,7 +866,7 @@ class VehicleAgent:
         self.fence_hold_since = None
         self._start_flight_log(f"takeoff to {altitude_m} m")
         try:
-            await self._prepare(self.flavour)
+            await self._prepare()
             await self._arm_and_climb(altitude_m)
         except (FlightRefused, asyncio.CancelledError) as error:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
@@ -887,7 +892,7 @@ class VehicleAgent:
                 self._end_flight_log()
             raise
 
-    async def _prepare(self, flavour: str) -> None:
+    async def _prepare(self) -> None:
         service = self.config.service
         interval_us = 1e6 / service.stream_hz
         for message_id in (
@@ -910,7 +915,7 @@ class VehicleAgent:
             )
         except FlightRefused:
             pass
-        if flavour == "ardupilot":
+        if self.flavour == "ardupilot":
             options = await self._read_param("GUID_OPTIONS")
             if not int(options) & 8:
                 raise FlightRefused(
@@ -919,20 +924,19 @@ class VehicleAgent:
                 )
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
-        if flavour == "px4":
-            wanted = PX4_MAIN_OFFBOARD
+        if self.flavour == "px4":
             await self._command(
                 "DO_SET_MODE OFFBOARD",
                 mavlink.MAV_CMD_DO_SET_MODE,
-                (1, wanted, 0),
-                lambda: px4_mode_parts(self.custom_mode or 0)[0] == wanted,
+                (1, PX4_MAIN_OFFBOARD, 0),
+                self._in_our_mode,
             )
         else:
             await self._command(
                 "DO_SET_MODE GUIDED_NOGPS",
                 mavlink.MAV_CMD_DO_SET_MODE,
                 (1, ARDUPILOT_GUIDED_NOGPS, 0),
-                lambda: self.custom_mode == ARDUPILOT_GUIDED_NOGPS,
+                self._in_our_mode,
             )
         self.our_mode = self.custom_mode
 
