@@ -309,6 +309,11 @@ class Emulator:
             self.uplink.push(data, self.sim_s)
         self.deliver()
 
+    def _count_malformed(self) -> None:
+        """A frame that could not be used: the emulator's and its autopilot's summaries."""
+        self.counters["malformed"] += 1
+        self.autopilot.counters["malformed"] += 1
+
     def deliver(self) -> None:
         for data in self.uplink.pop_due(self.sim_s):
             if self.datagrams:
@@ -316,20 +321,17 @@ class Emulator:
             try:
                 messages = self.connection.mav.parse_buffer(data) or []
             except Exception:  # a hostile frame must not take the vehicle down
-                self.counters["malformed"] += 1
-                self.autopilot.counters["malformed"] += 1
+                self._count_malformed()
                 continue
             for message in messages:
                 if message.get_type() == "BAD_DATA":
-                    self.counters["malformed"] += 1
-                    self.autopilot.counters["malformed"] += 1
+                    self._count_malformed()
                     continue
                 self.counters["messages_in"] += 1
                 try:
                     replies = self.autopilot.handle(message, self.sim_s, self.view)
                 except (ValueError, TypeError, OverflowError, AttributeError):
-                    self.counters["malformed"] += 1
-                    self.autopilot.counters["malformed"] += 1
+                    self._count_malformed()
                     continue
                 for reply in replies:
                     self.send(reply)

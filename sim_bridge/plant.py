@@ -86,6 +86,12 @@ class Blower:
 
 
 NOISE_DISTRIBUTIONS = ("uniform", "gaussian")
+MAX_SUBSTEP_S = 0.002  # the attitude loop and translation integrate at >= 500 Hz
+
+
+def substeps_for(step_s: float) -> int:
+    """The fewest substeps of a control period ``step_s`` (s) that keep them <= MAX_SUBSTEP_S."""
+    return max(1, math.ceil(step_s / MAX_SUBSTEP_S - 1e-9))
 
 
 def _per_vehicle(value: object, vehicles: int, width: int | None = None) -> np.ndarray:
@@ -124,7 +130,7 @@ class PlantParams:
             raise ValueError(f"plant vehicles must be >= 1, got {n}")
         if not self.step_s > 0.0:
             raise ValueError(f"plant step_s must be > 0 s, got {self.step_s}")
-        if self.substeps < 1 or self.step_s / self.substeps > 0.002 + 1e-12:
+        if self.substeps < 1 or self.step_s / self.substeps > MAX_SUBSTEP_S + 1e-12:
             raise ValueError(
                 f"plant substeps must integrate at >= 500 Hz, got {self.substeps} per "
                 f"{self.step_s} s"

@@ -296,7 +296,7 @@ def plant_params(scenario: Scenario, step_s: float = 0.02) -> plant.PlantParams:
     return plant.PlantParams(
         vehicles=1,
         step_s=step_s,
-        substeps=max(1, math.ceil(step_s / 0.002 - 1e-9)),
+        substeps=plant.substeps_for(step_s),
         thrust_curve=ThrustCurve(),
         mass_kg=v.mass_kg,
         thrust_scale=v.thrust_scale,

@@ -10,7 +10,6 @@ disturbance (Fig. 9) switched on when the reference starts.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -125,7 +124,7 @@ def plant_for(config: Config, runs: tuple[tuple[Scenario, Mismatch], ...]) -> pl
     return plant.PlantParams(
         vehicles=len(runs),
         step_s=step_s,
-        substeps=max(1, math.ceil(step_s / 0.002 - 1e-9)),
+        substeps=plant.substeps_for(step_s),
         gravity_m_s2=v.gravity_m_s2,
         thrust_curve=thrust_curve(config),
         mass_kg=v.mass_kg * np.array([m.mass for m in mismatch]),
