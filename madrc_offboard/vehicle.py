@@ -31,7 +31,6 @@ import structlog
 
 from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
-from .control.thrust_map import mavlink_thrust_from_total, total_from_mavlink_thrust
 from .errors import ConfigError
 from .flight_report import percentiles
 from .flightlog import FlightLog, flight_directory
@@ -462,6 +461,7 @@ class VehicleAgent:
                     self.state,
                     np.array([roll]),
                     np.array([pitch]),
+                    np.array([yaw]),
                     np.array([self._specific(thrust)]),
                 )
             if self.flight is not None:
@@ -483,22 +483,10 @@ class VehicleAgent:
 
     def _hover_thrust(self) -> float:
         """MAVLink thrust that holds the vehicle, as the controller now believes it."""
-        specific = self.params.gravity_m_s2
-        if self.state is not None:
-            kappa = core.thrust_effectiveness(
-                self.params, self.state.z3, self.state.attitude_rad, np.array([specific])
-            )
-            specific = specific / float(kappa[0])
-        return float(
-            mavlink_thrust_from_total(
-                np.array(specific * self.params.mass_kg), self.params.thrust_curve
-            )
-        )
+        return float(core.hover_thrust(self.params, self.state)[0])
 
     def _specific(self, thrust: float) -> float:
-        return float(total_from_mavlink_thrust(np.array(thrust), self.params.thrust_curve)) / (
-            self.params.mass_kg
-        )
+        return float(self.params.thrust_model.specific_thrust(np.array(thrust)))
 
     def _setpoint(self, now: float, fresh: bool):
         """(roll, pitch, yaw, thrust, telemetry) for this tick, or None to send nothing."""
@@ -518,6 +506,7 @@ class VehicleAgent:
                     self.params,
                     self.sample.position_ned_m[None, :],
                     specific_thrust_m_s2=self._specific(thrust),
+                    yaw_rad=yaw,
                 )
             return 0.0, 0.0, yaw, thrust, None
         # flying: the core, with the shaped reference
@@ -534,7 +523,11 @@ class VehicleAgent:
         if phase == Phase.STALE_HOLD:
             thrust = self._hover_thrust()
             self.state = core.record_sent(
-                self.state, np.zeros(1), np.zeros(1), np.array([self._specific(thrust)])
+                self.state,
+                np.zeros(1),
+                np.zeros(1),
+                np.array([shaped.yaw_rad]),
+                np.array([self._specific(thrust)]),
             )
             return 0.0, 0.0, shaped.yaw_rad, thrust, telemetry
         return (
@@ -958,7 +951,10 @@ class VehicleAgent:
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
         self.state = core.initial_state(
-            self.params, start[None, :], specific_thrust_m_s2=self._specific(self._hover_thrust())
+            self.params,
+            start[None, :],
+            specific_thrust_m_s2=self._specific(self._hover_thrust()),
+            yaw_rad=float(self.attitude[2]),
         )
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m

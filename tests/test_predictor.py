@@ -31,8 +31,9 @@ def test_rollout_horizon_one_is_the_eso():
     np.testing.assert_array_equal(velocity, 2 * z)
 
 
+@pytest.mark.parametrize("turn_deg_s", [0.0, 60.0])
 @pytest.mark.parametrize("horizon", [1, 2, 6, 7])
-def test_predictor_is_exact_on_the_model_it_assumes(default_params, horizon):
+def test_predictor_is_exact_on_the_model_it_assumes(default_params, horizon, turn_deg_s):
     """A plant that *is* the core's model — Eq. 7 attitude, N_U thrust delay, the ESO's
     explicit Euler, a constant disturbance — started where the ESO is: the estimate the
     law uses at tick k equals the plant's state at k + H, to rounding.
@@ -40,7 +41,11 @@ def test_predictor_is_exact_on_the_model_it_assumes(default_params, horizon):
     Up to H = N_L + 1 the attitude over the horizon depends only on commands already
     sent. The horizontal acceleration also depends on the thrust, which the core holds
     at its last sent value beyond N_U steps; with N_U = N_L + 1 here, every input over
-    the horizon is known and the prediction must be exact."""
+    the horizon is known and the prediction must be exact.
+
+    With ``turn_deg_s`` the heading turns while the vehicle moves, from a heading of
+    30°: each past command acts at the heading it was sent with (the plant's yaw
+    follows Eq. 7 too), so the core must remember that heading."""
     params = dataclasses.replace(
         default_params,
         use_measured_attitude=False,
@@ -56,30 +61,40 @@ def test_predictor_is_exact_on_the_model_it_assumes(default_params, horizon):
     disturbance = np.array([[0.3, -0.2, 0.0]])
     position = np.array([[0.0, 0.0, -1.0]])
     velocity = np.zeros((1, 3))
-    state = core.initial_state(params, position)
+    yaw0 = np.radians(30.0)
+    state = core.initial_state(params, position, yaw_rad=yaw0)
     state = dataclasses.replace(state, z3=disturbance.copy())
-    attitude = np.zeros((1, 2))
-    sent = [np.array([[0.0, 0.0, params.gravity_m_s2]])] * (n_l + n_u + 2)  # newest last
+    attitude = np.array([[0.0, 0.0, yaw0]])
+    sent = [np.array([[0.0, 0.0, yaw0, params.gravity_m_s2]])] * (n_l + n_u + 2)  # newest last
     predictions, truth = [], []
     for k in range(150):
         reference = np.array([[min(0.01 * k, 1.0), 0.5 * (k > 40), -1.0 - 0.3 * (k > 80)]])
+        yaw = yaw0 + np.radians(turn_deg_s) * H * np.clip(k - 20, 0, 75)
         state, command, telemetry = core.step(
             params,
             state,
-            core.Reference(reference, np.zeros(1)),
+            core.Reference(reference, np.array([yaw])),
             core.Measurement(position, np.ones(1, bool)),
         )
         predictions.append(telemetry.predicted_position_m.copy())
         truth.append(position.copy())
         # the plant, exactly as the core models it
-        attitude = a1 * attitude + a2 * sent[-1 - n_l][:, :2]
-        thrust = sent[-n_u][:, 2]
+        attitude = a1 * attitude + a2 * sent[-1 - n_l][:, :3]
+        thrust = sent[-n_u][:, 3]
         accel = actuator_acceleration(
-            attitude[:, 0], attitude[:, 1], np.zeros(1), thrust, params.gravity_m_s2
+            attitude[:, 0], attitude[:, 1], attitude[:, 2], thrust, params.gravity_m_s2
         )
         position, velocity = position + H * velocity, velocity + H * (accel + disturbance)
         sent.append(
-            np.stack((command.roll_rad, command.pitch_rad, command.specific_thrust_m_s2), axis=-1)
+            np.stack(
+                (
+                    command.roll_rad,
+                    command.pitch_rad,
+                    command.yaw_rad,
+                    command.specific_thrust_m_s2,
+                ),
+                axis=-1,
+            )
         )
     predictions = np.concatenate(predictions)
     truth = np.concatenate(truth)

@@ -47,8 +47,8 @@ from .baselines import dob_estimate, pp_law
 from .eso import EsoGains, eso_step
 from .kalman import KalmanNoise, KalmanState, kalman_initial, kalman_step
 from .nonlinear_pd import adrc_law, compensate_disturbance, madrc_law
-from .predictor import attitude_model_step, predicted_inputs, rollout
-from .thrust_map import ThrustCurve, mavlink_thrust_from_total, total_from_mavlink_thrust
+from .predictor import HISTORY_COLUMNS, attitude_model_step, predicted_inputs, rollout
+from .thrust_map import ThrustCurve, ThrustModel
 from .tracking_differentiator import td_step
 
 LAWS = ("madrc", "adrc", "pp", "dob_pp")
@@ -113,6 +113,10 @@ class ControllerParams:
             raise ValueError(f"predictor horizons must be >= 1 step, got {self.horizon_steps}")
 
     @cached_property
+    def thrust_model(self) -> ThrustModel:
+        return ThrustModel(self.mass_kg, self.gravity_m_s2, self.thrust_curve)
+
+    @cached_property
     def history_length(self) -> int:
         return max(self.attitude_delay_steps + 1, self.thrust_delay_steps) + 1
 
@@ -123,10 +127,8 @@ class ControllerParams:
     @cached_property
     def specific_thrust_range_m_s2(self) -> tuple[float, float]:
         """(min, max) of U1/m reachable inside the configured MAVLink thrust range."""
-        low, high = total_from_mavlink_thrust(
-            np.array([self.thrust_min, self.thrust_max]), self.thrust_curve
-        )
-        return float(low) / self.mass_kg, float(high) / self.mass_kg
+        low, high = self.thrust_model.specific_thrust(np.array([self.thrust_min, self.thrust_max]))
+        return float(low), float(high)
 
     @cached_property
     def effective_horizon_steps(self) -> np.ndarray:
@@ -140,7 +142,9 @@ class ControllerParams:
 @dataclass(frozen=True)
 class ControllerState:
     """Per-vehicle controller state. ``history[:, j]`` is the command of tick k−1−j:
-    columns roll (rad), pitch (rad), specific thrust U1/m (m/s²)."""
+    columns roll, pitch, yaw (rad), specific thrust U1/m (m/s²) (``HISTORY_COLUMNS``).
+    ``attitude_rad`` (N, 3) is the modelled roll, pitch, yaw acting now;
+    ``thrust_effectiveness`` (N,) the κ of the last tick (``thrust_effectiveness``)."""
 
     td_position_m: np.ndarray
     td_velocity_m_s: np.ndarray
@@ -154,6 +158,7 @@ class ControllerState:
     dob_integral_m_s: np.ndarray
     dob_initial_velocity_m_s: np.ndarray
     elapsed_s: np.ndarray
+    thrust_effectiveness: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -162,7 +167,8 @@ class Measurement:
 
     ``position_ned_m`` (N, 3); ``fresh`` (N,) is False when no new sample arrived
     since the last tick; ``attitude_rad`` (N, 3) roll, pitch, yaw as measured
-    (used only with ``use_measured_attitude``).
+    (used only with ``use_measured_attitude``): a row of NaN is a vehicle whose
+    measured attitude is too old to use — the model's attitude carries on.
     """
 
     position_ned_m: np.ndarray
@@ -221,11 +227,14 @@ def initial_state(
     position_ned_m: np.ndarray,
     velocity_ned_m_s: np.ndarray | None = None,
     specific_thrust_m_s2: np.ndarray | float | None = None,
+    yaw_rad: np.ndarray | float = 0.0,
 ) -> ControllerState:
-    """A state at rest on the given position (N, 3), level, at the given thrust.
+    """A state at rest on the given position (N, 3), level, at heading ``yaw_rad`` and
+    the given thrust.
 
-    The specific thrust defaults to hover (g); the histories are filled with it so
-    that the first predictions are consistent with a vehicle already in the air.
+    The specific thrust defaults to hover (g); the histories are filled with it (and
+    the heading) so that the first predictions are consistent with a vehicle already
+    in the air.
     """
     position = np.array(position_ned_m, dtype=float, ndmin=2)
     vehicles = position.shape[0]
@@ -235,8 +244,11 @@ def initial_state(
         else np.array(velocity_ned_m_s, dtype=float, ndmin=2)
     )
     thrust = params.gravity_m_s2 if specific_thrust_m_s2 is None else specific_thrust_m_s2
-    history = np.zeros((vehicles, params.history_length, 3))
-    history[:, :, 2] = np.asarray(thrust, dtype=float)[..., None] if np.ndim(thrust) else thrust
+    history = np.zeros((vehicles, params.history_length, len(HISTORY_COLUMNS)))
+    history[:, :, 2] = np.asarray(yaw_rad, dtype=float)[..., None] if np.ndim(yaw_rad) else yaw_rad
+    history[:, :, 3] = np.asarray(thrust, dtype=float)[..., None] if np.ndim(thrust) else thrust
+    attitude = np.zeros((vehicles, 3))
+    attitude[:, 2] = yaw_rad
     zeros = np.zeros_like(position)
     return ControllerState(
         td_position_m=position.copy(),
@@ -244,13 +256,14 @@ def initial_state(
         z1=position.copy(),
         z2=velocity.copy(),
         z3=zeros.copy(),
-        attitude_rad=np.zeros((vehicles, 2)),
+        attitude_rad=attitude,
         history=history,
         actuator_accel_m_s2=zeros.copy(),
         kalman=kalman_initial(position, velocity, params.kalman),
         dob_integral_m_s=zeros.copy(),
         dob_initial_velocity_m_s=velocity.copy(),
         elapsed_s=np.zeros(vehicles),
+        thrust_effectiveness=np.ones(vehicles),
     )
 
 
@@ -278,6 +291,7 @@ def record_sent(
     state: ControllerState,
     roll_rad: np.ndarray,
     pitch_rad: np.ndarray,
+    yaw_rad: np.ndarray,
     specific_thrust_m_s2: np.ndarray,
 ) -> ControllerState:
     """Replace the newest remembered command by the one that was really sent.
@@ -286,24 +300,35 @@ def record_sent(
     stale position — the predictor must still roll out what the vehicle got.
     """
     history = state.history.copy()
-    history[:, 0] = np.stack((roll_rad, pitch_rad, specific_thrust_m_s2), axis=-1)
+    history[:, 0] = np.stack((roll_rad, pitch_rad, yaw_rad, specific_thrust_m_s2), axis=-1)
     return replace(state, history=history)
+
+
+def hover_thrust(params: ControllerParams, state: ControllerState | None) -> np.ndarray:
+    """MAVLink thrust (N,) that holds the vehicle level, as the controller now believes:
+    the thrust map at the κ of the last tick (1 before the first)."""
+    effectiveness = 1.0 if state is None else state.thrust_effectiveness
+    return params.thrust_model.hover_thrust(effectiveness)
 
 
 def _actuator_model(
     attitude_rad: np.ndarray,
-    yaw_rad: np.ndarray,
     specific_thrust_m_s2: np.ndarray,
     effectiveness: np.ndarray,
     gravity_m_s2: float,
 ) -> np.ndarray:
-    """The actuator acceleration (..., N, 3) the ESO and the predictor assume.
+    """The actuator acceleration (..., N, 3) the ESO and the predictor assume, from the
+    modelled roll, pitch and yaw (..., N, 3) acting.
 
     Horizontal axes use the effective thrust κ·U1/m; the down axis keeps the
     modelled one, so that its z3 goes on measuring the shortfall.
     """
     modelled = actuator_acceleration(
-        attitude_rad[..., 0], attitude_rad[..., 1], yaw_rad, specific_thrust_m_s2, gravity_m_s2
+        attitude_rad[..., 0],
+        attitude_rad[..., 1],
+        attitude_rad[..., 2],
+        specific_thrust_m_s2,
+        gravity_m_s2,
     )
     modelled[..., :2] *= effectiveness[..., None]
     return modelled
@@ -324,18 +349,20 @@ def step(
     n_u = params.thrust_delay_steps
 
     # 1. Actuators acting now (Eq. 7 and U1(k) = U1*(k − N_U)).
-    delayed_attitude_cmd = history[:, n_l, :2]
+    delayed_attitude_cmd = history[:, n_l, :3]
     attitude = attitude_model_step(
         state.attitude_rad, delayed_attitude_cmd, params.attitude_a1, params.attitude_a2
     )
     if params.use_measured_attitude and measurement.attitude_rad is not None:
-        attitude = np.where(measurement.fresh[:, None], measurement.attitude_rad[:, :2], attitude)
+        measured = measurement.attitude_rad
+        usable = measurement.fresh[:, None] & np.all(np.isfinite(measured), axis=1)[:, None]
+        attitude = np.where(usable, measured, attitude)
     roll_out_steps = params.max_horizon_steps - 1
     attitudes, thrusts = predicted_inputs(
         history, attitude, params.attitude_a1, params.attitude_a2, n_l, n_u, roll_out_steps
     )
     effectiveness = thrust_effectiveness(params, state.z3, attitude, thrusts[0])
-    accels = _actuator_model(attitudes, yaw, thrusts, effectiveness, g)
+    accels = _actuator_model(attitudes, thrusts, effectiveness, g)
     accel_now = accels[0]
 
     # 2. ESO (Eq. 13) → z(k+1).
@@ -450,13 +477,11 @@ def step(
     )
     specific_thrust = physical_thrust / effectiveness
     thrust = np.clip(
-        mavlink_thrust_from_total(specific_thrust * params.mass_kg, params.thrust_curve),
-        params.thrust_min,
-        params.thrust_max,
+        params.thrust_model.mavlink_thrust(specific_thrust), params.thrust_min, params.thrust_max
     )
 
-    # 7. Remember what was sent.
-    sent = np.stack((roll, pitch, specific_thrust), axis=-1)
+    # 7. Remember what was sent, with the heading it was sent at.
+    sent = np.stack((roll, pitch, yaw, specific_thrust), axis=-1)
     new_history = np.concatenate((sent[:, None, :], history[:, :-1, :]), axis=1)
     new_state = ControllerState(
         td_position_m=td_position,
@@ -471,6 +496,7 @@ def step(
         dob_integral_m_s=state.dob_integral_m_s + h * commanded_accel,
         dob_initial_velocity_m_s=state.dob_initial_velocity_m_s,
         elapsed_s=state.elapsed_s + h,
+        thrust_effectiveness=effectiveness,
     )
     command = Command(
         roll_rad=roll,

@@ -34,6 +34,8 @@ import math
 
 import numpy as np
 
+HISTORY_COLUMNS = ("roll_rad", "pitch_rad", "yaw_rad", "specific_thrust_m_s2")
+
 
 def attitude_model_coefficients(
     time_constant_s: float, delay_s: float, step_s: float
@@ -53,8 +55,17 @@ def attitude_model_coefficients(
 def attitude_model_step(
     attitude_rad: np.ndarray, delayed_command_rad: np.ndarray, a1: float, a2: float
 ) -> np.ndarray:
-    """Eq. 7: η(k+1) from η(k) and η*(k − N_L), in rad."""
-    return a1 * attitude_rad + a2 * delayed_command_rad
+    """Eq. 7: η(k+1) from η(k) and η*(k − N_L), in rad, for (roll, pitch, yaw) (..., 3).
+
+    The yaw loop is taken to be the same first-order lag with the same delay (the
+    paper identifies roll and pitch; PX4's and ArduPilot's attitude controllers
+    track the whole attitude setpoint). A yaw command is followed the short way
+    round from where the vehicle points, as the autopilot turns it.
+    """
+    command = delayed_command_rad.copy()
+    yaw = attitude_rad[..., 2]
+    command[..., 2] = yaw + np.remainder(command[..., 2] - yaw + np.pi, 2.0 * np.pi) - np.pi
+    return a1 * attitude_rad + a2 * command
 
 
 def predicted_inputs(
@@ -66,20 +77,23 @@ def predicted_inputs(
     thrust_delay_steps: int,
     steps: int,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Eq. 8 over the horizon: attitudes (steps+1, N, 2) and thrusts (steps+1, N) acting
-    over periods k, k+1, …, k+steps.
+    """Eq. 8 over the horizon: attitudes (steps+1, N, 3) — roll, pitch, yaw — and
+    thrusts (steps+1, N) acting over periods k, k+1, …, k+steps.
 
-    ``history[:, j]`` is the command sent at tick k−1−j (roll, pitch, specific thrust);
-    ``attitude_now_rad`` is η(k). Entry i uses η*(k+i−1−N_L) and U1*(k+i−N_U); where
-    those are not sent yet (i > N_L, i ≥ N_U) the newest sent command is held.
+    ``history[:, j]`` is the command sent at tick k−1−j (roll, pitch, yaw in rad,
+    specific thrust in m/s²: ``HISTORY_COLUMNS``); ``attitude_now_rad`` is η(k).
+    Entry i uses η*(k+i−1−N_L) and U1*(k+i−N_U); where those are not sent yet
+    (i > N_L, i ≥ N_U) the newest sent command is held. Each command keeps the yaw
+    it was sent with: rotated by today's reference yaw instead, a past command
+    points the wrong way during a turn and the error lands in the disturbance.
     """
     ahead = np.arange(1, steps + 1)
-    commands = history[:, np.maximum(attitude_delay_steps - ahead, 0), :2]
-    thrust = history[:, np.maximum(thrust_delay_steps - 1 - np.arange(steps + 1), 0), 2]
+    commands = history[:, np.maximum(attitude_delay_steps - ahead, 0), :3]
+    thrust = history[:, np.maximum(thrust_delay_steps - 1 - np.arange(steps + 1), 0), 3]
     attitudes = np.empty((steps + 1, *attitude_now_rad.shape))
     attitudes[0] = attitude_now_rad
     for i in range(steps):
-        attitudes[i + 1] = a1 * attitudes[i] + a2 * commands[:, i]
+        attitudes[i + 1] = attitude_model_step(attitudes[i], commands[:, i], a1, a2)
     return attitudes, thrust.T
 
 

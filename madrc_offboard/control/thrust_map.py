@@ -43,6 +43,39 @@ class ThrustCurve:
             raise ValueError(f"rotor count must be >= 1, got {self.rotor_count}")
 
 
+@dataclass(frozen=True)
+class ThrustModel:
+    """The vehicle's thrust as the controller models it: mass, gravity and Fig. 11's map.
+
+    The one owner of the conversions between specific thrust U1/m (m/s²) and MAVLink
+    thrust, and of the hover thrust, for the core and the shell alike. ``κ`` (the
+    thrust effectiveness, actual / modelled thrust, ``core.thrust_effectiveness``) is
+    the model's correction: the vehicle gives κ·U1 for a commanded U1.
+    """
+
+    mass_kg: float
+    gravity_m_s2: float
+    curve: ThrustCurve = ThrustCurve()
+
+    def mavlink_thrust(self, specific_thrust_m_s2: np.ndarray) -> np.ndarray:
+        """Eq. 32, then Tc/2: MAVLink thrust ∈ [0, 1] for a modelled U1/m in m/s²."""
+        return mavlink_thrust_from_total(
+            np.asarray(specific_thrust_m_s2, dtype=float) * self.mass_kg, self.curve
+        )
+
+    def specific_thrust(self, thrust: np.ndarray) -> np.ndarray:
+        """Fig. 11's map: the modelled U1/m (m/s²) of a MAVLink thrust ∈ [0, 1]."""
+        return total_from_mavlink_thrust(thrust, self.curve) / self.mass_kg
+
+    def hover_specific_thrust(self, effectiveness: np.ndarray | float = 1.0) -> np.ndarray:
+        """The modelled U1/m (m/s²) that holds the vehicle level when it gives κ of it."""
+        return self.gravity_m_s2 / np.asarray(effectiveness, dtype=float)
+
+    def hover_thrust(self, effectiveness: np.ndarray | float = 1.0) -> np.ndarray:
+        """MAVLink thrust that holds the vehicle level at thrust effectiveness κ."""
+        return self.mavlink_thrust(self.hover_specific_thrust(effectiveness))
+
+
 def total_thrust_from_command(rotor_command: np.ndarray, curve: ThrustCurve) -> np.ndarray:
     """Fig. 11 forward map: U1 in N from the rotor command Tc ∈ [0, 2]."""
     tc = np.clip(rotor_command, 0.0, ROTOR_COMMAND_MAX)

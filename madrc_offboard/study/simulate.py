@@ -59,7 +59,7 @@ def simulate(
     ticks, vehicles, _ = reference_ned_m.shape
     start = np.broadcast_to(np.asarray(start_ned_m, dtype=float), (vehicles, 3))
     plant_state = plant.initial_state(plant_params, start, yaw_rad)
-    state = core.initial_state(controller, start)
+    state = core.initial_state(controller, start, yaw_rad=yaw_rad)
     position_noise, attitude_noise = plant.draw_noise(
         np.random.default_rng(seed), plant_params, ticks
     )
