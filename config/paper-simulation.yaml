@@ -95,6 +95,7 @@ vehicles:  # a list; One vehicle the service flies.
     connect: udpin:127.0.0.1:14540  # pymavlink connection string (PX4 SITL's offboard port) [-] ; DESIGN.md
     autopilot: auto  # px4, ardupilot, or auto: from the HEARTBEAT's autopilot field [-] auto | px4 | ardupilot; DESIGN.md
     system_id: 0  # the vehicle's system id; 0: the first autopilot heard on the link [-] [0, 255]; -
+    component_id: 0  # the autopilot's component id; 0: the one that sent the first autopilot HEARTBEAT [-] [0, 255]; MAVLink
 flight:  # How a flight is begun and ended.
   prestream_s: 1.5  # setpoints streamed before OFFBOARD (PX4 wants more than 1 s) [s] [0.0, 10.0]; DESIGN.md
   command_timeout_s: 1.0  # wait for a COMMAND_ACK (or the heartbeat showing the change) [s] [0.05, 30.0]; -
@@ -107,6 +108,7 @@ flight:  # How a flight is begun and ended.
 safety:  # What the service does when things go wrong.
   stale_position_s: 0.3  # no fresh position this long: hold level at hover thrust [s] [0.02, 10.0]; issue 4
   stale_land_s: 2.0  # still no position after this long: the autopilot lands it [s] [0.1, 60.0]; issue 4
+  attitude_stale_s: 0.2  # ATTITUDE older than this behind the position (vehicle time): the model's attitude is used [s] [0.02, 10.0]; issue 11
   max_speed_m_s: 20.0  # a position sample implying more than this is refused as implausible [m/s] [1.0, 200.0]; -
   geofence_min_ned_m: [-50.0, -50.0, -30.0]  # geofence box, lower corner, local NED [m] [-100000.0, 100000.0]; -
   geofence_max_ned_m: [50.0, 50.0, 10.0]  # geofence box, upper corner, local NED [m] [-100000.0, 100000.0]; -

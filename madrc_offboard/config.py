@@ -354,6 +354,14 @@ class VehicleLinkConfig:
     system_id: int = param(
         0, "-", "the vehicle's system id; 0: the first autopilot heard on the link", "-", 0, 255
     )
+    component_id: int = param(
+        0,
+        "-",
+        "the autopilot's component id; 0: the one that sent the first autopilot HEARTBEAT",
+        "MAVLink",
+        0,
+        255,
+    )
 
 
 @dataclass(frozen=True)
@@ -392,6 +400,14 @@ class SafetyConfig:
     )
     stale_land_s: float = param(
         2.0, "s", "still no position after this long: the autopilot lands it", "issue 4", 0.1, 60.0
+    )
+    attitude_stale_s: float = param(
+        0.2,
+        "s",
+        "ATTITUDE older than this behind the position (vehicle time): the model's attitude is used",
+        "issue 11",
+        0.02,
+        10.0,
     )
     max_speed_m_s: float = param(
         20.0,

@@ -29,6 +29,7 @@ EXIT_CODES = {
     Ending.KILLED: 9,
     Ending.SIGTERM: 10,
     Ending.NOT_DISARMED: 11,
+    Ending.FAILED: 12,
 }
 DISCOVERY_S = 30.0
 
@@ -90,6 +91,8 @@ async def fly(
                     agent.ending, agent.ending_reason = Ending.REFUSED, str(error)
                 elif not agent.ending_reason:
                     agent.ending_reason = str(error)
+            except Exception as error:  # a bug of ours: the vehicle goes to its autopilot
+                agent.fail(f"the flight failed: {error!r}")
         log_directory = log_directory or agent.flight_directory
     finally:
         restore_signals()

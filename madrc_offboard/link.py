@@ -33,6 +33,26 @@ from .mavlink import mavlink, open_connection, pack, reset_parser
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
 PEER_SILENT_S = 3.0  # UDP: silence of the vehicle's address before another may replace it
+# HEARTBEATs that never come from the autopilot, whatever their autopilot field says
+NOT_AUTOPILOTS = frozenset(
+    (
+        mavlink.MAV_TYPE_GCS,
+        mavlink.MAV_TYPE_GIMBAL,
+        mavlink.MAV_TYPE_CAMERA,
+        mavlink.MAV_TYPE_ONBOARD_CONTROLLER,
+        mavlink.MAV_TYPE_ADSB,
+        mavlink.MAV_TYPE_ANTENNA_TRACKER,
+        mavlink.MAV_TYPE_SERVO,
+        mavlink.MAV_TYPE_ODID,
+        mavlink.MAV_TYPE_BATTERY,
+        mavlink.MAV_TYPE_PARACHUTE,
+        mavlink.MAV_TYPE_LOG,
+        mavlink.MAV_TYPE_OSD,
+        mavlink.MAV_TYPE_IMU,
+        mavlink.MAV_TYPE_GPS,
+        mavlink.MAV_TYPE_WINCH,
+    )
+)
 RESULT_NAMES = {
     value: name[len("MAV_RESULT_") :]
     for name, value in vars(mavlink).items()
@@ -86,12 +106,13 @@ class VehicleLink:
         source_component: int,
         target_system: int,
         on_message: Callable[[object, float], None],
+        target_component: int = 0,
     ) -> None:
         self.url = url
         self.source_system = source_system
         self.source_component = source_component
         self.target_system = target_system  # 0: adopt the first autopilot heard
-        self.target_component = 1
+        self.target_component = target_component  # 0: likewise, its component
         self.on_message = on_message
         self.counters: Counter[str] = Counter()
         self.tlog: Tlog | None = None
@@ -170,20 +191,27 @@ class VehicleLink:
         return True
 
     def _is_vehicle_heartbeat(self, message) -> bool:
+        """An autopilot's HEARTBEAT — of the configured system and component, if they are
+        configured; a gimbal's, a camera's, a companion computer's or a GCS's is not."""
         return (
             message.get_type() == "HEARTBEAT"
             and message.autopilot != mavlink.MAV_AUTOPILOT_INVALID
-            and message.type != mavlink.MAV_TYPE_GCS
+            and message.type not in NOT_AUTOPILOTS
             and (self.target_system == 0 or message.get_srcSystem() == self.target_system)
+            and (self.target_component == 0 or message.get_srcComponent() == self.target_component)
         )
 
     def _dispatch(self, message, arrived: float) -> None:
+        """Messages of the autopilot alone reach ``on_message``. Its system may hold other
+        components (a gimbal, a camera, a companion computer, a second GCS) whose
+        HEARTBEATs would otherwise read as the vehicle disarming or changing mode; what
+        they send is counted and dropped — their STATUSTEXTs excepted, for the log."""
         kind = message.get_type()
         if kind == "BAD_DATA":
             self.counters["malformed"] += 1
             return
         source = message.get_srcSystem()
-        if self.target_system == 0:
+        if self.target_system == 0 or self.target_component == 0:
             if self._is_vehicle_heartbeat(message):
                 self.target_system = source
                 self.target_component = message.get_srcComponent()
@@ -191,6 +219,9 @@ class VehicleLink:
                 return
         if source != self.target_system:
             self.counters["other_systems"] += 1
+            return
+        if message.get_srcComponent() != self.target_component and kind != "STATUSTEXT":
+            self.counters["other_components"] += 1
             return
         if self.tlog is not None:
             self.tlog.write(bytes(message.get_msgbuf()))

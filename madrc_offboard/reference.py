@@ -169,6 +169,10 @@ class Shaper:
     def stop(self) -> None:
         """Forget the rest; brake time-optimally along the current velocity and hold."""
         self._queue.clear()
+        self._brake()
+
+    def _brake(self) -> None:
+        """The current piece becomes a time-optimal brake along the current velocity."""
         speed = float(np.linalg.norm(self.velocity))
         if speed < ARRIVED:
             self._piece = None
@@ -184,14 +188,49 @@ class Shaper:
             self.position, self.position + distance * unit, math.inf, self.r0, initial_speed=speed
         )
 
+    def held(self) -> Shaped:
+        """The reference frozen where it is, at rest, without advancing the flight plan:
+        while the position is stale nothing may move on, or it arrives as a jump."""
+        return Shaped(self.position.copy(), np.zeros(3), np.zeros(3), self.yaw)
+
+    def resume_from(self, position_ned_m, velocity_ned_m_s) -> None:
+        """After a hold: the reference restarts where the vehicle is, moving as it moves,
+        brakes time-optimally (as ``stop``), and goes on with the flight plan from there,
+        shaped like any piece — no step in position or velocity for the controller.
+
+        A line (a ramp, a leg, the climb, the descent, a brake) is flown again to its
+        end; a dwell first returns to its point, then dwells what was left of it; a
+        curve's shaping state starts here and catches up with its raw reference; with
+        nothing in flight, the reference returns to the point it held.
+        """
+        piece, here = self._piece, np.asarray(position_ned_m, dtype=float).copy()
+        velocity = np.asarray(velocity_ned_m_s, dtype=float)
+        self._piece = None
+        if isinstance(piece, _Line):
+            self._queue.appendleft(("line", piece.start + piece.length * piece.unit, piece.speed))
+        elif isinstance(piece, _Dwell):
+            self._queue.appendleft(("dwell", piece.position, piece.duration - piece.t))
+            self._queue.appendleft(("line", piece.position, math.inf))
+        elif isinstance(piece, _Curve):
+            piece.position, piece.velocity = here.copy(), velocity.copy()
+            self.position, self.velocity, self.accel = here, velocity.copy(), np.zeros(3)
+            self._piece = piece
+            return
+        elif not self._queue:
+            self._queue.append(("line", self.position.copy(), math.inf))
+        self.position, self.velocity, self.accel = here, velocity.copy(), np.zeros(3)
+        self._brake()
+
     def _begin(self, item):
-        if isinstance(item, tuple):
-            kind, target, speed = item
+        if isinstance(item, tuple):  # (kind, where, speed in m/s or a dwell's length in s)
+            kind, target, value = item
+            if kind == "dwell":
+                return _Dwell(target, value)
             if kind == "vertical":
                 point = self.position.copy()
                 point[2] = target
-                return _Line(self.position, point, speed, self.r0)
-            return _Line(self.position, target, speed, self.r0)
+                return _Line(self.position, point, value, self.r0)
+            return _Line(self.position, target, value, self.r0)
         if item.yaw_deg is not None:
             self.yaw_target = math.radians(item.yaw_deg)
         if isinstance(item, Hold):

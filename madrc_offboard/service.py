@@ -202,7 +202,7 @@ class Service:
                 }
             if command == "kill":
                 for agent in targets:
-                    self._spawn(agent.kill())
+                    self._spawn(agent, agent.kill())
                 return {"ok": True, "killed": [a.name for a in targets]}
             if command == "takeoff":
                 altitude = request.get("altitude_m")
@@ -211,7 +211,7 @@ class Service:
                 for agent in targets:  # all or none
                     agent.check_takeoff(float(altitude))
                 for agent in targets:
-                    self._spawn(agent.takeoff(float(altitude)))
+                    self._spawn(agent, agent.takeoff(float(altitude)))
                 return {"ok": True, "taking_off": [a.name for a in targets]}
             if command == "mission_start":
                 mission = mission_from_json(request.get("mission") or {})
@@ -219,7 +219,7 @@ class Service:
                     agent.check_mission_start(mission)
                 for agent in targets:
                     agent.start_mission(mission)
-                    self._spawn(self._mission_then_land(agent, mission))
+                    self._spawn(agent, self._mission_then_land(agent, mission))
                 return {
                     "ok": True,
                     "mission": mission.source,
@@ -241,7 +241,7 @@ class Service:
                     if not agent.airborne:
                         raise FlightRefused(f"{agent.name}: not in the air ({agent.phase})")
                 for agent in targets:
-                    self._spawn(agent.land())
+                    self._spawn(agent, agent.land())
                 return {"ok": True, "landing": [a.name for a in targets]}
         except (FlightRefused, ConfigError) as error:
             return {"ok": False, "error": str(error)}
@@ -257,20 +257,21 @@ class Service:
             if mission.land:
                 await agent.land()
 
-    def _spawn(self, coroutine) -> None:
-        task = asyncio.create_task(self._guarded(coroutine))
+    def _spawn(self, agent: VehicleAgent, coroutine) -> None:
+        task = asyncio.create_task(self._guarded(agent, coroutine))
         self._flights.add(task)
         task.add_done_callback(self._flights.discard)
 
-    async def _guarded(self, coroutine) -> None:
+    async def _guarded(self, agent: VehicleAgent, coroutine) -> None:
         try:
             await coroutine
         except FlightRefused as error:
-            log.warning("request_failed", error=str(error))
+            log.warning("request_failed", vehicle=agent.name, error=str(error))
         except asyncio.CancelledError:
             raise
-        except Exception as error:  # a failed flight must not take the service down
-            log.error("request_crashed", error=repr(error))
+        except Exception as error:  # a failed flight must not take the service down …
+            log.error("request_crashed", vehicle=agent.name, error=repr(error))
+            agent.fail(f"a request crashed: {error!r}")  # … nor leave the vehicle undefined
 
 
 def serve(config: Config, socket: Path | None = None) -> int:

@@ -63,6 +63,7 @@ MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count in
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
 FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
 FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
+FAILED_TICKS_LAND = 5  # ticks that raise in a row before the autopilot's landing takes over
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
 
 
@@ -89,6 +90,7 @@ class Ending(StrEnum):
     KILLED = "KILLED"
     SIGTERM = "SIGTERM"
     NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
+    FAILED = "FAILED"  # an error in this service: the autopilot's landing has it, the reason says
 
 
 class FlightRefused(Exception):
@@ -123,6 +125,7 @@ class VehicleAgent:
             config.service.component_id,
             link_config.system_id,
             self._on_message,
+            link_config.component_id,
         )
         self.log = log.bind(vehicle=self.name)
         self.flavour: str | None = (
@@ -145,8 +148,12 @@ class VehicleAgent:
             "samples_refused": 0,
             "ticks": 0,
             "stale_ticks": 0,
+            "attitude_stale_ticks": 0,
+            "failed_ticks": 0,
             "setpoints_sent": 0,
         }
+        self._failing_ticks = 0  # in a row
+        self._attitude_stale = False
         self.phase = Phase.IDLE
         self.state: core.ControllerState | None = None
         self.shaper: Shaper | None = None
@@ -195,7 +202,30 @@ class VehicleAgent:
             asyncio.create_task(self._heartbeat_loop(), name=f"{self.name}-heartbeat"),
             asyncio.create_task(self._tick_loop(), name=f"{self.name}-tick"),
         ]
+        for task in self._tasks:
+            task.add_done_callback(self._loop_ended)
         self._event("link_opened", connect=self.link.url)
+
+    def _loop_ended(self, task: asyncio.Task) -> None:
+        """A loop that dies while we run is a bug of ours: never silent, and a vehicle in
+        the air goes to its autopilot's landing (our setpoints have stopped)."""
+        if task.cancelled() or task.exception() is None or not self._running:
+            return
+        self._event(
+            "loop_crashed", level="critical", loop=task.get_name(), error=repr(task.exception())
+        )
+        self.fail(f"the {task.get_name()} loop crashed: {task.exception()!r}")
+
+    def fail(self, reason: str) -> None:
+        """Our own failure: whatever the vehicle is doing, the autopilot takes it — its
+        landing in the air, a disarm on the ground — and the flight ends FAILED."""
+        if self.phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
+            return
+        if self.airborne or (self.armed and self.phase == Phase.TOUCHDOWN):
+            self._autopilot_land()
+        elif self.armed:
+            self._send_disarm()
+        self._finish(Ending.FAILED, reason, release=True)
 
     async def stop(self) -> None:
         if self._handover is not None and not self._handover.done():
@@ -211,8 +241,12 @@ class VehicleAgent:
             if task is not None:
                 try:
                     await task
-                except (asyncio.CancelledError, Exception):
+                except asyncio.CancelledError:
                     pass
+                except Exception as error:  # said already if it was a loop; said again here
+                    self._event(
+                        "task_failed", level="error", task=task.get_name(), error=repr(error)
+                    )
         self._end_flight_log()
         self.link.close()
 
@@ -364,10 +398,28 @@ class VehicleAgent:
             self._guarded_tick(True)
 
     def _guarded_tick(self, use_sample: bool, send: bool = True) -> None:
+        """A tick that raises is a bug of ours: the loop outlives it, but it is not a
+        healthy tick (no watchdog ping), it is said once, and FAILED_TICKS_LAND of them
+        in a row hand the vehicle to its autopilot (no setpoints are going out)."""
         try:
             self._tick(use_sample, send)
-        except Exception as error:  # the loop must outlive a bug in one tick
-            self._event("tick_failed", level="error", error=repr(error))
+        except Exception as error:
+            self.counters["failed_ticks"] += 1
+            self._failing_ticks += 1
+            if self._failing_ticks == 1:
+                self._event("tick_failed", level="error", error=repr(error))
+            if self._failing_ticks == FAILED_TICKS_LAND:
+                self._event(
+                    "ticks_failing",
+                    level="critical",
+                    in_a_row=self._failing_ticks,
+                    error=repr(error),
+                )
+                self.fail(f"{self._failing_ticks} control ticks in a row failed: {error!r}")
+            return
+        if self._failing_ticks:
+            self._event("tick_recovered", failed_in_a_row=self._failing_ticks)
+            self._failing_ticks = 0
 
     def _vehicle_ticks_due(self) -> list[bool] | None:
         """``clock: vehicle`` — the ticks the vehicle's time_boot_ms says are due, each
@@ -448,10 +500,9 @@ class VehicleAgent:
             self._used_seq = sample.seq
             self.sample_clock_s = self.clock_s
         self._supervise(now, fresh)
-        if self.on_tick is not None:
-            self.on_tick(self)
         command = self._setpoint(now, fresh)
-        if command is None:
+        if command is None:  # nothing is ours to send: a healthy tick all the same
+            self._ticked()
             return
         roll, pitch, yaw, thrust, telemetry = command
         if not send:
@@ -466,6 +517,7 @@ class VehicleAgent:
                 )
             if self.flight is not None:
                 self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, None)
+            self._ticked()
             return
         quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
         boot_ms = sample.boot_ms if sample is not None else 0
@@ -476,8 +528,35 @@ class VehicleAgent:
         if latency is not None:
             self.latencies_ms.append(latency)
         self.last_command = (roll, pitch, yaw, thrust)
+        self._ticked()
         if self.flight is not None:
             self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency)
+
+    def _ticked(self) -> None:
+        """The tick did its work (the setpoint went out): the daemon's watchdog may hear."""
+        if self.on_tick is not None:
+            self.on_tick(self)
+
+    def _measured_attitude(self) -> np.ndarray:
+        """ATTITUDE as measured, or NaN — the core's model carries on — once it is older,
+        in vehicle time, than safety.attitude_stale_s behind the position it goes with (a
+        refused stream rate is tolerated: positions may come while attitudes stop)."""
+        sample = self.sample
+        if self._attitude_boot_ms is None or sample is None:
+            return np.full(3, math.nan)
+        age_s = (sample.boot_ms - self._attitude_boot_ms) / 1000.0
+        stale = age_s > self.config.safety.attitude_stale_s
+        if stale != self._attitude_stale:
+            self._attitude_stale = stale
+            self._event(
+                "attitude_stale" if stale else "attitude_back",
+                level="warning" if stale else "info",
+                age_s=round(age_s, 3),
+            )
+        if stale:
+            self.counters["attitude_stale_ticks"] += 1
+            return np.full(3, math.nan)
+        return self.attitude
 
     # --- what to send ------------------------------------------------------------------------
 
@@ -509,10 +588,12 @@ class VehicleAgent:
                     yaw_rad=yaw,
                 )
             return 0.0, 0.0, yaw, thrust, None
-        # flying: the core, with the shaped reference
-        shaped = self.shaper.step()
+        # flying: the core, with the shaped reference — frozen while the position is stale
+        shaped = self.shaper.held() if phase == Phase.STALE_HOLD else self.shaper.step()
         position = self.sample.position_ned_m if self.sample is not None else self.state.z1[0]
-        measurement = core.Measurement(position[None, :], np.array([fresh]), self.attitude[None, :])
+        measurement = core.Measurement(
+            position[None, :], np.array([fresh]), self._measured_attitude()[None, :]
+        )
         reference = core.Reference(
             shaped.position_ned_m[None, :],
             np.array([shaped.yaw_rad]),
@@ -627,7 +708,7 @@ class VehicleAgent:
                 )
             return
         if self.phase == Phase.STALE_HOLD:
-            self._set_phase(self.phase_before_stale, reason="position back")
+            self._resume(sample)
         p = sample.position_ned_m
         low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
         outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
@@ -653,6 +734,23 @@ class VehicleAgent:
             self.mission_active = False
             self.shaper.stop()
             self.fence_hold_since = self.clock_s
+
+    def _resume(self, sample: Sample) -> None:
+        """The position is back after a stale hold. The reference, frozen meanwhile,
+        starts again where the vehicle is, moving as it moves, and goes on from there —
+        a reference that had moved on arrived as a step past the TD; the observers
+        start again on the measured state; a landing asked for meanwhile begins now."""
+        self.shaper.resume_from(sample.position_ned_m, sample.velocity_ned_m_s)
+        self.state = core.reseed(
+            self.params,
+            self.state,
+            sample.position_ned_m[None, :],
+            sample.velocity_ned_m_s[None, :],
+        )
+        if self.phase_before_stale == Phase.LANDING:
+            self._begin_landing(reason="position back")
+        else:
+            self._set_phase(self.phase_before_stale, reason="position back")
 
     def _on_ground(self) -> bool:
         """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still,
@@ -717,6 +815,7 @@ class VehicleAgent:
             Ending.PILOT_TOOK_OVER,
             Ending.POSITION_LOST,
             Ending.DISARMED,
+            Ending.FAILED,
         ):
             self.ending = ending
             self.ending_reason = reason
@@ -864,26 +963,16 @@ class VehicleAgent:
         except (FlightRefused, asyncio.CancelledError) as error:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
                 if self.armed:  # never leave it armed on the ground after a refusal
-                    self.link.send(
-                        mavlink.MAVLink_command_long_message(
-                            self.link.target_system,
-                            self.link.target_component,
-                            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                            0,
-                            0,
-                            0,
-                            0,
-                            0,
-                            0,
-                            0,
-                            0,
-                        )
-                    )
+                    self._send_disarm()
                 self._finish(Ending.REFUSED, str(error) or "cancelled")
             elif self.phase == Phase.IDLE and self.ending is None:
                 self.ending, self.ending_reason = Ending.REFUSED, str(error) or "cancelled"
                 self._end_flight_log()
             raise
+        except Exception as error:  # a bug of ours mid-take-off: the autopilot has it
+            self._event("takeoff_failed", level="critical", error=repr(error))
+            self.fail(f"take-off failed: {error!r}")
+            raise FlightRefused(f"{self.name}: take-off failed: {error!r}") from error
 
     async def _prepare(self) -> None:
         service = self.config.service
@@ -1021,18 +1110,21 @@ class VehicleAgent:
         self.shaper.stop()
         self._event("mission_stopped", was_running=was)
 
-    def _begin_landing(self) -> None:
+    def _begin_landing(self, **fields) -> None:
         """Brake, then straight down — aiming into the ground, so that it touches."""
         self.shaper.stop()
         self.shaper.descend_to(
             self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
         )
         self.touchdown_since = None
-        self._set_phase(Phase.LANDING)
+        self._set_phase(Phase.LANDING, **fields)
 
     async def land(self) -> None:
         """Land with our controller, detect touchdown, disarm; returns on the ground."""
         if self.phase == Phase.STALE_HOLD:
+            # no position to land on: the landing begins once it is back (``_resume``), and
+            # the autopilot's own landing takes over if it is not (stale_land_s)
+            self.mission_active = False
             self.phase_before_stale = Phase.LANDING
         elif self.phase != Phase.FLYING and self.phase != Phase.LANDING:
             raise FlightRefused(f"{self.name}: not flying ({self.phase})")
@@ -1093,9 +1185,9 @@ class VehicleAgent:
                 self.ending_reason or "touched down and disarmed",
             )
 
-    async def kill(self) -> None:
-        """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
-        # sent before the flight log is closed (file I/O), then resent until it shows
+    def _send_disarm(self, force: bool = False) -> None:
+        """MAV_CMD_COMPONENT_ARM_DISARM (param2 = 21196 when forced), sent once, now: for
+        the paths that cannot wait for an ACK (they resend, or hand the vehicle over)."""
         self.link.send(
             mavlink.MAVLink_command_long_message(
                 self.link.target_system,
@@ -1103,7 +1195,7 @@ class VehicleAgent:
                 mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                 0,
                 0,
-                FORCE_DISARM_MAGIC,
+                FORCE_DISARM_MAGIC if force else 0,
                 0,
                 0,
                 0,
@@ -1111,6 +1203,11 @@ class VehicleAgent:
                 0,
             )
         )
+
+    async def kill(self) -> None:
+        """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
+        # sent before the flight log is closed (file I/O), then resent until it shows
+        self._send_disarm(force=True)
         self._finish(Ending.KILLED, "kill: forced disarm", release=True)
         await self._command(
             "KILL",

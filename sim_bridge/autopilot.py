@@ -111,6 +111,7 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_ODOMETRY: "odometry",
 }
 POSITION_MESSAGES = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY)
+ATTITUDE_MESSAGES = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 SENSORS = (
     mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO
     | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
@@ -187,6 +188,7 @@ class Autopilot:
         self.hold_target: np.ndarray | None = None
         self.hold_yaw_rad = math.radians(scenario.initial.yaw_deg)
         self.armed_at_s = 0.0
+        self.first_armed_s: float | None = None
         self.has_flown = False
         self.ground_since_s: float | None = 0.0
         self.previous_attitude: np.ndarray | None = None
@@ -383,6 +385,8 @@ class Autopilot:
                 return DENIED, [_text(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: not landed")]
             self.armed = True
             self.armed_at_s = now_s
+            if self.first_armed_s is None:
+                self.first_armed_s = now_s
             self.has_flown = False
             self.hold_target = view.position_ned_m.copy()
             self.hold_yaw_rad = float(view.attitude_rad[2])
@@ -715,18 +719,45 @@ class Autopilot:
         ]
         return tuple(c / self.plant_params.step_s for c in change)
 
+    def _in_dropout(self, windows, now_s: float) -> bool:
+        if self.scenario.autopilot.dropouts_from == "arming":
+            if self.first_armed_s is None:
+                return False
+            now_s -= self.first_armed_s
+        return any(w.start_s <= now_s < w.start_s + w.duration_s for w in windows)
+
+    def other_heartbeats(self) -> list[tuple[int, mavlink.MAVLink_heartbeat_message]]:
+        """(component id, HEARTBEAT) of the system's other components: disarmed-looking
+        (base_mode 0, custom_mode 0), as a gimbal or a companion computer sends them."""
+        kinds = {
+            "gimbal": (mavlink.MAV_TYPE_GIMBAL, mavlink.MAV_AUTOPILOT_INVALID),
+            "camera": (mavlink.MAV_TYPE_CAMERA, mavlink.MAV_AUTOPILOT_INVALID),
+            "companion": (mavlink.MAV_TYPE_ONBOARD_CONTROLLER, self.heartbeat().autopilot),
+        }
+        return [
+            (
+                c.component_id,
+                mavlink.MAVLink_heartbeat_message(
+                    *kinds[c.type], 0, 0, mavlink.MAV_STATE_ACTIVE, 3
+                ),
+            )
+            for c in self.scenario.autopilot.other_components
+        ]
+
     def telemetry(self, now_s: float, view: VehicleView) -> list:
         """The stream messages due at ``now_s``."""
         due = []
         rates = self._rates(view.attitude_rad)
-        dropped = any(
-            w.start_s <= now_s < w.start_s + w.duration_s
-            for w in self.scenario.autopilot.position_dropouts
-        )
+        a = self.scenario.autopilot
+        position_dropped = self._in_dropout(a.position_dropouts, now_s)
+        attitude_dropped = self._in_dropout(a.attitude_dropouts, now_s)
         for message_id, interval in self.intervals_s.items():
             if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
                 continue
-            if dropped and message_id in POSITION_MESSAGES:  # its local position is invalid
+            dropped = (position_dropped and message_id in POSITION_MESSAGES) or (
+                attitude_dropped and message_id in ATTITUDE_MESSAGES
+            )
+            if dropped:  # its local position (or its attitude stream) is not there
                 self.next_due_s[message_id] = now_s + interval
                 continue
             due.append(self._stream_message(message_id, now_s, view, rates))

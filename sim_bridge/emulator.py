@@ -244,6 +244,9 @@ class Emulator:
             self._write_truth()
         for message in self.autopilot.telemetry(self.sim_s, self.view):
             self.send(message)
+            if message.get_type() == "HEARTBEAT":  # the system's other components beside it
+                for component_id, heartbeat in self.autopilot.other_heartbeats():
+                    self.send(heartbeat, component_id)
         if self.flush() and self.options.lockstep:
             self.answered = False
 
@@ -267,8 +270,17 @@ class Emulator:
 
     # --- the link -------------------------------------------------------------------------
 
-    def send(self, message) -> None:
-        self.downlink.push(pack(self.connection.mav, message), self.sim_s)
+    def send(self, message, component_id: int | None = None) -> None:
+        """Into the downlink, from the autopilot — or from another component of its system."""
+        mav = self.connection.mav
+        if component_id is None:
+            self.downlink.push(pack(mav, message), self.sim_s)
+            return
+        own, mav.srcComponent = mav.srcComponent, component_id
+        try:
+            self.downlink.push(pack(mav, message), self.sim_s)
+        finally:
+            mav.srcComponent = own
 
     def flush(self) -> bool:
         """Write the frames due now; True if a state (LOCAL_POSITION_NED) went out.

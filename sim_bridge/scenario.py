@@ -152,6 +152,21 @@ class LinkScenario:
 
 
 @dataclass(frozen=True)
+class OtherComponent:
+    """Another component of the vehicle's system (a gimbal, a camera, a companion
+    computer) that sends its own HEARTBEAT on the same link, as real vehicles do."""
+
+    component_id: int = param(154, "-", "its MAVLink component id", "MAVLink", 2, 255)
+    type: str = param(
+        "gimbal",
+        "-",
+        "what it is: its HEARTBEAT's type (a companion claims the autopilot's autopilot field)",
+        "MAVLink MAV_TYPE",
+        choices=("gimbal", "camera", "companion"),
+    )
+
+
+@dataclass(frozen=True)
 class AutopilotScenario:
     """How the emulated autopilot behaves; names in brackets are the real parameters."""
 
@@ -218,6 +233,15 @@ class AutopilotScenario:
         10.0,
     )
     position_dropouts: tuple[Blackout, ...] = ()
+    attitude_dropouts: tuple[Blackout, ...] = ()
+    dropouts_from: str = param(
+        "boot",
+        "-",
+        "the dropouts' start_s counts from boot, or from the first arming",
+        "-",
+        choices=("boot", "arming"),
+    )
+    other_components: tuple[OtherComponent, ...] = ()
     land_detect_s: float = param(
         0.3,
         "s",

@@ -304,10 +304,34 @@ def record_sent(
     return replace(state, history=history)
 
 
+def reseed(
+    params: ControllerParams,
+    state: ControllerState,
+    position_ned_m: np.ndarray,
+    velocity_ned_m_s: np.ndarray,
+) -> ControllerState:
+    """The observers restarted on a measured state (N, 3) after a gap in the positions.
+
+    Over the gap the ESO (Eq. 13) only predicts; the first sample after it would come
+    in as one large innovation, which fal's gains drive into z3 — a false disturbance
+    of 1 m/s² after a 1.2 s gap mid-ramp, and the tilt saturated rejecting it. The
+    position and velocity are taken as measured instead; z3, learnt before the gap,
+    is kept. The Kalman filter starts again on the same state.
+    """
+    position = np.asarray(position_ned_m, dtype=float)
+    velocity = np.asarray(velocity_ned_m_s, dtype=float)
+    return replace(
+        state,
+        z1=position.copy(),
+        z2=velocity.copy(),
+        kalman=kalman_initial(position, velocity, params.kalman),
+    )
+
+
 def hover_thrust(params: ControllerParams, state: ControllerState | None) -> np.ndarray:
     """MAVLink thrust (N,) that holds the vehicle level, as the controller now believes:
-    the thrust map at the κ of the last tick (1 before the first)."""
-    effectiveness = 1.0 if state is None else state.thrust_effectiveness
+    the thrust map at the κ of the last tick (1 before the first: one vehicle)."""
+    effectiveness = np.ones(1) if state is None else state.thrust_effectiveness
     return params.thrust_model.hover_thrust(effectiveness)
 
 
