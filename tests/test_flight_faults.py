@@ -6,6 +6,8 @@ Dropouts are timed from the first arming (``dropouts_from: arming``): in lockste
 everything after arming repeats, however long the processes took to start.
 """
 
+import json
+
 import numpy as np
 import pytest
 from flights import fly_mission, move_start, score, truth_arrays
@@ -151,3 +153,27 @@ def test_a_vehicle_unlike_the_model_flies_the_unit_ramp(tmp_path, vehicle, label
     assert figures.settle_after_moving_s is not None and figures.settle_after_moving_s < 2.5
     assert figures.overshoot_cm < 5.0
     assert flight.truth[-1]["armed"] == "0"
+
+
+def test_attitudes_that_stop_while_positions_come_fall_back_to_the_model(tmp_path):
+    """ATTITUDE stops for 1.5 s as the ramp starts (a refused or starved stream), the
+    positions go on. Past safety.attitude_stale_s the model's attitude carries the
+    predictor, counted and said once; before, the last, tilted, attitude was taken as
+    measured on every tick."""
+    flight = fly_mission(
+        tmp_path,
+        RAMP,
+        scenario="autopilot:\n  dropouts_from: arming\n"
+        "  attitude_dropouts: [{start_s: 5.4, duration_s: 1.5}]\n",
+    )
+    assert flight.returncode == 0, flight.stderr
+    meta = json.loads((flight.log_directory / "meta.json").read_text())
+    # 1.5 s less the 0.2 s of grace, at 50 Hz
+    assert 55 <= meta["counters"]["attitude_stale_ticks"] <= 70, meta["counters"]
+    stale = [json.loads(line) for line in flight.stderr.splitlines() if "attitude_stale" in line]
+    assert len(stale) == 1 and stale[0]["level"] == "warning"
+    figures = score(flight, [1.0, 0.0, -1.0])
+    print(f"attitudes stopped during the ramp: {figures}")
+    assert figures.sse_cm < 1.0
+    assert figures.overshoot_cm < 5.0
+    assert figures.settle_after_moving_s is not None and figures.settle_after_moving_s < 2.5

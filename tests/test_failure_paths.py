@@ -1,0 +1,138 @@
+"""Our own failures end a flight in a defined state, said once: a control core that raises
+on every tick, an error in the take-off, a crashed tick loop. The agent runs in this
+process (so that a fault can be put into it) against the emulator as a subprocess over
+real UDP and MAVLink; the emulator's truth says what the vehicle did.
+"""
+
+import asyncio
+
+import numpy as np
+import pytest
+from services import Emulator
+from structlog.testing import capture_logs
+
+from madrc_offboard import reference, vehicle
+from madrc_offboard.config import parse_config
+from madrc_offboard.vehicle import Ending, FlightRefused, Phase, VehicleAgent
+
+
+def _agent(emulator: Emulator) -> VehicleAgent:
+    config = parse_config(
+        "service: {clock: vehicle}\n"
+        f'vehicles: [{{name: alpha, connect: "udpin:127.0.0.1:{emulator.port}"}}]\n'
+    )
+    return VehicleAgent(config.vehicles[0], config, None)
+
+
+async def _until(condition, timeout_s: float, what: str) -> None:
+    for _ in range(round(timeout_s / 0.02)):
+        if condition():
+            return
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"timed out: {what}")
+
+
+async def _connected(agent: VehicleAgent) -> None:
+    await agent.start()
+    await _until(lambda: agent.heartbeat is not None and agent.sample is not None, 20, "vehicle")
+
+
+def _broken(*args, **kwargs):
+    raise RuntimeError("a bug in the core")
+
+
+def test_a_core_that_raises_every_tick_hands_the_vehicle_to_its_landing(tmp_path, monkeypatch):
+    """Nothing is sent while the core raises, so the watchdog hears nothing (on_tick runs
+    only after a setpoint went out); it is said once, with a count, and five failed
+    ticks in a row hand the vehicle to the autopilot's landing. Before, every tick was
+    logged, the watchdog was fed, and the vehicle was left to GUID_TIMEOUT or the
+    offboard failsafe."""
+    emulator = Emulator(tmp_path, "alpha")
+    heard: list[tuple[str, int]] = []
+
+    async def run(logs) -> VehicleAgent:
+        agent = _agent(emulator)
+        agent.on_tick = lambda a: heard.append((str(a.phase), a.counters["failed_ticks"]))
+        await _connected(agent)
+        try:
+            await agent.takeoff(1.0)
+            monkeypatch.setattr(vehicle.core, "step", _broken)
+            await _until(lambda: agent.ending is not None, 10, "the flight to end")
+            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
+        finally:
+            await agent.stop()
+        return agent
+
+    with capture_logs() as logs:
+        agent = asyncio.run(asyncio.wait_for(run(None), 120))
+    emulator.stop()
+    assert (
+        agent.ending == Ending.FAILED and "5 control ticks in a row failed" in agent.ending_reason
+    )
+    events = [e["event"] for e in logs]
+    assert events.count("tick_failed") == 1 and events.count("ticks_failing") == 1
+    assert next(e for e in logs if e["event"] == "ticks_failing")["in_a_row"] == 5
+    # the watchdog heard no tick of ours from the first failure to the hand-over
+    assert {phase for phase, failed in heard if failed > 0} <= {"released", "idle"}, heard
+    modes = [r["mode"] for r in emulator.truth]
+    assert "AUTO.LAND" in modes
+    assert emulator.truth[-1]["armed"] == "0" and float(emulator.truth[-1]["down_m"]) == 0.0
+
+
+def test_an_error_in_the_take_off_disarms_on_the_ground(tmp_path, monkeypatch):
+    """An error that is not a refusal, after arming (the climb's reference cannot be
+    made): disarmed, the flight ends FAILED with the reason. Before, the vehicle stayed
+    armed in SPOOL_UP at the hover thrust with setpoints streaming."""
+    emulator = Emulator(tmp_path, "alpha")
+
+    def no_climb(self, *args, **kwargs):
+        raise RuntimeError("no climb")
+
+    monkeypatch.setattr(reference.Shaper, "line_to", no_climb)
+
+    async def run() -> tuple[VehicleAgent, str]:
+        agent = _agent(emulator)
+        await _connected(agent)
+        try:
+            with pytest.raises(FlightRefused, match="take-off failed") as refused:
+                await agent.takeoff(1.0)
+            await _until(lambda: not agent.armed, 10, "disarmed")
+        finally:
+            await agent.stop()
+        return agent, str(refused.value)
+
+    agent, why = asyncio.run(asyncio.wait_for(run(), 60))
+    emulator.stop()
+    assert agent.ending == Ending.FAILED and "no climb" in agent.ending_reason, why
+    truth = emulator.truth
+    assert truth[-1]["armed"] == "0"
+    assert max(-float(r["down_m"]) for r in truth) < 0.05  # it never left the ground
+
+
+def test_a_crashed_tick_loop_is_said_and_lands(tmp_path, monkeypatch):
+    """The tick loop itself dies in flight (outside the guarded tick): logged as a crash,
+    and the vehicle goes to the autopilot's landing; before, the task died silently and
+    `stop()` swallowed its exception."""
+    emulator = Emulator(tmp_path, "alpha")
+
+    async def run(logs) -> VehicleAgent:
+        agent = _agent(emulator)
+        await _connected(agent)
+        try:
+            await agent.takeoff(1.0)
+            monkeypatch.setattr(VehicleAgent, "_vehicle_ticks_due", _broken)
+            await _until(lambda: agent.ending is not None, 10, "the flight to end")
+            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
+        finally:
+            await agent.stop()
+        return agent
+
+    with capture_logs() as logs:
+        agent = asyncio.run(asyncio.wait_for(run(None), 120))
+    emulator.stop()
+    assert agent.ending == Ending.FAILED and "loop crashed" in agent.ending_reason
+    crash = next(e for e in logs if e["event"] == "loop_crashed")
+    assert crash["log_level"] == "critical" and "a bug in the core" in crash["error"]
+    assert agent.phase in (Phase.RELEASED, Phase.IDLE)
+    assert "AUTO.LAND" in [r["mode"] for r in emulator.truth]
+    assert np.isclose(float(emulator.truth[-1]["down_m"]), 0.0)
