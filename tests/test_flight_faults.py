@@ -111,7 +111,8 @@ def test_a_position_dropout_while_landing_lands(tmp_path):
 def test_the_stale_hold_holds_a_vehicle_with_a_weak_thrust_map(tmp_path):
     """Thrust scale 0.8 (κ = 0.8): 1.5 s without positions in the hover, held level at
     the hover thrust the core has learnt. With the shell's own κ (the specific thrust
-    taken as g) the hold was 7 % too strong: it climbed at about 0.6 m/s²."""
+    taken as g) the hold's thrust was 4 % too high (0.505 for 0.485): it climbed at
+    +0.18 m/s² over the hold; now 0.00 m/s²."""
     flight = fly_mission(
         tmp_path,
         HOVER,
@@ -126,7 +127,7 @@ def test_the_stale_hold_holds_a_vehicle_with_a_weak_thrust_map(tmp_path):
     # down(t) = d0 + v0 t + a t²/2 over the hold: a from a quadratic fit
     accel_up = -2.0 * np.polyfit(t[held] - t[held][0], p[held, 2], 2)[0]
     print(f"stale hold at thrust scale 0.8: vertical acceleration {accel_up:+.3f} m/s² (up)")
-    assert abs(accel_up) < 0.15
+    assert abs(accel_up) < 0.05
 
 
 @pytest.mark.parametrize(
