@@ -1049,8 +1049,11 @@ class VehicleAgent:
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
         self._set_phase(Phase.FLYING, target=np.round(target, 3).tolist())
-        await self._until(
-            lambda: self.shaper.idle or self.phase != Phase.FLYING,
+        await self._until(  # through a stale hold: the climb resumes after it
+            lambda: (
+                (self.shaper.idle and self.phase == Phase.FLYING)
+                or self.phase not in (Phase.FLYING, Phase.STALE_HOLD)
+            ),
             60.0 + altitude_m / self.config.flight.takeoff_speed_m_s,
             "the take-off climb did not finish",
         )

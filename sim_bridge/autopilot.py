@@ -189,6 +189,7 @@ class Autopilot:
         self.hold_yaw_rad = math.radians(scenario.initial.yaw_deg)
         self.armed_at_s = 0.0
         self.first_armed_s: float | None = None
+        self.positions_dropped = False  # a position dropout is on: lockstep goes by ATTITUDE
         self.has_flown = False
         self.ground_since_s: float | None = 0.0
         self.previous_attitude: np.ndarray | None = None
@@ -749,7 +750,7 @@ class Autopilot:
         due = []
         rates = self._rates(view.attitude_rad)
         a = self.scenario.autopilot
-        position_dropped = self._in_dropout(a.position_dropouts, now_s)
+        position_dropped = self.positions_dropped = self._in_dropout(a.position_dropouts, now_s)
         attitude_dropped = self._in_dropout(a.attitude_dropouts, now_s)
         for message_id, interval in self.intervals_s.items():
             if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:

@@ -56,6 +56,7 @@ from .scenario import Scenario, plant_params
 
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 ENGAGED_S = 0.5  # lockstep waits for a controller that sent a setpoint this recently
 NOISE_BLOCK = 1000  # noise samples drawn at a time
 DATAGRAM_BYTES = 1400  # frames that fall due together share a datagram up to this size
@@ -300,7 +301,13 @@ class Emulator:
                 self.counters["write_errors"] += 1
                 continue
             self.counters["datagrams_out"] += 1
-            state_sent = state_sent or STATE_ID in frame_message_ids(data)
+            ids = frame_message_ids(data)
+            # with the positions dropped, a lockstep client ticks on ATTITUDE's time stamps
+            state_sent = (
+                state_sent
+                or STATE_ID in ids
+                or (self.autopilot.positions_dropped and ATTITUDE_ID in ids)
+            )
         return state_sent
 
     def read(self) -> None:

@@ -41,6 +41,30 @@ def _broken(*args, **kwargs):
     raise RuntimeError("a bug in the core")
 
 
+def _fly_then_break(emulator: Emulator, monkeypatch, target, name: str, on_tick=None):
+    """Take off, then replace ``target.name`` by a function that raises; back once the
+    flight has ended and the vehicle is disarmed (the autopilot's landing). Returns the
+    agent and the structlog events."""
+
+    async def run() -> VehicleAgent:
+        agent = _agent(emulator)
+        agent.on_tick = on_tick
+        await _connected(agent)
+        try:
+            await agent.takeoff(1.0)
+            monkeypatch.setattr(target, name, _broken)
+            await _until(lambda: agent.ending is not None, 10, "the flight to end")
+            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
+        finally:
+            await agent.stop()
+        return agent
+
+    with capture_logs() as logs:
+        agent = asyncio.run(asyncio.wait_for(run(), 120))
+    emulator.stop()
+    return agent, logs
+
+
 def test_a_core_that_raises_every_tick_hands_the_vehicle_to_its_landing(tmp_path, monkeypatch):
     """Nothing is sent while the core raises, so the watchdog hears nothing (on_tick runs
     only after a setpoint went out); it is said once, with a count, and five failed
@@ -49,23 +73,13 @@ def test_a_core_that_raises_every_tick_hands_the_vehicle_to_its_landing(tmp_path
     offboard failsafe."""
     emulator = Emulator(tmp_path, "alpha")
     heard: list[tuple[str, int]] = []
-
-    async def run(logs) -> VehicleAgent:
-        agent = _agent(emulator)
-        agent.on_tick = lambda a: heard.append((str(a.phase), a.counters["failed_ticks"]))
-        await _connected(agent)
-        try:
-            await agent.takeoff(1.0)
-            monkeypatch.setattr(vehicle.core, "step", _broken)
-            await _until(lambda: agent.ending is not None, 10, "the flight to end")
-            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
-        finally:
-            await agent.stop()
-        return agent
-
-    with capture_logs() as logs:
-        agent = asyncio.run(asyncio.wait_for(run(None), 120))
-    emulator.stop()
+    agent, logs = _fly_then_break(
+        emulator,
+        monkeypatch,
+        vehicle.core,
+        "step",
+        on_tick=lambda a: heard.append((str(a.phase), a.counters["failed_ticks"])),
+    )
     assert (
         agent.ending == Ending.FAILED and "5 control ticks in a row failed" in agent.ending_reason
     )
@@ -114,22 +128,7 @@ def test_a_crashed_tick_loop_is_said_and_lands(tmp_path, monkeypatch):
     and the vehicle goes to the autopilot's landing; before, the task died silently and
     `stop()` swallowed its exception."""
     emulator = Emulator(tmp_path, "alpha")
-
-    async def run(logs) -> VehicleAgent:
-        agent = _agent(emulator)
-        await _connected(agent)
-        try:
-            await agent.takeoff(1.0)
-            monkeypatch.setattr(VehicleAgent, "_vehicle_ticks_due", _broken)
-            await _until(lambda: agent.ending is not None, 10, "the flight to end")
-            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
-        finally:
-            await agent.stop()
-        return agent
-
-    with capture_logs() as logs:
-        agent = asyncio.run(asyncio.wait_for(run(None), 120))
-    emulator.stop()
+    agent, logs = _fly_then_break(emulator, monkeypatch, VehicleAgent, "_vehicle_ticks_due")
     assert agent.ending == Ending.FAILED and "loop crashed" in agent.ending_reason
     crash = next(e for e in logs if e["event"] == "loop_crashed")
     assert crash["log_level"] == "critical" and "a bug in the core" in crash["error"]

@@ -57,34 +57,37 @@ def test_other_components_heartbeats_do_not_end_the_flight(tmp_path, kind):
     assert flight.truth[-1]["armed"] == "0" and float(flight.truth[-1]["down_m"]) == 0.0
 
 
-def test_a_position_dropout_in_the_ramp_resumes_from_where_the_vehicle_is(tmp_path):
-    """Positions stop for 1.2 s as the ramp starts: level hold (the vehicle coasts on at
-    the speed it had), then the ramp goes on from where the vehicle is, moving as it
-    moves, braking at the TD's r0. The reference that kept advancing during the hold
-    arrived as a step past the TD, and the ESO's one large innovation as a false
-    disturbance of 1 m/s²: the commanded tilt sat at the 30° limit, the vehicle
-    overshot the ramp's end by 2.26 m and settled 4.2 s after moving. Now: 20.1°,
-    24 cm (the coasting itself), 2.8 s."""
+def test_a_position_dropout_freezes_the_mission_and_resumes_from_the_vehicle(tmp_path):
+    """Positions stop for 1.5 s in the hover just before the ramp: level hold with the
+    mission's reference frozen, then the rest of the hold and the ramp, from where the
+    vehicle is. A reference that went on advancing during the hold had started the ramp
+    1.5 s before the position came back and arrived as a step past the TD: the tilt sat
+    at its 30° limit, the ramp settled 3.0 s after moving, 8.2 cm cross-track. Frozen:
+    13.4-14.0° on the return (the observers' catch-up), then 1.3 s and 1.4 cm."""
     flight = fly_mission(
         tmp_path,
         RAMP,
         scenario="autopilot:\n  dropouts_from: arming\n"
-        "  position_dropouts: [{start_s: 5.6, duration_s: 1.2}]\n",
+        "  position_dropouts: [{start_s: 5.0, duration_s: 1.5}]\n",
     )
     assert flight.returncode == 0, flight.stderr
-    armed = _armed_at(flight)
-    ramp_s = move_start(flight)
-    dropout_s = armed + 5.6
-    assert ramp_s < dropout_s < ramp_s + 1.0, (ramp_s, dropout_s)  # the vehicle is moving
+    dropout_s = _armed_at(flight) + 5.0
+    back_s = dropout_s + 1.5
     phases = [r["phase"] for r in flight.control]
     assert "stale_hold" in phases
-    back_s = dropout_s + 1.2
-    tilt = _tilt_deg(flight, back_s, back_s + 2.0)
-    figures = score(flight, [1.0, 0.0, -1.0])
-    print(f"position back mid-ramp: commanded tilt max {tilt:.1f}° in 2 s; {figures}")
-    assert tilt < 25.0
-    assert figures.overshoot_cm < 40.0
-    assert figures.sse_cm < 1.0  # the ramp was finished after all
+    # the ramp's raw reference leaves the hover point (the return to it moves it by mm)
+    ramp_s = next(
+        float(r["vehicle_time_s"])
+        for r in flight.control
+        if r["raw_n"] and float(r["raw_n"]) > 0.05
+    )
+    assert ramp_s > back_s + 0.5, (ramp_s, back_s)  # the ramp waited for the hold to be over
+    tilt = _tilt_deg(flight, back_s, ramp_s)
+    figures = score(flight, [1.0, 0.0, -1.0], start_time_s=ramp_s - 0.1)
+    print(f"position back before the ramp: commanded tilt max {tilt:.1f}° until it; {figures}")
+    assert tilt < 20.0
+    assert figures.sse_cm < 1.0 and figures.overshoot_cm < 5.0
+    assert figures.settle_after_moving_s is not None and figures.settle_after_moving_s < 2.5
     assert flight.truth[-1]["armed"] == "0"
 
 
