@@ -8,6 +8,7 @@ earlier with MAVLink 1, we fail loudly rather than emit MAVLink 1 frames.
 
 from __future__ import annotations
 
+import math
 import os
 
 os.environ.setdefault("MAVLINK20", "1")
@@ -27,7 +28,11 @@ PX4_MAIN_ALTCTL = 2
 PX4_MAIN_POSCTL = 3
 PX4_MAIN_AUTO = 4
 PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_SUB_AUTO_TAKEOFF = 2
 PX4_SUB_AUTO_LOITER = 3
+PX4_SUB_AUTO_MISSION = 4
+PX4_SUB_AUTO_RTL = 5
 PX4_SUB_AUTO_LAND = 6
 
 # ArduCopter's custom_mode is the mode number.
@@ -35,6 +40,7 @@ ARDUPILOT_STABILIZE = 0
 ARDUPILOT_ALT_HOLD = 2
 ARDUPILOT_GUIDED = 4
 ARDUPILOT_LOITER = 5
+ARDUPILOT_RTL = 6
 ARDUPILOT_LAND = 9
 ARDUPILOT_GUIDED_NOGPS = 20
 
@@ -63,6 +69,81 @@ def px4_custom_mode(main: int, sub: int = 0) -> int:
 
 def px4_mode_parts(custom_mode: int) -> tuple[int, int]:
     return (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
+
+
+# The modes we name, keyed by custom_mode (PX4: only AUTO's sub mode counts).
+MODE_NAMES_PX4 = {
+    px4_custom_mode(PX4_MAIN_MANUAL): "MANUAL",
+    px4_custom_mode(PX4_MAIN_ALTCTL): "ALTCTL",
+    px4_custom_mode(PX4_MAIN_POSCTL): "POSCTL",
+    px4_custom_mode(PX4_MAIN_OFFBOARD): "OFFBOARD",
+    px4_custom_mode(PX4_MAIN_STABILIZED): "STABILIZED",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_TAKEOFF): "AUTO.TAKEOFF",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER): "AUTO.LOITER",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_MISSION): "AUTO.MISSION",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL): "AUTO.RTL",
+    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND): "AUTO.LAND",
+}
+MODE_NAMES_ARDUPILOT = {
+    ARDUPILOT_STABILIZE: "STABILIZE",
+    ARDUPILOT_ALT_HOLD: "ALT_HOLD",
+    ARDUPILOT_GUIDED: "GUIDED",
+    ARDUPILOT_LOITER: "LOITER",
+    ARDUPILOT_RTL: "RTL",
+    ARDUPILOT_LAND: "LAND",
+    ARDUPILOT_GUIDED_NOGPS: "GUIDED_NOGPS",
+}
+
+
+def mode_name(flavour: str | None, custom_mode: int | None) -> str | None:
+    """The name of HEARTBEAT's ``custom_mode`` for ``flavour`` ("px4", else ArduPilot);
+    a mode we do not name reads as its number (``AUTO.7``, ``main 9``, ``mode 3``)."""
+    if custom_mode is None:
+        return None
+    if flavour != "px4":
+        return MODE_NAMES_ARDUPILOT.get(custom_mode, f"mode {custom_mode}")
+    main, sub = px4_mode_parts(custom_mode)
+    # PX4 uses the sub mode only under AUTO; the low 16 bits are not the mode's
+    key = px4_custom_mode(main, sub if main == PX4_MAIN_AUTO else 0)
+    fallback = f"AUTO.{sub}" if main == PX4_MAIN_AUTO else f"main {main}"
+    return MODE_NAMES_PX4.get(key, fallback)
+
+
+def euler_from_mavlink_quaternion(
+    w: float, x: float, y: float, z: float
+) -> tuple[float, float, float]:
+    """MAVLink's attitude quaternion q = [w, x, y, z] (Hamilton, rotating local NED into
+    body FRD, as SET_ATTITUDE_TARGET carries it) → ZYX Euler (roll, pitch, yaw) in rad.
+
+    The entries of q's rotation matrix R (body FRD → NED coordinates;
+    R₃₂ = 2(wx + yz), R₃₃ = w² − x² − y² + z², …) are quadratic in q, so dividing by
+    |q|² instead of normalising first takes any non-zero q: roll = atan2(R₃₂, R₃₃),
+    pitch = −asin(R₃₁), yaw = atan2(R₂₁, R₁₁). Scalar ``math``: one setpoint at a time.
+    """
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    sin_pitch = 2.0 * (w * y - x * z) / (ww + xx + yy + zz)
+    return (
+        math.atan2(2.0 * (w * x + y * z), ww - xx - yy + zz),
+        math.asin(max(-1.0, min(1.0, sin_pitch))),
+        math.atan2(2.0 * (w * z + x * y), ww + xx - yy - zz),
+    )
+
+
+def limit_tilt(roll_rad: float, pitch_rad: float, tilt_max_rad: float) -> tuple[float, float]:
+    """Roll and pitch (rad, ZYX) with the thrust axis inside the cone of half-angle
+    ``tilt_max_rad`` about the vertical, pointing the same way (azimuth kept).
+
+    An autopilot's tilt limit (PX4's MPC_TILTMAX_AIR, ArduPilot's ANGLE_MAX). The tilt
+    is acos(cφ·cθ); in the heading frame the thrust axis (−z body) points forward
+    −cφ·sθ, right sφ, up cφ·cθ. Scalar ``math``: one vehicle, every period.
+    """
+    if math.cos(roll_rad) * math.cos(pitch_rad) >= math.cos(tilt_max_rad):
+        return roll_rad, pitch_rad
+    azimuth = math.atan2(math.sin(roll_rad), -math.cos(roll_rad) * math.sin(pitch_rad))
+    forward = math.sin(tilt_max_rad) * math.cos(azimuth)
+    right = math.sin(tilt_max_rad) * math.sin(azimuth)
+    up = math.cos(tilt_max_rad)
+    return math.atan2(right, math.hypot(forward, up)), math.atan2(-forward, up)
 
 
 def frame_message_ids(data: bytes) -> list[int]:
