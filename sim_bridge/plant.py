@@ -6,10 +6,11 @@ seed and every controller in a study can be flown through the same noise.
 
 Model, integrated at ``substeps`` per control period (default 10 → 500 Hz):
 
-- Translation with the full rotation (DESIGN.md), thrust U1 along body −z:
-  a = g·e_D − (U1/m)·R(φ+δφ, θ+δθ, ψ)·e_z + d + a_wind, semi-implicit Euler.
-  (δφ, δθ) is the attitude zero-drift of Section 5.1: the thrust axis is off
-  the attitude the autopilot regulates, by a constant angle.
+- Translation, rigid body in NED: the thrust force F_body = (0, 0, −U1) acts
+  along body −z (FRD), rotated into NED by R = Rz(ψ)·Ry(θ+δθ)·Rx(φ+δφ)
+  (``ned_from_body``): a = g·e_D + R·F_body/m + d + a_wind,
+  semi-implicit Euler. (δφ, δθ) is the attitude zero-drift of Section 5.1: the
+  thrust axis is off the attitude the autopilot regulates, by a constant angle.
 - Attitude loop (Eq. 6): each of roll, pitch and yaw follows its command through
   1/(Ts+1)·e^(−τs), T = 0.08 s, τ = 0.12 s. Commands are held for one control
   period; the delay is applied at substep resolution, so τ need not be a
@@ -17,8 +18,8 @@ Model, integrated at ``substeps`` per control period (default 10 → 500 Hz):
   amplitude 0.02 on the dynamics of the attitude") enters the loop's input,
   one sample per control period, on roll and pitch (see ``draw_noise``).
 - Thrust: MAVLink thrust ∈ [0, 1] → rotor command Tc = 2·thrust → U1 by Fig. 11's
-  quadratic (the inverse of Eq. 32), delayed by N_U periods (Section 2.2),
-  scaled by ``thrust_scale`` to model a wrong thrust map. Zero when disarmed.
+  quadratic (``RotorCurve``), delayed by N_U periods (Section 2.2), scaled by
+  ``thrust_scale`` to model a wrong thrust map. Zero when disarmed.
 - Constant disturbance acceleration d (Fig. 9) and the wind of a draft blower
   (Section 5.3, Fig. 19): a round jet whose centreline speed is constant over a
   core length and then decays as 1/distance, with a Gaussian cross-section that
@@ -28,6 +29,17 @@ Model, integrated at ``substeps`` per control period (default 10 → 500 Hz):
 
 Measurement (``observe``): position with white noise (Section 4: amplitude 0.005 m),
 true velocity, the attitude the autopilot reports (without the zero-drift).
+
+The plant is the controller's test oracle, so it shares none of its code: the
+rotation, the thrust force and the rotor curve are written here from first
+principles, not imported from ``madrc_offboard.control`` (whose frames, signs
+and thrust map are what an emulated flight checks; tests/test_plant_oracle.py
+checks the two derivations agree and that none of sim_bridge's emulator
+modules imports the controller). The rotation is applied as three plane
+rotations of the thrust vector's components, not as stacked 3×3 matrix
+products, which numpy multiplies slowly: a step measured about as fast as the
+controller's closed-form equations were (~0.1 ms for one vehicle, ~0.3 ms for
+100, one call for all: the study flies every run of a batch at once).
 """
 
 from __future__ import annotations
@@ -38,12 +50,46 @@ from functools import cached_property
 
 import numpy as np
 
-from madrc_offboard.control.attitude import actuator_acceleration
-from madrc_offboard.control.thrust_map import (
-    ThrustCurve,
-    mavlink_thrust_from_total,
-    total_from_mavlink_thrust,
-)
+ROTOR_COMMAND_MAX = 2.0  # rotor command Tc at MAVLink thrust 1 (DESIGN.md: thrust = Tc / 2)
+
+
+@dataclass(frozen=True)
+class RotorCurve:
+    """The true vehicle's rotors (Fig. 11): one rotor gives Tr = a·Tc² + b·Tc + c (N)
+    at the rotor command Tc = 2·(MAVLink thrust) ∈ [0, 2]; ``rotor_count`` rotors
+    share U1 = rotor_count·Tr. Coefficients in N."""
+
+    a_n: float = 1.4634
+    b_n: float = 0.6537
+    c_n: float = 0.1047
+    rotor_count: int = 4
+
+    def __post_init__(self) -> None:
+        # a > 0 with b, c >= 0 makes Tr increase on Tc >= 0: the inverse has one root there
+        if not (self.a_n > 0.0 and self.b_n >= 0.0 and self.c_n >= 0.0):
+            raise ValueError(
+                f"rotor curve needs a > 0 N and b, c >= 0 N, got a={self.a_n}, "
+                f"b={self.b_n}, c={self.c_n}"
+            )
+        if self.rotor_count < 1:
+            raise ValueError(f"rotor curve needs rotor_count >= 1, got {self.rotor_count}")
+
+    def total_thrust_n(self, mavlink_thrust: np.ndarray) -> np.ndarray:
+        """Fig. 11 forward: U1 in N at a MAVLink thrust, clipped to [0, 1]."""
+        tc = ROTOR_COMMAND_MAX * np.clip(mavlink_thrust, 0.0, 1.0)
+        return self.rotor_count * ((self.a_n * tc + self.b_n) * tc + self.c_n)
+
+    def mavlink_thrust(self, total_thrust_n: np.ndarray) -> np.ndarray:
+        """Fig. 11 inverted: the MAVLink thrust ∈ [0, 1] that gives U1 (N).
+
+        Tc is the root ≥ 0 of a·Tc² + b·Tc − e = 0, e = U1/rotor_count − c, written
+        Tc = 2e / (b + √(b² + 4ae)) (no cancellation near Tc = 0); thrust = Tc/2,
+        clipped to what the rotors can do (U1 below the idle thrust gives 0).
+        """
+        excess = np.asarray(total_thrust_n, dtype=float) / self.rotor_count - self.c_n
+        root = np.sqrt(np.maximum(self.b_n * self.b_n + 4.0 * self.a_n * excess, 0.0))
+        tc = 2.0 * excess / np.maximum(self.b_n + root, 1e-12)
+        return np.clip(tc / ROTOR_COMMAND_MAX, 0.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -104,13 +150,15 @@ class PlantParams:
     """The plant of N vehicles. Per-vehicle fields broadcast to (N,) or (N, k).
 
     Units: kg, s, rad, m/s², m. Defaults are the paper's Hummingbird.
+    ``thrust_curve`` may be any object with RotorCurve's four fields (the study
+    passes its configuration's curve): the plant reads the numbers (``rotors``).
     """
 
     vehicles: int = 1
     step_s: float = 0.02
     substeps: int = 10
     gravity_m_s2: float = 9.81
-    thrust_curve: ThrustCurve = field(default_factory=ThrustCurve)
+    thrust_curve: RotorCurve = field(default_factory=RotorCurve)
     mass_kg: object = 0.69
     thrust_scale: object = 1.0
     attitude_time_constant_s: object = 0.08
@@ -159,6 +207,13 @@ class PlantParams:
         for name in ("position_noise_m", "attitude_noise_rad"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"plant {name} must be >= 0, got {getattr(self, name)}")
+        self.rotors  # noqa: B018 - validates the curve now, not at the first step
+
+    @cached_property
+    def rotors(self) -> RotorCurve:
+        """``thrust_curve`` as the plant's own RotorCurve (its numbers, never its functions)."""
+        c = self.thrust_curve
+        return c if isinstance(c, RotorCurve) else RotorCurve(c.a_n, c.b_n, c.c_n, c.rotor_count)
 
     @property
     def substep_s(self) -> float:
@@ -192,11 +247,16 @@ class PlantParams:
         a = self.arrays
         return int(max(a["attitude_back"].max(), a["thrust_back"].max())) + 1
 
-    def hover_thrust(self) -> np.ndarray:
-        """MAVLink thrust that holds each vehicle level (N,)."""
+    def thrust_for(self, specific_thrust_m_s2: float | np.ndarray) -> np.ndarray:
+        """MAVLink thrust (N,) that gives each vehicle the specific thrust U1/m (m/s²):
+        U1 = specific·m / thrust_scale through the true rotors' inverse."""
         a = self.arrays
-        weight = a["mass_kg"] * self.gravity_m_s2 / a["thrust_scale"]
-        return mavlink_thrust_from_total(weight, self.thrust_curve)
+        total = np.asarray(specific_thrust_m_s2) * a["mass_kg"] / a["thrust_scale"]
+        return self.rotors.mavlink_thrust(total)
+
+    def hover_thrust(self) -> np.ndarray:
+        """MAVLink thrust that holds each vehicle level (N,): U1 = m·g."""
+        return self.thrust_for(self.gravity_m_s2)
 
 
 @dataclass(frozen=True)
@@ -274,6 +334,39 @@ def draw_noise(
     if params.noise_distribution == "uniform":
         return tuple(rng.uniform(-a, a, size=s) for a, s in zip(amplitudes, shapes, strict=True))
     return tuple(rng.normal(0.0, a, size=s) for a, s in zip(amplitudes, shapes, strict=True))
+
+
+def _turned(vector: np.ndarray, *turns: tuple[int, np.ndarray]) -> np.ndarray:
+    """``vector`` (..., 3) turned right-handedly by each (axis, angle in rad) in turn,
+    axis 0 x, 1 y, 2 z: the matrix Rx = [[1, 0, 0], [0, c, −s], [0, s, c]] or its cyclic
+    shift (x → y → z → x) applied as the plane rotation of the other two components
+    (no 3×3 products: numpy multiplies stacks of small matrices slowly)."""
+    v = [vector[..., 0], vector[..., 1], vector[..., 2]]
+    for axis, angle_rad in turns:
+        c, s = np.cos(angle_rad), np.sin(angle_rad)
+        i, j = (axis + 1) % 3, (axis + 2) % 3
+        v[i], v[j] = c * v[i] - s * v[j], s * v[i] + c * v[j]
+    return np.stack(np.broadcast_arrays(*v), axis=-1)
+
+
+def ned_from_body(
+    vector_body: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray, yaw_rad: np.ndarray
+) -> np.ndarray:
+    """R·v with R = Rz(ψ)·Ry(θ)·Rx(φ): a body FRD vector (..., 3) in NED, ZYX Euler in rad.
+
+    The body is reached from NED by yaw ψ about down, then pitch θ about the new
+    right axis, then roll φ about the new forward axis (intrinsic z-y′-x″); so
+    its coordinates are turned back by roll first, then pitch, then yaw.
+    """
+    return _turned(vector_body, (0, roll_rad), (1, pitch_rad), (2, yaw_rad))
+
+
+def body_from_ned(
+    vector_ned: np.ndarray, roll_rad: np.ndarray, pitch_rad: np.ndarray, yaw_rad: np.ndarray
+) -> np.ndarray:
+    """Rᵀ·v = Rx(−φ)·Ry(−θ)·Rz(−ψ)·v: a NED vector (..., 3) in body FRD (``ned_from_body``
+    undone)."""
+    return _turned(vector_ned, (2, -yaw_rad), (1, -pitch_rad), (0, -roll_rad))
 
 
 def _wrap(angle: np.ndarray) -> np.ndarray:
@@ -360,16 +453,17 @@ def step(
         a["lag_input"], delayed.transpose(1, 0, 2)
     ).transpose(1, 0, 2)
     thrust = history[rows, a["thrust_back"], 3]  # (substeps, N)
-    total = np.where(
-        armed, a["thrust_scale"] * total_from_mavlink_thrust(thrust, params.thrust_curve), 0.0
-    )
-    accels = actuator_acceleration(
+    total = np.where(armed, a["thrust_scale"] * params.rotors.total_thrust_n(thrust), 0.0)
+    # a = g·e_D + R·F_body/m + d, with the thrust along body −z: F_body = (0, 0, −U1)
+    thrust_body = np.zeros((*total.shape, 3))  # F_body/m, m/s²
+    thrust_body[..., 2] = -total / mass
+    accels = ned_from_body(
+        thrust_body,
         attitudes[..., 0] + a["drift_rad"][:, 0],
         attitudes[..., 1] + a["drift_rad"][:, 1],
         attitudes[..., 2],
-        total / mass,
-        params.gravity_m_s2,
-    )
+    )  # (substeps, N, 3)
+    accels[..., 2] += params.gravity_m_s2
     accels += a["disturbance_m_s2"]
 
     position, velocity = _translate(params, state.position_ned_m, state.velocity_ned_m_s, accels)

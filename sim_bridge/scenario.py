@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 
-from madrc_offboard.control.thrust_map import ThrustCurve
 from madrc_offboard.errors import ConfigError
 from madrc_offboard.schema import build, load_yaml_with_lines, param
 
@@ -297,7 +296,7 @@ def plant_params(scenario: Scenario, step_s: float = 0.02) -> plant.PlantParams:
         vehicles=1,
         step_s=step_s,
         substeps=plant.substeps_for(step_s),
-        thrust_curve=ThrustCurve(),
+        thrust_curve=plant.RotorCurve(),  # the true vehicle's rotors (Fig. 11)
         mass_kg=v.mass_kg,
         thrust_scale=v.thrust_scale,
         attitude_time_constant_s=v.attitude_time_constant_s,
