@@ -28,6 +28,13 @@ MAV_CMD_SET_MESSAGE_INTERVAL asks (up to ``max_stream_hz``); setpoints with a
 quaternion that cannot be normalised, or a non-finite thrust, are refused and
 counted. The autopilot's own modes (hold, land) fly the plant with a small
 cascaded PD controller of their own.
+
+Like the plant, it shares no code with the controller (``madrc_offboard.control``):
+its acceleration inversion, its thrust map (the plant's rotors) and its
+quaternions are its own, so that an emulated flight can catch the controller's
+frame, sign or thrust-map error. From ``madrc_offboard.mavlink`` it takes only
+wire-level definitions: mode numbers and names, the decoding of a setpoint's
+quaternion, the tilt cone.
 """
 
 from __future__ import annotations
@@ -39,52 +46,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from madrc_offboard.control.attitude import invert_acceleration, quaternion_from_euler
-from madrc_offboard.control.thrust_map import mavlink_thrust_from_total
 from madrc_offboard.mavlink import (
-    ARDUPILOT_ALT_HOLD,
-    ARDUPILOT_GUIDED,
-    ARDUPILOT_GUIDED_NOGPS,
     ARDUPILOT_LAND,
-    ARDUPILOT_LOITER,
     ARDUPILOT_STABILIZE,
     FORCE_DISARM_MAGIC,
-    PX4_MAIN_ALTCTL,
     PX4_MAIN_AUTO,
-    PX4_MAIN_MANUAL,
     PX4_MAIN_OFFBOARD,
     PX4_MAIN_POSCTL,
     PX4_SUB_AUTO_LAND,
-    PX4_SUB_AUTO_LOITER,
+    euler_from_mavlink_quaternion,
+    limit_tilt,
     mavlink,
+    mode_name,
     px4_custom_mode,
 )
 
-from .plant import PlantParams
+from .plant import PlantParams, body_from_ned
 from .scenario import Scenario
 
 G = 9.81
 LAND_DISARM_S = 0.5  # after touchdown in a land mode
 SETPOINT_FRESH_S = 0.5  # a stream with a gap longer than this starts again
 IDLE_THRUST = 0.05  # armed on the ground, no setpoint
+# The specific thrust (m/s²) its own modes may ask for: the vertical demand is clipped here.
+SPECIFIC_THRUST_MIN_M_S2 = 1.0
+SPECIFIC_THRUST_MAX_M_S2 = 3.0 * G
 
-MODE_NAMES_PX4 = {
-    px4_custom_mode(PX4_MAIN_MANUAL): "MANUAL",
-    px4_custom_mode(PX4_MAIN_ALTCTL): "ALTCTL",
-    px4_custom_mode(PX4_MAIN_POSCTL): "POSCTL",
-    px4_custom_mode(PX4_MAIN_OFFBOARD): "OFFBOARD",
-    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER): "AUTO.LOITER",
-    px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND): "AUTO.LAND",
-}
-MODE_NAMES_ARDUPILOT = {
-    ARDUPILOT_STABILIZE: "STABILIZE",
-    ARDUPILOT_ALT_HOLD: "ALT_HOLD",
-    ARDUPILOT_GUIDED: "GUIDED",
-    ARDUPILOT_LOITER: "LOITER",
-    ARDUPILOT_LAND: "LAND",
-    ARDUPILOT_GUIDED_NOGPS: "GUIDED_NOGPS",
-}
-# How each mode flies when the autopilot flies it itself.
+# How each mode we emulate flies when the autopilot flies it itself; a mode not here
+# (PX4's STABILIZED, AUTO.RTL, ...; ArduPilot's RTL) is refused.
 HOLD_POSITION, HOLD_ALTITUDE, LAND, EXTERNAL = "position", "altitude", "land", "external"
 BEHAVIOUR = {
     "MANUAL": HOLD_ALTITUDE,
@@ -235,8 +224,7 @@ class Autopilot:
 
     @property
     def mode_name(self) -> str:
-        names = MODE_NAMES_PX4 if self.flavour == "px4" else MODE_NAMES_ARDUPILOT
-        return names.get(self.custom_mode, f"mode {self.custom_mode}")
+        return mode_name(self.flavour, self.custom_mode)
 
     def landed_state(self, now_s: float, view: VehicleView) -> int:
         detect_s = self.scenario.autopilot.land_detect_s
@@ -322,7 +310,7 @@ class Autopilot:
                 else (0.0, 0.0, self.hold_yaw_rad)
             )
         else:
-            roll, pitch, yaw = _euler(*(c / norm for c in q))
+            roll, pitch, yaw = euler_from_mavlink_quaternion(*q)
         if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             thrust = previous.thrust if previous else 0.0
         else:
@@ -398,7 +386,7 @@ class Autopilot:
     def _mode_request(self, main: int, sub: int, now_s: float, view: VehicleView):
         if self.flavour == "px4":
             wanted = px4_custom_mode(main, sub if main == PX4_MAIN_AUTO else 0)
-            if wanted not in MODE_NAMES_PX4:
+            if mode_name(self.flavour, wanted) not in BEHAVIOUR:
                 return UNSUPPORTED, []
             if main == PX4_MAIN_OFFBOARD and not self._stream_ready(now_s):
                 return REJECTED, [
@@ -409,7 +397,7 @@ class Autopilot:
                 ]
         else:
             wanted = main
-            if wanted not in MODE_NAMES_ARDUPILOT:
+            if mode_name(self.flavour, wanted) not in BEHAVIOUR:
                 return DENIED, []
         if wanted == self.custom_mode:
             return ACCEPTED, []
@@ -538,18 +526,8 @@ class Autopilot:
         return events
 
     def _limit_tilt(self, roll: float, pitch: float) -> tuple[float, float]:
-        """Keep the thrust axis inside the tilt cone, pointing the same way (scalar math:
-        one vehicle, every period)."""
-        tilt_max = self.tilt_max_rad
-        if math.cos(roll) * math.cos(pitch) >= math.cos(tilt_max):
-            return roll, pitch
-        # thrust axis in the heading frame: forward −cφ·sθ, right sφ, up cφ·cθ
-        forward, right = -math.cos(roll) * math.sin(pitch), math.sin(roll)
-        azimuth = math.atan2(right, forward)
-        forward = math.sin(tilt_max) * math.cos(azimuth)
-        right = math.sin(tilt_max) * math.sin(azimuth)
-        up = math.cos(tilt_max)
-        return math.atan2(right, math.hypot(forward, up)), math.atan2(-forward, up)
+        """Roll and pitch (rad) inside this autopilot's tilt cone, pointing the same way."""
+        return limit_tilt(roll, pitch, self.tilt_max_rad)
 
     def _external(self, now_s: float, view: VehicleView) -> Actuation:
         s = self.setpoint
@@ -575,10 +553,8 @@ class Autopilot:
         return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
 
     def _thrust_for(self, specific_thrust_m_s2: float) -> float:
-        """MAVLink thrust for a specific thrust: the autopilot knows its own vehicle."""
-        a = self.plant_params.arrays
-        total = specific_thrust_m_s2 * float(a["mass_kg"][0]) / float(a["thrust_scale"][0])
-        return float(mavlink_thrust_from_total(np.array(total), self.plant_params.thrust_curve))
+        """MAVLink thrust for a specific thrust (m/s²): the autopilot knows its own vehicle."""
+        return float(self.plant_params.thrust_for(specific_thrust_m_s2)[0])
 
     def _climb_rate(
         self, roll: float, pitch: float, yaw: float, climb_m_s: float, view: VehicleView
@@ -600,16 +576,33 @@ class Autopilot:
             accel[2] = 2.5 * (self.scenario.autopilot.land_speed_m_s - v[2])
         else:
             accel[2] = 2.0 * (target[2] - p[2]) - 2.5 * v[2]
-        roll, pitch, specific, _ = invert_acceleration(
-            accel[None, :], np.array([self.hold_yaw_rad]), G, self.tilt_max_rad, 1.0, 3.0 * G
+        roll, pitch, specific = self._attitude_for(accel)
+        return Actuation(roll, pitch, self.hold_yaw_rad, self._thrust_for(specific), True)
+
+    def _attitude_for(self, accel_ned_m_s2: np.ndarray) -> tuple[float, float, float]:
+        """Roll, pitch (rad) and specific thrust (m/s²) that give the acceleration (NED,
+        m/s²) at the held heading ψ, the vertical demand first, inside the tilt cone.
+
+        a = g·e_D + R·(0, 0, −f) puts the specific thrust u = a − g·e_D along the body's
+        −z axis. In the heading frame (Rz(ψ)ᵀ) that axis is Ry(θ)·Rx(φ)·(−e_z) =
+        (−cφ·sθ, sφ, −cφ·cθ) in forward, right, down; u there is (forward, right, −up)
+        with up = g − a_D, so θ = atan2(−forward, up), φ = atan2(right, √(forward² + up²))
+        and f = up / (cφ·cθ). Scalar ``math``: one vehicle.
+        """
+        a_n, a_e, a_d = (float(c) for c in accel_ned_m_s2)
+        up = min(max(G - a_d, SPECIFIC_THRUST_MIN_M_S2), SPECIFIC_THRUST_MAX_M_S2)
+        c, s = math.cos(self.hold_yaw_rad), math.sin(self.hold_yaw_rad)
+        forward, right = c * a_n + s * a_e, -s * a_n + c * a_e
+        # what is left of the thrust range after the vertical demand bounds the horizontal
+        spare = math.sqrt(max(SPECIFIC_THRUST_MAX_M_S2**2 - up * up, 0.0))
+        horizontal = math.hypot(forward, right)
+        if horizontal > spare:
+            forward, right = forward * spare / horizontal, right * spare / horizontal
+        roll, pitch = self._limit_tilt(
+            math.atan2(right, math.hypot(forward, up)), math.atan2(-forward, up)
         )
-        return Actuation(
-            float(roll[0]),
-            float(pitch[0]),
-            self.hold_yaw_rad,
-            self._thrust_for(float(specific[0])),
-            True,
-        )
+        # the tilt limit turns the thrust axis, the vertical part of the thrust is kept
+        return roll, pitch, up / (math.cos(roll) * math.cos(pitch))
 
     # --- messages out -----------------------------------------------------------------------
 
@@ -689,7 +682,8 @@ class Autopilot:
         q = _quaternion(att)
         if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             return mavlink.MAVLink_attitude_quaternion_message(boot_ms, *q, *rates)
-        body_velocity = _rotation(att).T @ v  # ODOMETRY's velocity is in the child (body) frame
+        # ODOMETRY's velocity is in the child (body) frame
+        body_velocity = body_from_ned(v, *att)
         nan21 = [float("nan")] + [0.0] * 20
         return mavlink.MAVLink_odometry_message(
             round(now_s * 1e6),
@@ -737,35 +731,26 @@ class Autopilot:
         return due
 
 
-def _euler(w: float, x: float, y: float, z: float) -> tuple[float, float, float]:
-    """Unit quaternion → ZYX Euler angles, scalar (``attitude.euler_from_quaternion``'s
-    formulas, for one setpoint at a time)."""
-    return (
-        math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)),
-        math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x)))),
-        math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
-    )
-
-
-def _rotation(attitude: np.ndarray) -> np.ndarray:
-    """Body FRD → NED rotation matrix for ZYX (roll, pitch, yaw)."""
-    r, p, y = (float(a) for a in attitude)
-    cr, sr, cp, sp, cy, sy = (
-        math.cos(r),
-        math.sin(r),
-        math.cos(p),
-        math.sin(p),
-        math.cos(y),
-        math.sin(y),
-    )
-    return np.array(
-        [
-            [cp * cy, sr * sp * cy - cr * sy, cr * sp * cy + sr * sy],
-            [cp * sy, sr * sp * sy + cr * cy, cr * sp * sy - sr * cy],
-            [-sp, sr * cp, cr * cp],
-        ]
-    )
-
-
 def _quaternion(attitude: np.ndarray) -> list[float]:
-    return [float(c) for c in quaternion_from_euler(*(np.asarray(a) for a in attitude))]
+    """ZYX Euler (roll, pitch, yaw) in rad → MAVLink's attitude quaternion [w, x, y, z].
+
+    The composition of the three rotations of ``plant.ned_from_body``, as
+    half-angle quaternions: q = q_z(ψ) ⊗ q_y(θ) ⊗ q_x(φ), q_axis(α) = (cos α/2, sin α/2·axis).
+    Scalar ``math``: one vehicle.
+    """
+    roll, pitch, yaw = (0.5 * float(a) for a in attitude)
+    q = (math.cos(yaw), 0.0, 0.0, math.sin(yaw))
+    q = _hamilton(q, (math.cos(pitch), 0.0, math.sin(pitch), 0.0))
+    return list(_hamilton(q, (math.cos(roll), math.sin(roll), 0.0, 0.0)))
+
+
+def _hamilton(p: tuple, q: tuple) -> tuple[float, float, float, float]:
+    """The Hamilton product p ⊗ q of quaternions [w, x, y, z]: rotate by q, then by p."""
+    pw, px, py, pz = p
+    qw, qx, qy, qz = q
+    return (
+        pw * qw - px * qx - py * qy - pz * qz,
+        pw * qx + px * qw + py * qz - pz * qy,
+        pw * qy - px * qz + py * qw + pz * qx,
+        pw * qz + px * qy - py * qx + pz * qw,
+    )

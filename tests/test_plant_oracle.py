@@ -1,12 +1,16 @@
 """The emulator as the controller's test oracle: its physics derived on its own.
 
-sim_bridge's plant shares no code with ``madrc_offboard.control``, so
+sim_bridge's plant and autopilot share no code with ``madrc_offboard.control``, so
 an emulated flight can catch a frame, sign or thrust-map error in the controller.
 Here: the plant against cases worked out from first principles (which way a
-tilted thrust axis points), and the two derivations against each other to 1e-9.
+tilted thrust axis points), the two derivations against each other to 1e-9, and
+the import graph that keeps them apart.
 """
 
+import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -14,6 +18,8 @@ from pymavlink.quaternion import QuaternionBase
 
 from madrc_offboard.control.attitude import (
     actuator_acceleration,
+    invert_acceleration,
+    quaternion_from_euler,
 )
 from madrc_offboard.control.thrust_map import (
     ThrustCurve,
@@ -21,6 +27,8 @@ from madrc_offboard.control.thrust_map import (
     total_from_mavlink_thrust,
 )
 from sim_bridge import plant
+from sim_bridge.autopilot import Autopilot, _quaternion
+from sim_bridge.scenario import Scenario, plant_params
 
 G = 9.81
 H = 0.02
@@ -199,3 +207,41 @@ def test_zero_drift_tilts_the_thrust_like_the_attitude():
     got = _accelerations(params, roll, pitch, yaw, params.hover_thrust())
     expected = actuator_acceleration(roll + drift[:, 0], pitch + drift[:, 1], yaw, G, G)
     np.testing.assert_allclose(got, expected, atol=1e-9)
+
+
+def test_autopilot_quaternion_agrees_with_the_controllers():
+    rng = np.random.default_rng(13)
+    for roll, pitch, yaw in rng.uniform(-math.pi, math.pi, (200, 3)):
+        ours = _quaternion(np.array([roll, pitch, yaw]))
+        np.testing.assert_allclose(ours, quaternion_from_euler(roll, pitch, yaw), atol=1e-12)
+
+
+def test_autopilot_inversion_agrees_with_the_controllers():
+    """The autopilot's own hold/land inversion against Eq. 5 exact and limited, also
+    where the tilt cone and the thrust range cut the demand."""
+    scenario = Scenario()
+    pilot = Autopilot(scenario, plant_params(scenario))
+    rng = np.random.default_rng(14)
+    for _ in range(300):
+        accel = rng.normal(0.0, 8.0, 3)
+        pilot.hold_yaw_rad = float(rng.uniform(-math.pi, math.pi))
+        roll, pitch, specific = pilot._attitude_for(accel)
+        want = invert_acceleration(accel, pilot.hold_yaw_rad, G, pilot.tilt_max_rad, 1.0, 3.0 * G)
+        np.testing.assert_allclose((roll, pitch, specific), [float(w) for w in want[:3]], atol=1e-9)
+
+
+def test_the_emulator_does_not_import_the_controller():
+    """An oracle that imported the controller's functions would share its errors."""
+    code = (
+        "import json, sys\n"
+        "import sim_bridge.plant, sim_bridge.autopilot, sim_bridge.scenario, sim_bridge.emulator\n"
+        "print(json.dumps(sorted(m for m in sys.modules if m.startswith('madrc_offboard'))))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    loaded = json.loads(out.stdout)
+    assert "madrc_offboard.mavlink" in loaded  # the wire-level helpers are allowed
+    assert not [
+        m
+        for m in loaded
+        if m == "madrc_offboard.control" or m.startswith("madrc_offboard.control.")
+    ]
