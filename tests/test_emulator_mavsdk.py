@@ -6,16 +6,16 @@ Real time: MAVSDK has no lockstep. Its own UDP socket, its own MAVLink stack.
 import asyncio
 import time
 
-import pytest
+# mavsdk ≥ 4 is in the test extras (pyproject.toml, issue 3: "as a test in `make test`"):
+# imported, not importorskip'd, so that a missing or old install fails instead of skipping.
+import mavsdk
 from flights import free_udp_port
 from mavclient import emulator, read_truth
-
-mavsdk = pytest.importorskip("mavsdk", minversion="4")
-from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
-from mavsdk.asyncio.plugins.offboard import OffboardAsync  # noqa: E402
-from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
-from mavsdk.plugins.offboard import Attitude  # noqa: E402
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import Attitude
 
 
 async def _fly(port: int) -> dict:
@@ -59,6 +59,11 @@ async def _fly(port: int) -> dict:
                 break
             await asyncio.sleep(0.1)
     return figures
+
+
+def test_the_installed_mavsdk_is_the_native_binding_of_version_4():
+    """The test extras ask for mavsdk >= 4 (the bundled native library, no mavsdk_server)."""
+    assert int(mavsdk.__version__.split(".")[0]) >= 4, mavsdk.__version__
 
 
 def test_mavsdk_discovers_reads_and_flies(tmp_path):
