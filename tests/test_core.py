@@ -32,15 +32,31 @@ def _ramp(ticks, vehicles=1, speed=1.0, start=50):
     return ref
 
 
+# Mean |error| (summed over the three axes) over the last second of the 1 m/s unit ramp,
+# default.yaml, paper noise, seed 3. Measured: MADRC 0.46 cm, ADRC 1.07 cm, DOB-P-P 3.18 cm,
+# P-P 1.44 cm (seeds 1 and 7: 0.34/0.39, 1.00/0.48, 3.18/1.45, 1.41/0.52 cm). Each law gets
+# about 2x its own figure; the ordering is the paper's. MADRC holds its ramp best (Section 4:
+# steady-state error < 2 %; issue 2: SSE <= 1 cm, which is its bound). Classic ADRC has no
+# explicit velocity loop and shows "large overshoots and steady-state errors" (Section 5.2,
+# Fig. 18). DOB-P-P acts on the raw reference and its integral-like estimate ŵ leaves it ringing
+# ("large oscillations and steady-state errors", Figs. 16-17): the worst here. P-P, without ŵ,
+# holds better than DOB-P-P when there is no disturbance; a disturbance is what it cannot
+# reject (Fig. 9, checked in test_study.py).
+RAMP_HOLD_ERROR_M = {"MADRC": 0.010, "ADRC": 0.020, "DOB-P-P": 0.050, "P-P": 0.025}
+
+
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_every_controller_flies_the_same_closed_loop(default_config, name):
-    """STYLE §1: one step signature, one loop; each law hovers, ramps and stays sane."""
+    """STYLE §1: one step signature, one loop; each law hovers, ramps and holds to its own
+    measured bound."""
     law, estimator = CONTROLLERS[name]
     params = dataclasses.replace(controller_params(default_config), law=law, estimator=estimator)
     trace = _fly(params, _ramp(500))
     assert np.all(np.isfinite(trace.position_ned_m))
     final = trace.position_ned_m[-50:, 0]
-    assert np.mean(np.abs(final - [1.0, 0.0, -1.0]).sum(axis=1)) < 0.15  # P-P holds ~5 cm
+    error = np.mean(np.abs(final - [1.0, 0.0, -1.0]).sum(axis=1))
+    print(f"{name}: hold error {100 * error:.2f} cm")
+    assert error <= RAMP_HOLD_ERROR_M[name], (name, error)
     assert np.all(
         tilt_rad(trace.command_roll_rad, trace.command_pitch_rad)
         <= math.radians(default_config.limits.tilt_max_deg) + 1e-9
@@ -110,9 +126,23 @@ def test_ticks_without_samples_still_command(default_params):
     assert np.all(np.isfinite(state.z1)) and np.all(np.isfinite(state.kalman.position_m))
 
 
+# Peak-to-peak of north over the last 2 s (t = 14-16 s) of the 5 m raw step, no noise, and over
+# the 2 s before (t = 12-14 s). Measured, cm: MADRC 0.00 (0.00 before), ADRC 0.15 (0.38),
+# DOB-P-P 8.34 (15.73), P-P 5.88 (12.15). MADRC's TD shapes the step, so MADRC does not ring.
+# The baselines without a TD saturate at the 30° limit (they overshoot about 3 m) and then
+# ring down. DOB-P-P rings most, as the paper says ("the resulted oscillations make the
+# controller unable to stabilize the position with the given time of simulation", Section 4).
+# The bounds are about 1.5x the measured figure (MADRC: the 5 mm it had; ADRC: 2x its 1.5 mm).
+# Ringing that does not decay is a limit cycle, so each baseline's last window must also be
+# under 0.75x the window before (measured 0.40 ADRC, 0.53 DOB-P-P, 0.48 P-P; a limit cycle
+# gives about 1).
+STEP_RINGING_M = {"MADRC": 0.005, "ADRC": 0.003, "DOB-P-P": 0.12, "P-P": 0.09}
+RING_DOWN_RATIO = 0.75
+
+
 @pytest.mark.parametrize("name", list(CONTROLLERS))
 def test_a_big_raw_step_stays_inside_the_limits_and_settles(default_config, name):
-    """NOTES §8: a 5 m raw step with a 30° limit, no noise: limited, no limit cycle."""
+    """NOTES §8: a 5 m raw step with a 30° limit, no noise: limited, and no limit cycle."""
     law, estimator = CONTROLLERS[name]
     params = dataclasses.replace(controller_params(default_config), law=law, estimator=estimator)
     ticks = 800
@@ -121,12 +151,19 @@ def test_a_big_raw_step_stays_inside_the_limits_and_settles(default_config, name
     trace = _fly(params, ref, noise=False)
     tilt = tilt_rad(trace.command_roll_rad, trace.command_pitch_rad)
     assert tilt.max() <= math.radians(30) + 1e-9
-    tail = trace.position_ned_m[-100:, 0, 0]
+    north = trace.position_ned_m[:, 0, 0]
+    tail, before = north[-100:], north[-200:-100]
+    print(f"{name}: ringing {100 * np.ptp(tail):.3f} cm, {100 * np.ptp(before):.3f} cm before")
+    assert np.ptp(tail) <= STEP_RINGING_M[name], (name, np.ptp(tail))
     if name == "MADRC":
-        assert np.ptp(tail) < 0.005 and abs(tail[-1] - 5.0) < 0.01
-        assert trace.position_ned_m[:, 0, 0].max() < 5.05
-    else:
-        assert np.ptp(tail) < 0.5  # the baselines ring, but do not diverge
+        assert abs(tail[-1] - 5.0) < 0.01
+        assert north.max() < 5.05
+    else:  # the baselines ring, but the ringing dies out
+        assert np.ptp(tail) <= RING_DOWN_RATIO * np.ptp(before), (
+            name,
+            np.ptp(tail),
+            np.ptp(before),
+        )
 
 
 def test_params_refuse_bad_choices(default_params):
