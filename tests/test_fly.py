@@ -74,7 +74,7 @@ def test_diagonal_with_drift_or_disturbance(tmp_path, flags, name):
     assert s.cross_track_cm <= 3.0, s
 
 
-def test_sine_cross_track(tmp_path):
+def test_sine_cross_and_along_track(tmp_path):
     mission = """\
 takeoff_altitude: 1.0
 segments:
@@ -96,7 +96,14 @@ land: true
     print(
         f"sine: cross-track max {100 * cross.max():.2f} cm, along-track max {100 * along.max():.1f} cm"
     )
-    assert cross.max() <= 0.03
+    # Cross-track: issue 4 asks <= 3 cm, the paper's experiment < 4 cm (Fig. 21c). Measured
+    # 0.46-0.57 cm (DOB-P-P flying the same mission: 1.21 cm), so the bound is 1 cm.
+    assert cross.max() <= 0.010
+    # Along-track: neither the issue nor the paper gives a number; the paper says MADRC's is
+    # smaller than DOB-P-P's (Fig. 21b), the price of tracking an unknown reference through the
+    # TD. Measured 36.2-36.4 cm, the vehicle about 0.34 s behind the sine; DOB-P-P on the same
+    # mission: 62.5 cm. The bound, 50 cm (1.4x), stays below DOB-P-P's figure.
+    assert along.max() <= 0.50
     assert np.ptp(p[window, 1]) > 1.8  # it really flew the sine
 
 
