@@ -24,7 +24,7 @@ from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.control import core
 from madrc_offboard.demo import free_udp_port
 from madrc_offboard.link import VehicleLink
-from madrc_offboard.mavlink import mavlink, mavutil, reset_parser
+from madrc_offboard.mavlink import mavlink, mavutil, parse_datagram
 
 MESSAGES = 1000
 RATE_HZ = 200.0
@@ -94,8 +94,7 @@ async def _measure(mode: str) -> np.ndarray:
                     data = connection.port.recv(65535)
                 except TimeoutError:
                     continue
-                reset_parser(connection.mav)
-                for message in connection.mav.parse_buffer(data) or []:
+                for message in parse_datagram(connection.mav, data, True) or []:
                     loop.call_soon_threadsafe(on_message, message, time.monotonic())
 
         reader = threading.Thread(target=read_thread, daemon=True)

@@ -28,7 +28,7 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from .mavlink import mavlink, open_connection, pack, reset_parser
+from .mavlink import mavlink, open_connection, pack, parse_datagram
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
@@ -156,11 +156,8 @@ class VehicleLink:
             if not data:
                 return
             arrived = time.monotonic()
-            if self._datagrams:
-                reset_parser(self.connection.mav)
-            try:
-                messages = self.connection.mav.parse_buffer(data) or []
-            except Exception:  # a hostile frame must not stop the link
+            messages = parse_datagram(self.connection.mav, data, self._datagrams)
+            if messages is None:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1
                 continue
             if address is not None and not self._from_vehicle(address, messages, arrived):

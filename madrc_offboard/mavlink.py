@@ -175,6 +175,19 @@ def reset_parser(mav) -> None:
     mav.have_prefix_error = False
 
 
+def parse_datagram(mav, data: bytes, datagrams: bool) -> list | None:
+    """The messages in ``data`` (BAD_DATA ones included, for the caller to count), or None
+    when a hostile chunk made the parser raise. Over UDP (``datagrams``) each datagram
+    holds whole frames: the parser starts afresh, so a truncated frame cannot swallow
+    the start of the next one. The service's link and the emulator read through it."""
+    if datagrams:
+        reset_parser(mav)
+    try:
+        return mav.parse_buffer(data) or []
+    except Exception:  # pymavlink raises what its decoders raise
+        return None
+
+
 def pack(mav, message) -> bytes:
     """Encode ``message`` with ``mav``'s ids and sequence number, and advance the sequence."""
     data = bytes(message.pack(mav))

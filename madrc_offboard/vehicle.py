@@ -41,6 +41,7 @@ from .mavlink import (
     FORCE_DISARM_MAGIC,
     PX4_MAIN_OFFBOARD,
     mavlink,
+    mode_name,
     px4_mode_parts,
 )
 from .mission import Mission, check_mission
@@ -1254,33 +1255,6 @@ class VehicleAgent:
             "counters": {**self.counters, **self.link.counters},
             "flight_log": None if self.flight is None else str(self.flight.directory),
         }
-
-
-def mode_name(flavour: str | None, custom_mode: int | None) -> str | None:
-    if custom_mode is None:
-        return None
-    if flavour == "px4":
-        main, sub = px4_mode_parts(custom_mode)
-        names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 6: "OFFBOARD", 7: "STABILIZED"}
-        if main == 4:
-            return {
-                2: "AUTO.TAKEOFF",
-                3: "AUTO.LOITER",
-                4: "AUTO.MISSION",
-                5: "AUTO.RTL",
-                6: "AUTO.LAND",
-            }.get(sub, f"AUTO.{sub}")
-        return names.get(main, f"main {main}")
-    names = {
-        0: "STABILIZE",
-        2: "ALT_HOLD",
-        4: "GUIDED",
-        5: "LOITER",
-        6: "RTL",
-        9: "LAND",
-        20: "GUIDED_NOGPS",
-    }
-    return names.get(custom_mode, f"mode {custom_mode}")
 
 
 def replace_connect(link_config: VehicleLinkConfig, connect: str | None) -> VehicleLinkConfig:

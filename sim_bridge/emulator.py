@@ -45,7 +45,7 @@ from madrc_offboard.mavlink import (
     mavlink,
     open_connection,
     pack,
-    reset_parser,
+    parse_datagram,
 )
 
 from . import plant
@@ -335,11 +335,8 @@ class Emulator:
 
     def deliver(self) -> None:
         for data in self.uplink.pop_due(self.sim_s):
-            if self.datagrams:
-                reset_parser(self.connection.mav)
-            try:
-                messages = self.connection.mav.parse_buffer(data) or []
-            except Exception:  # a hostile frame must not take the vehicle down
+            messages = parse_datagram(self.connection.mav, data, self.datagrams)
+            if messages is None:  # a hostile frame must not take the vehicle down
                 self._count_malformed()
                 continue
             for message in messages:

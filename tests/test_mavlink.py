@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 from pymavlink.quaternion import QuaternionBase
 
-from madrc_offboard import vehicle
 from madrc_offboard.mavlink import (
     MODE_NAMES_ARDUPILOT,
     MODE_NAMES_PX4,
@@ -36,19 +35,35 @@ def test_euler_from_quaternion_takes_any_scale(rng):
         np.testing.assert_allclose(euler_from_mavlink_quaternion(*(-q)), unit, atol=1e-12)
 
 
-def test_mode_names_match_the_vehicles():
-    """mode_name is vehicle.mode_name's table, for every main and sub mode and beyond."""
-    px4 = [px4_custom_mode(main, sub) for main in range(12) for sub in range(10)]
-    px4 += [mode | 0x1234 for mode in px4[:30]]  # low bits are not the mode's
-    for custom_mode in px4:
-        assert mode_name("px4", custom_mode) == vehicle.mode_name("px4", custom_mode)
-    for flavour in ("ardupilot", None):
-        for custom_mode in range(30):
-            assert mode_name(flavour, custom_mode) == vehicle.mode_name(flavour, custom_mode)
+def test_mode_names_of_both_autopilots():
+    """The one table the service's status and the emulator share: PX4's main and sub modes
+    (the custom_mode's low bits are not the mode's), ArduCopter's numbers, and a name for
+    whatever is not in them."""
+    expected_px4 = {
+        (1, 0): "MANUAL",
+        (2, 0): "ALTCTL",
+        (3, 0): "POSCTL",
+        (4, 2): "AUTO.TAKEOFF",
+        (4, 3): "AUTO.LOITER",
+        (4, 4): "AUTO.MISSION",
+        (4, 5): "AUTO.RTL",
+        (4, 6): "AUTO.LAND",
+        (6, 0): "OFFBOARD",
+        (7, 0): "STABILIZED",
+    }
+    for (main, sub), name in expected_px4.items():
+        assert mode_name("px4", px4_custom_mode(main, sub)) == name
+        assert mode_name("px4", px4_custom_mode(main, sub) | 0x1234) == name
+    expected_ardupilot = {0: "STABILIZE", 2: "ALT_HOLD", 4: "GUIDED", 5: "LOITER", 6: "RTL"}
+    expected_ardupilot |= {9: "LAND", 20: "GUIDED_NOGPS"}
+    for custom_mode, name in expected_ardupilot.items():
+        assert mode_name("ardupilot", custom_mode) == name
+        assert mode_name(None, custom_mode) == name  # not yet known: ArduPilot's numbers
     assert mode_name("px4", None) is None
     assert MODE_NAMES_PX4[px4_custom_mode(6)] == "OFFBOARD"
     assert MODE_NAMES_ARDUPILOT[20] == "GUIDED_NOGPS"
     assert mode_name("px4", px4_custom_mode(4, 9)) == "AUTO.9"
+    assert mode_name("px4", px4_custom_mode(9)) == "main 9"
     assert mode_name("ardupilot", 99) == "mode 99"
 
 
