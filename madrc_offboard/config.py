@@ -388,6 +388,25 @@ class FlightConfig:
     takeoff_speed_m_s: float = param(0.5, "m/s", "climb speed of the take-off", "-", 0.05, 5.0)
     land_speed_m_s: float = param(0.5, "m/s", "descent speed of the landing", "-", 0.05, 3.0)
     touchdown_s: float = param(0.5, "s", "on the ground this long before disarming", "-", 0.0, 10.0)
+    idle_ramp_s: float = param(
+        0.5, "s", "after touchdown: thrust ramp down to the autopilot's idle", "issue 7", 0.0, 5.0
+    )
+    land_detect_s: float = param(
+        4.0,
+        "s",
+        "after the idle ramp: wait this long for the autopilot's land detector before disarming",
+        "issue 7",
+        0.0,
+        30.0,
+    )
+    ready_timeout_s: float = param(
+        120.0,
+        "s",
+        "take-off: wait this long for the autopilot to be ready to arm (estimator, pre-arm checks)",
+        "issue 7",
+        1.0,
+        600.0,
+    )
     yaw_rate_deg_s: float = param(45.0, "deg/s", "fastest heading change asked", "-", 1.0, 360.0)
 
 

@@ -106,13 +106,13 @@ async def fly(
 
 async def _flight(agent: VehicleAgent, mission: Mission) -> None:
     deadline = time.monotonic() + DISCOVERY_S
-    while agent.heartbeat is None or agent.sample is None:
+    while agent.heartbeat is None:
         if time.monotonic() > deadline:
             raise FlightRefused(
-                f"{agent.name}: no vehicle (HEARTBEAT and LOCAL_POSITION_NED) "
-                f"on {agent.link.url} within {DISCOVERY_S:g} s"
+                f"{agent.name}: no vehicle (HEARTBEAT) on {agent.link.url} within {DISCOVERY_S:g} s"
             )
         await asyncio.sleep(0.05)
+    # the take-off waits for the rest: streams, position, a healthy estimator
     await agent.takeoff(mission.takeoff_altitude_m)
     await agent.fly_mission(mission)
     if mission.land:

@@ -30,7 +30,9 @@ from pathlib import Path
 
 from .mavlink import mavlink, open_connection, pack, parse_datagram
 
-ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED, mavlink.MAV_RESULT_IN_PROGRESS)
+ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED,)
+IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS  # not an answer yet: the final ACK follows
+IN_PROGRESS_PATIENCE = 10.0  # × the command timeout, for the final ACK after IN_PROGRESS
 RETRYABLE = (mavlink.MAV_RESULT_TEMPORARILY_REJECTED,)
 PEER_SILENT_S = 3.0  # UDP: silence of the vehicle's address before another may replace it
 # HEARTBEATs that never come from the autopilot, whatever their autopilot field says
@@ -118,6 +120,7 @@ class VehicleLink:
         self.tlog: Tlog | None = None
         self.connection = None
         self._acks: dict[int, asyncio.Future] = {}
+        self._in_progress: set[int] = set()  # commands the vehicle said it is carrying out
         self._loop: asyncio.AbstractEventLoop | None = None
         self.peer = None  # UDP: the vehicle's address, from its HEARTBEAT
         self.peer_heard = -math.inf
@@ -223,11 +226,24 @@ class VehicleLink:
         if self.tlog is not None:
             self.tlog.write(bytes(message.get_msgbuf()))
         self.counters["messages_in"] += 1
-        if kind == "COMMAND_ACK":
+        if kind == "COMMAND_ACK" and self._ours(message):
             future = self._acks.get(message.command)
-            if future is not None and not future.done():
+            if message.result == IN_PROGRESS:
+                self.counters["command_in_progress"] += 1
+                self._in_progress.add(message.command)
+            elif future is not None and not future.done():
                 future.set_result(message.result)
         self.on_message(message, arrived)
+
+    def _ours(self, ack) -> bool:
+        """An ACK for us: MAVLink 2 ACKs name the commander (0 where the sender did
+        not fill it in); one to another GCS on a shared link is not our answer."""
+        target_system = getattr(ack, "target_system", 0)
+        target_component = getattr(ack, "target_component", 0)
+        return target_system in (0, self.source_system) and target_component in (
+            0,
+            self.source_component,
+        )
 
     # --- sending -----------------------------------------------------------------------------
 
@@ -285,6 +301,8 @@ class VehicleLink:
         ``done`` (e.g. "the heartbeat shows OFFBOARD") also ends it successfully — the
         state, not the ACK, is what counts. TEMPORARILY_REJECTED is retried; any
         other refusal raises CommandRefused; silence raises CommandTimeout.
+        IN_PROGRESS is not an answer: the command is not resent, and its final ACK is
+        awaited up to IN_PROGRESS_PATIENCE timeouts.
         """
         values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
         last_refusal = None
@@ -293,12 +311,15 @@ class VehicleLink:
                 return mavlink.MAV_RESULT_ACCEPTED
             future = asyncio.get_running_loop().create_future()
             self._acks[command] = future
+            self._in_progress.discard(command)
             self.send(
                 mavlink.MAVLink_command_long_message(
                     self.target_system, self.target_component, command, min(attempt, 255), *values
                 )
             )
             result = await self._wait(future, timeout_s, done)
+            if result is None and command in self._in_progress:  # under way: wait for its end
+                result = await self._wait(future, IN_PROGRESS_PATIENCE * timeout_s, done)
             if result is None:
                 self.counters["command_timeouts"] += 1
                 continue

@@ -1,4 +1,16 @@
-"""One vehicle: its link, its controller, its reference, its flight, its safety.
+"""One vehicle: the shell that runs its tick, its flight and its supervisor.
+
+Who does what (each below the agent, none calling back up into it):
+- ``telemetry.Telemetry``: the vehicle's messages in, a read-only picture out;
+- ``autopilots``: each autopilot's dialect — modes, parameters, streams, readiness,
+  land detection;
+- ``procedures`` over ``commands.Commander``: the steps that talk to the vehicle
+  (streams, checks, mode, arming, disarming, the hand-over);
+- ``supervisor.supervise``: the safety rules, pure — a ``Situation`` in, actions out;
+- ``control.core``: the controller, pure.
+
+The agent owns the flight's state (phase, reference, controller state, ending),
+carries out the supervisor's actions and sequences the procedures.
 
 The tick (50 Hz, on a monotonic deadline or on each fresh LOCAL_POSITION_NED in
 lockstep) takes the freshest accepted position and the measured attitude, steps
@@ -8,12 +20,9 @@ The deadline clock is phase-locked, gently, to a 50 Hz position stream so that
 it ticks just after each sample (``_phase_correction``), and waits up to
 PHASE_GRACE_S for a sample that is a little late rather than using it a period
 later. Measured in real time against the emulator: position-in → setpoint-out
-latency p50 3 ms instead of the ~10 ms a free-running clock gives.
-
-Flights are sequences (``takeoff``, ``fly_mission``, ``land``) that run beside the
-tick and change its phase; ``_supervise`` watches, every tick, for what must end
-or change a flight whatever the sequence is doing: a stale or implausible
-position, the geofence, the vehicle leaving our mode, a lost link, a disarm.
+latency p50 3 ms instead of the ~10 ms a free-running clock gives. A stream at
+another rate (PX4 gives ~30 Hz on its offboard link) is not locked to: each
+sample is carried to the tick's instant by its own velocity (``_measured_position``).
 """
 
 from __future__ import annotations
@@ -22,89 +31,43 @@ import asyncio
 import math
 import time
 from collections import deque
-from dataclasses import dataclass, replace
-from enum import StrEnum
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import structlog
 
+from . import procedures
+from .autopilots import Dialect, detect, dialect_for
+from .commands import Commander, FlightRefused
 from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
 from .errors import ConfigError
 from .flight_report import percentiles
 from .flightlog import FlightLog, flight_directory
-from .link import LinkError, VehicleLink
-from .mavlink import (
-    ARDUPILOT_GUIDED_NOGPS,
-    ARDUPILOT_LAND,
-    FORCE_DISARM_MAGIC,
-    PX4_MAIN_OFFBOARD,
-    mavlink,
-    mode_name,
-    px4_mode_parts,
-)
+from .link import VehicleLink
 from .mission import Mission, check_mission
 from .reference import Shaper
+from .supervisor import AIRBORNE, NOT_OURS, Action, Do, Ending, Phase, Situation, Watch, supervise
+from .telemetry import News, Sample, Telemetry
+
+__all__ = ["Ending", "FlightRefused", "Phase", "Sample", "VehicleAgent", "replace_connect"]
 
 log = structlog.get_logger("madrc_offboard")
 
-LANDING_BELOW_GROUND_M = 0.3  # the landing aims this far into the ground, so that it touches
-TOUCHDOWN_HEIGHT_M = 0.08  # touchdown by position: this close to the take-off height …
-TOUCHDOWN_SPEED_M_S = 0.15  # … slower than this vertically …
-TOUCHDOWN_PUSH_M = 0.1  # … and the landing's reference this far below it: the ground holds it
+LANDING_BELOW_GROUND_M = 1.0  # the landing aims this far into the ground: on until touchdown
 DISARM_PATIENCE_S = 10.0  # an autopilot's land detector may lag ours: ask again this long
-PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
 PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
 PHASE_SLEW_S = 0.0005  # … by at most this much per tick
 PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
 VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
 MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
-FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
-FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
-FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
 FAILED_TICKS_LAND = 5  # ticks that raise in a row before the autopilot's landing takes over
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
-
-
-class Phase(StrEnum):
-    IDLE = "idle"  # on the ground, nothing streamed
-    FOREIGN = "foreign"  # armed when we first saw it: not ours to fly
-    PRESTREAM = "prestream"  # level, idle thrust setpoints before the mode change
-    SPOOL_UP = "spool_up"  # armed on the ground, thrust ramping to hover
-    FLYING = "flying"  # our controller, following the reference
-    STALE_HOLD = "stale_hold"  # no position: level at the hover thrust
-    LANDING = "landing"  # our controller, descending to touchdown
-    TOUCHDOWN = "touchdown"  # on the ground, idle thrust, disarming
-    RELEASED = "released"  # the vehicle is in someone else's hands: we send nothing
-
-
-class Ending(StrEnum):
-    LANDED = "LANDED"
-    REFUSED = "REFUSED"
-    LINK_LOST = "LINK_LOST"
-    GEOFENCE = "GEOFENCE"
-    POSITION_LOST = "POSITION_LOST"
-    PILOT_TOOK_OVER = "PILOT_TOOK_OVER"
-    DISARMED = "DISARMED"
-    KILLED = "KILLED"
-    SIGTERM = "SIGTERM"
-    NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
-    FAILED = "FAILED"  # an error in this service: the autopilot's landing has it, the reason says
-
-
-class FlightRefused(Exception):
-    """A request that cannot be carried out now; the message says why, in one line."""
-
-
-@dataclass(frozen=True)
-class Sample:
-    position_ned_m: np.ndarray
-    velocity_ned_m_s: np.ndarray
-    boot_ms: int
-    arrived: float
-    seq: int
+STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the streams again
+STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
+HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 
 
 class VehicleAgent:
@@ -120,6 +83,7 @@ class VehicleAgent:
         self.log_root = log_root
         self.params = controller_params(config)
         self.step_s = self.params.step_s
+        self.telemetry = Telemetry(config.safety.max_speed_m_s, self.step_s)
         self.link = VehicleLink(
             link_config.connect,
             config.service.system_id,
@@ -128,22 +92,15 @@ class VehicleAgent:
             self._on_message,
             link_config.component_id,
         )
+        self.commander = Commander(self.name, self.link, self.telemetry, config.flight, self.step_s)
         self.log = log.bind(vehicle=self.name)
-        self.flavour: str | None = (
-            None if link_config.autopilot == "auto" else link_config.autopilot
+        self.dialect: Dialect | None = (
+            None if link_config.autopilot == "auto" else dialect_for(link_config.autopilot)
         )
-        self.heartbeat = None
-        self.heartbeat_at = -math.inf
-        self.attitude = np.zeros(3)
-        self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
-        self.sample: Sample | None = None
-        self._seq = 0
         self._used_seq = 0
         self._phased_seq = 0  # the sample the real-time clock last locked to
         self._vehicle_clock = config.service.clock == "vehicle"
         self._tick_boot_ms: float | None = None  # clock: vehicle — the last tick's vehicle time
-        self._attitude_boot_ms: int | None = None
-        self._stream_period_s: float | None = None  # boot-time step of the last two samples
         self._fresh = asyncio.Event()
         self.counters: dict[str, int] = {
             "samples_refused": 0,
@@ -152,42 +109,88 @@ class VehicleAgent:
             "attitude_stale_ticks": 0,
             "failed_ticks": 0,
             "setpoints_sent": 0,
+            "disarms_refused": 0,
         }
         self._failing_ticks = 0  # in a row
         self._attitude_stale = False
+        self._streams_asked_at = -math.inf
+        self._stream_rate_said = False
         self.phase = Phase.IDLE
+        self.watch = Watch()
         self.state: core.ControllerState | None = None
         self.shaper: Shaper | None = None
         self.ground_down_m = 0.0
         self.our_mode: int | None = None
+        self._armed_confirmed = False
+        self.hover_thrust: float | None = (
+            None  # MAVLink thrust: the last flight's, or the autopilot's
+        )
+        self.hover_source = "model"
         self.flight: FlightLog | None = None
         self.last_flight_directory: Path | None = None
         self.flight_started = 0.0
+        self.flying_since_s: float | None = None
         self.ending: Ending | None = None
-        self.fence_hold_since: float | None = None  # control time the geofence hold began
-        self._handover: asyncio.Task | None = None  # the autopilot's landing, being asked
         self.ending_reason = ""
+        self._handover: asyncio.Task | None = None  # the autopilot's landing, being asked
         self.mission: Mission | None = None
         self.mission_active = False
         self.spool_started = 0.0
-        self.touchdown_since: float | None = None
-        self.stale_since: float | None = None
+        self.touchdown_at_s = 0.0
+        self.touchdown_thrust = 0.0
         self.phase_before_stale = Phase.FLYING
         self.latencies_ms: deque = deque(maxlen=TIMING_WINDOW)
         self.periods_ms: deque = deque(maxlen=TIMING_WINDOW)
         self.last_tick = None
         self._tasks: list[asyncio.Task] = []
         self._sequence: asyncio.Task | None = None
+        self._side_tasks: set[asyncio.Task] = set()
         self._running = False
         self.last_command = (0.0, 0.0, 0.0, 0.0)
         self.events: deque = deque(maxlen=50)
-        self._armed_confirmed = False
-        self._param_waiters: dict[str, asyncio.Future] = {}
         # Control time: ticks × h. Sequences and staleness count it, not the wall clock,
         # so that a lockstep vehicle (faster than real time) sees the same flight.
         self.clock_s = 0.0
         self.sample_clock_s = -math.inf
+        self._waiters: list[tuple[object, asyncio.Future]] = []  # (condition, future): _until
         self.on_tick = None  # the daemon's hook: watchdog and status
+
+    # --- what the vehicle says, for the daemon and the tests ------------------------------
+
+    @property
+    def heartbeat(self):
+        return self.telemetry.heartbeat
+
+    @property
+    def sample(self) -> Sample | None:
+        return self.telemetry.sample
+
+    @property
+    def attitude(self) -> np.ndarray:
+        return self.telemetry.attitude
+
+    @property
+    def armed(self) -> bool:
+        return self.telemetry.armed
+
+    @property
+    def custom_mode(self) -> int | None:
+        return self.telemetry.custom_mode
+
+    @property
+    def flavour(self) -> str | None:
+        return None if self.dialect is None else self.dialect.name
+
+    def link_up(self, now: float | None = None) -> bool:
+        now = time.monotonic() if now is None else now
+        return self.telemetry.link_up(now, self.config.safety.link_lost_s)
+
+    @property
+    def airborne(self) -> bool:
+        return self.phase in AIRBORNE
+
+    def _in_our_mode(self) -> bool:
+        return self.dialect is not None and self.dialect.in_our_mode(self.custom_mode)
 
     # --- lifecycle ---------------------------------------------------------------------------
 
@@ -220,25 +223,26 @@ class VehicleAgent:
     def fail(self, reason: str) -> None:
         """Our own failure: whatever the vehicle is doing, the autopilot takes it — its
         landing in the air, a disarm on the ground — and the flight ends FAILED."""
-        if self.phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
+        if self.phase in NOT_OURS:
             return
         if self.airborne or (self.armed and self.phase == Phase.TOUCHDOWN):
             self._autopilot_land()
         elif self.armed:
-            self._send_disarm()
+            self.commander.send_now(procedures.DISARM)
         self._finish(Ending.FAILED, reason, release=True)
 
     async def stop(self) -> None:
         if self._handover is not None and not self._handover.done():
             try:  # a landing being handed to the autopilot is let finish asking
-                await asyncio.wait_for(self._handover, self._command_budget())
+                await asyncio.wait_for(self._handover, self.commander.budget_s)
             except (TimeoutError, asyncio.CancelledError):
                 pass
         self._running = False
-        for task in [*self._tasks, self._sequence]:
+        tasks = [*self._tasks, self._sequence, *self._side_tasks]
+        for task in tasks:
             if task is not None and not task.done():
                 task.cancel()
-        for task in [*self._tasks, self._sequence]:
+        for task in tasks:
             if task is not None:
                 try:
                     await task
@@ -260,108 +264,101 @@ class VehicleAgent:
             self.phase = phase
             self._event("phase", **fields)
 
+    def _background(self, coroutine, name: str) -> None:
+        task = asyncio.create_task(coroutine, name=f"{self.name}-{name}")
+        self._side_tasks.add(task)
+        task.add_done_callback(self._side_tasks.discard)
+
     # --- telemetry in ----------------------------------------------------------------------
 
     def _on_message(self, message, arrived: float) -> None:
-        kind = message.get_type()
-        if kind == "HEARTBEAT":
-            self._on_heartbeat(message, arrived)
-        elif kind == "LOCAL_POSITION_NED":
-            self._on_position(message, arrived)
-        elif kind == "ATTITUDE":
-            values = (message.roll, message.pitch, message.yaw)
-            if all(map(math.isfinite, values)):
-                self.attitude = np.array(values)
-                self._attitude_boot_ms = message.time_boot_ms
-                if self._vehicle_clock and (
-                    self.sample is None
-                    or self._tick_boot_ms is None
-                    # positions are missing: the attitude's time stamp keeps the clock
-                    or message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s
-                ):
-                    self._fresh.set()
-        elif kind == "EXTENDED_SYS_STATE":
-            self.landed_state = message.landed_state
-        elif kind == "STATUSTEXT":
+        news = self.telemetry.on_message(message, arrived)
+        if news is News.POSITION:
+            self._fresh.set()
+        elif news is News.ATTITUDE:
+            if self._vehicle_clock and (
+                self.sample is None
+                or self._tick_boot_ms is None
+                # positions are missing: the attitude's time stamp keeps the clock
+                or message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s
+            ):
+                self._fresh.set()
+        elif news is News.POSITION_REFUSED:
+            self.counters["samples_refused"] = refused = self.telemetry.samples_refused
+            if refused in (1, 10, 100, 1000):
+                self._event(
+                    "sample_refused",
+                    level="warning",
+                    why=self.telemetry.last_refusal,
+                    refused=refused,
+                )
+        elif news is News.TEXT:
             self._event("vehicle_says", text=message.text)
-        elif kind == "PARAM_VALUE":
-            future = self._param_waiters.get(message.param_id)
-            if future is not None and not future.done() and math.isfinite(message.param_value):
-                future.set_result(float(message.param_value))
+        elif news is News.FIRST_HEARTBEAT:
+            self._on_first_heartbeat()
 
-    def _on_heartbeat(self, message, arrived: float) -> None:
-        first = self.heartbeat is None
-        self.heartbeat = message
-        self.heartbeat_at = arrived
-        if self.flavour is None:
-            self.flavour = "px4" if message.autopilot == mavlink.MAV_AUTOPILOT_PX4 else "ardupilot"
-        if first:
-            self._event(
-                "vehicle_found",
-                autopilot=self.flavour,
-                system_id=self.link.target_system,
-                armed=self.armed,
-            )
-            if self.armed:
-                self._set_phase(Phase.FOREIGN, reason="armed before we flew it")
-                if self._in_our_mode() and self.config.safety.orphan == "land":
-                    # left in OFFBOARD / GUIDED_NOGPS by a run of ours that died: PX4's
-                    # offboard-loss failsafe may land it, ArduPilot's GUID_TIMEOUT only
-                    # levels and holds — the autopilot's own landing, never our control
-                    self._event("orphan_landing", level="warning", mode=self.custom_mode)
-                    self._autopilot_land()
-
-    def _on_position(self, message, arrived: float) -> None:
-        position = np.array([message.x, message.y, message.z], dtype=float)
-        velocity = np.array([message.vx, message.vy, message.vz], dtype=float)
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
-            self._refuse_sample("not finite")
-            return
-        previous = self.sample
-        if previous is not None:
-            elapsed = max(arrived - previous.arrived, self.step_s)
-            jump = float(np.linalg.norm(position - previous.position_ned_m))
-            limit = self.config.safety.max_speed_m_s * elapsed + PLAUSIBLE_SLACK_M
-            if jump > limit or float(np.linalg.norm(velocity)) > self.config.safety.max_speed_m_s:
-                self._refuse_sample(f"jump of {jump:.2f} m in {elapsed:.3f} s")
-                return
-        self._seq += 1
-        self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
-        self._stream_period_s = (
-            None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
+    def _on_first_heartbeat(self) -> None:
+        if self.dialect is None:
+            self.dialect = detect(self.heartbeat)
+        self._event(
+            "vehicle_found",
+            autopilot=self.flavour,
+            system_id=self.link.target_system,
+            armed=self.armed,
         )
-        self._fresh.set()
+        self._ask_for_streams()
+        if self.armed:
+            self._set_phase(Phase.FOREIGN, reason="armed before we flew it")
+            if self._in_our_mode() and self.config.safety.orphan == "land":
+                # left in OFFBOARD / GUIDED_NOGPS by a run of ours that died: PX4's
+                # offboard-loss failsafe may land it, ArduPilot's GUID_TIMEOUT only
+                # levels and holds — the autopilot's own landing, never our control
+                self._event("orphan_landing", level="warning", mode=self.custom_mode)
+                self._autopilot_land()
 
-    def _refuse_sample(self, why: str) -> None:
-        self.counters["samples_refused"] += 1
-        if self.counters["samples_refused"] in (1, 10, 100, 1000):
-            self._event(
-                "sample_refused", level="warning", why=why, refused=self.counters["samples_refused"]
+    def _ask_for_streams(self) -> None:
+        """As soon as the vehicle is heard: ArduPilot sends nothing but HEARTBEAT on a
+        link until that link asks, PX4 too little. In the background, and again if the
+        positions never come (``_heartbeat_loop``)."""
+        self._streams_asked_at = time.monotonic()
+
+        async def ask() -> None:
+            refused = await procedures.request_streams(
+                self.commander, self.dialect, self.config.service.stream_hz
             )
+            for message_id, why in refused.items():  # some stream regardless: go on, say so
+                self._event(
+                    "stream_rate_refused", level="warning", message_id=message_id, error=why
+                )
 
-    @property
-    def armed(self) -> bool:
-        hb = self.heartbeat
-        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
-
-    @property
-    def custom_mode(self) -> int | None:
-        return None if self.heartbeat is None else self.heartbeat.custom_mode
-
-    def link_up(self, now: float | None = None) -> bool:
-        now = time.monotonic() if now is None else now
-        return now - self.heartbeat_at <= self.config.safety.link_lost_s
-
-    @property
-    def airborne(self) -> bool:
-        return self.phase in (Phase.FLYING, Phase.STALE_HOLD, Phase.LANDING)
+        self._background(ask(), "streams")
 
     # --- the loops -------------------------------------------------------------------------
 
     async def _heartbeat_loop(self) -> None:
         while self._running:
             self.link.heartbeat()
+            now = time.monotonic()
+            sample = self.sample
+            silent = sample is None or now - sample.arrived > STREAMS_SILENT_S
+            if (
+                self.dialect is not None
+                and self.link_up(now)
+                and silent
+                and now - self._streams_asked_at > STREAMS_SILENT_S
+            ):
+                self._event("streams_again", level="warning")
+                self._ask_for_streams()
+            self._check_stream_rate()
             await asyncio.sleep(1.0)
+
+    def _check_stream_rate(self) -> None:
+        rate = self.telemetry.stream_hz
+        asked = self.config.service.stream_hz
+        if rate is None or self._stream_rate_said or abs(rate - asked) <= STREAM_RATE_OFF * asked:
+            return
+        self._stream_rate_said = True
+        self._event("stream_rate", level="warning", asked_hz=asked, measured_hz=round(rate, 1))
 
     async def _tick_loop(self) -> None:
         loop = asyncio.get_running_loop()
@@ -376,7 +373,8 @@ class VehicleAgent:
                 self._fresh.clear()
                 due = self._vehicle_ticks_due()
                 if due is None:  # the vehicle is silent: watch it, but its time stands still
-                    self._supervise(time.monotonic(), False)
+                    self._supervise(time.monotonic())
+                    self._wake_waiters()
                     continue
                 for index, use_sample in enumerate(due):  # only the present one is sent
                     self._guarded_tick(use_sample, send=index == len(due) - 1)
@@ -405,6 +403,7 @@ class VehicleAgent:
         try:
             self._tick(use_sample, send)
         except Exception as error:
+            self._wake_waiters()
             self.counters["failed_ticks"] += 1
             self._failing_ticks += 1
             if self._failing_ticks == 1:
@@ -418,6 +417,7 @@ class VehicleAgent:
                 )
                 self.fail(f"{self._failing_ticks} control ticks in a row failed: {error!r}")
             return
+        self._wake_waiters()
         if self._failing_ticks:
             self._event("tick_recovered", failed_in_a_row=self._failing_ticks)
             self._failing_ticks = 0
@@ -436,6 +436,7 @@ class VehicleAgent:
         """
         period_ms = 1000.0 * self.step_s
         sample = self.sample
+        attitude_boot_ms = self.telemetry.attitude_boot_ms
         if sample is not None and sample.seq != self._used_seq:
             stamp = sample.boot_ms
             behind = (
@@ -445,26 +446,21 @@ class VehicleAgent:
             if behind < 1 or behind > MAX_CATCH_UP_TICKS:  # a reboot, or a long gap: restart
                 return [True]
             return [False] * (behind - 1) + [True]
-        if self._attitude_boot_ms is not None and self._tick_boot_ms is not None:
-            behind = int((self._attitude_boot_ms - self._tick_boot_ms) // period_ms)
+        if attitude_boot_ms is not None and self._tick_boot_ms is not None:
+            behind = int((attitude_boot_ms - self._tick_boot_ms) // period_ms)
             if behind >= 2:  # positions missing beyond a period: keep vehicle time
                 ticks = min(behind - 1, MAX_CATCH_UP_TICKS)
                 self._tick_boot_ms += ticks * period_ms
                 return [False] * ticks
             if behind < 0:  # the vehicle rebooted
-                self._tick_boot_ms = self._attitude_boot_ms
+                self._tick_boot_ms = attitude_boot_ms
         if time.monotonic() - (self.last_tick or 0.0) >= VEHICLE_SILENT_S:
             return None
         return []
 
-    def _in_our_mode(self) -> bool:
-        if self.flavour == "px4":
-            return px4_mode_parts(self.custom_mode or 0)[0] == PX4_MAIN_OFFBOARD
-        return self.custom_mode == ARDUPILOT_GUIDED_NOGPS
-
     def _locked(self) -> bool:
         """The position stream runs at our own rate: the real-time clock may lock to it."""
-        period = self._stream_period_s
+        period = self.telemetry.stream_period_s
         return period is not None and abs(period - self.step_s) <= 0.1 * self.step_s
 
     def _phase_correction(self, next_tick: float) -> float:
@@ -500,7 +496,7 @@ class VehicleAgent:
         if fresh:
             self._used_seq = sample.seq
             self.sample_clock_s = self.clock_s
-        self._supervise(now, fresh)
+        self._supervise(now)
         command = self._setpoint(now, fresh)
         if command is None:  # nothing is ours to send: a healthy tick all the same
             self._ticked()
@@ -533,6 +529,19 @@ class VehicleAgent:
         if self.flight is not None:
             self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency)
 
+    def _wake_waiters(self) -> None:
+        """The sequences waiting for a condition of the flight (``_until``) that now holds
+        go on, after this tick: control time, not the wall clock, paces them."""
+        waiting = []
+        for condition, future in self._waiters:
+            if future.done():
+                continue
+            if condition():
+                future.set_result(None)
+            else:
+                waiting.append((condition, future))
+        self._waiters = waiting
+
     def _ticked(self) -> None:
         """The tick did its work (the setpoint went out): the daemon's watchdog may hear."""
         if self.on_tick is not None:
@@ -543,9 +552,10 @@ class VehicleAgent:
         in vehicle time, than safety.attitude_stale_s behind the position it goes with (a
         refused stream rate is tolerated: positions may come while attitudes stop)."""
         sample = self.sample
-        if self._attitude_boot_ms is None or sample is None:
+        attitude_boot_ms = self.telemetry.attitude_boot_ms
+        if attitude_boot_ms is None or sample is None:
             return np.full(3, math.nan)
-        age_s = (sample.boot_ms - self._attitude_boot_ms) / 1000.0
+        age_s = (sample.boot_ms - attitude_boot_ms) / 1000.0
         stale = age_s > self.config.safety.attitude_stale_s
         if stale != self._attitude_stale:
             self._attitude_stale = stale
@@ -559,39 +569,72 @@ class VehicleAgent:
             return np.full(3, math.nan)
         return self.attitude
 
+    def _measured_position(self, now: float) -> np.ndarray:
+        """The position at this tick's instant: the sample carried forward by its own
+        velocity over its age. A stream not locked to our clock (30 Hz against 50 Hz)
+        is used 0–20 ms after it was measured; uncorrected, that age enters the ESO as
+        a position error that comes and goes with the beat of the two rates. Lockstep:
+        the tick is the sample's instant."""
+        sample = self.sample
+        if self._vehicle_clock:
+            return sample.position_ned_m
+        age_s = min(max(now - sample.arrived, 0.0), self.step_s)
+        return sample.position_ned_m + sample.velocity_ned_m_s * age_s
+
     # --- what to send ------------------------------------------------------------------------
 
     def _hover_thrust(self) -> float:
-        """MAVLink thrust that holds the vehicle, as the controller now believes it."""
+        """MAVLink thrust that holds the vehicle, as the controller now believes it: the
+        core's once it flies; before, the last flight's or the autopilot's."""
+        if self.state is None and self.hover_thrust is not None:
+            return self.hover_thrust
         return float(core.hover_thrust(self.params, self.state)[0])
 
     def _specific(self, thrust: float) -> float:
         return float(self.params.thrust_model.specific_thrust(np.array(thrust)))
 
+    def _initial_state(self, position: np.ndarray, thrust: float, yaw: float):
+        state = core.initial_state(
+            self.params,
+            position[None, :],
+            specific_thrust_m_s2=self._specific(thrust),
+            yaw_rad=yaw,
+        )
+        if self.hover_thrust is not None:
+            state = core.with_hover_thrust(self.params, state, np.array([self.hover_thrust]))
+        return state
+
     def _setpoint(self, now: float, fresh: bool):
         """(roll, pitch, yaw, thrust, telemetry) for this tick, or None to send nothing."""
         phase = self.phase
         yaw = self.shaper.yaw if self.shaper is not None else float(self.attitude[2])
-        idle = self.config.limits.thrust_min
-        if phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
+        if phase in NOT_OURS:
             return None
-        if phase in (Phase.PRESTREAM, Phase.TOUCHDOWN):
-            return 0.0, 0.0, yaw, idle, None
+        if phase == Phase.PRESTREAM:
+            return 0.0, 0.0, yaw, self.config.limits.thrust_min, None
+        if phase == Phase.TOUCHDOWN:
+            # down to the autopilot's idle, gently: its land detector wants it there
+            share = min(
+                (self.clock_s - self.touchdown_at_s) / max(self.config.flight.idle_ramp_s, 1e-6),
+                1.0,
+            )
+            idle = self.dialect.idle_thrust
+            return (
+                0.0,
+                0.0,
+                yaw,
+                self.touchdown_thrust + share * (idle - self.touchdown_thrust),
+                None,
+            )
         if phase == Phase.SPOOL_UP:
             elapsed = self.clock_s - self.spool_started
             share = min(elapsed / max(self.config.flight.spool_up_s, 1e-6), 1.0)
+            idle = self.config.limits.thrust_min
             thrust = idle + share * (self._hover_thrust() - idle)
-            if self.sample is not None:
-                self.state = core.initial_state(
-                    self.params,
-                    self.sample.position_ned_m[None, :],
-                    specific_thrust_m_s2=self._specific(thrust),
-                    yaw_rad=yaw,
-                )
             return 0.0, 0.0, yaw, thrust, None
         # flying: the core, with the shaped reference — frozen while the position is stale
         shaped = self.shaper.held() if phase == Phase.STALE_HOLD else self.shaper.step()
-        position = self.sample.position_ned_m if self.sample is not None else self.state.z1[0]
+        position = self._measured_position(now) if self.sample is not None else self.state.z1[0]
         measurement = core.Measurement(
             position[None, :], np.array([fresh]), self._measured_attitude()[None, :]
         )
@@ -649,92 +692,61 @@ class VehicleAgent:
         ]
         self.flight.row(row)
 
-    # --- supervision -------------------------------------------------------------------------
+    # --- supervision: the pure rules, carried out here -----------------------------------------
 
-    def _supervise(self, now: float, fresh: bool) -> None:
-        if self.phase in (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED):
-            # someone else's flight is over once the vehicle is heard disarmed: ours again
-            if self.phase != Phase.IDLE and self.link_up(now) and not self.armed:
-                self._set_phase(Phase.IDLE, reason="disarmed")
-            return
-        if not self.link_up(now):
-            self._finish(
-                Ending.LINK_LOST,
-                f"no HEARTBEAT for {self.config.safety.link_lost_s:g} s",
-                release=True,
-            )
-            return
-        if self.phase == Phase.PRESTREAM:
-            return
-        if not self.armed and self.our_mode is not None:
-            if self.phase == Phase.TOUCHDOWN:
-                return  # our own disarm: _disarm_after_landing closes the flight
-            if self._armed_confirmed and self.phase == Phase.LANDING and self._on_ground():
-                # the autopilot's own land detector was quicker than ours: that is a landing
-                self._finish(
-                    Ending.LANDED if self.ending is None else self.ending,
-                    self.ending_reason or "touched down; the vehicle disarmed itself",
-                )
-            elif self._armed_confirmed:
-                self._finish(Ending.DISARMED, "the vehicle disarmed", release=True)
-            return
-        if self.our_mode is not None and self.custom_mode != self.our_mode:
-            self._finish(
-                Ending.PILOT_TOOK_OVER,
-                f"the vehicle left our mode (custom_mode {self.custom_mode}): not fighting it",
-                release=True,
-            )
-            return
-        if not self.airborne:
-            return
-        self._supervise_position(now, fresh)
-        if self.phase == Phase.LANDING:
-            self._watch_touchdown(now)
-
-    def _supervise_position(self, now: float, fresh: bool) -> None:
-        safety = self.config.safety
+    def _situation(self, now: float) -> Situation:
         sample = self.sample
-        age = self.clock_s - self.sample_clock_s
-        if age > safety.stale_position_s:
+        shaper = self.shaper
+        return Situation(
+            now_s=now,
+            clock_s=self.clock_s,
+            phase=self.phase,
+            link_up=self.link_up(now),
+            armed=self.armed,
+            armed_confirmed=self._armed_confirmed,
+            custom_mode=self.custom_mode,
+            our_mode=self.our_mode,
+            position_age_s=self.clock_s - self.sample_clock_s,
+            position_ned_m=None if sample is None else sample.position_ned_m,
+            velocity_ned_m_s=None if sample is None else sample.velocity_ned_m_s,
+            landed_state=self.telemetry.landed_state,
+            reference_position_ned_m=None if shaper is None else shaper.position,
+            reference_idle=shaper is None or shaper.idle,
+            ground_down_m=self.ground_down_m,
+        )
+
+    def _supervise(self, now: float) -> None:
+        situation = self._situation(now)
+        if self.airborne and situation.position_age_s > self.config.safety.stale_position_s:
             self.counters["stale_ticks"] += 1
-            if self.phase != Phase.STALE_HOLD:
-                self.phase_before_stale = self.phase
-                self._set_phase(Phase.STALE_HOLD, level="warning", age_s=round(age, 3))
-            elif age > safety.stale_land_s:
-                self._autopilot_land()
-                self._finish(
-                    Ending.POSITION_LOST,
-                    f"no position for {age:.1f} s: the autopilot lands it",
-                    release=True,
-                )
-            return
-        if self.phase == Phase.STALE_HOLD:
-            self._resume(sample)
-        p = sample.position_ned_m
-        low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
-        outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
-        above = self.ground_down_m - p[2] > safety.ceiling_m
-        if self.phase != Phase.FLYING:
-            return
-        if self.fence_hold_since is not None:
-            # hold first — a vehicle still being blown out must not be descending — then land
-            settled = (
-                self.shaper.idle
-                and np.linalg.norm(p - self.shaper.position) < FENCE_SETTLED_M
-                and np.linalg.norm(sample.velocity_ned_m_s) < FENCE_SETTLED_M_S
-            )
-            if settled or self.clock_s - self.fence_hold_since > FENCE_HOLD_MAX_S:
-                self.fence_hold_since = None
-                self._begin_landing()
-        elif outside or above:
-            self.ending = Ending.GEOFENCE
-            self.ending_reason = f"at {np.round(p, 2).tolist()}: " + (
-                "above the ceiling" if above else "outside the geofence"
-            )
-            self._event("geofence", level="warning", position=np.round(p, 3).tolist())
+        self.watch, actions = supervise(
+            situation, self.watch, self.config.safety, self.config.flight
+        )
+        for action in actions:
+            self._carry_out(action)
+
+    def _carry_out(self, action: Action) -> None:
+        do = action.do
+        if do == Do.BECOME_IDLE:
+            self._set_phase(Phase.IDLE, reason=action.reason)
+        elif do == Do.FINISH:
+            self._finish(action.ending, action.reason, release=action.release)
+        elif do == Do.HAND_OVER:
+            self._autopilot_land()
+        elif do == Do.STALE_HOLD:
+            self.phase_before_stale = self.phase
+            self._set_phase(Phase.STALE_HOLD, level="warning", **action.fields)
+        elif do == Do.RESUME:
+            self._resume(self.sample)
+        elif do == Do.GEOFENCE_HOLD:
+            self.ending, self.ending_reason = action.ending, action.reason
+            self._event("geofence", level="warning", **action.fields)
             self.mission_active = False
             self.shaper.stop()
-            self.fence_hold_since = self.clock_s
+        elif do == Do.BEGIN_LANDING:
+            self._begin_landing()
+        elif do == Do.TOUCHDOWN:
+            self._touchdown()
 
     def _resume(self, sample: Sample) -> None:
         """The position is back after a stale hold. The reference, frozen meanwhile,
@@ -753,59 +765,36 @@ class VehicleAgent:
         else:
             self._set_phase(self.phase_before_stale, reason="position back")
 
-    def _on_ground(self) -> bool:
-        """EXTENDED_SYS_STATE says so, or the position does: at the take-off height, still,
-        and held there while the landing's reference goes on into the ground. Height and
-        speed alone are not enough: a slow descent (0.1 m/s) crosses the height band slower
-        than the speed bound, still in the air, and its disarm is refused."""
-        if self.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
-            return True
-        sample = self.sample
-        if sample is None:
-            return False
-        down_m = sample.position_ned_m[2]
-        held_up = self.shaper is None or self.shaper.position[2] - down_m > TOUCHDOWN_PUSH_M
-        return (
-            down_m >= self.ground_down_m - TOUCHDOWN_HEIGHT_M
-            and abs(sample.velocity_ned_m_s[2]) < TOUCHDOWN_SPEED_M_S
-            and held_up
-        )
-
-    def _watch_touchdown(self, now: float) -> None:
-        on_ground = self._on_ground()
-        if not on_ground:
-            self.touchdown_since = None
-            return
-        if self.touchdown_since is None:
-            self.touchdown_since = self.clock_s
-        elif self.clock_s - self.touchdown_since >= self.config.flight.touchdown_s:
-            self._set_phase(Phase.TOUCHDOWN)
-            if self._sequence is None or self._sequence.done():
-                self._sequence = asyncio.create_task(self._disarm_after_landing())
+    def _touchdown(self) -> None:
+        """On the ground: thrust down to the autopilot's idle, then disarm once its land
+        detector agrees. What the core learned of the hover thrust is kept for the next
+        take-off."""
+        if self.state is not None and self.flying_since_s is not None:
+            if self.clock_s - self.flying_since_s >= HOVER_LEARNED_AFTER_S:
+                self.hover_thrust = float(core.hover_thrust(self.params, self.state)[0])
+                self.hover_source = "last flight"
+        self.touchdown_at_s = self.clock_s
+        self.touchdown_thrust = self.last_command[3]
+        self._set_phase(Phase.TOUCHDOWN)
+        if self._sequence is None or self._sequence.done():
+            self._sequence = asyncio.create_task(
+                self._disarm_after_touchdown(), name=f"{self.name}-disarm"
+            )
 
     def _autopilot_land(self) -> None:
-        """Hand the vehicle to the autopilot's own landing (it has its own estimator):
-        PX4 MAV_CMD_NAV_LAND, ArduPilot LAND (mode 9); resent like any command until the
-        heartbeat shows it out of our mode, in the background."""
-        if self.flavour == "px4":
-            name, command, params = "NAV_LAND", mavlink.MAV_CMD_NAV_LAND, (0, 0, 0, math.nan)
-        else:
-            name, command, params = (
-                "DO_SET_MODE LAND",
-                mavlink.MAV_CMD_DO_SET_MODE,
-                (1, ARDUPILOT_LAND, 0),
-            )
+        """Hand the vehicle to the autopilot's own landing (it has its own estimator), in
+        the background, resent until the heartbeat shows it out of our mode."""
+        if self.dialect is None:
+            return
 
         async def hand_over() -> None:
             try:
-                await self._command(
-                    name, command, params, lambda: not self.armed or not self._in_our_mode()
-                )
+                await procedures.hand_over(self.commander, self.dialect, self.telemetry)
             except FlightRefused as error:
                 self._event("autopilot_land_failed", level="error", error=str(error))
 
         if self._handover is None or self._handover.done():
-            self._handover = asyncio.create_task(hand_over())
+            self._handover = asyncio.create_task(hand_over(), name=f"{self.name}-hand-over")
 
     def _finish(self, ending: Ending, reason: str, release: bool = False) -> None:
         if self.phase in (Phase.IDLE, Phase.RELEASED) and self.flight is None and self.ending:
@@ -831,65 +820,38 @@ class VehicleAgent:
         self._end_flight_log()
         self.our_mode = None
         self._armed_confirmed = False
+        self.watch = Watch()
+        self.flying_since_s = None
 
     # --- flights ---------------------------------------------------------------------------------
 
     def _require_link(self) -> None:
         if self.heartbeat is None or not self.link_up():
             raise FlightRefused(f"{self.name}: no vehicle heard on {self.link.url}")
-        if self.sample is None or time.monotonic() - self.sample.arrived > 2.0:
-            raise FlightRefused(f"{self.name}: no position (LOCAL_POSITION_NED) from the vehicle")
+
+    def _has_position(self) -> bool:
+        return self.sample is not None and time.monotonic() - self.sample.arrived <= 2.0
 
     async def _until(self, condition, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            if time.monotonic() > deadline:
-                raise FlightRefused(f"{self.name}: {what}")
-            await asyncio.sleep(self.step_s)
+        """Wait until ``condition()`` holds, checked after each tick (and while the vehicle
+        is silent), so that a lockstep flight waits the same control time however fast it
+        runs; FlightRefused(``what``) after ``timeout_s`` of wall time."""
+        if condition():
+            return
+        future = asyncio.get_running_loop().create_future()
+        self._waiters.append((condition, future))
+        try:
+            await asyncio.wait_for(future, timeout_s)
+        except TimeoutError:
+            raise FlightRefused(f"{self.name}: {what}") from None
 
     async def _for_control_time(self, seconds: float) -> None:
         """Wait ``seconds`` of control time (ticks × h) — wall time in real time, less in
         lockstep — but never more than a generous wall bound (a stalled link)."""
-        end = self.clock_s + seconds
+        end = self.clock_s + seconds - 1e-9
         await self._until(
             lambda: self.clock_s >= end, 10.0 * seconds + 30.0, "the control loop stalled"
         )
-
-    def _command_budget(self) -> float:
-        f = self.config.flight
-        return f.command_timeout_s * (f.command_retries + 1)
-
-    async def _command(self, name: str, command: int, params: tuple, done=None) -> None:
-        f = self.config.flight
-        try:
-            await self.link.command(
-                name, command, params, f.command_timeout_s, f.command_retries, done
-            )
-        except LinkError as error:
-            raise FlightRefused(f"{self.name}: {error}") from None
-        if done is not None:
-            await self._until(
-                done, self._command_budget(), f"{name} accepted, but the vehicle never showed it"
-            )
-
-    async def _read_param(self, name: str) -> float:
-        f = self.config.flight
-        future = asyncio.get_running_loop().create_future()
-        previous = self._param_waiters.get(name)
-        if previous is not None and not previous.done():
-            previous.cancel()
-        self._param_waiters[name] = future
-        for _ in range(f.command_retries + 1):
-            self.link.send(
-                mavlink.MAVLink_param_request_read_message(
-                    self.link.target_system, self.link.target_component, name.encode(), -1
-                )
-            )
-            try:
-                return await asyncio.wait_for(asyncio.shield(future), f.command_timeout_s)
-            except TimeoutError:
-                continue
-        raise FlightRefused(f"{self.name}: no answer to PARAM_REQUEST_READ {name}")
 
     def _start_flight_log(self, what: str) -> None:
         if self.log_root is None or self.flight is not None:
@@ -943,6 +905,10 @@ class VehicleAgent:
         self._require_link()
         if self.armed:
             raise FlightRefused(f"{self.name}: already armed by someone else")
+        if self.sample is not None:
+            self._check_hover_point(altitude_m)
+
+    def _check_hover_point(self, altitude_m: float) -> None:
         safety = self.config.safety
         hover = self.sample.position_ned_m.copy()
         hover[2] -= altitude_m
@@ -953,18 +919,20 @@ class VehicleAgent:
             )
 
     async def takeoff(self, altitude_m: float) -> None:
-        """Pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns hovering."""
+        """Ready, pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns
+        hovering."""
         self.check_takeoff(altitude_m)
         self.ending, self.ending_reason = None, ""
-        self.fence_hold_since = None
+        self.watch = Watch()
+        self.state = None  # until the climb: the hover thrust is the known one, not a core's
         self._start_flight_log(f"takeoff to {altitude_m} m")
         try:
-            await self._prepare()
+            await self._prepare(altitude_m)
             await self._arm_and_climb(altitude_m)
         except (FlightRefused, asyncio.CancelledError) as error:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
                 if self.armed:  # never leave it armed on the ground after a refusal
-                    self._send_disarm()
+                    self.commander.send_now(procedures.DISARM)
                 self._finish(Ending.REFUSED, str(error) or "cancelled")
             elif self.phase == Phase.IDLE and self.ending is None:
                 self.ending, self.ending_reason = Ending.REFUSED, str(error) or "cancelled"
@@ -975,56 +943,31 @@ class VehicleAgent:
             self.fail(f"take-off failed: {error!r}")
             raise FlightRefused(f"{self.name}: take-off failed: {error!r}") from error
 
-    async def _prepare(self) -> None:
-        service = self.config.service
-        interval_us = 1e6 / service.stream_hz
-        for message_id in (
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE,
-        ):
-            try:
-                await self._command(
-                    "SET_MESSAGE_INTERVAL",
-                    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                    (message_id, interval_us),
-                )
-            except FlightRefused as error:  # some autopilots stream regardless: go on, but say so
-                self._event("stream_rate_refused", level="warning", error=str(error))
-        try:
-            await self._command(
-                "SET_MESSAGE_INTERVAL",
-                mavlink.MAV_CMD_SET_MESSAGE_INTERVAL,
-                (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 1e6 / 5),
-            )
-        except FlightRefused:
-            pass
-        if self.flavour == "ardupilot":
-            options = await self._read_param("GUID_OPTIONS")
-            if not int(options) & 8:
-                raise FlightRefused(
-                    f"{self.name}: ArduPilot GUID_OPTIONS = {int(options)} lacks bit 3 (8): "
-                    "SET_ATTITUDE_TARGET thrust would be read as a climb rate; set GUID_OPTIONS"
-                )
+    async def _prepare(self, altitude_m: float) -> None:
+        """Everything before the mode change: the vehicle ready to arm and streaming, its
+        parameters checked, its hover thrust known; then the pre-stream."""
+        dialect = self.dialect
+        timeout_s = self.config.flight.ready_timeout_s
+        why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
+        if why is not None:
+            self._event("waiting_for_vehicle", why=why, timeout_s=timeout_s)
+        await procedures.until_ready(self.commander, dialect, self.telemetry, timeout_s)
+        await self._until(
+            self._has_position, timeout_s, "no position (LOCAL_POSITION_NED) from the vehicle"
+        )
+        self._check_hover_point(altitude_m)
+        await procedures.check_parameters(self.commander, dialect)
+        if self.hover_source != "last flight":
+            autopilots = await procedures.hover_thrust(self.commander, dialect)
+            if autopilots is not None:
+                self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
+        self._event("hover_thrust", thrust=round(self._hover_thrust(), 4), source=self.hover_source)
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
-        if self.flavour == "px4":
-            await self._command(
-                "DO_SET_MODE OFFBOARD",
-                mavlink.MAV_CMD_DO_SET_MODE,
-                (1, PX4_MAIN_OFFBOARD, 0),
-                self._in_our_mode,
-            )
-        else:
-            await self._command(
-                "DO_SET_MODE GUIDED_NOGPS",
-                mavlink.MAV_CMD_DO_SET_MODE,
-                (1, ARDUPILOT_GUIDED_NOGPS, 0),
-                self._in_our_mode,
-            )
-        self.our_mode = self.custom_mode
+        self.our_mode = await procedures.enter_our_mode(self.commander, dialect, self.telemetry)
 
     async def _arm_and_climb(self, altitude_m: float) -> None:
-        await self._command("ARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, 0), lambda: self.armed)
+        await procedures.arm(self.commander, self.telemetry)
         self._armed_confirmed = True
         self.ground_down_m = float(self.sample.position_ned_m[2])
         self.spool_started = self.clock_s
@@ -1040,15 +983,11 @@ class VehicleAgent:
             self.step_s,
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
-        self.state = core.initial_state(
-            self.params,
-            start[None, :],
-            specific_thrust_m_s2=self._specific(self._hover_thrust()),
-            yaw_rad=float(self.attitude[2]),
-        )
+        self.state = self._initial_state(start, self._hover_thrust(), float(self.attitude[2]))
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
+        self.flying_since_s = self.clock_s
         self._set_phase(Phase.FLYING, target=np.round(target, 3).tolist())
         await self._until(  # through a stale hold: the climb resumes after it
             lambda: (
@@ -1072,7 +1011,7 @@ class VehicleAgent:
             )
         if self.mission_active:
             raise FlightRefused(f"{self.name}: a mission is already running; `mission stop` first")
-        if self.fence_hold_since is not None:
+        if self.watch.fence_hold_since_s is not None:
             raise FlightRefused(f"{self.name}: holding after the geofence; it lands next")
         s = self.config.safety
         try:
@@ -1115,12 +1054,13 @@ class VehicleAgent:
         self._event("mission_stopped", was_running=was)
 
     def _begin_landing(self, **fields) -> None:
-        """Brake, then straight down — aiming into the ground, so that it touches."""
+        """Brake, then straight down — on into the ground until touchdown is seen, so that
+        a height estimate that has drifted (PX4's barometer) still ends in touchdown."""
         self.shaper.stop()
         self.shaper.descend_to(
             self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
         )
-        self.touchdown_since = None
+        self.watch = replace(self.watch, touchdown_since_s=None)
         self._set_phase(Phase.LANDING, **fields)
 
     async def land(self) -> None:
@@ -1153,72 +1093,50 @@ class VehicleAgent:
             "the landing did not finish",
         )
 
-    async def _disarm_after_landing(self) -> None:
-        """On the ground at idle thrust: disarm. The autopilot's own land detector may not
-        agree yet ("Disarming denied: not landed"): ask again each second, and take it
-        disarming itself (PX4's COM_DISARM_LAND) as the same landing. Refused for
-        DISARM_PATIENCE_S: its own landing mode finishes the job. Anything else that ends
-        the touchdown (kill, lost link) ends the asking too."""
-        give_up_s = self.clock_s + DISARM_PATIENCE_S
-        while self.armed and self.phase == Phase.TOUCHDOWN:
-            try:
-                await self._command(
-                    "DISARM", mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, 0), lambda: not self.armed
-                )
-            except FlightRefused as error:
-                if not self.armed or self.phase != Phase.TOUCHDOWN:
-                    break
-                if self.clock_s >= give_up_s:
-                    self._event("disarm_failed", level="error", error=str(error))
-                    self._autopilot_land()
-                    self._finish(
-                        Ending.NOT_DISARMED,
-                        f"touched down, but disarming was refused for {DISARM_PATIENCE_S:g} s:"
-                        " the autopilot's landing mode has it, armed",
-                        release=True,
-                    )
-                    return
-                self._event("disarm_refused", level="warning", error=str(error))
-                try:
-                    await self._for_control_time(1.0)
-                except FlightRefused:
-                    return  # no control time passes: the link supervision ends the flight
-        if not self.armed and self.phase == Phase.TOUCHDOWN:
+    async def _disarm_after_touchdown(self) -> None:
+        """The idle ramp, then the disarm once the autopilot's land detector agrees (see
+        ``procedures.disarm_on_ground``). Refused for DISARM_PATIENCE_S: its own landing
+        mode finishes the job. Anything else that ends the touchdown (kill, lost link)
+        ends the asking too."""
+        flight = self.config.flight
+        try:
+            await self._for_control_time(flight.idle_ramp_s)
+        except FlightRefused:
+            return  # no control time passes: the link supervision ends the flight
+        outcome, refusals = await procedures.disarm_on_ground(
+            self.commander,
+            self.telemetry,
+            lambda: self.clock_s,
+            lambda: self.phase == Phase.TOUCHDOWN,
+            flight.land_detect_s,
+            DISARM_PATIENCE_S,
+            self._disarm_refused,
+        )
+        if outcome is procedures.Disarm.REFUSED:
+            self._event("disarm_failed", level="error", error=refusals[-1])
+            self._autopilot_land()
+            self._finish(
+                Ending.NOT_DISARMED,
+                f"touched down, but disarming was refused for {DISARM_PATIENCE_S:g} s:"
+                " the autopilot's landing mode has it, armed",
+                release=True,
+            )
+        elif outcome is procedures.Disarm.DISARMED and self.phase == Phase.TOUCHDOWN:
             self._finish(
                 Ending.LANDED if self.ending is None else self.ending,
                 self.ending_reason or "touched down and disarmed",
             )
 
-    def _send_disarm(self, force: bool = False) -> None:
-        """MAV_CMD_COMPONENT_ARM_DISARM (param2 = 21196 when forced), sent once, now: for
-        the paths that cannot wait for an ACK (they resend, or hand the vehicle over)."""
-        self.link.send(
-            mavlink.MAVLink_command_long_message(
-                self.link.target_system,
-                self.link.target_component,
-                mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                0,
-                0,
-                FORCE_DISARM_MAGIC if force else 0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-        )
+    def _disarm_refused(self, error: str) -> None:
+        self.counters["disarms_refused"] += 1
+        self._event("disarm_refused", level="warning", error=error)
 
     async def kill(self) -> None:
         """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
         # sent before the flight log is closed (file I/O), then resent until it shows
-        self._send_disarm(force=True)
+        self.commander.send_now(procedures.FORCED_DISARM)
         self._finish(Ending.KILLED, "kill: forced disarm", release=True)
-        await self._command(
-            "KILL",
-            mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-            (0, FORCE_DISARM_MAGIC),
-            lambda: not self.armed,
-        )
+        await procedures.force_disarm(self.commander, self.telemetry)
         self._set_phase(Phase.IDLE)
 
     # --- status ------------------------------------------------------------------------------
@@ -1232,10 +1150,10 @@ class VehicleAgent:
             "connect": self.link.url,
             "autopilot": self.flavour,
             "system_id": self.link.target_system,
-            "mode": mode_name(self.flavour, self.custom_mode),
+            "mode": None if self.dialect is None else self.dialect.mode_name(self.custom_mode),
             "armed": self.armed,
             "phase": str(self.phase),
-            "landed_state": self.landed_state,
+            "landed_state": self.telemetry.landed_state,
             "position_ned_m": None
             if sample is None
             else np.round(sample.position_ned_m, 3).tolist(),
@@ -1243,6 +1161,10 @@ class VehicleAgent:
             if sample is None
             else np.round(sample.velocity_ned_m_s, 3).tolist(),
             "position_age_s": None if sample is None else round(now - sample.arrived, 3),
+            "stream_hz": None
+            if self.telemetry.stream_hz is None
+            else round(self.telemetry.stream_hz, 1),
+            "hover_thrust": {"thrust": round(self._hover_thrust(), 4), "source": self.hover_source},
             "mission": None
             if not self.mission_active or self.mission is None
             else self.mission.source,

@@ -98,7 +98,19 @@ STREAMS = {
     mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: "attitude_quaternion",
     mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: "local_position_ned",
     mavlink.MAVLINK_MSG_ID_ODOMETRY: "odometry",
+    mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT: "ekf_status_report",
 }
+# ArduPilot's EKF with a relative and absolute position, GPS in use (SITL: 0x033f)
+EKF_HEALTHY = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_HORIZ_REL
+    | mavlink.EKF_POS_HORIZ_ABS
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_PRED_POS_HORIZ_REL
+    | mavlink.EKF_PRED_POS_HORIZ_ABS
+)
 POSITION_MESSAGES = (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ODOMETRY)
 ATTITUDE_MESSAGES = (mavlink.MAVLINK_MSG_ID_ATTITUDE, mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
 SENSORS = (
@@ -183,12 +195,15 @@ class Autopilot:
         self.ground_since_s: float | None = 0.0
         self.previous_attitude: np.ndarray | None = None
         a = scenario.autopilot
+        # what the autopilot has learned of its vehicle's hover (MPC_THR_HOVER, MOT_THST_HOVER)
+        hover = round(float(plant_params.hover_thrust()[0]), 3)
         self.params: dict[str, Parameter] = (
             {
                 "COM_OF_LOSS_T": Parameter(a.offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
                 "MPC_TILTMAX_AIR": Parameter(a.tilt_max_deg, mavlink.MAV_PARAM_TYPE_REAL32),
                 "MPC_LAND_SPEED": Parameter(a.land_speed_m_s, mavlink.MAV_PARAM_TYPE_REAL32),
                 "COM_DISARM_PRFLT": Parameter(a.disarm_preflight_s, mavlink.MAV_PARAM_TYPE_REAL32),
+                "MPC_THR_HOVER": Parameter(hover, mavlink.MAV_PARAM_TYPE_REAL32),
             }
             if self.flavour == "px4"
             else {
@@ -205,6 +220,7 @@ class Autopilot:
                     round(a.descent_rate_max_m_s * 100), mavlink.MAV_PARAM_TYPE_INT16
                 ),
                 "DISARM_DELAY": Parameter(round(a.disarm_preflight_s), mavlink.MAV_PARAM_TYPE_INT8),
+                "MOT_THST_HOVER": Parameter(hover, mavlink.MAV_PARAM_TYPE_REAL32),
             }
         )
         self.custom_mode = (
@@ -220,6 +236,8 @@ class Autopilot:
             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: None,
             mavlink.MAVLINK_MSG_ID_ODOMETRY: None,
         }
+        if self.flavour == "ardupilot":
+            self.intervals_s[mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = 1.0
         self.default_intervals_s = dict(self.intervals_s)
         self.next_due_s = dict.fromkeys(self.intervals_s, 0.0)
 
@@ -680,6 +698,8 @@ class Autopilot:
             )
         if message_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mavlink.MAVLink_extended_sys_state_message(0, self.landed_state(now_s, view))
+        if message_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
+            return mavlink.MAVLink_ekf_status_report_message(EKF_HEALTHY, 0.1, 0.1, 0.1, 0.05, 0.0)
         if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             return mavlink.MAVLink_attitude_message(boot_ms, *att, *rates)
         if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:

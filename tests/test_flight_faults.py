@@ -63,15 +63,15 @@ def test_a_position_dropout_freezes_the_mission_and_resumes_from_the_vehicle(tmp
     vehicle is. A reference that went on advancing during the hold had started the ramp
     1.5 s before the position came back and arrived as a step past the TD: the tilt sat
     at its 30° limit, the ramp settled 3.0 s after moving, 8.2 cm cross-track. Frozen:
-    13.4-14.0° on the return (the observers' catch-up), then 1.3 s and 1.4 cm."""
+    12.3-13.7° on the return (the observers' catch-up), then 1.24-1.26 s and 0.8-0.9 cm."""
     flight = fly_mission(
         tmp_path,
         RAMP,
         scenario="autopilot:\n  dropouts_from: arming\n"
-        "  position_dropouts: [{start_s: 5.0, duration_s: 1.5}]\n",
+        "  position_dropouts: [{start_s: 3.5, duration_s: 1.5}]\n",
     )
     assert flight.returncode == 0, flight.stderr
-    dropout_s = _armed_at(flight) + 5.0
+    dropout_s = _armed_at(flight) + 3.5
     back_s = dropout_s + 1.5
     phases = [r["phase"] for r in flight.control]
     assert "stale_hold" in phases

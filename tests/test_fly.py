@@ -169,26 +169,31 @@ def test_a_slow_landing_touches_down_before_disarming(tmp_path):
 
 
 def test_disarm_waits_for_a_slower_land_detector(tmp_path):
-    """The autopilot's land detector takes 2.5 s and it never disarms itself: our disarm is
-    refused, asked again each second, and accepted once its detector agrees."""
+    """The autopilot's land detector takes 2.5 s and it never disarms itself: our disarm
+    waits for its ON_GROUND (EXTENDED_SYS_STATE) and is accepted the first time — before
+    issue 7 it was sent at once, refused ("Disarming denied: not landed") and resent."""
     flight = fly_mission(
         tmp_path, HOP, scenario="autopilot: {land_detect_s: 2.5, disarm_after_landing_s: 0.0}\n"
     )
     _landed(flight)
-    refusals = flight.stderr.count('"disarm_refused"')
-    print(f"slow land detector: {refusals} disarm refusals before it agreed")
-    assert 1 <= refusals <= 4, flight.stderr[-3000:]
-    assert "disarm_failed" not in flight.stderr
+    assert "disarm_refused" not in flight.stderr, flight.stderr[-3000:]
+    assert "Disarming denied" not in flight.stderr
+    lifted = next(i for i, r in enumerate(flight.truth) if float(r["down_m"]) < -0.1)
+    grounded = next(float(r["time_s"]) for r in flight.truth[lifted:] if float(r["down_m"]) >= 0.0)
+    disarmed = next(float(r["time_s"]) for r in flight.truth[lifted:] if r["armed"] == "0")
+    print(f"slow land detector: disarmed {disarmed - grounded:.2f} s after ground contact")
+    assert 2.5 <= disarmed - grounded <= 5.0
 
 
 def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
-    """Its land detector needs 13 s: after 10 s of refusals the autopilot's own landing mode
-    is told to finish (it disarms when its detector agrees); the vehicle stays down."""
+    """Its land detector needs 13 s: after flight.land_detect_s (4 s) waiting for it, then
+    refusals up to 10 s after touchdown, the autopilot's own landing mode is told to
+    finish (it disarms when its detector agrees); the vehicle stays down."""
     flight = fly_mission(
         tmp_path, HOP, scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"
     )
     assert flight.returncode == 11, flight.stderr[-2000:]  # not disarmed: not a clean end
     assert "disarming was refused for 10 s" in flight.stderr.strip().splitlines()[-1]
-    assert flight.stderr.count('"disarm_refused"') >= 8 and '"disarm_failed"' in flight.stderr
+    assert flight.stderr.count('"disarm_refused"') >= 5 and '"disarm_failed"' in flight.stderr
     landed = next(i for i, r in enumerate(flight.truth) if r["mode"] == "AUTO.LAND")
     assert all(float(r["down_m"]) == 0.0 for r in flight.truth[landed:])

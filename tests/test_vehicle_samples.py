@@ -20,8 +20,8 @@ def agent():
 
 
 def test_finite_plausible_samples_are_taken(agent):
-    agent._on_position(_position(0, 0.0, 0.0, -1.0), 100.0)
-    agent._on_position(_position(20, 0.02, 0.0, -1.0, vx=1.0), 100.02)
+    agent._on_message(_position(0, 0.0, 0.0, -1.0), 100.0)
+    agent._on_message(_position(20, 0.02, 0.0, -1.0, vx=1.0), 100.02)
     assert agent.sample.position_ned_m.tolist() == [0.02, 0.0, -1.0]
     assert agent.counters["samples_refused"] == 0
 
@@ -38,15 +38,15 @@ def test_finite_plausible_samples_are_taken(agent):
     ids=["nan", "inf", "nan-velocity", "jump", "too-fast"],
 )
 def test_refused_samples_are_counted_and_not_used(agent, message):
-    agent._on_position(_position(0, 0.0, 0.0, -1.0), 100.0)
+    agent._on_message(_position(0, 0.0, 0.0, -1.0), 100.0)
     before = agent.sample
-    agent._on_position(message, 100.02)
+    agent._on_message(message, 100.02)
     assert agent.sample is before
     assert agent.counters["samples_refused"] == 1
 
 
 def test_a_jump_is_taken_once_enough_time_has_passed(agent):
     """After a dropout the vehicle may really be elsewhere: the bound is speed × time."""
-    agent._on_position(_position(0, 0.0, 0.0, -1.0), 100.0)
-    agent._on_position(_position(1000, 5.0, 0.0, -1.0), 101.0)  # 5 m in 1 s < 20 m/s
+    agent._on_message(_position(0, 0.0, 0.0, -1.0), 100.0)
+    agent._on_message(_position(1000, 5.0, 0.0, -1.0), 101.0)  # 5 m in 1 s < 20 m/s
     assert agent.sample.position_ned_m[0] == 5.0

@@ -328,6 +328,27 @@ def reseed(
     )
 
 
+def with_hover_thrust(
+    params: ControllerParams, state: ControllerState, hover_thrust_mavlink: np.ndarray
+) -> ControllerState:
+    """The state of a vehicle known to hover at MAVLink thrust ``hover_thrust_mavlink``
+    (N,): the altitude ESO's z3 (Eq. 13) seeded with the shortfall that thrust implies.
+
+    Level at hover the down axis reads 0 = g − U1/m + z3_D, so z3_D = U1/m − g with
+    U1/m the map's (Eq. 32 inverted) specific thrust at that command. Started from
+    zero instead, z3 has to learn it in the air: on PX4's SIH (hover 0.5 against the
+    map's 0.42, z3_D ≈ 2.7 m/s²) the take-off climbed 33–49 cm past its target.
+    The thrust effectiveness κ follows (``thrust_effectiveness``).
+    """
+    specific = params.thrust_model.specific_thrust(np.asarray(hover_thrust_mavlink, dtype=float))
+    z3 = state.z3.copy()
+    z3[:, 2] = specific - params.gravity_m_s2
+    history = state.history.copy()
+    history[:, :, 3] = specific[:, None]  # it has been holding itself up at that thrust
+    effectiveness = thrust_effectiveness(params, z3, state.attitude_rad, specific)
+    return replace(state, z3=z3, history=history, thrust_effectiveness=effectiveness)
+
+
 def hover_thrust(params: ControllerParams, state: ControllerState | None) -> np.ndarray:
     """MAVLink thrust (N,) that holds the vehicle level, as the controller now believes:
     the thrust map at the κ of the last tick (1 before the first: one vehicle)."""

@@ -1,0 +1,218 @@
+"""The safety rules of a flight: (telemetry, time, configuration) → actions. Pure.
+
+``supervise`` runs every control tick (and while the vehicle is silent). It sees
+one ``Situation`` — what the vehicle reports, the flight's phase and reference,
+control time — and the little it remembers (``Watch``: since when the vehicle has
+looked landed, since when a geofence hold has run). It returns the new ``Watch``
+and what must happen, as ``Action``s; the agent carries them out in order. It
+sends nothing, waits for nothing, logs nothing.
+
+The rules, in the order they are checked:
+1. someone else's flight (IDLE, FOREIGN, RELEASED) is over once the vehicle is
+   heard disarmed;
+2. no HEARTBEAT for safety.link_lost_s: the flight ends LINK_LOST;
+3. disarmed under us: a landing if it was on the ground, else DISARMED;
+4. out of our mode: PILOT_TOOK_OVER, not fought;
+5. in the air, no fresh position for stale_position_s: hold level; for
+   stale_land_s: the autopilot lands it (POSITION_LOST); position back: resume;
+6. outside the geofence or above the ceiling: stop, hold, then land;
+7. landing: on the ground for flight.touchdown_s: touchdown.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import StrEnum
+
+import numpy as np
+
+from .config import FlightConfig, SafetyConfig
+from .mavlink import mavlink
+
+TOUCHDOWN_HEIGHT_M = 0.2  # touchdown by position: this close to the take-off height …
+TOUCHDOWN_SPEED_M_S = 0.15  # … slower than this vertically …
+TOUCHDOWN_PUSH_M = 0.1  # … and the landing's reference this far below it: the ground holds it
+FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
+FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
+FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
+
+
+class Phase(StrEnum):
+    IDLE = "idle"  # on the ground, nothing streamed
+    FOREIGN = "foreign"  # armed when we first saw it: not ours to fly
+    PRESTREAM = "prestream"  # level, idle thrust setpoints before the mode change
+    SPOOL_UP = "spool_up"  # armed on the ground, thrust ramping to hover
+    FLYING = "flying"  # our controller, following the reference
+    STALE_HOLD = "stale_hold"  # no position: level at the hover thrust
+    LANDING = "landing"  # our controller, descending to touchdown
+    TOUCHDOWN = "touchdown"  # on the ground, thrust going to idle, disarming
+    RELEASED = "released"  # the vehicle is in someone else's hands: we send nothing
+
+
+AIRBORNE = (Phase.FLYING, Phase.STALE_HOLD, Phase.LANDING)
+NOT_OURS = (Phase.IDLE, Phase.FOREIGN, Phase.RELEASED)
+
+
+class Ending(StrEnum):
+    LANDED = "LANDED"
+    REFUSED = "REFUSED"
+    LINK_LOST = "LINK_LOST"
+    GEOFENCE = "GEOFENCE"
+    POSITION_LOST = "POSITION_LOST"
+    PILOT_TOOK_OVER = "PILOT_TOOK_OVER"
+    DISARMED = "DISARMED"
+    KILLED = "KILLED"
+    SIGTERM = "SIGTERM"
+    NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
+    FAILED = "FAILED"  # an error in this service: the autopilot's landing has it, the reason says
+
+
+class Do(StrEnum):
+    BECOME_IDLE = "become_idle"  # someone else's flight is over
+    FINISH = "finish"  # the flight ends: ending, reason, release
+    HAND_OVER = "hand_over"  # the autopilot's own landing
+    STALE_HOLD = "stale_hold"  # hold level, reference frozen
+    RESUME = "resume"  # the position is back
+    GEOFENCE_HOLD = "geofence_hold"  # stop the mission, hold where the reference stops
+    BEGIN_LANDING = "begin_landing"
+    TOUCHDOWN = "touchdown"
+
+
+@dataclass(frozen=True)
+class Action:
+    do: Do
+    ending: Ending | None = None
+    reason: str = ""
+    release: bool = False
+    fields: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Situation:
+    """One tick as the supervisor sees it. Times: ``now_s`` monotonic wall time (the
+    link's HEARTBEAT clock), ``clock_s`` control time (ticks × h)."""
+
+    now_s: float
+    clock_s: float
+    phase: Phase
+    link_up: bool
+    armed: bool
+    armed_confirmed: bool  # we saw it armed in this flight
+    custom_mode: int | None
+    our_mode: int | None  # the custom_mode we put it in, None before
+    position_age_s: float  # control time since the last fresh position
+    position_ned_m: np.ndarray | None
+    velocity_ned_m_s: np.ndarray | None
+    landed_state: int
+    reference_position_ned_m: np.ndarray | None  # where the reference is going
+    reference_idle: bool
+    ground_down_m: float  # the take-off point's down coordinate
+
+
+@dataclass(frozen=True)
+class Watch:
+    touchdown_since_s: float | None = None  # control time it first looked landed
+    fence_hold_since_s: float | None = None  # control time a geofence hold began
+
+
+def on_ground(s: Situation) -> bool:
+    """The autopilot's land detector says so (EXTENDED_SYS_STATE), or the position does:
+    near the take-off height, still, and held there while the landing's reference goes
+    on into the ground. Height and speed alone are not enough: a slow descent crosses
+    the height band slower than the speed bound, still in the air; and an estimator
+    whose height drifts on the ground (PX4's barometer: +0.25 m) never comes back to
+    the take-off height — the reference pushing on below is what says "ground"."""
+    if s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
+        return True
+    if s.position_ned_m is None:
+        return False
+    down_m = float(s.position_ned_m[2])
+    reference = s.reference_position_ned_m
+    held_up = reference is None or float(reference[2]) - down_m > TOUCHDOWN_PUSH_M
+    return (
+        down_m >= s.ground_down_m - TOUCHDOWN_HEIGHT_M
+        and abs(float(s.velocity_ned_m_s[2])) < TOUCHDOWN_SPEED_M_S
+        and held_up
+    )
+
+
+def supervise(
+    s: Situation, watch: Watch, safety: SafetyConfig, flight: FlightConfig
+) -> tuple[Watch, tuple[Action, ...]]:
+    """The rules above for one tick: the new watch, and what to do (often nothing)."""
+    if s.phase in NOT_OURS:
+        if s.phase != Phase.IDLE and s.link_up and not s.armed:
+            return watch, (Action(Do.BECOME_IDLE, reason="disarmed"),)
+        return watch, ()
+    if not s.link_up:
+        reason = f"no HEARTBEAT for {safety.link_lost_s:g} s"
+        return watch, (Action(Do.FINISH, Ending.LINK_LOST, reason, release=True),)
+    if s.phase == Phase.PRESTREAM:
+        return watch, ()
+    if not s.armed and s.our_mode is not None:
+        if s.phase == Phase.TOUCHDOWN or not s.armed_confirmed:
+            return watch, ()  # our own disarm: the touchdown's procedure ends the flight
+        if s.phase == Phase.LANDING and on_ground(s):
+            # the autopilot's own land detector was quicker than ours: that is a landing
+            reason = "touched down; the vehicle disarmed itself"
+            return watch, (Action(Do.FINISH, Ending.LANDED, reason),)
+        return watch, (Action(Do.FINISH, Ending.DISARMED, "the vehicle disarmed", release=True),)
+    if s.our_mode is not None and s.custom_mode != s.our_mode:
+        reason = f"the vehicle left our mode (custom_mode {s.custom_mode}): not fighting it"
+        return watch, (Action(Do.FINISH, Ending.PILOT_TOOK_OVER, reason, release=True),)
+    if s.phase not in AIRBORNE:
+        return watch, ()
+    age = s.position_age_s
+    if age > safety.stale_position_s:
+        if s.phase != Phase.STALE_HOLD:
+            return watch, (Action(Do.STALE_HOLD, fields={"age_s": round(age, 3)}),)
+        if age > safety.stale_land_s:
+            reason = f"no position for {age:.1f} s: the autopilot lands it"
+            return watch, (
+                Action(Do.HAND_OVER),
+                Action(Do.FINISH, Ending.POSITION_LOST, reason, release=True),
+            )
+        return watch, ()
+    if s.phase == Phase.STALE_HOLD:
+        return watch, (Action(Do.RESUME),)
+    if s.phase == Phase.FLYING:
+        return _geofence(s, watch, safety)
+    return _touchdown(s, watch, flight)
+
+
+def _geofence(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watch, tuple]:
+    p = s.position_ned_m
+    if watch.fence_hold_since_s is not None:
+        # hold first — a vehicle still being blown out must not be descending — then land
+        settled = (
+            s.reference_idle
+            and np.linalg.norm(p - s.reference_position_ned_m) < FENCE_SETTLED_M
+            and np.linalg.norm(s.velocity_ned_m_s) < FENCE_SETTLED_M_S
+        )
+        if settled or s.clock_s - watch.fence_hold_since_s > FENCE_HOLD_MAX_S:
+            return replace(watch, fence_hold_since_s=None), (Action(Do.BEGIN_LANDING),)
+        return watch, ()
+    low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
+    outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
+    above = s.ground_down_m - p[2] > safety.ceiling_m
+    if not (outside or above):
+        return watch, ()
+    where = "above the ceiling" if above else "outside the geofence"
+    reason = f"at {np.round(p, 2).tolist()}: {where}"
+    action = Action(
+        Do.GEOFENCE_HOLD, Ending.GEOFENCE, reason, fields={"position": np.round(p, 3).tolist()}
+    )
+    return replace(watch, fence_hold_since_s=s.clock_s), (action,)
+
+
+def _touchdown(s: Situation, watch: Watch, flight: FlightConfig) -> tuple[Watch, tuple]:
+    if s.phase != Phase.LANDING:
+        return watch, ()
+    if not on_ground(s):
+        return replace(watch, touchdown_since_s=None), ()
+    since = watch.touchdown_since_s
+    if since is None:
+        return replace(watch, touchdown_since_s=s.clock_s), ()
+    if s.clock_s - since >= flight.touchdown_s:
+        return replace(watch, touchdown_since_s=None), (Action(Do.TOUCHDOWN),)
+    return watch, ()

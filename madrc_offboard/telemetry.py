@@ -1,0 +1,158 @@
+"""What the vehicle has told us: its messages in, a read-only picture out.
+
+``Telemetry.on_message`` is the only writer; everything else — the supervisor,
+the flight procedures, the dialects, ``status`` — reads. It keeps the autopilot's
+HEARTBEAT, the last accepted LOCAL_POSITION_NED (a ``Sample``: a position that
+is not finite, or further than the safety's speed bound allows from the last
+one, is refused and counted), the ATTITUDE, the landed state, the health
+(SYS_STATUS, ArduPilot's EKF_STATUS_REPORT), PARAM_VALUEs asked for, and the
+rate the position stream really comes at (vehicles give what they give: PX4
+streams LOCAL_POSITION_NED at ~30 Hz on its offboard link).
+
+It knows nothing of flights: ``on_message`` returns what happened (``News``) and
+the agent decides what it means.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import Enum
+
+import numpy as np
+
+from .mavlink import mavlink
+
+PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
+RATE_SMOOTHING = 0.1  # share of each new sample period in the measured stream period
+
+
+class News(Enum):
+    FIRST_HEARTBEAT = "first_heartbeat"
+    POSITION = "position"
+    POSITION_REFUSED = "position_refused"
+    ATTITUDE = "attitude"
+    TEXT = "text"
+
+
+@dataclass(frozen=True)
+class Sample:
+    position_ned_m: np.ndarray
+    velocity_ned_m_s: np.ndarray
+    boot_ms: int
+    arrived: float
+    seq: int
+
+
+class Telemetry:
+    def __init__(self, max_speed_m_s: float, step_s: float) -> None:
+        self.max_speed_m_s = max_speed_m_s
+        self.step_s = step_s
+        self.heartbeat = None
+        self.heartbeat_at = -math.inf
+        self.sample: Sample | None = None
+        self.attitude = np.zeros(3)
+        self.attitude_boot_ms: int | None = None
+        self.landed_state = mavlink.MAV_LANDED_STATE_UNDEFINED
+        self.landed_state_heard = False
+        self.sys_status = None  # the last SYS_STATUS
+        self.ekf_flags: int | None = None  # ArduPilot's EKF_STATUS_REPORT.flags
+        self.params: dict[str, tuple[float, float]] = {}  # name → (value, arrived)
+        self.stream_period_s: float | None = None  # boot-time step of the last two samples
+        self.mean_stream_period_s: float | None = None  # smoothed over the stream
+        self.samples_refused = 0
+        self.last_refusal = ""
+        self.last_text = ""
+        self._seq = 0
+
+    # --- in ------------------------------------------------------------------------------
+
+    def on_message(self, message, arrived: float) -> News | None:
+        kind = message.get_type()
+        if kind == "HEARTBEAT":
+            first = self.heartbeat is None
+            self.heartbeat = message
+            self.heartbeat_at = arrived
+            return News.FIRST_HEARTBEAT if first else None
+        if kind == "LOCAL_POSITION_NED":
+            return self._on_position(message, arrived)
+        if kind == "ATTITUDE":
+            values = (message.roll, message.pitch, message.yaw)
+            if not all(map(math.isfinite, values)):
+                return None
+            self.attitude = np.array(values)
+            self.attitude_boot_ms = message.time_boot_ms
+            return News.ATTITUDE
+        if kind == "EXTENDED_SYS_STATE":
+            self.landed_state = message.landed_state
+            self.landed_state_heard = True
+        elif kind == "SYS_STATUS":
+            self.sys_status = message
+        elif kind == "EKF_STATUS_REPORT":
+            self.ekf_flags = message.flags
+        elif kind == "STATUSTEXT":
+            self.last_text = message.text
+            return News.TEXT
+        elif kind == "PARAM_VALUE" and math.isfinite(message.param_value):
+            self.params[message.param_id] = (float(message.param_value), arrived)
+        return None
+
+    def _on_position(self, message, arrived: float) -> News:
+        position = np.array([message.x, message.y, message.z], dtype=float)
+        velocity = np.array([message.vx, message.vy, message.vz], dtype=float)
+        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+            return self._refuse("not finite")
+        previous = self.sample
+        if previous is not None:
+            elapsed = max(arrived - previous.arrived, self.step_s)
+            jump = float(np.linalg.norm(position - previous.position_ned_m))
+            limit = self.max_speed_m_s * elapsed + PLAUSIBLE_SLACK_M
+            if jump > limit or float(np.linalg.norm(velocity)) > self.max_speed_m_s:
+                return self._refuse(f"jump of {jump:.2f} m in {elapsed:.3f} s")
+        self._seq += 1
+        self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
+        period = None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
+        self.stream_period_s = period
+        if period is not None and 0.0 < period < 1.0:
+            mean = self.mean_stream_period_s
+            self.mean_stream_period_s = (
+                period if mean is None else mean + RATE_SMOOTHING * (period - mean)
+            )
+        return News.POSITION
+
+    def _refuse(self, why: str) -> News:
+        self.samples_refused += 1
+        self.last_refusal = why
+        return News.POSITION_REFUSED
+
+    # --- out -----------------------------------------------------------------------------
+
+    @property
+    def armed(self) -> bool:
+        hb = self.heartbeat
+        return bool(hb and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    @property
+    def custom_mode(self) -> int | None:
+        return None if self.heartbeat is None else self.heartbeat.custom_mode
+
+    @property
+    def system_status(self) -> int | None:
+        return None if self.heartbeat is None else self.heartbeat.system_status
+
+    def link_up(self, now: float, link_lost_s: float) -> bool:
+        return now - self.heartbeat_at <= link_lost_s
+
+    @property
+    def stream_hz(self) -> float | None:
+        """The position stream's rate as the vehicle's own clock says it comes."""
+        mean = self.mean_stream_period_s
+        return None if mean is None else 1.0 / mean
+
+    def prearm_healthy(self) -> bool | None:
+        """SYS_STATUS's PREARM_CHECK health bit, or None when it does not report one."""
+        status = self.sys_status
+        bit = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+        if status is None or not status.onboard_control_sensors_present & bit:
+            return None
+        return bool(status.onboard_control_sensors_health & bit)

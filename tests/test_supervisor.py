@@ -1,0 +1,143 @@
+"""The safety rules as a pure function: a Situation in, actions out — no sockets, no loop."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from madrc_offboard.config import load_config
+from madrc_offboard.mavlink import mavlink
+from madrc_offboard.supervisor import (
+    Do,
+    Ending,
+    Phase,
+    Situation,
+    Watch,
+    on_ground,
+    supervise,
+)
+
+CONFIG = load_config(None)
+SAFETY, FLIGHT = CONFIG.safety, CONFIG.flight
+OURS = 6 << 16  # PX4 OFFBOARD
+
+
+def _flying(**changes) -> Situation:
+    situation = Situation(
+        now_s=100.0,
+        clock_s=10.0,
+        phase=Phase.FLYING,
+        link_up=True,
+        armed=True,
+        armed_confirmed=True,
+        custom_mode=OURS,
+        our_mode=OURS,
+        position_age_s=0.02,
+        position_ned_m=np.array([0.0, 0.0, -1.0]),
+        velocity_ned_m_s=np.zeros(3),
+        landed_state=mavlink.MAV_LANDED_STATE_IN_AIR,
+        reference_position_ned_m=np.array([0.0, 0.0, -1.0]),
+        reference_idle=True,
+        ground_down_m=0.0,
+    )
+    return replace(situation, **changes)
+
+
+def _do(situation: Situation, watch: Watch | None = None) -> list:
+    actions = supervise(situation, watch or Watch(), SAFETY, FLIGHT)[1]
+    return [(a.do, a.ending) for a in actions]
+
+
+def test_a_healthy_hover_needs_nothing():
+    assert _do(_flying()) == []
+
+
+def test_a_lost_link_ends_the_flight_and_releases_it():
+    (action,) = supervise(_flying(link_up=False), Watch(), SAFETY, FLIGHT)[1]
+    assert (action.do, action.ending, action.release) == (Do.FINISH, Ending.LINK_LOST, True)
+    assert f"{SAFETY.link_lost_s:g} s" in action.reason
+
+
+def test_leaving_our_mode_is_not_fought():
+    assert _do(_flying(custom_mode=4 << 16 | 3 << 24)) == [(Do.FINISH, Ending.PILOT_TOOK_OVER)]
+
+
+def test_disarmed_in_the_air_is_disarmed_and_on_the_ground_landed():
+    assert _do(_flying(armed=False)) == [(Do.FINISH, Ending.DISARMED)]
+    down = _flying(
+        phase=Phase.LANDING,
+        armed=False,
+        landed_state=mavlink.MAV_LANDED_STATE_ON_GROUND,
+        position_ned_m=np.zeros(3),
+    )
+    assert _do(down) == [(Do.FINISH, Ending.LANDED)]
+    # our own disarm after touchdown: the touchdown's procedure ends the flight
+    assert _do(replace(down, phase=Phase.TOUCHDOWN)) == []
+
+
+def test_a_stale_position_holds_then_hands_over_then_resumes():
+    assert _do(_flying(position_age_s=SAFETY.stale_position_s + 0.02)) == [(Do.STALE_HOLD, None)]
+    holding = _flying(phase=Phase.STALE_HOLD, position_age_s=SAFETY.stale_position_s + 0.1)
+    assert _do(holding) == []
+    late = replace(holding, position_age_s=SAFETY.stale_land_s + 0.02)
+    assert _do(late) == [(Do.HAND_OVER, None), (Do.FINISH, Ending.POSITION_LOST)]
+    assert _do(replace(holding, position_age_s=0.0)) == [(Do.RESUME, None)]
+
+
+def test_the_geofence_holds_then_lands():
+    outside = _flying(position_ned_m=np.array([SAFETY.geofence_max_ned_m[0] + 0.1, 0.0, -1.0]))
+    watch, actions = supervise(outside, Watch(), SAFETY, FLIGHT)
+    assert [(a.do, a.ending) for a in actions] == [(Do.GEOFENCE_HOLD, Ending.GEOFENCE)]
+    assert watch.fence_hold_since_s == outside.clock_s
+    # still moving: hold on; settled on the reference: land
+    moving = replace(outside, clock_s=11.0, velocity_ned_m_s=np.array([0.5, 0.0, 0.0]))
+    assert _do(moving, watch) == []
+    settled = replace(outside, clock_s=11.0, reference_position_ned_m=outside.position_ned_m)
+    assert _do(settled, watch) == [(Do.BEGIN_LANDING, None)]
+    assert _do(replace(moving, clock_s=outside.clock_s + 3.1), watch) == [(Do.BEGIN_LANDING, None)]
+
+
+def test_touchdown_once_on_the_ground_for_touchdown_s():
+    landing = _flying(
+        phase=Phase.LANDING,
+        position_ned_m=np.array([0.0, 0.0, 0.0]),
+        reference_position_ned_m=np.array([0.0, 0.0, 0.6]),
+    )
+    watch, actions = supervise(landing, Watch(), SAFETY, FLIGHT)
+    assert actions == () and watch.touchdown_since_s == landing.clock_s
+    soon = replace(landing, clock_s=landing.clock_s + FLIGHT.touchdown_s / 2)
+    assert _do(soon, watch) == []
+    later = replace(landing, clock_s=landing.clock_s + FLIGHT.touchdown_s)
+    assert _do(later, watch) == [(Do.TOUCHDOWN, None)]
+
+
+@pytest.mark.parametrize(
+    "down_m, vd_m_s, reference_down_m, expected",
+    [
+        (0.0, 0.0, 0.6, True),  # at the take-off height, still, pushed on into the ground
+        (0.25, 0.0, 0.6, True),  # PX4: the barometer reads the ground 25 cm lower
+        (-0.15, 0.0, 0.6, True),  # … or 15 cm higher
+        (-0.15, 0.5, 0.6, False),  # descending through the band: still in the air
+        (-0.5, 0.0, 0.6, False),  # stopped half a metre up
+        (0.0, 0.0, 0.05, False),  # the reference not pushing: nothing says "ground"
+    ],
+)
+def test_on_ground_by_position(down_m, vd_m_s, reference_down_m, expected):
+    situation = _flying(
+        phase=Phase.LANDING,
+        position_ned_m=np.array([0.0, 0.0, down_m]),
+        velocity_ned_m_s=np.array([0.0, 0.0, vd_m_s]),
+        reference_position_ned_m=np.array([0.0, 0.0, reference_down_m]),
+    )
+    assert on_ground(situation) is expected
+
+
+def test_on_ground_by_the_autopilots_land_detector():
+    up = _flying(phase=Phase.LANDING, landed_state=mavlink.MAV_LANDED_STATE_ON_GROUND)
+    assert on_ground(up)
+
+
+def test_someone_elses_flight_is_over_when_it_is_disarmed():
+    foreign = _flying(phase=Phase.FOREIGN, armed=False, our_mode=None)
+    assert _do(foreign) == [(Do.BECOME_IDLE, None)]
+    assert _do(replace(foreign, armed=True)) == []
