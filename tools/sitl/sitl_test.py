@@ -1,0 +1,580 @@
+"""`make sitl-test`: fly scenarios on the real autopilot SITLs the user built, and score them.
+
+Opt-in, never part of `make test` (CI has no firmware). Nothing here builds firmware: it
+runs binaries from source trees that the user built, named by environment variables:
+
+- ``PX4_SITL``: a PX4-Autopilot tree with ``build/px4_sitl_default/bin/px4`` (SIH, headless)
+- ``ARDUPILOT_SITL``: an ArduPilot tree with ``build/sitl/bin/arducopter``
+
+A firmware whose variable is unset or whose binary is missing is "not found, skipped";
+none found exits 2. Each run (firmware × scenario) is a fresh SITL in its own network
+namespace (``unshare -n``, loopback up, so that ports never clash), under ``nice -n 5``:
+this script re-executes itself there with ``--run-one``. In the namespace, the SITL, the
+harness's second MAVLink link (scorer.Recorder), `fly` (or the daemon) and the relay live
+together. Figures come from the firmware's own LOCAL_POSITION_NED, HEARTBEAT and
+STATUSTEXT on the harness's link, never from what `fly` says about itself (except its
+exit code, its one-line reason, and its tlog for setpoints sent after a take-over).
+
+    python tools/sitl/sitl_test.py [--firmware px4|ardupilot]... [--scenario NAME]...
+                                   [--out DIR] [--json]
+
+Exit status: 0 every check passed, 1 some check failed, 2 no firmware found.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import scorer  # noqa: E402
+from relay import Relay  # noqa: E402
+
+SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
+TARGET_M = 1.0
+FLY_TIMEOUT_S = 300  # generous: `fly` itself waits for the vehicle to be ready
+RUN_TIMEOUT_S = 600
+RELAY_FLY_PORT = 14541
+TRIGGER_HEIGHT_M = 0.5  # mid-mission actions start this long after passing this height …
+TRIGGER_DELAY_S = 4.0  # … plus this delay (the vehicle is holding at 1 m by then)
+KILL_HEIGHT_M = 0.5
+# the scenario's move: its goal (absolute local NED, as in the mission) and how long the
+# mission gives it, the ramp at 1 m/s and the 5 s hold after it (the landing follows)
+MOVES = {"ramp": ((1.0, 0.0, -1.0), 1.0 + 5.0), "diagonal": ((1.0, 1.0, -1.0), 2**0.5 + 5.0)}
+LIMITS = {  # the issue's "must show"
+    "takeoff overshoot (cm)": 5.0,
+    "hover reached (s)": 5.0,
+    "SSE (cm)": 1.0,
+    "settle after moving (s)": 2.5,
+    "move overshoot (cm)": 5.0,
+    "cross-track (cm)": 3.0,
+    "touchdown to disarm (s)": 5.0,
+    "kill to disarm (s)": 2.0,
+    "stale drift (cm)": 50.0,
+}
+
+
+@dataclass(frozen=True)
+class Firmware:
+    name: str
+    variable: str
+    binary: str  # inside the tree
+    scorer_url: str  # the harness's link
+    fly_url: str  # the link `fly` uses
+    relay_vehicle: str  # the relay's side towards the vehicle
+    hold_mode: tuple[int, int]  # DO_SET_MODE custom main (and sub) of the take-over
+    hold_custom_mode: int  # … as HEARTBEAT.custom_mode shows it
+    setup: dict = field(default_factory=dict)  # parameters the site sets once
+
+    def tree(self) -> Path | None:
+        value = os.environ.get(self.variable)
+        return Path(value) if value else None
+
+    def missing(self) -> str | None:
+        tree = self.tree()
+        if tree is None:
+            return f"{self.variable} is unset"
+        if not (tree / self.binary).is_file():
+            return f"no {tree / self.binary}"
+        return None
+
+    def start(self, run_dir: Path) -> subprocess.Popen:
+        tree, work = self.tree(), run_dir / "work"
+        work.mkdir()
+        console = (run_dir / "sitl.log").open("w")
+        if self.name == "px4":
+            etc = tree / "build/px4_sitl_default/etc"
+            command = [str(tree / self.binary), "-d", "-w", str(work), str(etc)]
+            env = {**os.environ, "PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim"}
+            cwd = tree
+        else:
+            parm = tree / "Tools/autotest/default_params/copter.parm"
+            command = [str(tree / self.binary), "--model", "quad", "--speedup", "1"]
+            command += ["--defaults", str(parm), "-I0"]
+            env, cwd = dict(os.environ), work
+        return subprocess.Popen(
+            command,
+            cwd=cwd,
+            env=env,
+            stdin=subprocess.DEVNULL,
+            stdout=console,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
+        )
+
+    def land(self, recorder: scorer.Recorder) -> None:
+        """The other GCS lands it: PX4 MAV_CMD_NAV_LAND, ArduPilot mode LAND (9)."""
+        if self.name == "px4":
+            recorder.command(21)
+        else:
+            recorder.set_mode(9)
+
+
+FIRMWARES = {
+    "px4": Firmware(
+        "px4",
+        "PX4_SITL",
+        "build/px4_sitl_default/bin/px4",
+        "udpin:127.0.0.1:14550",
+        "udpin:127.0.0.1:14540",
+        "udpin:127.0.0.1:14540",
+        (4, 3),  # AUTO.LOITER
+        (4 << 16) | (3 << 24),
+    ),
+    "ardupilot": Firmware(
+        "ardupilot",
+        "ARDUPILOT_SITL",
+        "build/sitl/bin/arducopter",
+        "tcp:127.0.0.1:5760",  # first: the SITL waits for this connection
+        "tcp:127.0.0.1:5762",
+        "tcp:127.0.0.1:5762",
+        (5, 0),  # LOITER
+        5,
+        {"GUID_OPTIONS": 8},  # `fly` refuses without it (DESIGN.md)
+    ),
+}
+
+
+def mission_text(scenario: str) -> str:
+    """The mission of a scenario (ramp flies the packaged unit-ramp.yaml)."""
+    if scenario == "diagonal":
+        segments = [
+            "  - hold: {duration: 3.0}",
+            "  - ramp: {to: [1.0, 1.0, -1.0], speed: 1.0, yaw_deg: 45}",
+            "  - hold: {duration: 5.0}",
+        ]
+    else:  # a long hold, interrupted mid-mission
+        segments = ["  - hold: {duration: 30.0}"]
+    return f"takeoff_altitude: {TARGET_M}\nsegments:\n" + "\n".join(segments) + "\nland: true\n"
+
+
+# ---- one run, inside its network namespace ----------------------------------------------
+
+
+class Run:
+    def __init__(self, firmware: Firmware, scenario: str, run_dir: Path) -> None:
+        self.firmware, self.scenario, self.dir = firmware, scenario, run_dir
+        self.t0 = time.monotonic()
+        self.wall0 = time.time()
+        self.observed: dict = {}
+        self.children: list[subprocess.Popen] = []
+        self.recorder: scorer.Recorder | None = None
+        self.env = {**os.environ, "PYTHONPATH": str(ROOT), "MAVLINK20": "1"}
+
+    def now(self) -> float:
+        return round(time.monotonic() - self.t0, 2)
+
+    def cli(self, *args: str, name: str, timeout_s: float | None = None) -> subprocess.Popen:
+        """``madrc-offboard ARGS`` from this tree; stdout/stderr into the run directory."""
+        command = [sys.executable, "-m", "madrc_offboard.cli", *args]
+        if timeout_s is not None:
+            command = ["timeout", "-k", "10", str(int(timeout_s)), *command]
+        process = subprocess.Popen(
+            command,
+            cwd=self.dir,
+            env=self.env,
+            stdin=subprocess.DEVNULL,
+            stdout=(self.dir / f"{name}.stdout").open("a"),
+            stderr=(self.dir / f"{name}.stderr").open("a"),
+        )
+        self.children.append(process)
+        return process
+
+    def fly(self, mission: Path, connect: str) -> subprocess.Popen:
+        self.observed["fly_started_s"] = self.now()
+        args = ["fly", "--mission", str(mission), "--connect", connect]
+        return self.cli(
+            *args, "--log-dir", str(self.dir / "logs"), name="fly", timeout_s=FLY_TIMEOUT_S
+        )
+
+    def finish_fly(self, process: subprocess.Popen, timeout_s: float = FLY_TIMEOUT_S) -> None:
+        try:
+            code = process.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            process.kill()
+            code = process.wait()
+        self.observed["fly_exit"] = code
+        self.observed["fly_ended_s"] = self.now()
+        lines = [
+            line
+            for name in ("fly.stdout", "fly.stderr")
+            for line in (self.dir / name).read_text().splitlines()
+            if line.startswith("fly:") or line.startswith("madrc-offboard fly:")
+        ]
+        self.observed["fly_line"] = lines[-1] if lines else None
+
+    def wait_trigger(self, process: subprocess.Popen | None, height_m: float, timeout_s: float):
+        """Until the vehicle is above ``height_m`` (True), or the process ended / timed out."""
+        r = self.recorder
+        return r.wait(
+            lambda: (
+                (r.height_m() or 0.0) > height_m
+                or (process is not None and process.poll() is not None)
+            ),
+            timeout_s,
+        ) and (process is None or process.poll() is None)
+
+    def settle_down(self, timeout_s: float = 60.0) -> None:
+        """Wait for the vehicle to be disarmed (the autopilot may still be landing it)."""
+        r = self.recorder
+        self.observed["disarmed_at_end"] = r.wait(lambda: not r.armed(), timeout_s)
+        time.sleep(2.0)
+
+    def execute(self) -> dict:
+        subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+        sitl = self.firmware.start(self.dir)
+        try:
+            self.recorder = scorer.Recorder(self.firmware.scorer_url, self.dir, self.t0)
+            if not self.recorder.heard.wait(60.0):
+                self.observed["error"] = "no HEARTBEAT from the SITL within 60 s"
+                return self.observed
+            self.observed["heard_s"] = self.now()
+            for name, value in self.firmware.setup.items():
+                ok = self.recorder.set_param(name, value)
+                self.observed[f"set {name}"] = value if ok else "not confirmed"
+            getattr(self, f"scenario_{self.scenario}")()
+        except Exception as error:  # reported as the run's error
+            self.observed["error"] = f"harness: {error!r}"
+        finally:
+            for process in self.children:
+                if process.poll() is None:
+                    process.send_signal(signal.SIGTERM)
+                    try:
+                        process.wait(timeout=30)
+                    except subprocess.TimeoutExpired:
+                        process.kill()
+            if self.recorder is not None:
+                self.recorder.close()
+            try:
+                os.killpg(sitl.pid, signal.SIGTERM)
+                sitl.wait(timeout=10)
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                os.killpg(sitl.pid, signal.SIGKILL)
+        return self.observed
+
+    # ---- the scenarios --------------------------------------------------------------
+
+    def mission_file(self) -> Path:
+        if self.scenario == "ramp":
+            return ROOT / "madrc_offboard/missions/unit-ramp.yaml"
+        path = self.dir / "mission.yaml"
+        path.write_text(mission_text(self.scenario))
+        return path
+
+    def scenario_ramp(self) -> None:
+        self.finish_fly(self.fly(self.mission_file(), self.firmware.fly_url))
+        self.settle_down(20.0)
+
+    scenario_diagonal = scenario_ramp
+
+    def _interrupted(self, connect: str, action) -> None:
+        """fly a long hold; ``action`` mid-mission; then wait for fly and the disarm."""
+        process = self.fly(self.mission_file(), connect)
+        if self.wait_trigger(process, TRIGGER_HEIGHT_M, FLY_TIMEOUT_S):
+            time.sleep(TRIGGER_DELAY_S)
+            action(process)
+        else:
+            self.observed["action"] = "not reached: fly ended before the vehicle was up"
+        self.finish_fly(process, 180.0)
+        self.settle_down(60.0)
+
+    def scenario_sigterm(self) -> None:
+        def terminate(process):
+            self.observed["signal_s"] = self.now()
+            process.send_signal(signal.SIGTERM)  # `timeout` passes it on to fly
+
+        self._interrupted(self.firmware.fly_url, terminate)
+
+    def scenario_stale(self) -> None:
+        relay = Relay(self.firmware.relay_vehicle, RELAY_FLY_PORT).start()
+
+        def drop(process):
+            self.observed["drop_s"] = self.now()
+            relay.drop()
+
+        try:
+            self._interrupted(f"udpin:127.0.0.1:{RELAY_FLY_PORT}", drop)
+        finally:
+            self.observed["relay"] = {"forwarded": relay.forwarded, "dropped": relay.dropped}
+            relay.stop()
+
+    def scenario_takeover(self) -> None:
+        r, fw = self.recorder, self.firmware
+
+        def take_over(process):
+            self.observed["switch_sent_s"] = self.now()
+            for _ in range(3):
+                r.set_mode(*fw.hold_mode)
+                if r.wait(lambda: r.heartbeat.custom_mode == fw.hold_custom_mode, 2.0):
+                    break
+            self.observed["switch_seen_s"] = self.now()
+            time.sleep(6.0)  # the mode must stay ≥ 5 s: not fought
+            self.observed["land_sent_s"] = self.now()
+            fw.land(r)
+
+        self._interrupted(fw.fly_url, take_over)
+
+    def scenario_kill(self) -> None:
+        r = self.recorder
+        config = self.dir / "site.yaml"
+        config.write_text(
+            "service:\n"
+            f"  control_socket: {self.dir / 'control.sock'}\n"
+            f"  log_dir: {self.dir / 'logs'}\n"
+            "vehicles:\n"
+            f"  - name: sitl\n    connect: {self.firmware.fly_url}\n"
+        )
+        serve = self.cli("serve", "--config", str(config), name="serve")
+        site = ("--config", str(config))
+        attempts = []
+        deadline = time.monotonic() + FLY_TIMEOUT_S
+        while time.monotonic() < deadline and serve.poll() is None and not r.armed():
+            code = subprocess.run(
+                [sys.executable, "-m", "madrc_offboard.cli", "takeoff", *site, "--alt", "1.0"],
+                env=self.env,
+                capture_output=True,
+                text=True,
+            )
+            attempts.append([self.now(), code.returncode, (code.stdout + code.stderr).strip()])
+            r.wait(r.armed, 15.0)
+        self.observed["takeoff_attempts"] = attempts
+        if not self.wait_trigger(serve, KILL_HEIGHT_M, 60.0):
+            self.observed["action"] = "not reached: never above the kill height"
+        else:
+            self.observed["kill_height_m"] = round(r.height_m(), 3)
+            self.observed["kill_s"] = self.now()
+            code = subprocess.run(
+                [sys.executable, "-m", "madrc_offboard.cli", "kill", *site],
+                env=self.env,
+                capture_output=True,
+                text=True,
+            )
+            self.observed["kill_answer"] = [code.returncode, (code.stdout + code.stderr).strip()]
+        self.settle_down(15.0)
+        time.sleep(3.0)  # the fall, recorded
+        serve.send_signal(signal.SIGTERM)
+        try:
+            self.observed["serve_exit"] = serve.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            serve.kill()
+            self.observed["serve_exit"] = "killed after 90 s"
+
+
+# ---- judging a run from its recordings -------------------------------------------------
+
+
+def check(checks: list, name: str, value, ok: bool, limit: str = "") -> None:
+    if not limit and name in LIMITS:
+        limit = f"≤ {LIMITS[name]:g}"
+    checks.append({"figure": name, "value": value, "limit": limit, "ok": bool(ok)})
+
+
+def within(value, name: str) -> bool:
+    return value is not None and value <= LIMITS[name]
+
+
+def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> dict:
+    """Figures and pass/fail from the recorder's CSVs and what the run observed."""
+    load = {n: scorer.load_csv(run_dir / f"{n}.csv") for n in scorer.RECORDINGS}
+    position, heartbeat = load["position"], load["heartbeat"]
+    checks: list = []
+    figures: dict = {}
+    if observed.get("error"):
+        check(checks, "run", observed["error"], False)
+    if len(position.get("arrival_s", [])) < 10:
+        check(checks, "LOCAL_POSITION_NED on the harness link", "none", False, "recorded")
+        return {"figures": figures, "checks": checks}
+    goal, move_s = MOVES.get(scenario, (None, 0.0))
+    figures = scorer.score_flight(position, heartbeat, TARGET_M, goal, move_s)
+    refusals = scorer.refused_disarms(load["statustext"], load["acks"])
+    figures["refused_disarms"] = refusals
+    down_s = figures.get("touchdown_arrival_s")
+    disarm_s = scorer.first_disarm_after(heartbeat, down_s) if down_s is not None else None
+    landed = down_s is not None and disarm_s is not None
+    code = observed.get("fly_exit")
+    if scenario in ("ramp", "diagonal"):
+        take = figures["takeoff"]
+        o, h = take["overshoot_cm"], take["hover_reached_s"]
+        check(checks, "takeoff overshoot (cm)", o, within(o, "takeoff overshoot (cm)"))
+        check(checks, "hover reached (s)", h, within(h, "hover reached (s)"))
+        move = figures.get("move")
+        if move is None:
+            check(checks, "move", "not flown", False, "flown")
+        elif scenario == "ramp":
+            for name, key in (
+                ("SSE (cm)", "sse_cm"),
+                ("settle after moving (s)", "settle_after_moving_s"),
+                ("move overshoot (cm)", "overshoot_cm"),
+            ):
+                check(checks, name, move[key], within(move[key], name))
+        else:
+            x = move["cross_track_max_cm"]
+            check(checks, "cross-track (cm)", x, within(x, "cross-track (cm)"))
+            attitude = load["attitude"]
+            if move and len(attitude.get("arrival_s", [])):
+                # heading over the last second of the hold (arrival clock of the move's end)
+                end = figures["move_end_arrival_s"]
+                last = (attitude["arrival_s"] > end - 1.0) & (attitude["arrival_s"] <= end)
+                error = scorer.heading_error_deg(attitude["yaw"][last], 45.0)
+                check(checks, "heading error (deg)", error, error <= 5.0, "≤ 5")
+        gap = None if not landed else round(disarm_s - down_s, 2)
+        check(checks, "touchdown to disarm (s)", gap, within(gap, "touchdown to disarm (s)"))
+        n = refusals["statustext"] + refusals["acks_seen"]
+        check(checks, "refused disarms", n, n == 0, "0")
+        check(checks, "fly exit", code, code == 0, "0")
+    elif scenario == "sigterm":
+        after = observed.get("signal_s")
+        disarm = scorer.first_disarm_after(heartbeat, after) if after is not None else None
+        check(checks, "signal sent mid-air", after is not None, after is not None, "yes")
+        check(checks, "landed and disarmed", landed and disarm is not None, landed, "yes")
+        if disarm is not None:
+            figures["signal_to_disarm_s"] = round(disarm - after, 2)
+        check(checks, "fly exit", code, code == 10, "10 SIGTERM")
+    elif scenario == "kill":
+        at = observed.get("kill_s")
+        disarm = scorer.first_disarm_after(heartbeat, at) if at is not None else None
+        gap = None if disarm is None else round(disarm - at, 2)
+        check(checks, "kill sent mid-air", observed.get("kill_height_m"), at is not None, "yes")
+        check(checks, "kill to disarm (s)", gap, within(gap, "kill to disarm (s)"))
+    elif scenario == "stale":
+        at = observed.get("drop_s")
+        check(checks, "positions dropped mid-air", at is not None, at is not None, "yes")
+        if at is not None:
+            drift = scorer.drift_after(position, at, 2.0)
+            figures["stale"] = drift
+            d = drift["horizontal_cm"]
+            check(checks, "stale drift (cm)", d, within(d, "stale drift (cm)"))
+        check(checks, "landed and disarmed", landed, landed, "yes")
+        check(checks, "fly exit", code, code == 6, "6 POSITION_LOST")
+    elif scenario == "takeover":
+        at = observed.get("switch_seen_s")
+        check(checks, "mode switched", at is not None, at is not None, "yes")
+        if at is not None:
+            held = scorer.mode_held_s(heartbeat, firmware.hold_custom_mode, at)
+            check(checks, "hold mode kept (s)", held, held >= 5.0, "≥ 5")
+            sent = setpoints_after(run_dir / "logs", observed["wall0"] + at + 1.0)
+            check(checks, "setpoints after switch+1 s", sent, sent == 0, "0")
+        check(checks, "landed and disarmed", landed, landed, "yes")
+        check(checks, "fly exit", code, code == 7, "7 PILOT_TOOK_OVER")
+    return {"figures": figures, "checks": checks}
+
+
+def setpoints_after(log_root: Path, wall_s: float) -> int | None:
+    """SET_ATTITUDE_TARGETs `fly` sent after ``wall_s`` (its own flight.tlog), or None."""
+    from pymavlink import mavutil
+
+    logs = sorted(glob.glob(str(log_root / "**/flight.tlog"), recursive=True))
+    if not logs:
+        return None
+    count = 0
+    log = mavutil.mavlink_connection(logs[-1])
+    while (m := log.recv_match(type="SET_ATTITUDE_TARGET")) is not None:
+        count += m._timestamp > wall_s
+    return count
+
+
+def run_one(firmware_name: str, scenario: str, run_dir: Path) -> int:
+    firmware = FIRMWARES[firmware_name]
+    run = Run(firmware, scenario, run_dir)
+    observed = run.execute()
+    observed["wall0"] = run.wall0
+    result = {"firmware": firmware_name, "scenario": scenario, "observed": observed}
+    result.update(judge(scenario, observed, run_dir, firmware))
+    (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
+    return 0
+
+
+# ---- the harness: every firmware found × every scenario ----------------------------------
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--firmware", action="append", choices=sorted(FIRMWARES))
+    parser.add_argument("--scenario", action="append", choices=SCENARIOS)
+    parser.add_argument("--out", default="sitl-out", help="per-run logs (default: sitl-out)")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument("--run-one", nargs=2, metavar=("FIRMWARE", "SCENARIO"), help="internal")
+    args = parser.parse_args(argv)
+    out = Path(args.out).resolve()
+    if args.run_one:
+        return run_one(*args.run_one, out)
+
+    results, found = [], 0
+    for name in args.firmware or list(FIRMWARES):
+        missing = FIRMWARES[name].missing()
+        if missing:
+            print(f"{name}: not found, skipped ({missing})", flush=True)
+            results.append({"firmware": name, "skipped": missing})
+            continue
+        found += 1
+        for scenario in args.scenario or SCENARIOS:
+            run_dir = out / f"{name}-{scenario}"
+            shutil.rmtree(run_dir, ignore_errors=True)
+            run_dir.mkdir(parents=True)
+            print(f"{name} {scenario}: flying (logs in {run_dir})", flush=True)
+            command = ["unshare", "-n", "nice", "-n", "5", sys.executable, __file__]
+            command += ["--run-one", name, scenario, "--out", str(run_dir)]
+            try:
+                subprocess.run(command, timeout=RUN_TIMEOUT_S, check=False)
+            except subprocess.TimeoutExpired:
+                pass
+            path = run_dir / "result.json"
+            if path.exists():
+                results.append(json.loads(path.read_text()))
+            else:
+                results.append(
+                    {
+                        "firmware": name,
+                        "scenario": scenario,
+                        "checks": [{"figure": "run", "value": "no result", "limit": "", "ok": 0}],
+                    }
+                )
+    if args.json:
+        print(json.dumps(results, indent=2, default=str))
+    else:
+        print(table(results))
+    if not found:
+        print("sitl-test: no firmware found (set PX4_SITL and/or ARDUPILOT_SITL)")
+        return 2
+    failed = any(not c["ok"] for r in results for c in r.get("checks", []))
+    return 1 if failed else 0
+
+
+def table(results: list[dict]) -> str:
+    """The figures, one row each, with their limits; then what `fly` said, per run."""
+    rows = [("firmware", "scenario", "figure", "value", "limit", "")]
+    notes = []
+    for r in results:
+        if "skipped" in r:
+            rows.append((r["firmware"], "-", "not found, skipped", r["skipped"], "", ""))
+            continue
+        for c in r["checks"]:
+            ok = "ok" if c["ok"] else "FAIL"
+            rows.append(
+                (r["firmware"], r["scenario"], c["figure"], str(c["value"]), c["limit"], ok)
+            )
+        line = r.get("observed", {}).get("fly_line")
+        if line:
+            notes.append(f"{r['firmware']} {r['scenario']}: {line.split('; log ')[0]}")
+    widths = [max(len(str(row[i])) for row in rows) for i in range(len(rows[0]))]
+    lines = [
+        "  ".join(str(cell).ljust(width) for cell, width in zip(row, widths, strict=True)).rstrip()
+        for row in rows
+    ]
+    return "\n".join([*lines, "", *notes])
+
+
+if __name__ == "__main__":
+    sys.exit(main())
