@@ -378,6 +378,8 @@ class Recorder:
                 return
             if not self.heard.is_set():
                 self.target = source
+            elif source != self.target:
+                return  # another component of the vehicle (its heartbeat is not the mode's)
             self.heartbeat = m
             armed = int(bool(m.base_mode & self.mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED))
             row = [t, m.custom_mode, m.base_mode, m.system_status, armed]
@@ -433,11 +435,12 @@ class Recorder:
         self.command(176, 1, custom_main, custom_sub)
 
     def height_m(self) -> float | None:
-        """Height above where the vehicle was first seen (its ground), or None."""
-        if self.position is None:
-            return None
-        if self.ground_down_m is None:
+        """Height above where the vehicle stood when first seen armed, or None before
+        (PX4's estimate starts with a transient of up to a metre)."""
+        if self.ground_down_m is None and self.position is not None and self.armed():
             self.ground_down_m = self.position.z
+        if self.ground_down_m is None:
+            return None
         return self.ground_down_m - self.position.z
 
     def armed(self) -> bool:

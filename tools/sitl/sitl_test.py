@@ -47,12 +47,23 @@ TARGET_M = 1.0
 FLY_TIMEOUT_S = 300  # generous: `fly` itself waits for the vehicle to be ready
 RUN_TIMEOUT_S = 600
 RELAY_FLY_PORT = 14541
+# `fly` (or `takeoff`) starts once the harness hears the vehicle, and no earlier than this
+# after the SITL started (--fly-after; 0 by default: waiting is fly's job)
+FLY_AFTER_S = float(os.environ.get("SITL_FLY_AFTER_S", "0"))
 TRIGGER_HEIGHT_M = 0.5  # mid-mission actions start this long after passing this height …
 TRIGGER_DELAY_S = 4.0  # … plus this delay (the vehicle is holding at 1 m by then)
 KILL_HEIGHT_M = 0.5
 # the scenario's move: its goal (absolute local NED, as in the mission) and how long the
 # mission gives it, the ramp at 1 m/s and the 5 s hold after it (the landing follows)
 MOVES = {"ramp": ((1.0, 0.0, -1.0), 1.0 + 5.0), "diagonal": ((1.0, 1.0, -1.0), 2**0.5 + 5.0)}
+EXPECTED_EXIT = {  # fly's exit code (madrc_offboard/fly.py) each scenario should end with
+    "ramp": (0, "0 LANDED"),
+    "diagonal": (0, "0 LANDED"),
+    "sigterm": (10, "10 SIGTERM"),
+    "stale": (6, "6 POSITION_LOST"),
+    "takeover": (7, "7 PILOT_TOOK_OVER"),
+    "kill": (None, "-"),
+}
 LIMITS = {  # the "must show"
     "takeoff overshoot (cm)": 5.0,
     "hover reached (s)": 5.0,
@@ -193,6 +204,7 @@ class Run:
         return process
 
     def fly(self, mission: Path, connect: str) -> subprocess.Popen:
+        time.sleep(max(0.0, FLY_AFTER_S - (time.monotonic() - self.t0)))
         self.observed["fly_started_s"] = self.now()
         args = ["fly", "--mission", str(mission), "--connect", connect]
         return self.cli(
@@ -340,6 +352,7 @@ class Run:
         site = ("--config", str(config))
         attempts = []
         deadline = time.monotonic() + FLY_TIMEOUT_S
+        time.sleep(max(0.0, FLY_AFTER_S - (time.monotonic() - self.t0)))
         while time.monotonic() < deadline and serve.poll() is None and not r.armed():
             code = subprocess.run(
                 [sys.executable, "-m", "madrc_offboard.cli", "takeoff", *site, "--alt", "1.0"],
@@ -393,8 +406,17 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
     figures: dict = {}
     if observed.get("error"):
         check(checks, "run", observed["error"], False)
+    code = observed.get("fly_exit")
     if len(position.get("arrival_s", [])) < 10:
         check(checks, "LOCAL_POSITION_NED on the harness link", "none", False, "recorded")
+        if code is not None:
+            check(
+                checks,
+                "fly exit",
+                code,
+                code == EXPECTED_EXIT[scenario][0],
+                EXPECTED_EXIT[scenario][1],
+            )
         return {"figures": figures, "checks": checks}
     goal, move_s = MOVES.get(scenario, (None, 0.0))
     figures = scorer.score_flight(position, heartbeat, TARGET_M, goal, move_s)
@@ -403,7 +425,6 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
     down_s = figures.get("touchdown_arrival_s")
     disarm_s = scorer.first_disarm_after(heartbeat, down_s) if down_s is not None else None
     landed = down_s is not None and disarm_s is not None
-    code = observed.get("fly_exit")
     if scenario in ("ramp", "diagonal"):
         take = figures["takeoff"]
         o, h = take["overshoot_cm"], take["hover_reached_s"]
@@ -433,7 +454,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
         check(checks, "touchdown to disarm (s)", gap, within(gap, "touchdown to disarm (s)"))
         n = refusals["statustext"] + refusals["acks_seen"]
         check(checks, "refused disarms", n, n == 0, "0")
-        check(checks, "fly exit", code, code == 0, "0")
+        check(checks, "fly exit", code, code == 0, EXPECTED_EXIT[scenario][1])
     elif scenario == "sigterm":
         after = observed.get("signal_s")
         disarm = scorer.first_disarm_after(heartbeat, after) if after is not None else None
@@ -441,7 +462,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
         check(checks, "landed and disarmed", landed and disarm is not None, landed, "yes")
         if disarm is not None:
             figures["signal_to_disarm_s"] = round(disarm - after, 2)
-        check(checks, "fly exit", code, code == 10, "10 SIGTERM")
+        check(checks, "fly exit", code, code == 10, EXPECTED_EXIT[scenario][1])
     elif scenario == "kill":
         at = observed.get("kill_s")
         disarm = scorer.first_disarm_after(heartbeat, at) if at is not None else None
@@ -457,7 +478,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
             d = drift["horizontal_cm"]
             check(checks, "stale drift (cm)", d, within(d, "stale drift (cm)"))
         check(checks, "landed and disarmed", landed, landed, "yes")
-        check(checks, "fly exit", code, code == 6, "6 POSITION_LOST")
+        check(checks, "fly exit", code, code == 6, EXPECTED_EXIT[scenario][1])
     elif scenario == "takeover":
         at = observed.get("switch_seen_s")
         check(checks, "mode switched", at is not None, at is not None, "yes")
@@ -467,7 +488,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
             sent = setpoints_after(run_dir / "logs", observed["wall0"] + at + 1.0)
             check(checks, "setpoints after switch+1 s", sent, sent == 0, "0")
         check(checks, "landed and disarmed", landed, landed, "yes")
-        check(checks, "fly exit", code, code == 7, "7 PILOT_TOOK_OVER")
+        check(checks, "fly exit", code, code == 7, EXPECTED_EXIT[scenario][1])
     return {"figures": figures, "checks": checks}
 
 
@@ -505,9 +526,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scenario", action="append", choices=SCENARIOS)
     parser.add_argument("--out", default="sitl-out", help="per-run logs (default: sitl-out)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
+    parser.add_argument(
+        "--fly-after",
+        type=float,
+        default=0.0,
+        metavar="S",
+        help="start fly no earlier than S s after the SITL (default 0: readiness is fly's job)",
+    )
     parser.add_argument("--run-one", nargs=2, metavar=("FIRMWARE", "SCENARIO"), help="internal")
     args = parser.parse_args(argv)
     out = Path(args.out).resolve()
+    os.environ["SITL_FLY_AFTER_S"] = str(args.fly_after)  # for the runs, re-executed
     if args.run_one:
         return run_one(*args.run_one, out)
 
