@@ -187,11 +187,11 @@ class Run:
     def now(self) -> float:
         return round(time.monotonic() - self.t0, 2)
 
-    def cli(self, *args: str, name: str, timeout_s: float | None = None) -> subprocess.Popen:
-        """``madrc-offboard ARGS`` from this tree; stdout/stderr into the run directory."""
+    def cli(self, *args: str, name: str) -> subprocess.Popen:
+        """``madrc-offboard ARGS`` from this tree; stdout/stderr into the run directory.
+        No `timeout` wrapper: a SIGTERM must reach `fly` itself (`timeout -k` would
+        SIGKILL it while it lands); the harness times it out (finish_fly)."""
         command = [sys.executable, "-m", "madrc_offboard.cli", *args]
-        if timeout_s is not None:
-            command = ["timeout", "-k", "10", str(int(timeout_s)), *command]
         process = subprocess.Popen(
             command,
             cwd=self.dir,
@@ -215,8 +215,13 @@ class Run:
         try:
             code = process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            process.kill()
-            code = process.wait()
+            process.terminate()  # it lands, then exits; past 90 s it is killed
+            try:
+                code = process.wait(timeout=90)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                code = process.wait()
+            self.observed["fly_timed_out"] = True
         self.observed["fly_exit"] = code
         self.observed["fly_ended_s"] = self.now()
         lines = [
@@ -305,7 +310,7 @@ class Run:
     def scenario_sigterm(self) -> None:
         def terminate(process):
             self.observed["signal_s"] = self.now()
-            process.send_signal(signal.SIGTERM)  # `timeout` passes it on to fly
+            process.send_signal(signal.SIGTERM)
 
         self._interrupted(self.firmware.fly_url, terminate)
 
@@ -332,7 +337,7 @@ class Run:
                 if r.wait(lambda: r.heartbeat.custom_mode == fw.hold_custom_mode, 2.0):
                     break
             self.observed["switch_seen_s"] = self.now()
-            time.sleep(6.0)  # the mode must stay ≥ 5 s: not fought
+            time.sleep(7.0)  # the mode must stay ≥ 5 s (1 Hz HEARTBEATs): not fought
             self.observed["land_sent_s"] = self.now()
             fw.land(r)
 
