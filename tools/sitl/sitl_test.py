@@ -207,9 +207,7 @@ class Run:
         time.sleep(max(0.0, FLY_AFTER_S - (time.monotonic() - self.t0)))
         self.observed["fly_started_s"] = self.now()
         args = ["fly", "--mission", str(mission), "--connect", connect]
-        return self.cli(
-            *args, "--log-dir", str(self.dir / "logs"), name="fly", timeout_s=FLY_TIMEOUT_S
-        )
+        return self.cli(*args, "--log-dir", str(self.dir / "logs"), name="fly")
 
     def finish_fly(self, process: subprocess.Popen, timeout_s: float = FLY_TIMEOUT_S) -> None:
         try:
@@ -543,6 +541,8 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(args.out).resolve()
     os.environ["SITL_FLY_AFTER_S"] = str(args.fly_after)  # for the runs, re-executed
     if args.run_one:
+        # a SIGTERM (the harness's own timeout) ends the run through its clean-up
+        signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
         return run_one(*args.run_one, out)
 
     results, found = [], 0
@@ -560,10 +560,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"{name} {scenario}: flying (logs in {run_dir})", flush=True)
             command = ["unshare", "-n", "nice", "-n", "5", sys.executable, __file__]
             command += ["--run-one", name, scenario, "--out", str(run_dir)]
+            run = subprocess.Popen(command)  # unshare and nice exec: this is the run itself
             try:
-                subprocess.run(command, timeout=RUN_TIMEOUT_S, check=False)
+                run.wait(timeout=RUN_TIMEOUT_S)
             except subprocess.TimeoutExpired:
-                pass
+                run.terminate()  # it stops its SITL and children, then writes its result
+                try:
+                    run.wait(timeout=120)
+                except subprocess.TimeoutExpired:
+                    run.kill()
+                    run.wait()
             path = run_dir / "result.json"
             if path.exists():
                 results.append(json.loads(path.read_text()))
