@@ -4,7 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: install test lint demo study bench clean
+.PHONY: install test lint demo study bench sitl-test clean
 
 install: $(STAMP)
 
@@ -32,10 +32,15 @@ demo: install
 study: install
 	$(BIN)/madrc-offboard study --out study-out
 
+# Opt-in, not part of `make test`: flies the SITLs the user built (PX4_SITL, ARDUPILOT_SITL;
+# README "Flying real firmware"). Needs root (a network namespace per run).
+sitl-test: install
+	$(BIN)/python tools/sitl/sitl_test.py
+
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
 	$(BIN)/python benchmarks/bench_lockstep.py
 	$(BIN)/python benchmarks/bench_link.py
 
 clean:
-	rm -rf $(VENV) demo-out study-out build dist *.egg-info .pytest_cache .ruff_cache
+	rm -rf $(VENV) demo-out study-out sitl-out build dist *.egg-info .pytest_cache .ruff_cache
