@@ -397,6 +397,11 @@ def check(checks: list, name: str, value, ok: bool, limit: str = "") -> None:
     checks.append({"figure": name, "value": value, "limit": limit, "ok": bool(ok)})
 
 
+def info(checks: list, name: str, value) -> None:
+    """A figure shown without a limit (neither ok nor FAIL)."""
+    checks.append({"figure": name, "value": value, "limit": "", "ok": None})
+
+
 def within(value, name: str) -> bool:
     return value is not None and value <= LIMITS[name]
 
@@ -455,6 +460,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
                 check(checks, "heading error (deg)", error, error <= 5.0, "≤ 5")
         gap = None if not landed else round(disarm_s - down_s, 2)
         check(checks, "touchdown to disarm (s)", gap, within(gap, "touchdown to disarm (s)"))
+        info(checks, "peak height (m)", take["peak_m"])
         n = refusals["statustext"] + refusals["acks_seen"]
         check(checks, "refused disarms", n, n == 0, "0")
         check(checks, "fly exit", code, code == 0, EXPECTED_EXIT[scenario][1])
@@ -465,6 +471,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
         check(checks, "landed and disarmed", landed and disarm is not None, landed, "yes")
         if disarm is not None:
             figures["signal_to_disarm_s"] = round(disarm - after, 2)
+            info(checks, "signal to disarm (s)", figures["signal_to_disarm_s"])
         check(checks, "fly exit", code, code == 10, EXPECTED_EXIT[scenario][1])
     elif scenario == "kill":
         at = observed.get("kill_s")
@@ -480,6 +487,7 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
             figures["stale"] = drift
             d = drift["horizontal_cm"]
             check(checks, "stale drift (cm)", d, within(d, "stale drift (cm)"))
+            info(checks, "stale height change (cm)", drift["vertical_cm"])
         check(checks, "landed and disarmed", landed, landed, "yes")
         check(checks, "fly exit", code, code == 6, EXPECTED_EXIT[scenario][1])
     elif scenario == "takeover":
@@ -578,7 +586,9 @@ def main(argv: list[str] | None = None) -> int:
                     {
                         "firmware": name,
                         "scenario": scenario,
-                        "checks": [{"figure": "run", "value": "no result", "limit": "", "ok": 0}],
+                        "checks": [
+                            {"figure": "run", "value": "no result", "limit": "", "ok": False}
+                        ],
                     }
                 )
     if args.json:
@@ -588,7 +598,7 @@ def main(argv: list[str] | None = None) -> int:
     if not found:
         print("sitl-test: no firmware found (set PX4_SITL and/or ARDUPILOT_SITL)")
         return 2
-    failed = any(not c["ok"] for r in results for c in r.get("checks", []))
+    failed = any(c["ok"] is False for r in results for c in r.get("checks", []))
     return 1 if failed else 0
 
 
@@ -601,7 +611,7 @@ def table(results: list[dict]) -> str:
             rows.append((r["firmware"], "-", "not found, skipped", r["skipped"], "", ""))
             continue
         for c in r["checks"]:
-            ok = "ok" if c["ok"] else "FAIL"
+            ok = "" if c["ok"] is None else "ok" if c["ok"] else "FAIL"
             rows.append(
                 (r["firmware"], r["scenario"], c["figure"], str(c["value"]), c["limit"], ok)
             )
