@@ -92,17 +92,22 @@ def climb_start(time_s: np.ndarray, height_m: np.ndarray) -> int | None:
     return int(up[0]) if up.size else None
 
 
-def move_start(ned_m: np.ndarray, start_ned_m: np.ndarray, goal_ned_m, after: int) -> int | None:
-    """Index where the mission's move from ``start_ned_m`` to ``goal_ned_m`` began: the
-    last sample after ``after`` still within MOVED_M (along the travel) of the start
-    before the vehicle was half-way; None if it never got half-way."""
+def move_start(
+    time_s: np.ndarray, ned_m: np.ndarray, start_ned_m: np.ndarray, goal_ned_m, after: int
+) -> int | None:
+    """Index where the mission's move towards ``goal_ned_m`` began: the last sample after
+    ``after`` within MOVED_M (along the travel) of the hover before the vehicle was
+    half-way; the hover is the median over the samples more than 1.5 s before half-way
+    (the take-off drifts the vehicle from where it stood). None if never half-way."""
     travel = np.asarray(goal_ned_m, dtype=float)[:2] - start_ned_m[:2]
     length = float(np.linalg.norm(travel))
     progress = (ned_m[after:, :2] - start_ned_m[:2]) @ (travel / max(length, 1e-9))
     half = np.nonzero(progress > 0.5 * length)[0]
     if not half.size:
         return None
-    still = np.nonzero(progress[: half[0]] <= MOVED_M)[0]
+    hovering = time_s[after : after + half[0]] < time_s[after + half[0]] - 1.5
+    hover = float(np.median(progress[: half[0]][hovering])) if hovering.any() else progress[0]
+    still = np.nonzero(progress[: half[0]] <= hover + MOVED_M)[0]
     return after + (int(still[-1]) if still.size else 0)
 
 
@@ -222,7 +227,7 @@ def score_flight(
         # where the take-off put it, above where it stood
         near = np.nonzero(height[start:] > target_m - 3 * HOVER_BAND_M)[0]
         if near.size:
-            move = move_start(ned, stand, goal_ned_m, start + int(near[0]))
+            move = move_start(time_s, ned, stand, goal_ned_m, start + int(near[0]))
     figures["takeoff"] = score_takeoff(time_s, height, target_m, move)
     if move is not None:
         # from shortly before the move (the hover it left) to the end of the hold after it
