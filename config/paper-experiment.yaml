@@ -16,6 +16,9 @@ vehicle:  # The identified vehicle model (Sections 2 and 5.2): what the controll
   attitude_time_constant_s: 0.08  # attitude loop time constant T [s] [0.005, 1.0]; Eq. 6
   attitude_delay_s: 0.12  # attitude loop input delay τ [s] [0.0, 1.0]; Eq. 6
   thrust_delay_steps: 2  # thrust delay N_U: U1(k+N_U) = U1*(k) [control periods] [1, 20]; Section 2.2
+  drag_per_s: 0.0  # known linear drag per unit mass, a = … − d·v (PX4's SIH quadrotor: SIH_KDV / SIH_MASS = 1.0); 0 leaves all drag to the ESO's disturbance [1/s] [0.0, 5.0]; ours; Eq. 2
+  thrust_map: eq32  # MAVLink thrust: eq32 = Eq. 32's rotor command Tc/2 (the paper's vehicle); linear = the autopilot's normalised thrust, linear in force (PX4, ArduPilot), hovering at the autopilot's MPC_THR_HOVER / MOT_THST_HOVER, else at hover_thrust [-] eq32 | linear; Eq. 32; issue 7
+  hover_thrust: 0.5  # thrust_map linear: the hover thrust when the autopilot does not report one [-] [0.05, 0.95]; issue 7
 limits:  # What the vehicle may be asked for (NOTES.md §8; the paper has no limits).
   tilt_max_deg: 30.0  # largest commanded tilt acos(cosφ·cosθ) [deg] [1.0, 89.0]; NOTES §8
   thrust_min: 0.1  # lowest MAVLink thrust sent (0..1; Tc/2) [-] [0.0, 1.0]; Eq. 32
@@ -103,7 +106,7 @@ flight:  # How a flight is begun and ended.
   takeoff_speed_m_s: 0.5  # climb speed of the take-off [m/s] [0.05, 5.0]; -
   land_speed_m_s: 0.5  # descent speed of the landing [m/s] [0.05, 3.0]; -
   touchdown_s: 0.5  # on the ground this long before disarming [s] [0.0, 10.0]; -
-  idle_ramp_s: 0.5  # after touchdown: thrust ramp down to the autopilot's idle [s] [0.0, 5.0]; issue 7
+  idle_ramp_s: 0.2  # after touchdown: thrust ramp down to the autopilot's idle [s] [0.0, 5.0]; issue 7
   land_detect_s: 4.0  # after the idle ramp: wait this long for the autopilot's land detector before disarming [s] [0.0, 30.0]; issue 7
   ready_timeout_s: 120.0  # take-off: wait this long for the autopilot to be ready to arm (estimator, pre-arm checks) [s] [1.0, 600.0]; issue 7
   yaw_rate_deg_s: 45.0  # fastest heading change asked [deg/s] [1.0, 360.0]; -

@@ -59,6 +59,32 @@ class VehicleConfig:
     thrust_delay_steps: int = param(
         2, "control periods", "thrust delay N_U: U1(k+N_U) = U1*(k)", "Section 2.2", 1, 20
     )
+    drag_per_s: float = param(
+        0.0,
+        "1/s",
+        "known linear drag per unit mass, a = … − d·v (PX4's SIH quadrotor: SIH_KDV / SIH_MASS "
+        "= 1.0); 0 leaves all drag to the ESO's disturbance",
+        "ours; Eq. 2",
+        0.0,
+        5.0,
+    )
+    thrust_map: str = param(
+        "eq32",
+        "-",
+        "MAVLink thrust: eq32 = Eq. 32's rotor command Tc/2 (the paper's vehicle); linear = "
+        "the autopilot's normalised thrust, linear in force (PX4, ArduPilot), hovering at "
+        "the autopilot's MPC_THR_HOVER / MOT_THST_HOVER, else at hover_thrust",
+        "Eq. 32; issue 7",
+        choices=("eq32", "linear"),
+    )
+    hover_thrust: float = param(
+        0.5,
+        "-",
+        "thrust_map linear: the hover thrust when the autopilot does not report one",
+        "issue 7",
+        0.05,
+        0.95,
+    )
 
 
 @dataclass(frozen=True)
@@ -389,7 +415,7 @@ class FlightConfig:
     land_speed_m_s: float = param(0.5, "m/s", "descent speed of the landing", "-", 0.05, 3.0)
     touchdown_s: float = param(0.5, "s", "on the ground this long before disarming", "-", 0.0, 10.0)
     idle_ramp_s: float = param(
-        0.5, "s", "after touchdown: thrust ramp down to the autopilot's idle", "issue 7", 0.0, 5.0
+        0.2, "s", "after touchdown: thrust ramp down to the autopilot's idle", "issue 7", 0.0, 5.0
     )
     land_detect_s: float = param(
         4.0,
@@ -489,7 +515,11 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             f"must be below limits.thrust_max = {limits.thrust_max}",
         )
     curve = thrust_curve(config)
-    hover = float(mavlink_thrust_from_total(vehicle.mass_kg * vehicle.gravity_m_s2, curve))
+    hover = (
+        vehicle.hover_thrust
+        if vehicle.thrust_map == "linear"
+        else float(mavlink_thrust_from_total(vehicle.mass_kg * vehicle.gravity_m_s2, curve))
+    )
     if not limits.thrust_min < hover < limits.thrust_max:
         culprit = "thrust_min" if hover <= limits.thrust_min else "thrust_max"
         fail(
@@ -641,4 +671,8 @@ def controller_params(config: Config) -> ControllerParams:
         thrust_max=config.limits.thrust_max,
         use_measured_attitude=c.use_measured_attitude,
         estimate_thrust_effectiveness=c.estimate_thrust_effectiveness,
+        linear_hover_thrust=(
+            config.vehicle.hover_thrust if config.vehicle.thrust_map == "linear" else None
+        ),
+        drag_per_s=config.vehicle.drag_per_s,
     )

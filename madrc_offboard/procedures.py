@@ -107,27 +107,25 @@ async def force_disarm(commander: Commander, telemetry: Telemetry) -> None:
 class Disarm(Enum):
     DISARMED = "disarmed"
     REFUSED = "refused"  # for the whole patience: the autopilot's landing must finish it
-    ABANDONED = "abandoned"  # something else ended the touchdown
 
 
 async def disarm_on_ground(
     commander: Commander,
     telemetry: Telemetry,
     clock_s: Callable[[], float],
-    going_on: Callable[[], bool],
     land_detect_s: float,
     patience_s: float,
-    on_refusal: Callable[[str], None],
+    log,
 ) -> tuple[Disarm, list[str]]:
     """On the ground at idle thrust: disarm, once the autopilot's own land detector
     agrees — a disarm before it does is refused ("Disarming denied: not landed").
 
     An autopilot that reports its landed state (EXTENDED_SYS_STATE) is given
-    ``land_detect_s`` of control time to say ON_GROUND; one that disarms itself
-    (PX4's COM_DISARM_LAND) has landed the same. Then DISARM, again each second
-    while refused (each refusal told to ``on_refusal``), until ``patience_s`` after
-    the start. ``going_on`` false (a kill, a lost link):
-    abandoned. Returns the outcome and the refusals, in order."""
+    ``land_detect_s`` of control time (``clock_s``) to say ON_GROUND; one that disarms
+    itself (PX4's COM_DISARM_LAND) has landed the same. Then DISARM, again each second
+    while refused (each refusal logged on ``log``), until ``patience_s`` after the start.
+    Returns the outcome and the refusals, in order. The caller cancels it when
+    something else ends the touchdown (a kill, a lost link)."""
 
     def landed() -> bool:
         return not telemetry.armed or telemetry.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
@@ -135,26 +133,22 @@ async def disarm_on_ground(
     async def for_control_time(seconds: float, stop=lambda: False) -> None:
         end = clock_s() + seconds
         await commander.until(
-            lambda: clock_s() >= end or stop() or not going_on(),
-            10.0 * seconds + 30.0,
-            "the control loop stalled",
+            lambda: clock_s() >= end or stop(), 10.0 * seconds + 30.0, "the control loop stalled"
         )
 
     give_up_s = clock_s() + patience_s
     if telemetry.landed_state_heard and telemetry.armed:
         await for_control_time(min(land_detect_s, patience_s), landed)
     refusals: list[str] = []
-    while telemetry.armed and going_on():
+    while telemetry.armed:
         try:
             await commander.command(DISARM, lambda: not telemetry.armed)
         except FlightRefused as error:
             refusals.append(str(error))
-            on_refusal(str(error))
-            if not telemetry.armed or not going_on():
+            log.warning("disarm_refused", error=str(error))
+            if not telemetry.armed:
                 break
             if clock_s() >= give_up_s:
                 return Disarm.REFUSED, refusals
             await for_control_time(DISARM_RETRY_S)
-    if telemetry.armed or not going_on():
-        return Disarm.ABANDONED, refusals
     return Disarm.DISARMED, refusals

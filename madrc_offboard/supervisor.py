@@ -21,6 +21,7 @@ The rules, in the order they are checked:
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
 
@@ -32,6 +33,10 @@ from .mavlink import mavlink
 TOUCHDOWN_HEIGHT_M = 0.2  # touchdown by position: this close to the take-off height …
 TOUCHDOWN_SPEED_M_S = 0.15  # … slower than this vertically …
 TOUCHDOWN_PUSH_M = 0.1  # … and the landing's reference this far below it: the ground holds it
+# Still, with the reference this far below — a second of the descent without progress —
+# is the ground wherever the estimator puts it: PX4's EKF read the grounded vehicle
+# 0.4 m above its take-off point (and wandering ±0.3 m) while our thrust sat at the floor.
+TOUCHDOWN_BLOCKED_M = 0.5
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
 FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
 FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
@@ -118,22 +123,21 @@ class Watch:
 def on_ground(s: Situation) -> bool:
     """The autopilot's land detector says so (EXTENDED_SYS_STATE), or the position does:
     near the take-off height, still, and held there while the landing's reference goes
-    on into the ground. Height and speed alone are not enough: a slow descent crosses
-    the height band slower than the speed bound, still in the air; and an estimator
-    whose height drifts on the ground (PX4's barometer: +0.25 m) never comes back to
-    the take-off height — the reference pushing on below is what says "ground"."""
+    on into the ground — or, wherever the estimate says it is, still while the reference
+    is TOUCHDOWN_BLOCKED_M below. Height and speed alone are not enough: a slow descent
+    crosses the height band slower than the speed bound, still in the air; and an
+    estimator whose height drifts on the ground (PX4 SITL: 0.25-0.4 m) never comes back
+    to the take-off height — the reference pushing on below is what says "ground"."""
     if s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
         return True
     if s.position_ned_m is None:
         return False
     down_m = float(s.position_ned_m[2])
+    still = abs(float(s.velocity_ned_m_s[2])) < TOUCHDOWN_SPEED_M_S
     reference = s.reference_position_ned_m
-    held_up = reference is None or float(reference[2]) - down_m > TOUCHDOWN_PUSH_M
-    return (
-        down_m >= s.ground_down_m - TOUCHDOWN_HEIGHT_M
-        and abs(float(s.velocity_ned_m_s[2])) < TOUCHDOWN_SPEED_M_S
-        and held_up
-    )
+    push_m = math.inf if reference is None else float(reference[2]) - down_m
+    near_ground = down_m >= s.ground_down_m - TOUCHDOWN_HEIGHT_M
+    return still and (push_m > TOUCHDOWN_BLOCKED_M or (near_ground and push_m > TOUCHDOWN_PUSH_M))
 
 
 def supervise(

@@ -59,7 +59,7 @@ LANDING_BELOW_GROUND_M = 1.0  # the landing aims this far into the ground: on un
 DISARM_PATIENCE_S = 10.0  # an autopilot's land detector may lag ours: ask again this long
 PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
 PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
-PHASE_SLEW_S = 0.0005  # … by at most this much per tick
+PHASE_SLEW_S = 0.002  # … by at most this much per tick: PX4 SITL's clock runs 1-3 % slow
 PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
 VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
 MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
@@ -293,7 +293,7 @@ class VehicleAgent:
                     refused=refused,
                 )
         elif news is News.TEXT:
-            self._event("vehicle_says", text=message.text)
+            self._event("vehicle_says", text=message.text.rstrip("\t"))  # PX4 ends them with a tab
         elif news is News.FIRST_HEARTBEAT:
             self._on_first_heartbeat()
 
@@ -459,8 +459,9 @@ class VehicleAgent:
         return []
 
     def _locked(self) -> bool:
-        """The position stream runs at our own rate: the real-time clock may lock to it."""
-        period = self.telemetry.stream_period_s
+        """The position stream runs at our own rate: the real-time clock may lock to it
+        (its mean period: PX4's time stamps step by 16-24 ms around a 20 ms mean)."""
+        period = self.telemetry.mean_stream_period_s
         return period is not None and abs(period - self.step_s) <= 0.1 * self.step_s
 
     def _phase_correction(self, next_tick: float) -> float:
@@ -611,7 +612,9 @@ class VehicleAgent:
         if phase in NOT_OURS:
             return None
         if phase == Phase.PRESTREAM:
-            return 0.0, 0.0, yaw, self.config.limits.thrust_min, None
+            # idle: PX4 reads a thrust over 0.09 on the ground as a take-off ("Takeoff
+            # detected" at arming), and its EKF's height then drifted 26 cm before lift-off
+            return 0.0, 0.0, yaw, self.dialect.idle_thrust, None
         if phase == Phase.TOUCHDOWN:
             # down to the autopilot's idle, gently: its land detector wants it there
             share = min(
@@ -627,9 +630,10 @@ class VehicleAgent:
                 None,
             )
         if phase == Phase.SPOOL_UP:
-            elapsed = self.clock_s - self.spool_started
-            share = min(elapsed / max(self.config.flight.spool_up_s, 1e-6), 1.0)
-            idle = self.config.limits.thrust_min
+            # idle while the motors are still starting, then the ramp to hover
+            elapsed = self.clock_s - self.spool_started - self.dialect.motor_start_s
+            share = min(max(elapsed, 0.0) / max(self.config.flight.spool_up_s, 1e-6), 1.0)
+            idle = self.dialect.idle_thrust
             thrust = idle + share * (self._hover_thrust() - idle)
             return 0.0, 0.0, yaw, thrust, None
         # flying: the core, with the shaped reference — frozen while the position is stale
@@ -810,6 +814,9 @@ class VehicleAgent:
             self.ending = ending
             self.ending_reason = reason
         self.mission_active = False
+        sequence = self._sequence
+        if sequence is not None and not sequence.done() and sequence is not asyncio.current_task():
+            sequence.cancel()  # a disarm after touchdown: whatever ended the flight has it
         self._event(
             "flight_ended",
             level="info" if ending == Ending.LANDED else "warning",
@@ -961,18 +968,22 @@ class VehicleAgent:
             autopilots = await procedures.hover_thrust(self.commander, dialect)
             if autopilots is not None:
                 self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
+                if self.params.linear_hover_thrust is not None:  # the map hovers there
+                    self.params = replace(self.params, linear_hover_thrust=autopilots)
         self._event("hover_thrust", thrust=round(self._hover_thrust(), 4), source=self.hover_source)
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
         self.our_mode = await procedures.enter_our_mode(self.commander, dialect, self.telemetry)
 
     async def _arm_and_climb(self, altitude_m: float) -> None:
+        # the ground as the estimator saw it disarmed: once armed, PX4's can drift before
+        # lift-off (its land detector no longer holds the height)
+        self.ground_down_m = float(self.sample.position_ned_m[2])
         await procedures.arm(self.commander, self.telemetry)
         self._armed_confirmed = True
-        self.ground_down_m = float(self.sample.position_ned_m[2])
         self.spool_started = self.clock_s
-        self._set_phase(Phase.SPOOL_UP)
-        await self._for_control_time(self.config.flight.spool_up_s)
+        self._set_phase(Phase.SPOOL_UP, motor_start_s=self.dialect.motor_start_s)
+        await self._for_control_time(self.dialect.motor_start_s + self.config.flight.spool_up_s)
         start = self.sample.position_ned_m.copy()
         r0 = self.params.td_r0_m_s2
         self.shaper = Shaper(
@@ -1107,11 +1118,11 @@ class VehicleAgent:
             self.commander,
             self.telemetry,
             lambda: self.clock_s,
-            lambda: self.phase == Phase.TOUCHDOWN,
             flight.land_detect_s,
             DISARM_PATIENCE_S,
-            self._disarm_refused,
+            self.log.bind(phase=str(self.phase)),
         )
+        self.counters["disarms_refused"] += len(refusals)
         if outcome is procedures.Disarm.REFUSED:
             self._event("disarm_failed", level="error", error=refusals[-1])
             self._autopilot_land()
@@ -1121,15 +1132,11 @@ class VehicleAgent:
                 " the autopilot's landing mode has it, armed",
                 release=True,
             )
-        elif outcome is procedures.Disarm.DISARMED and self.phase == Phase.TOUCHDOWN:
+        elif self.phase == Phase.TOUCHDOWN:
             self._finish(
                 Ending.LANDED if self.ending is None else self.ending,
                 self.ending_reason or "touched down and disarmed",
             )
-
-    def _disarm_refused(self, error: str) -> None:
-        self.counters["disarms_refused"] += 1
-        self._event("disarm_refused", level="warning", error=error)
 
     async def kill(self) -> None:
         """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""

@@ -166,6 +166,7 @@ class PlantParams:
     thrust_delay_s: object = 0.04
     attitude_zero_drift_rad: object = (0.0, 0.0)
     disturbance_accel_m_s2: object = (0.0, 0.0, 0.0)
+    linear_drag_per_s: object = 0.0  # a = … − d·v (PX4's SIH quadrotor: 1.0 /s)
     blower: Blower | None = None
     ground_down_m: float = 0.0
     position_noise_m: float = 0.005
@@ -191,7 +192,7 @@ class PlantParams:
         for name, (values, low) in checks.items():
             if not np.all(np.isfinite(values)) or np.any(values <= low):
                 raise ValueError(f"plant {name} must be finite and > {low}, got {values}")
-        for name in ("attitude_delay_s", "thrust_delay_s"):
+        for name in ("attitude_delay_s", "thrust_delay_s", "linear_drag_per_s"):
             values = _per_vehicle(getattr(self, name), n)
             if not np.all(np.isfinite(values)) or np.any(values < 0.0):
                 raise ValueError(f"plant {name} must be finite and >= 0 s, got {values}")
@@ -240,6 +241,7 @@ class PlantParams:
             "thrust_back": np.maximum(thrust_back, 0).astype(int),
             "drift_rad": _per_vehicle(self.attitude_zero_drift_rad, n, 2),
             "disturbance_m_s2": _per_vehicle(self.disturbance_accel_m_s2, n, 3),
+            "linear_drag_per_s": _per_vehicle(self.linear_drag_per_s, n),
         }
 
     @cached_property
@@ -397,7 +399,7 @@ def _translate(
     vehicle is, or the ground, which stops it, needs the substeps one by one.
     """
     dt = params.substep_s
-    if params.blower is None:
+    if params.blower is None and not params.arrays["linear_drag_per_s"].any():
         velocities = velocity + dt * np.cumsum(accels, axis=0)
         positions = position + dt * np.cumsum(velocities, axis=0)
         if not (positions[:, :, 2] >= params.ground_down_m).any():
@@ -410,7 +412,9 @@ def _translate_stepwise(
 ) -> tuple[np.ndarray, np.ndarray]:
     dt = params.substep_s
     mass = params.arrays["mass_kg"]
+    linear_drag = params.arrays["linear_drag_per_s"][:, None]
     for accel in accels:
+        accel = accel - linear_drag * velocity
         if params.blower is not None:
             relative = params.blower.wind_m_s(position) - velocity
             drag = 0.5 * params.blower.air_density_kg_m3 * params.blower.drag_area_m2 / mass

@@ -33,6 +33,9 @@ class VehicleScenario:
     )
     attitude_delay_s: float = param(0.12, "s", "attitude loop delay τ", "Eq. 6", 0.0, 1.0)
     thrust_delay_s: float = param(0.04, "s", "thrust delay (N_U·h)", "Section 2.2", 0.0, 1.0)
+    linear_drag_per_s: float = param(
+        0.0, "1/s", "linear drag per unit mass, a = … − d·v (PX4 SIH: 1.0)", "-", 0.0, 5.0
+    )
 
 
 @dataclass(frozen=True)
@@ -326,6 +329,7 @@ def plant_params(scenario: Scenario, step_s: float = 0.02) -> plant.PlantParams:
         attitude_time_constant_s=v.attitude_time_constant_s,
         attitude_delay_s=v.attitude_delay_s,
         thrust_delay_s=v.thrust_delay_s,
+        linear_drag_per_s=v.linear_drag_per_s,
         attitude_zero_drift_rad=tuple(
             math.radians(d) for d in scenario.disturbance.attitude_zero_drift_deg
         ),

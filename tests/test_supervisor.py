@@ -118,7 +118,9 @@ def test_touchdown_once_on_the_ground_for_touchdown_s():
         (0.25, 0.0, 0.6, True),  # PX4: the barometer reads the ground 25 cm lower
         (-0.15, 0.0, 0.6, True),  # … or 15 cm higher
         (-0.15, 0.5, 0.6, False),  # descending through the band: still in the air
-        (-0.5, 0.0, 0.6, False),  # stopped half a metre up
+        (-0.5, 0.0, -0.2, False),  # stopped half a metre up, the reference 0.3 m below it
+        (-0.4, 0.0, 0.6, True),  # … 1 m below it: held up (PX4's EKF read the ground -0.4)
+        (-0.4, -0.3, 0.6, False),  # … but climbing: not held by the ground
         (0.0, 0.0, 0.05, False),  # the reference not pushing: nothing says "ground"
     ],
 )

@@ -69,3 +69,30 @@ def test_the_model_round_trips_and_hovers_the_hummingbird():
     assert float(model.hover_thrust()) == pytest.approx(0.421, abs=0.001)
     # a vehicle giving 80 % of the modelled thrust needs the map at g / 0.8
     assert float(model.specific_thrust(model.hover_thrust(0.8))) == pytest.approx(9.81 / 0.8)
+
+
+def test_the_linear_map_is_the_autopilots_normalised_thrust():
+    """thrust_map linear: U1/m = g·thrust/hover, both ways, clipped to [0, 1]; Eq. 32's
+    slope at hover is about twice it (PX4's SIH: the altitude loop at half its gain)."""
+    linear = ThrustModel(0.69, 9.81, linear_hover_thrust=0.49)
+    assert linear.hover_thrust() == pytest.approx(0.49)
+    assert linear.specific_thrust(np.array([0.245, 0.98])) == pytest.approx([4.905, 19.62])
+    assert linear.mavlink_thrust(np.array([9.81, 40.0, -1.0])) == pytest.approx([0.49, 1.0, 0.0])
+    eq32 = ThrustModel(0.69, 9.81)
+
+    def slope(model: ThrustModel, thrust: float) -> float:  # m/s² per unit of thrust
+        pair = model.specific_thrust(np.array([thrust - 1e-3, thrust + 1e-3]))
+        return float(pair[1] - pair[0]) / 2e-3
+
+    assert slope(eq32, float(eq32.hover_thrust())) > 1.5 * slope(linear, 0.49)
+
+
+def test_a_known_hover_thrust_seeds_the_altitude_observer(default_params):
+    """core.with_hover_thrust: z3_D = U1/m(hover) − g, the thrust history at hover, and κ
+    follows — so the first tick already commands the hover thrust the autopilot knows."""
+    state = core.initial_state(default_params, HOVER_NED_M)
+    seeded = core.with_hover_thrust(default_params, state, np.array([0.5]))
+    specific = float(default_params.thrust_model.specific_thrust(np.array(0.5)))
+    assert seeded.z3[0, 2] == pytest.approx(specific - default_params.gravity_m_s2)
+    assert np.all(seeded.history[0, :, 3] == pytest.approx(specific))
+    assert float(core.hover_thrust(default_params, seeded)[0]) == pytest.approx(0.5, abs=1e-6)

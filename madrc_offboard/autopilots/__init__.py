@@ -43,13 +43,15 @@ class Dialect:
     not_ready: Callable[[Telemetry], str | None]
     # thrust held after touchdown so that its land detector fires (and accepts a disarm)
     idle_thrust: float
+    # after arming, how long its motors ignore the thrust we send (s): the climb waits
+    motor_start_s: float = 0.0
 
 
 # What both autopilots are asked for (DESIGN.md: MAVLink behaviour)
 COMMON_STREAMS: tuple[tuple[int, float | None], ...] = (
     (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, None),
     (mavlink.MAVLINK_MSG_ID_ATTITUDE, None),
-    (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 5.0),
+    (mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 10.0),  # its land detector's word, soon
     (mavlink.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
 )
 

@@ -51,6 +51,12 @@ DIALECT = Dialect(
     hover_thrust_param="MOT_THST_HOVER",
     required_params=(("GUID_OPTIONS", _guid_options),),
     not_ready=_not_ready,
-    # its land detector wants the throttle at the lower limit before it accepts a disarm
+    # its land detector wants the motors at the lower limit (thrust ≤ 0: any positive
+    # thrust keeps it "in the air", land_detector.cpp) before it accepts a disarm
     idle_thrust=0.0,
+    # ARMING_DELAY_SEC (2 s, ArduCopter/config.h) with the outputs off, then the spool
+    # to ground idle (MOT_SPOOL_TIME 0.5 s); until then GUIDED_NOGPS zeroes the throttle
+    # (mode_guided.cpp). A climb begun before had the reference 1 m/s² ahead of a vehicle
+    # still on the ground, and the take-off overshot by 56 cm.
+    motor_start_s=2.5,
 )

@@ -31,5 +31,10 @@ DIALECT = Dialect(
     hover_thrust_param="MPC_THR_HOVER",
     required_params=(),
     not_ready=_not_ready,
-    idle_thrust=0.0,
+    # "maybe landed" wants the thrust at MPC_MANTHR_MIN + 0.01 (0.09) or below
+    # (MulticopterLandDetector.cpp); at 0.1 it never detects the landing. Not 0: with
+    # no thrust the mixer has no torque, and SIH's grounded vehicle, free to turn, tipped
+    # over ("Preflight Fail: Attitude failure") while the detector, which wants no
+    # rotation, waited; at 0.05 it accepted a disarm 1.5 s after touchdown.
+    idle_thrust=0.05,
 )

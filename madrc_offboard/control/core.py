@@ -98,6 +98,10 @@ class ControllerParams:
     thrust_max: float
     use_measured_attitude: bool
     estimate_thrust_effectiveness: bool
+    # the linear thrust map's hover thrust (ThrustModel); None: Eq. 32
+    linear_hover_thrust: float | None = None
+    # a known linear drag, per unit mass (1/s): a = … − d·v; 0 in the paper's model (Eq. 2)
+    drag_per_s: float = 0.0
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -114,7 +118,9 @@ class ControllerParams:
 
     @cached_property
     def thrust_model(self) -> ThrustModel:
-        return ThrustModel(self.mass_kg, self.gravity_m_s2, self.thrust_curve)
+        return ThrustModel(
+            self.mass_kg, self.gravity_m_s2, self.thrust_curve, self.linear_hover_thrust
+        )
 
     @cached_property
     def history_length(self) -> int:
@@ -408,6 +414,11 @@ def step(
     )
     effectiveness = thrust_effectiveness(params, state.z3, attitude, thrusts[0])
     accels = _actuator_model(attitudes, thrusts, effectiveness, g)
+    # A known linear drag (m/s² per m/s) is the model's, not z3's: held at the velocity
+    # estimate over the short horizon, as z3 is. Left to z3, a drag that changes with the
+    # speed (PX4's SIH: 1 /s) is followed with the ESO's lag: the ramp overshot by 10 cm.
+    drag = params.drag_per_s * state.z2
+    accels = accels - drag
     accel_now = accels[0]
 
     # 2. ESO (Eq. 13) → z(k+1).
@@ -506,7 +517,10 @@ def step(
             disturbance = np.where(HORIZONTAL, 0.0, disturbance)
 
     # 6. Eq. 30 and the limited inversion (Eq. 5), then Eq. 32.
-    desired = compensate_disturbance(law_accel, disturbance)
+    # the drag at the predicted velocity is cancelled as the disturbance is (Eq. 30)
+    desired = compensate_disturbance(law_accel, disturbance) + params.drag_per_s * (
+        velocity_estimate
+    )
     if params.estimate_thrust_effectiveness:
         # The altitude disturbance is read as the thrust's shortfall: the vertical
         # demand stays physical and the thrust is scaled instead (below).

@@ -56,15 +56,27 @@ class ThrustModel:
     mass_kg: float
     gravity_m_s2: float
     curve: ThrustCurve = ThrustCurve()
+    # None: Eq. 32 (the paper's rotor command, DESIGN.md). A number: the thrust is the
+    # autopilot's normalised collective thrust, linear in force, hovering at this value —
+    # what PX4 (THR_MDL_FAC) and ArduPilot (MOT_THST_EXPO) make of it. On PX4's SIH the
+    # map's slope at hover (41 m/s² per unit) was twice the vehicle's (20 m/s²): the
+    # altitude loop flew at half its gain and overshot the take-off by 34 cm.
+    linear_hover_thrust: float | None = None
 
     def mavlink_thrust(self, specific_thrust_m_s2: np.ndarray) -> np.ndarray:
-        """Eq. 32, then Tc/2: MAVLink thrust ∈ [0, 1] for a modelled U1/m in m/s²."""
-        return mavlink_thrust_from_total(
-            np.asarray(specific_thrust_m_s2, dtype=float) * self.mass_kg, self.curve
-        )
+        """Eq. 32, then Tc/2 (or the linear map): MAVLink thrust ∈ [0, 1] for a modelled
+        U1/m in m/s²."""
+        specific = np.asarray(specific_thrust_m_s2, dtype=float)
+        if self.linear_hover_thrust is not None:
+            return np.clip(specific / self.gravity_m_s2 * self.linear_hover_thrust, 0.0, 1.0)
+        return mavlink_thrust_from_total(specific * self.mass_kg, self.curve)
 
     def specific_thrust(self, thrust: np.ndarray) -> np.ndarray:
-        """Fig. 11's map: the modelled U1/m (m/s²) of a MAVLink thrust ∈ [0, 1]."""
+        """Fig. 11's map (or the linear one): the modelled U1/m (m/s²) of a MAVLink
+        thrust ∈ [0, 1]."""
+        if self.linear_hover_thrust is not None:
+            clipped = np.clip(np.asarray(thrust, dtype=float), 0.0, 1.0)
+            return clipped / self.linear_hover_thrust * self.gravity_m_s2
         return total_from_mavlink_thrust(thrust, self.curve) / self.mass_kg
 
     def hover_specific_thrust(self, effectiveness: np.ndarray | float = 1.0) -> np.ndarray:

@@ -8,7 +8,8 @@ runs binaries from source trees that the user built, named by environment variab
 
 A firmware whose variable is unset or whose binary is missing is "not found, skipped";
 none found exits 2. Each run (firmware × scenario) is a fresh SITL in its own network
-namespace (``unshare -n``, loopback up, so that ports never clash), under ``nice -n 5``:
+namespace (``unshare -n -m``: loopback up, so that ports never clash, and a private
+/tmp, where PX4 keeps its instance lock), under ``nice -n 5``:
 this script re-executes itself there with ``--run-one``. In the namespace, the SITL, the
 harness's second MAVLink link (scorer.Recorder), `fly` (or the daemon) and the relay live
 together. Figures come from the firmware's own LOCAL_POSITION_NED, HEARTBEAT and
@@ -206,7 +207,7 @@ class Run:
     def fly(self, mission: Path, connect: str) -> subprocess.Popen:
         time.sleep(max(0.0, FLY_AFTER_S - (time.monotonic() - self.t0)))
         self.observed["fly_started_s"] = self.now()
-        args = ["fly", "--mission", str(mission), "--connect", connect]
+        args = ["fly", "--mission", str(mission), "--connect", connect, *site_config()]
         return self.cli(*args, "--log-dir", str(self.dir / "logs"), name="fly")
 
     def finish_fly(self, process: subprocess.Popen, timeout_s: float = FLY_TIMEOUT_S) -> None:
@@ -249,6 +250,9 @@ class Run:
 
     def execute(self) -> dict:
         subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+        # a private /tmp (the run's own mount namespace): PX4 keeps its instance lock and
+        # socket there (/tmp/px4_lock-0), so a second PX4 on the machine refuses to start
+        subprocess.run(["mount", "-t", "tmpfs", "tmpfs", "/tmp"], check=True)
         sitl = self.firmware.start(self.dir)
         try:
             self.recorder = scorer.Recorder(self.firmware.scorer_url, self.dir, self.t0)
@@ -344,8 +348,9 @@ class Run:
     def scenario_kill(self) -> None:
         r = self.recorder
         config = self.dir / "site.yaml"
+        user = site_config()
         config.write_text(
-            "service:\n"
+            (Path(user[1]).read_text() + "\n" if user else "") + "service:\n"
             f"  control_socket: {self.dir / 'control.sock'}\n"
             f"  log_dir: {self.dir / 'logs'}\n"
             "vehicles:\n"
@@ -517,6 +522,12 @@ def setpoints_after(log_root: Path, wall_s: float) -> int | None:
     return count
 
 
+def site_config() -> tuple[str, ...]:
+    """``--config F`` for fly and the daemon, the same for every firmware (--config)."""
+    path = os.environ.get("SITL_CONFIG", "")
+    return ("--config", path) if path else ()
+
+
 def run_one(firmware_name: str, scenario: str, run_dir: Path) -> int:
     firmware = FIRMWARES[firmware_name]
     run = Run(firmware, scenario, run_dir)
@@ -544,10 +555,17 @@ def main(argv: list[str] | None = None) -> int:
         metavar="S",
         help="start fly no earlier than S s after the SITL (default 0: readiness is fly's job)",
     )
+    parser.add_argument(
+        "--config",
+        metavar="F",
+        help="a site configuration for every flight (default: the packaged default)",
+    )
     parser.add_argument("--run-one", nargs=2, metavar=("FIRMWARE", "SCENARIO"), help="internal")
     args = parser.parse_args(argv)
     out = Path(args.out).resolve()
     os.environ["SITL_FLY_AFTER_S"] = str(args.fly_after)  # for the runs, re-executed
+    if args.config:
+        os.environ["SITL_CONFIG"] = str(Path(args.config).resolve())
     if args.run_one:
         # a SIGTERM (the harness's own timeout) ends the run through its clean-up
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
@@ -566,7 +584,7 @@ def main(argv: list[str] | None = None) -> int:
             shutil.rmtree(run_dir, ignore_errors=True)
             run_dir.mkdir(parents=True)
             print(f"{name} {scenario}: flying (logs in {run_dir})", flush=True)
-            command = ["unshare", "-n", "nice", "-n", "5", sys.executable, __file__]
+            command = ["unshare", "-n", "-m", "nice", "-n", "5", sys.executable, __file__]
             command += ["--run-one", name, scenario, "--out", str(run_dir)]
             run = subprocess.Popen(command)  # unshare and nice exec: this is the run itself
             try:
