@@ -6,14 +6,17 @@ parsed YAML and the defaults, refuses unknown keys, wrong types, non-finite and
 out-of-range values with the dotted field, the value, the allowed range and the
 file:line, and returns the defaults with the given keys replaced. Leaf types:
 ``float``, ``int``, ``bool``, ``str`` (with ``choices``), fixed-length vectors
-``tuple[float, ...]`` of numbers (each element range-checked), and
-``tuple[Section, ...]`` lists of sections.
+``tuple[float, ...]`` of numbers (each element range-checked),
+``tuple[Section, ...]`` lists of sections, and any of the leaves ``| None`` (a
+default that something else fills in, e.g. the emulator's per-flavour defaults;
+``null`` in the file asks for it).
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from dataclasses import field
 
@@ -111,6 +114,10 @@ def _check_number(meta: dict, kind: type, value: object, path: str, where: str) 
 
 def _check_leaf(spec: dataclasses.Field, kind: object, value: object, path: str, where: str):
     meta = spec.metadata
+    if typing.get_origin(kind) in (typing.Union, types.UnionType):
+        if value is None:  # X | None: null asks for the default filled in elsewhere
+            return None
+        kind = next(arg for arg in typing.get_args(kind) if arg is not type(None))
     if kind is bool:
         if not isinstance(value, bool):
             raise ConfigError(path, value, "must be true or false", where)

@@ -62,7 +62,7 @@ from madrc_offboard.mavlink import (
 )
 
 from .plant import PlantParams, body_from_ned
-from .scenario import Scenario
+from .scenario import REFUSALS, Scenario
 
 G = 9.81
 LAND_DISARM_S = 0.5  # after touchdown in a land mode
@@ -121,10 +121,26 @@ SENSORS = (
     | mavlink.MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
     | mavlink.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
 )
+PREARM = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+# ArduPilot's EKF before GPS is in use: attitude, velocities, vertical position, and a
+# constant horizontal position (SITL: 0x00a7)
+EKF_WARMING_UP = (
+    mavlink.EKF_ATTITUDE
+    | mavlink.EKF_VELOCITY_HORIZ
+    | mavlink.EKF_VELOCITY_VERT
+    | mavlink.EKF_POS_VERT_ABS
+    | mavlink.EKF_CONST_POS_MODE
+)
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 DENIED = mavlink.MAV_RESULT_DENIED
+FAILED = mavlink.MAV_RESULT_FAILED
 REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
+IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+STATUSTEXT_CHARS = 50  # STATUSTEXT.text
+MAX_PER_STEP = 4  # a stream faster than the plant's step sends at most this many a step
+# the commands answered IN_PROGRESS first when autopilot.in_progress_s asks for it
+SLOW_COMMANDS = (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE)
 
 
 @dataclass(frozen=True)
@@ -164,7 +180,7 @@ class Parameter:
 
 
 def _text(severity: int, text: str) -> mavlink.MAVLink_statustext_message:
-    return mavlink.MAVLink_statustext_message(severity, text.encode()[:50])
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:STATUSTEXT_CHARS])
 
 
 class Autopilot:
@@ -192,11 +208,23 @@ class Autopilot:
         self.first_armed_s: float | None = None
         self.positions_dropped = False  # a position dropout is on: lockstep goes by ATTITUDE
         self.has_flown = False
-        self.ground_since_s: float | None = 0.0
         self.previous_attitude: np.ndarray | None = None
-        a = scenario.autopilot
+        a = self.settings = scenario.autopilot.resolved()  # the flavour's defaults filled in
+        # the land detector: its verdict, since when, and since when its conditions hold
+        self.landed = True
+        self.landed_at_s = 0.0
+        self.low_since_s: float | None = 0.0
+        self.applied_thrust = 0.0  # what the plant got last period
+        self.motors_from_s = 0.0  # ArduPilot: the motors spin up this long after arming
+        self.ready = a.estimator_ready_s <= 0.0
+        self.height_bias_m = a.height_offset_m  # of the reported down position
+        self.touched_down = False
+        self.last_supervised_s: float | None = None
+        self.pending: list[tuple[float, object]] = []  # (due, message): delayed replies
+        self.text_id = 0  # STATUSTEXT.id of the last chunked text
         # what the autopilot has learned of its vehicle's hover (MPC_THR_HOVER, MOT_THST_HOVER)
-        hover = round(float(plant_params.hover_thrust()[0]), 3)
+        true_hover = float(plant_params.hover_thrust()[0])
+        hover = round(true_hover * (1.0 + a.hover_thrust_param_error), 3)
         self.params: dict[str, Parameter] = (
             {
                 "COM_OF_LOSS_T": Parameter(a.offboard_loss_s, mavlink.MAV_PARAM_TYPE_REAL32),
@@ -226,19 +254,23 @@ class Autopilot:
         self.custom_mode = (
             px4_custom_mode(PX4_MAIN_POSCTL) if self.flavour == "px4" else ARDUPILOT_STABILIZE
         )
-        default = 1.0 / a.default_stream_hz
+        status = 1.0 / a.default_status_hz
         self.intervals_s: dict[int, float | None] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-            mavlink.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
-            mavlink.MAVLINK_MSG_ID_ATTITUDE: default,
-            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: default,
+            mavlink.MAVLINK_MSG_ID_SYS_STATUS: status,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: status,
+            mavlink.MAVLINK_MSG_ID_ATTITUDE: 1.0 / a.default_attitude_hz,
+            mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 1.0 / a.default_position_hz,
             mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: None,
             mavlink.MAVLINK_MSG_ID_ODOMETRY: None,
         }
         if self.flavour == "ardupilot":
             self.intervals_s[mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT] = 1.0
         self.default_intervals_s = dict(self.intervals_s)
+        if a.streams_until_asked:  # ArduPilot: a link that has not asked gets HEARTBEAT only
+            for message_id in self.intervals_s:
+                if message_id != mavlink.MAVLINK_MSG_ID_HEARTBEAT:
+                    self.intervals_s[message_id] = None
         self.next_due_s = dict.fromkeys(self.intervals_s, 0.0)
 
     # --- state --------------------------------------------------------------------------
@@ -248,17 +280,37 @@ class Autopilot:
         return mode_name(self.flavour, self.custom_mode)
 
     def landed_state(self, now_s: float, view: VehicleView) -> int:
-        detect_s = self.scenario.autopilot.land_detect_s
-        if self.ground_since_s is not None and now_s - self.ground_since_s >= detect_s:
-            return mavlink.MAV_LANDED_STATE_ON_GROUND
-        if not self.armed and view.on_ground:
+        if self.landed:
             return mavlink.MAV_LANDED_STATE_ON_GROUND
         if BEHAVIOUR.get(self.mode_name) == LAND:
             return mavlink.MAV_LANDED_STATE_LANDING
         return mavlink.MAV_LANDED_STATE_IN_AIR
 
     def _landed(self, now_s: float, view: VehicleView) -> bool:
-        return self.landed_state(now_s, view) == mavlink.MAV_LANDED_STATE_ON_GROUND
+        return self.landed
+
+    def _maybe_landed(self, now_s: float) -> bool:
+        """PX4's maybe-landed stage: a disarm is accepted ``maybe_landed_lead_s`` before
+        the land detector says ON_GROUND."""
+        a = self.settings
+        low_for = -math.inf if self.low_since_s is None else now_s - self.low_since_s
+        return self.landed or low_for >= a.land_detect_s - a.maybe_landed_lead_s - 1e-9
+
+    def _texts(self, severity: int, text: str) -> list:
+        """STATUSTEXT as the flavour sends it: PX4 ends each text with a tab and splits a
+        long one into 50-character chunks sharing a non-zero id, chunk_seq 0, 1, …"""
+        if not self.settings.chunked_statustext:
+            return [_text(severity, text)]
+        data = (text + "\t").encode()
+        if len(data) <= STATUSTEXT_CHARS:
+            return [_text(severity, text + "\t")]
+        self.text_id = self.text_id % 65535 + 1
+        return [
+            mavlink.MAVLink_statustext_message(
+                severity, data[i : i + STATUSTEXT_CHARS], self.text_id, seq
+            )
+            for seq, i in enumerate(range(0, len(data), STATUSTEXT_CHARS))
+        ]
 
     def _param(self, name: str) -> float:
         return self.params[name].value
@@ -273,12 +325,12 @@ class Autopilot:
         self.custom_mode = custom_mode
         self.hold_target = view.position_ned_m.copy()
         self.hold_yaw_rad = float(view.attitude_rad[2])
-        return [_text(mavlink.MAV_SEVERITY_INFO, f"Mode: {self.mode_name}")]
+        return self._texts(mavlink.MAV_SEVERITY_INFO, f"Mode: {self.mode_name}")
 
     def _disarm(self, reason: str) -> list:
         self.armed = False
         self.has_flown = False
-        return [_text(mavlink.MAV_SEVERITY_INFO, f"Disarmed: {reason}")]
+        return self._texts(mavlink.MAV_SEVERITY_INFO, f"Disarmed: {reason}")
 
     # --- messages in ------------------------------------------------------------------------
 
@@ -294,16 +346,10 @@ class Autopilot:
             if getattr(message, "target_component", 0) not in (0, self.component_id):
                 return []
             result, replies = self._command(message, now_s, view)
-            ack = mavlink.MAVLink_command_ack_message(
-                message.command, result, 0, 0, message.get_srcSystem(), message.get_srcComponent()
-            )
-            return [ack, *replies]
+            return [*self._acks(message, message.command, result, now_s), *replies]
         if kind == "SET_MODE":
             result, replies = self._mode_request(message.custom_mode, 0, now_s, view)
-            return [
-                mavlink.MAVLink_command_ack_message(mavlink.MAVLINK_MSG_ID_SET_MODE, result),
-                *replies,
-            ]
+            return [*self._acks(message, mavlink.MAVLINK_MSG_ID_SET_MODE, result, now_s), *replies]
         if kind == "TIMESYNC":
             if message.tc1 == 0:
                 return [mavlink.MAVLink_timesync_message(round(now_s * 1e9), message.ts1)]
@@ -315,6 +361,25 @@ class Autopilot:
         if kind == "PARAM_SET":
             return self._param_set(message)
         return []
+
+    def _acks(self, message, command: int, result: int, now_s: float) -> list:
+        """The COMMAND_ACKs for one command, addressed to its sender: with
+        ``in_progress_s`` a slow command is answered IN_PROGRESS now and finally later;
+        PX4 answers an accepted DO_SET_MODE twice (``double_mode_ack``)."""
+
+        def ack(outcome: int) -> mavlink.MAVLink_command_ack_message:
+            return mavlink.MAVLink_command_ack_message(
+                command, outcome, 0, 0, message.get_srcSystem(), message.get_srcComponent()
+            )
+
+        a = self.settings
+        final = [ack(result)]
+        if command == mavlink.MAV_CMD_DO_SET_MODE and result == ACCEPTED and a.double_mode_ack:
+            final.append(ack(result))
+        if a.in_progress_s > 0 and command in SLOW_COMMANDS:
+            self.pending += [(now_s + a.in_progress_s, m) for m in final]
+            return [ack(IN_PROGRESS)]
+        return final
 
     def _setpoint(self, message, now_s: float) -> list:
         q = [float(c) for c in message.q]
@@ -385,25 +450,36 @@ class Autopilot:
         return UNSUPPORTED, []
 
     def _arm(self, arm: bool, forced: bool, now_s: float, view: VehicleView) -> tuple[int, list]:
+        critical = mavlink.MAV_SEVERITY_CRITICAL
         if arm:
             if self.armed:
                 return ACCEPTED, []
+            if not self.ready:  # the estimator is still warming up
+                if self.flavour == "px4":
+                    why = "Arming denied: Resolve system health failures first"
+                    return REJECTED, self._texts(critical, why)
+                return FAILED, self._texts(critical, "PreArm: Need Position Estimate")
             if not self._landed(now_s, view) or BEHAVIOUR.get(self.mode_name) == LAND:
-                return DENIED, [_text(mavlink.MAV_SEVERITY_CRITICAL, "Arming denied: not landed")]
+                return DENIED, self._texts(critical, "Arming denied: not landed")
             self.armed = True
             self.armed_at_s = now_s
+            self.motors_from_s = now_s + self.settings.motor_start_s
+            self.landed, self.landed_at_s = True, now_s
             if self.first_armed_s is None:
                 self.first_armed_s = now_s
             self.has_flown = False
             self.hold_target = view.position_ned_m.copy()
             self.hold_yaw_rad = float(view.attitude_rad[2])
-            return ACCEPTED, [_text(mavlink.MAV_SEVERITY_INFO, "Armed")]
+            return ACCEPTED, self._texts(mavlink.MAV_SEVERITY_INFO, "Armed")
         if not self.armed:
             return ACCEPTED, []
         if forced:
             return ACCEPTED, self._disarm("forced")
-        if not self._landed(now_s, view):
-            return DENIED, [_text(mavlink.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed")]
+        if not self._maybe_landed(now_s):
+            result = REFUSALS[self.settings.disarm_refused_result]
+            if self.flavour == "px4":
+                return result, self._texts(critical, "Disarming denied: not landed")
+            return result, []  # ArduPilot says nothing
         return ACCEPTED, self._disarm("commanded")
 
     def _mode_request(self, main: int, sub: int, now_s: float, view: VehicleView):
@@ -412,12 +488,10 @@ class Autopilot:
             if mode_name(self.flavour, wanted) not in BEHAVIOUR:
                 return UNSUPPORTED, []
             if main == PX4_MAIN_OFFBOARD and not self._stream_ready(now_s):
-                return REJECTED, [
-                    _text(
-                        mavlink.MAV_SEVERITY_CRITICAL,
-                        "Switching to Offboard is currently not available",
-                    )
-                ]
+                return REJECTED, self._texts(
+                    mavlink.MAV_SEVERITY_CRITICAL,
+                    "Switching to Offboard is currently not available",
+                )
         else:
             wanted = main
             if mode_name(self.flavour, wanted) not in BEHAVIOUR:
@@ -432,7 +506,7 @@ class Autopilot:
             s is not None
             and self.stream_start_s is not None
             and now_s - s.received_s <= SETPOINT_FRESH_S
-            and now_s - self.stream_start_s >= self.scenario.autopilot.offboard_prestream_s
+            and now_s - self.stream_start_s >= self.settings.offboard_prestream_s
         )
 
     def _set_interval(self, message_id: int, interval_us: float) -> int:
@@ -445,7 +519,7 @@ class Autopilot:
         elif interval_us == 0:
             self.intervals_s[message_id] = self.default_intervals_s[message_id]
         else:
-            fastest = 1.0 / self.scenario.autopilot.max_stream_hz
+            fastest = 1.0 / self.settings.max_stream_hz
             self.intervals_s[message_id] = max(interval_us / 1e6, fastest)
         self.next_due_s[message_id] = 0.0
         return ACCEPTED
@@ -503,33 +577,76 @@ class Autopilot:
     def control(self, now_s: float, view: VehicleView) -> tuple[Actuation, list]:
         """The plant command for the coming period, and any messages the autopilot emits."""
         events = self._supervise(now_s, view)
+        actuation = self._actuation(now_s, view)
+        self.applied_thrust = actuation.thrust
+        return actuation, events
+
+    def _actuation(self, now_s: float, view: VehicleView) -> Actuation:
         if not self.armed:
-            return Actuation(0.0, 0.0, self.hold_yaw_rad, 0.0, False), events
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, 0.0, False)
+        if now_s + 1e-9 < self.motors_from_s:  # ArduPilot: arming delay, then spool-up
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, 0.0, True)
         behaviour = BEHAVIOUR[self.mode_name]
         if behaviour == EXTERNAL:
-            return self._external(now_s, view), events
+            return self._external(now_s, view)
+        if behaviour == LAND and view.on_ground:  # touched down: motors to their lower limit
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, 0.0, True)
         if self._landed(now_s, view) and behaviour != LAND and not self.has_flown:
-            return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True), events
-        return self._fly_itself(behaviour, view), events
+            return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True)
+        return self._fly_itself(behaviour, view)
+
+    def _detect_landing(self, now_s: float, view: VehicleView) -> None:
+        """The land detector, in stages as the firmware's: on the ground with the thrust
+        at most ``land_detect_thrust_max`` (and |v_D| < 1 m/s) for ``land_detect_s`` →
+        landed; off the ground (ArduPilot: also any thrust above its lower limit once
+        the motors run) → in the air. Also the reported height's drift on the ground."""
+        a = self.settings
+        dt = 0.0 if self.last_supervised_s is None else now_s - self.last_supervised_s
+        self.last_supervised_s = now_s
+        if not self.armed:
+            self.landed = view.on_ground
+            self.low_since_s = now_s if view.on_ground else None
+            return
+        if view.on_ground:
+            self.height_bias_m += a.ground_drift_m_s * dt
+            if self.has_flown and not self.touched_down:
+                self.touched_down = True
+                self.height_bias_m += a.touchdown_offset_m
+        low = (
+            view.on_ground
+            and self.applied_thrust <= a.land_detect_thrust_max + 1e-9
+            and abs(float(view.velocity_ned_m_s[2])) < 1.0
+        )
+        if not low:
+            self.low_since_s = None
+        elif self.low_since_s is None:
+            self.low_since_s = now_s
+        spinning = self.flavour == "ardupilot" and now_s + 1e-9 >= self.motors_from_s
+        if not view.on_ground or (spinning and self.applied_thrust > a.land_detect_thrust_max):
+            self.landed = False
+            if not view.on_ground:
+                self.has_flown = True
+            return
+        if not self.landed and low and now_s - self.low_since_s >= a.land_detect_s - 1e-9:
+            self.landed, self.landed_at_s = True, now_s
 
     def _supervise(self, now_s: float, view: VehicleView) -> list:
         """Land detector, failsafes and automatic disarms."""
-        events: list = []
-        if view.on_ground:
-            if self.ground_since_s is None:
-                self.ground_since_s = now_s
-        else:
-            self.ground_since_s = None
-            if self.armed:
-                self.has_flown = True
+        events: list = [m for due, m in self.pending if due <= now_s + 1e-9]
+        self.pending = [(due, m) for due, m in self.pending if due > now_s + 1e-9]
+        if not self.ready and now_s + 1e-9 >= self.settings.estimator_ready_s:
+            self.ready = True
+            if self.flavour == "ardupilot":
+                events += self._texts(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+        self._detect_landing(now_s, view)
         if not self.armed:
             return events
-        landed = self._landed(now_s, view)
-        grounded_for = 0.0 if self.ground_since_s is None else now_s - self.ground_since_s
-        if BEHAVIOUR[self.mode_name] == LAND and landed and grounded_for >= LAND_DISARM_S:
+        landed = self.landed
+        landed_for = now_s - self.landed_at_s if landed else 0.0
+        if BEHAVIOUR[self.mode_name] == LAND and landed and landed_for >= LAND_DISARM_S:
             return events + self._disarm("landed")
-        auto_disarm_s = self.scenario.autopilot.disarm_after_landing_s
-        if landed and self.has_flown and auto_disarm_s > 0 and grounded_for >= auto_disarm_s:
+        auto_disarm_s = self.settings.disarm_after_landing_s
+        if landed and self.has_flown and auto_disarm_s > 0 and landed_for >= auto_disarm_s:
             return events + self._disarm("landed")
         preflight = self.params.get("COM_DISARM_PRFLT") or self.params.get("DISARM_DELAY")
         if landed and not self.has_flown and preflight.value > 0:
@@ -540,8 +657,8 @@ class Autopilot:
             last = self.setpoint.received_s if self.setpoint else -math.inf
             if now_s - last > self._param("COM_OF_LOSS_T"):
                 self.counters["offboard_lost"] += 1
-                events.append(
-                    _text(mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, landing")
+                events += self._texts(
+                    mavlink.MAV_SEVERITY_CRITICAL, "Failsafe: offboard lost, landing"
                 )
                 events += self._set_mode(
                     px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND), now_s, view
@@ -562,7 +679,7 @@ class Autopilot:
             self.hold_yaw_rad = s.yaw_rad
             if int(self._param("GUID_OPTIONS")) & 8:
                 return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
-            a = self.scenario.autopilot
+            a = self.settings
             rate = (
                 (s.thrust - 0.5)
                 * 2.0
@@ -596,7 +713,7 @@ class Autopilot:
         else:
             accel[:2] = -1.6 * v[:2]
         if behaviour == LAND:
-            accel[2] = 2.5 * (self.scenario.autopilot.land_speed_m_s - v[2])
+            accel[2] = 2.5 * (self.settings.land_speed_m_s - v[2])
         else:
             accel[2] = 2.0 * (target[2] - p[2]) - 2.5 * v[2]
         roll, pitch, specific = self._attitude_for(accel)
@@ -641,6 +758,8 @@ class Autopilot:
             else mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA
         )
         status = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
+        if not self.ready and self.flavour == "px4":  # PX4: UNINIT until its estimator is up
+            status = mavlink.MAV_STATE_UNINIT
         return mavlink.MAVLink_heartbeat_message(
             mavlink.MAV_TYPE_QUADROTOR, autopilot, base, self.custom_mode, status, 3
         )
@@ -674,17 +793,22 @@ class Autopilot:
             0x4D41445243000000 + self.system_id,
         )
 
-    def _stream_message(self, message_id: int, now_s: float, view: VehicleView, rates=None):
-        boot_ms = round(now_s * 1000) & 0xFFFFFFFF
+    def _stream_message(
+        self, message_id: int, now_s: float, view: VehicleView, rates=None, stamp_s=None
+    ):
+        boot_ms = round((now_s if stamp_s is None else stamp_s) * 1000) & 0xFFFFFFFF
         p, v, att = view.position_ned_m, view.velocity_ned_m_s, view.attitude_rad
+        if self.height_bias_m:  # what its baro/EKF believes, not the truth
+            p = p + np.array([0.0, 0.0, self.height_bias_m])
         rates = self._rates(att) if rates is None else rates
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
         if message_id == mavlink.MAVLINK_MSG_ID_SYS_STATUS:
+            health = SENSORS | (PREARM if self.ready else 0)
             return mavlink.MAVLink_sys_status_message(
-                SENSORS,
-                SENSORS,
-                SENSORS,
+                SENSORS | PREARM,
+                SENSORS | PREARM,
+                health,
                 250,
                 12_600,
                 -1,
@@ -699,7 +823,8 @@ class Autopilot:
         if message_id == mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mavlink.MAVLink_extended_sys_state_message(0, self.landed_state(now_s, view))
         if message_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
-            return mavlink.MAVLink_ekf_status_report_message(EKF_HEALTHY, 0.1, 0.1, 0.1, 0.05, 0.0)
+            flags = EKF_HEALTHY if self.ready else EKF_WARMING_UP
+            return mavlink.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.05, 0.0)
         if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             return mavlink.MAVLink_attitude_message(boot_ms, *att, *rates)
         if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -735,7 +860,7 @@ class Autopilot:
         return tuple(c / self.plant_params.step_s for c in change)
 
     def _in_dropout(self, windows, now_s: float) -> bool:
-        if self.scenario.autopilot.dropouts_from == "arming":
+        if self.settings.dropouts_from == "arming":
             if self.first_armed_s is None:
                 return False
             now_s -= self.first_armed_s
@@ -756,29 +881,40 @@ class Autopilot:
                     *kinds[c.type], 0, 0, mavlink.MAV_STATE_ACTIVE, 3
                 ),
             )
-            for c in self.scenario.autopilot.other_components
+            for c in self.settings.other_components
         ]
 
     def telemetry(self, now_s: float, view: VehicleView) -> list:
         """The stream messages due at ``now_s``."""
         due = []
         rates = self._rates(view.attitude_rad)
-        a = self.scenario.autopilot
+        a = self.settings
         position_dropped = self.positions_dropped = self._in_dropout(a.position_dropouts, now_s)
         attitude_dropped = self._in_dropout(a.attitude_dropouts, now_s)
         for message_id, interval in self.intervals_s.items():
             if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
                 continue
-            dropped = (position_dropped and message_id in POSITION_MESSAGES) or (
+            # ArduPilot has no local position at all before its EKF uses GPS
+            no_position = position_dropped or (self.flavour == "ardupilot" and not self.ready)
+            dropped = (no_position and message_id in POSITION_MESSAGES) or (
                 attitude_dropped and message_id in ATTITUDE_MESSAGES
             )
             if dropped:  # its local position (or its attitude stream) is not there
                 self.next_due_s[message_id] = now_s + interval
                 continue
-            due.append(self._stream_message(message_id, now_s, view, rates))
-            previous = self.next_due_s[message_id]
-            # keep the rate exact in simulated time, without bursts after a change
-            self.next_due_s[message_id] = max(previous + interval, now_s + interval - 1e-9)
+            # a stream faster than the plant's step sends the step's state once for each
+            # due time within it, stamped back from now; after a rate change or a gap
+            # there is no catch-up burst
+            due_s = self.next_due_s[message_id]
+            if due_s <= now_s - self.plant_params.step_s + 1e-6:
+                due_s = now_s
+            count = 0
+            while due_s <= now_s + 1e-9 and count < MAX_PER_STEP:
+                count, due_s = count + 1, due_s + interval
+            for k in range(count):
+                stamp = now_s - (count - 1 - k) * interval if count > 1 else None
+                due.append(self._stream_message(message_id, now_s, view, rates, stamp))
+            self.next_due_s[message_id] = max(due_s, now_s + 1e-6)
         self.previous_attitude = view.attitude_rad.copy()
         return due
 

@@ -7,6 +7,7 @@ field documents its meaning, unit and where it comes from.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +19,9 @@ from madrc_offboard.schema import build, load_yaml_with_lines, param
 
 from . import plant
 from .defaults import FLAVOURS
+
+# a refusal's COMMAND_ACK result, by the name a scenario gives it
+REFUSALS = {"temporarily_rejected": 1, "denied": 2, "failed": 4}
 
 
 @dataclass(frozen=True)
@@ -170,8 +174,45 @@ class AutopilotScenario:
     """How the emulated autopilot behaves; names in brackets are the real parameters."""
 
     flavour: str = param("px4", "-", "which autopilot to behave as", "-", choices=FLAVOURS)
-    default_stream_hz: float = param(
-        4.0, "Hz", "ATTITUDE / LOCAL_POSITION_NED rate until asked for more", "-", 0.1, 50.0
+    default_stream_hz: float | None = param(
+        None,
+        "Hz",
+        "ATTITUDE and LOCAL_POSITION_NED rate until asked, both; null: default_position_hz "
+        "and default_attitude_hz",
+        "-",
+        0.1,
+        50.0,
+    )
+    default_position_hz: float | None = param(
+        None,
+        "Hz",
+        "LOCAL_POSITION_NED rate until asked; null: px4 30 (offboard link 14540), ardupilot 4",
+        "PX4 SITL v1.16.0",
+        0.1,
+        200.0,
+    )
+    default_attitude_hz: float | None = param(
+        None,
+        "Hz",
+        "ATTITUDE rate until asked; null: px4 100 (offboard link 14540), ardupilot 4",
+        "PX4 SITL v1.16.0",
+        0.1,
+        200.0,
+    )
+    default_status_hz: float | None = param(
+        None,
+        "Hz",
+        "SYS_STATUS and EXTENDED_SYS_STATE rate until asked; null: px4 5, ardupilot 1",
+        "PX4 SITL v1.16.0",
+        0.1,
+        50.0,
+    )
+    streams_until_asked: bool | None = param(
+        None,
+        "-",
+        "send no stream but HEARTBEAT until SET_MESSAGE_INTERVAL asks for it, message by "
+        "message; null: ardupilot true, px4 false",
+        "ArduCopter SITL 4.7.0-dev",
     )
     max_stream_hz: float = param(
         50.0, "Hz", "fastest stream SET_MESSAGE_INTERVAL gets", "-", 1.0, 500.0
@@ -241,21 +282,125 @@ class AutopilotScenario:
         choices=("boot", "arming"),
     )
     other_components: tuple[OtherComponent, ...] = ()
-    land_detect_s: float = param(
-        0.3,
+    land_detect_s: float | None = param(
+        None,
         "s",
-        "on the ground this long before the land detector says so (disarm is refused before)",
-        "PX4/ArduPilot land detector",
+        "on the ground at land_detect_thrust_max or less this long before the land detector "
+        "says ON_GROUND; null: px4 2.1, ardupilot 1.05 [LAND_DETECTOR_TRIGGER_SEC]",
+        "PX4 SITL v1.16.0 / ArduCopter SITL 4.7.0-dev",
         0.0,
         60.0,
     )
-    disarm_after_landing_s: float = param(
-        2.0,
+    land_detect_thrust_max: float | None = param(
+        None,
+        "-",
+        "the land detector counts only while the thrust is at most this; null: px4 0.09 "
+        "[MPC_MANTHR_MIN + 0.01], ardupilot 0 (motors at their lower limit)",
+        "PX4 MulticopterLandDetector / ArduCopter land_detector.cpp",
+        0.0,
+        1.0,
+    )
+    maybe_landed_lead_s: float | None = param(
+        None,
         "s",
-        "disarm itself this long after landing; 0: never [COM_DISARM_LAND]",
-        "PX4",
+        "a disarm is accepted this long before ON_GROUND (PX4's maybe-landed stage); "
+        "null: px4 0.6, ardupilot 0",
+        "PX4 SITL v1.16.0",
+        0.0,
+        60.0,
+    )
+    disarm_refused_result: str | None = param(
+        None,
+        "-",
+        "COMMAND_ACK result of a DISARM before the land detector agrees; null: px4 "
+        'temporarily_rejected (+ STATUSTEXT "Disarming denied: not landed"), ardupilot '
+        "failed (no STATUSTEXT)",
+        "PX4 SITL v1.16.0 / ArduCopter SITL 4.7.0-dev",
+        choices=tuple(REFUSALS),
+    )
+    disarm_after_landing_s: float | None = param(
+        None,
+        "s",
+        "disarm itself this long after the land detector said ON_GROUND; 0: never; null: "
+        "px4 2 [COM_DISARM_LAND], ardupilot 10 [DISARM_DELAY]",
+        "PX4 / ArduPilot",
         0.0,
         600.0,
+    )
+    motor_start_s: float | None = param(
+        None,
+        "s",
+        "after arming the motors give no thrust this long (ArduPilot: ARMING_DELAY_SEC 2 + "
+        "MOT_SPOOL_TIME 0.5); null: ardupilot 2.5, px4 0",
+        "ArduCopter SITL 4.7.0-dev",
+        0.0,
+        10.0,
+    )
+    estimator_ready_s: float = param(
+        0.0,
+        "s",
+        "simulated time from boot until the estimator is ready and arming is allowed (real: "
+        "px4 ~4.4, ardupilot ~41.5; 0 here so that tests need not wait)",
+        "PX4 SITL v1.16.0 / ArduCopter SITL 4.7.0-dev",
+        0.0,
+        600.0,
+    )
+    height_offset_m: float = param(
+        0.0,
+        "m",
+        "constant bias of the reported down position (PX4 baro/EKF: −0.145 … −1.21 m at arming)",
+        "PX4 SITL v1.16.0",
+        -20.0,
+        20.0,
+    )
+    ground_drift_m_s: float = param(
+        0.0,
+        "m/s",
+        "drift of the reported down position while armed on the ground, kept in the air "
+        "(PX4: 0.1–0.3 m/s at idle thrust)",
+        "PX4 SITL v1.16.0",
+        -2.0,
+        2.0,
+    )
+    touchdown_offset_m: float = param(
+        0.0,
+        "m",
+        "a step in the reported down position at the first ground contact after a flight",
+        "-",
+        -5.0,
+        5.0,
+    )
+    double_mode_ack: bool | None = param(
+        None,
+        "-",
+        "answer an accepted MAV_CMD_DO_SET_MODE with two COMMAND_ACKs; null: px4 true, "
+        "ardupilot false",
+        "PX4 SITL v1.16.0",
+    )
+    in_progress_s: float = param(
+        0.0,
+        "s",
+        "answer ARM/DISARM and DO_SET_MODE first with MAV_RESULT_IN_PROGRESS, the final "
+        "COMMAND_ACK this long after; 0: at once",
+        "MAVLink command protocol",
+        0.0,
+        10.0,
+    )
+    chunked_statustext: bool | None = param(
+        None,
+        "-",
+        "STATUSTEXT ends with a tab and a long one is split into 50-character chunks "
+        "(id, chunk_seq); null: px4 true, ardupilot false",
+        "PX4 SITL v1.16.0",
+    )
+    hover_thrust_param_error: float = param(
+        0.0,
+        "-",
+        "MPC_THR_HOVER / MOT_THST_HOVER off the true hover by this fraction (real: px4 +3 %, "
+        "ardupilot +6 %)",
+        "PX4 SITL v1.16.0 / ArduCopter SITL 4.7.0-dev",
+        -0.5,
+        0.5,
     )
     disarm_preflight_s: float = param(
         10.0,
@@ -265,6 +410,52 @@ class AutopilotScenario:
         0.0,
         600.0,
     )
+
+    def resolved(self) -> AutopilotScenario:
+        """This section with every field left null filled in with the flavour's own
+        value (``FLAVOUR_DEFAULTS``): what the real firmware does."""
+        defaults = FLAVOUR_DEFAULTS[self.flavour]
+        values = {k: v for k, v in defaults.items() if getattr(self, k) is None}
+        if self.default_stream_hz is not None:
+            values |= {
+                "default_position_hz": self.default_position_hz or self.default_stream_hz,
+                "default_attitude_hz": self.default_attitude_hz or self.default_stream_hz,
+            }
+        return dataclasses.replace(self, **values)
+
+
+# The firmware's own values of the autopilot fields left null, measured on PX4 v1.16.0
+# SITL (SIH) and ArduCopter 4.7.0-dev SITL (docs/firmware.md).
+FLAVOUR_DEFAULTS: dict[str, dict[str, object]] = {
+    "px4": {
+        "default_position_hz": 30.0,
+        "default_attitude_hz": 100.0,
+        "default_status_hz": 5.0,
+        "streams_until_asked": False,
+        "land_detect_s": 2.1,
+        "land_detect_thrust_max": 0.09,
+        "maybe_landed_lead_s": 0.6,
+        "disarm_refused_result": "temporarily_rejected",
+        "disarm_after_landing_s": 2.0,
+        "motor_start_s": 0.0,
+        "double_mode_ack": True,
+        "chunked_statustext": True,
+    },
+    "ardupilot": {
+        "default_position_hz": 4.0,
+        "default_attitude_hz": 4.0,
+        "default_status_hz": 1.0,
+        "streams_until_asked": True,
+        "land_detect_s": 1.05,
+        "land_detect_thrust_max": 0.0,
+        "maybe_landed_lead_s": 0.0,
+        "disarm_refused_result": "failed",
+        "disarm_after_landing_s": 10.0,
+        "motor_start_s": 2.5,
+        "double_mode_ack": False,
+        "chunked_statustext": False,
+    },
+}
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ def test_scripted_flight(client, tmp_path, flavour):
         for message_id in (
             mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
             mavlink.MAVLINK_MSG_ID_ATTITUDE,
+            mavlink.MAVLINK_MSG_ID_EXTENDED_SYS_STATE,  # ArduPilot streams only what is asked
         ):
             assert c.set_rate(message_id, 50) == ACCEPTED
         if flavour == "px4":
@@ -72,13 +73,24 @@ def test_scripted_flight(client, tmp_path, flavour):
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == ACCEPTED
         c.wait(c.armed, 5)
         c.controller = altitude_hold(-1.0)
-        c.fly_for(6.0)
+        c.fly_for(6.0 if flavour == "px4" else 8.5)  # ArduPilot's motors start 2.5 s late
         assert abs(c.position[2] + 1.0) < 0.1, c.position
-        # a plain disarm in the air is refused
-        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == mavlink.MAV_RESULT_DENIED
+        # a plain disarm in the air is refused, as each autopilot refuses it
+        refused = (
+            mavlink.MAV_RESULT_TEMPORARILY_REJECTED
+            if flavour == "px4"
+            else mavlink.MAV_RESULT_FAILED
+        )
+        assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == refused
         assert c.armed()
         start = c.sim_s
-        c.controller = lambda p, v, t: altitude_hold(min(-1.0 + 0.5 * (t - start), 0.3))(p, v, t)
+
+        def descend(p, v, t):
+            if p[2] > -0.02 and t > start + 2.0:  # down: the land detectors want thrust 0
+                return 0.0, 0.0, 0.0, 0.0
+            return altitude_hold(min(-1.0 + 0.5 * (t - start), 0.3))(p, v, t)
+
+        c.controller = descend
         c.wait(lambda: c.landed_state() == ON_GROUND and c.sim_s > start + 2.0, 60)
         assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0) == ACCEPTED
         c.wait(lambda: not c.armed(), 5)

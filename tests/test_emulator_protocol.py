@@ -93,13 +93,6 @@ def test_protocol_details(client):
     c = client
     with emulator(c.port, "--speed", "10"):
         c.wait(lambda: c.heartbeat() is not None, 10)
-        # the low default rate before anyone asks, counted in simulated time
-        c.fly_for(0.2)
-        first = c.sim_s
-        before = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
-        c.fly_for(3.0)
-        after = sum(1 for m in c.received if m.get_type() == "LOCAL_POSITION_NED")
-        assert 3.0 <= (after - before) / (c.sim_s - first) <= 5.0
         assert (
             c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
             == ACCEPTED
@@ -134,6 +127,8 @@ def test_protocol_details(client):
 def test_ardupilot_guided_nogps_semantics(client, tmp_path):
     """Without GUID_OPTIONS bit 3 thrust is a climb rate; GUID_TIMEOUT levels and holds."""
     truth = tmp_path / "truth.csv"
+    scenario = tmp_path / "motors-at-once.yaml"  # not ArduPilot's 2.5 s motor start
+    scenario.write_text("autopilot: {motor_start_s: 0}\n")
     c = client
     with emulator(
         c.port,
@@ -148,6 +143,8 @@ def test_ardupilot_guided_nogps_semantics(client, tmp_path):
         "0",
         "--noise-attitude",
         "0",
+        "--scenario",
+        str(scenario),
     ):
         c.wait(lambda: c.heartbeat() is not None, 10)
         c.set_rate(POSITION, 50)

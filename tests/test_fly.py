@@ -190,7 +190,12 @@ def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
     refusals up to 10 s after touchdown, the autopilot's own landing mode is told to
     finish (it disarms when its detector agrees); the vehicle stays down."""
     flight = fly_mission(
-        tmp_path, HOP, scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"
+        tmp_path,
+        HOP,
+        # DENIED, the emulator's refusal before issue 7: with PX4's own TEMPORARILY_REJECTED
+        # see test_fly_firmware.py::test_px4_disarm_refused_for_long_with_its_own_result
+        scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0, "
+        "disarm_refused_result: denied}\n",
     )
     assert flight.returncode == 11, flight.stderr[-2000:]  # not disarmed: not a clean end
     assert "disarming was refused for 10 s" in flight.stderr.strip().splitlines()[-1]
