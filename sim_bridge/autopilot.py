@@ -23,11 +23,43 @@ are readable and settable (PARAM_REQUEST_READ / PARAM_SET → PARAM_VALUE).
 Both — arming with MAV_CMD_COMPONENT_ARM_DISARM on the ground; disarming in the
 air refused unless forced (param2 = 21196); every COMMAND_LONG / COMMAND_INT is
 answered (UNSUPPORTED when we do not emulate it); TIMESYNC answered;
-AUTOPILOT_VERSION on request; streams at a low default rate until
+AUTOPILOT_VERSION on request; streams at the flavour's default rate until
 MAV_CMD_SET_MESSAGE_INTERVAL asks (up to ``max_stream_hz``); setpoints with a
 quaternion that cannot be normalised, or a non-finite thrust, are refused and
 counted. The autopilot's own modes (hold, land) fly the plant with a small
 cascaded PD controller of their own.
+
+What only the real firmware showed (issue 7, ``docs/firmware.md``; each a field of
+``autopilot:`` whose null default is the flavour's measured value):
+
+- streams: ArduPilot sends nothing but HEARTBEAT (and STATUSTEXT, PARAM_VALUE,
+  COMMAND_ACK) on a link until SET_MESSAGE_INTERVAL asks for each message
+  (``streams_until_asked``); PX4's offboard link streams LOCAL_POSITION_NED 30 Hz,
+  ATTITUDE 100 Hz, SYS_STATUS and EXTENDED_SYS_STATE 5 Hz (``default_*_hz``); a
+  rate above the 50 Hz step sends the step's state several times a step, stamped
+  back from now.
+- estimator warm-up (``estimator_ready_s``): PX4 says MAV_STATE_UNINIT, SYS_STATUS
+  PREARM_CHECK present but unhealthy, ARM → TEMPORARILY_REJECTED and "Arming denied:
+  Resolve system health failures first"; ArduPilot sends no LOCAL_POSITION_NED,
+  EKF_STATUS_REPORT 0x00a7 (constant position), ARM → FAILED "PreArm: Need Position
+  Estimate", then "EKF3 IMU0 is using GPS".
+- the land detector counts only on the ground at low thrust (``land_detect_thrust_max``:
+  PX4 0.09, ArduPilot 0, and |v_D| < 1 m/s) for ``land_detect_s`` (2.1 / 1.05 s); PX4
+  accepts a DISARM ``maybe_landed_lead_s`` (0.6 s) before ON_GROUND. A refused DISARM
+  is ``disarm_refused_result`` (PX4 TEMPORARILY_REJECTED + "Disarming denied: not
+  landed", ArduPilot FAILED and silent); it disarms itself ``disarm_after_landing_s``
+  (2 / 10 s) after ON_GROUND. Its own LAND mode cuts the thrust at ground contact.
+- ArduPilot's motors give no thrust for ``motor_start_s`` (2.5 s) after arming;
+  landed_state goes ON_GROUND → IN_AIR once the commanded thrust reaches them.
+- the reported down position: ``height_offset_m``, ``ground_drift_m_s`` (armed on
+  the ground, kept in the air), ``touchdown_offset_m`` (a step at the first ground
+  contact after a flight); velocities stay true.
+- COMMAND_ACKs go to the sender's system and component; PX4 answers an accepted
+  DO_SET_MODE twice (``double_mode_ack``); ``in_progress_s`` answers ARM/DISARM and
+  DO_SET_MODE IN_PROGRESS first and the final result that much later.
+- PX4's STATUSTEXT ends with a tab, a long one goes in 50-character chunks sharing a
+  non-zero id, chunk_seq 0, 1, … (``chunked_statustext``).
+- MPC_THR_HOVER / MOT_THST_HOVER off the true hover by ``hover_thrust_param_error``.
 
 Like the plant, it shares no code with the controller (``madrc_offboard.control``):
 its acceleration inversion, its thrust map (the plant's rotors) and its

@@ -3,6 +3,12 @@
 One YAML file (``--scenario``), validated like the service's configuration
 (``madrc_offboard.schema``); command-line flags override single fields. Every
 field documents its meaning, unit and where it comes from.
+
+The ``autopilot:`` fields whose default is null take the flavour's own value
+(``FLAVOUR_DEFAULTS``: what PX4 v1.16.0 SITL and ArduCopter 4.7.0-dev SITL were
+measured to do, ``docs/firmware.md``); a value given is used whatever the flavour,
+and ``null`` asks for the flavour's again. ``AutopilotScenario.resolved()`` is the
+section with them filled in: the emulated autopilot reads only that.
 """
 
 from __future__ import annotations
