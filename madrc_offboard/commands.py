@@ -51,11 +51,17 @@ class Commander:
                 raise FlightRefused(f"{self.name}: {what}")
             await asyncio.sleep(self.poll_s)
 
-    async def command(self, spec: CommandSpec, done=None) -> None:
+    async def command(self, spec: CommandSpec, done=None, retry_rejected: bool = True) -> None:
         f = self.flight
         try:
             await self.link.command(
-                spec.name, spec.command, spec.params, f.command_timeout_s, f.command_retries, done
+                spec.name,
+                spec.command,
+                spec.params,
+                f.command_timeout_s,
+                f.command_retries,
+                done,
+                retry_rejected,
             )
         except LinkError as error:
             raise FlightRefused(f"{self.name}: {error}") from None

@@ -295,6 +295,7 @@ class VehicleLink:
         timeout_s: float,
         retries: int,
         done: Callable[[], bool] | None = None,
+        retry_rejected: bool = True,
     ) -> int:
         """COMMAND_LONG with bounded retries; returns the accepting result.
 
@@ -302,7 +303,9 @@ class VehicleLink:
         state, not the ACK, is what counts. TEMPORARILY_REJECTED is retried; any
         other refusal raises CommandRefused; silence raises CommandTimeout.
         IN_PROGRESS is not an answer: the command is not resent, and its final ACK is
-        awaited up to IN_PROGRESS_PATIENCE timeouts.
+        awaited up to IN_PROGRESS_PATIENCE timeouts. ``retry_rejected=False``: a
+        TEMPORARILY_REJECTED raises at once, for the caller that paces its own retries
+        (PX4 answers a disarm its land detector does not allow so).
         """
         values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
         last_refusal = None
@@ -326,7 +329,7 @@ class VehicleLink:
             if result in ACCEPTED:
                 return result
             last_refusal = result
-            if result not in RETRYABLE:
+            if result not in RETRYABLE or not retry_rejected:
                 raise CommandRefused(name, result)
             self.counters["command_rejections"] += 1
             await asyncio.sleep(timeout_s)

@@ -142,7 +142,8 @@ async def disarm_on_ground(
     refusals: list[str] = []
     while telemetry.armed:
         try:
-            await commander.command(DISARM, lambda: not telemetry.armed)
+            # a refusal is ours to pace (each second, control time), not the link's
+            await commander.command(DISARM, lambda: not telemetry.armed, retry_rejected=False)
         except FlightRefused as error:
             refusals.append(str(error))
             log.warning("disarm_refused", error=str(error))

@@ -255,7 +255,7 @@ class Autopilot:
         self.pending: list[tuple[float, object]] = []  # (due, message): delayed replies
         self.text_id = 0  # STATUSTEXT.id of the last chunked text
         # what the autopilot has learned of its vehicle's hover (MPC_THR_HOVER, MOT_THST_HOVER)
-        true_hover = float(plant_params.hover_thrust()[0])
+        true_hover = self.true_hover = float(plant_params.hover_thrust()[0])
         hover = round(true_hover * (1.0 + a.hover_thrust_param_error), 3)
         self.params: dict[str, Parameter] = (
             {
@@ -710,7 +710,7 @@ class Autopilot:
             roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad)
             self.hold_yaw_rad = s.yaw_rad
             if int(self._param("GUID_OPTIONS")) & 8:
-                return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
+                return Actuation(roll, pitch, s.yaw_rad, self._rotor_thrust(s.thrust), True)
             a = self.settings
             rate = (
                 (s.thrust - 0.5)
@@ -722,7 +722,14 @@ class Autopilot:
             return Actuation(0.0, 0.0, self.hold_yaw_rad, IDLE_THRUST, True)
         roll, pitch = self._limit_tilt(s.roll_rad, s.pitch_rad)
         self.hold_yaw_rad = s.yaw_rad
-        return Actuation(roll, pitch, s.yaw_rad, s.thrust, True)
+        return Actuation(roll, pitch, s.yaw_rad, self._rotor_thrust(s.thrust), True)
+
+    def _rotor_thrust(self, setpoint_thrust: float) -> float:
+        """The plant's command for a setpoint's thrust: itself (Eq. 32's Tc/2), or, with
+        ``thrust_linear``, the rotor command of a force linear in it through the hover."""
+        if not self.settings.thrust_linear:
+            return setpoint_thrust
+        return self._thrust_for(G * setpoint_thrust / self.true_hover)
 
     def _thrust_for(self, specific_thrust_m_s2: float) -> float:
         """MAVLink thrust for a specific thrust (m/s²): the autopilot knows its own vehicle."""

@@ -402,6 +402,14 @@ class AutopilotScenario:
         "(id, chunk_seq); null: px4 true, ardupilot false",
         "PX4 SITL v1.16.0",
     )
+    thrust_linear: bool = param(
+        False,
+        "-",
+        "SET_ATTITUDE_TARGET thrust is the autopilot's normalised thrust, linear in force "
+        "(hovering at the true hover), as PX4 (THR_MDL_FAC) and ArduPilot (MOT_THST_EXPO) "
+        "make it; off: the thrust is Eq. 32's rotor command Tc/2 (DESIGN.md)",
+        "PX4 SITL v1.16.0 / ArduCopter SITL 4.7.0-dev",
+    )
     hover_thrust_param_error: float = param(
         0.0,
         "-",

@@ -184,3 +184,27 @@ def test_take_off_with_a_hover_thrust_parameter_5_percent_high(tmp_path, flavour
     overshoot = _takeoff_overshoot_cm(flight)
     print(f"{flavour}: hover thrust parameter +5 %: take-off overshoot {overshoot:.1f} cm")
     assert overshoot <= 5.0
+
+
+LINEAR = "autopilot: {thrust_linear: true}\n"
+
+
+def test_an_autopilots_linear_thrust_wants_the_linear_map(tmp_path):
+    """PX4 and ArduPilot take a normalised thrust linear in force (SIH hovers at 0.485,
+    Eq. 32's map at 0.42 with twice SIH's slope). Flown with Eq. 32 the altitude loop
+    runs at the wrong gain (3.4 cm over the take-off here); vehicle.thrust_map: linear,
+    hovering at the autopilot's MPC_THR_HOVER, flies it as designed (0.6 cm)."""
+    (tmp_path / "eq32").mkdir()
+    (tmp_path / "linear").mkdir()
+    eq32 = fly_mission(tmp_path / "eq32", HOP, scenario=LINEAR)
+    linear = fly_mission(
+        tmp_path / "linear", HOP, config="vehicle: {thrust_map: linear}\n", scenario=LINEAR
+    )
+    figures = {}
+    for name, flight in (("eq32", eq32), ("linear", linear)):
+        assert flight.returncode == 0, flight.stderr[-2000:]
+        heights = [-float(r["down_m"]) for r in flight.truth]
+        figures[name] = 100 * (max(heights) - 1.0)
+    print(f"take-off overshoot with a linear-thrust autopilot: {figures} cm")
+    assert figures["linear"] < 3.0 and figures["eq32"] > 2 * figures["linear"]
+    assert '"source": "MPC_THR_HOVER"' in linear.stderr
