@@ -12,17 +12,12 @@ Who does what (each below the agent, none calling back up into it):
 The agent owns the flight's state (phase, reference, controller state, ending),
 carries out the supervisor's actions and sequences the procedures.
 
-The tick (50 Hz, on a monotonic deadline or on each fresh LOCAL_POSITION_NED in
-lockstep) takes the freshest accepted position and the measured attitude, steps
-the pure core with the shaped reference, and sends SET_ATTITUDE_TARGET. A tick
-with no fresh sample still runs: the observer predicts without a correction.
-The deadline clock is phase-locked, gently, to a 50 Hz position stream so that
-it ticks just after each sample (``_phase_correction``), and waits up to
-PHASE_GRACE_S for a sample that is a little late rather than using it a period
-later. Measured in real time against the emulator: position-in → setpoint-out
-latency p50 3 ms instead of the ~10 ms a free-running clock gives. A stream at
-another rate (PX4 gives ~30 Hz on its offboard link) is not locked to: each
-sample is carried to the tick's instant by its own velocity (``_measured_position``).
+The tick (50 Hz, when ``clock.TickClock`` says) takes the freshest accepted
+position and the measured attitude, steps the pure core with the shaped
+reference, and sends SET_ATTITUDE_TARGET. A tick with no fresh sample still runs:
+the observer predicts without a correction. A stream at another rate than ours
+(PX4 gives ~30 Hz on its offboard link until asked) is not locked to: each sample
+is carried to the tick's instant by its own velocity (``_measured_position``).
 """
 
 from __future__ import annotations
@@ -39,6 +34,7 @@ import structlog
 
 from . import procedures
 from .autopilots import Dialect, detect, dialect_for
+from .clock import PHASE_GRACE_S, VEHICLE_SILENT_S, TickClock
 from .commands import Commander, FlightRefused
 from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
@@ -57,12 +53,6 @@ log = structlog.get_logger("madrc_offboard")
 
 LANDING_BELOW_GROUND_M = 1.0  # the landing aims this far into the ground: on until touchdown
 DISARM_PATIENCE_S = 10.0  # an autopilot's land detector may lag ours: ask again this long
-PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
-PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
-PHASE_SLEW_S = 0.002  # … by at most this much per tick: PX4 SITL's clock runs 1-3 % slow
-PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
-VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
-MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
 FAILED_TICKS_LAND = 5  # ticks that raise in a row before the autopilot's landing takes over
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
 STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the streams again
@@ -98,9 +88,8 @@ class VehicleAgent:
             None if link_config.autopilot == "auto" else dialect_for(link_config.autopilot)
         )
         self._used_seq = 0
-        self._phased_seq = 0  # the sample the real-time clock last locked to
         self._vehicle_clock = config.service.clock == "vehicle"
-        self._tick_boot_ms: float | None = None  # clock: vehicle — the last tick's vehicle time
+        self.clock = TickClock(self.step_s)
         self._fresh = asyncio.Event()
         self.counters: dict[str, int] = {
             "samples_refused": 0,
@@ -277,10 +266,7 @@ class VehicleAgent:
             self._fresh.set()
         elif news is News.ATTITUDE:
             if self._vehicle_clock and (
-                self.sample is None
-                or self._tick_boot_ms is None
-                # positions are missing: the attitude's time stamp keeps the clock
-                or message.time_boot_ms - self._tick_boot_ms >= 2000.0 * self.step_s
+                self.sample is None or self.clock.positions_missing(message.time_boot_ms)
             ):
                 self._fresh.set()
         elif news is News.POSITION_REFUSED:
@@ -371,7 +357,8 @@ class VehicleAgent:
                 except TimeoutError:
                     pass
                 self._fresh.clear()
-                due = self._vehicle_ticks_due()
+                silent_s = time.monotonic() - (self.last_tick or 0.0)
+                due = self.clock.vehicle_ticks_due(self.telemetry, self._used_seq, silent_s)
                 if due is None:  # the vehicle is silent: watch it, but its time stands still
                     self._supervise(time.monotonic())
                     self._wake_waiters()
@@ -383,7 +370,7 @@ class VehicleAgent:
                 delay = deadline - loop.time()
                 if delay > 0:
                     await asyncio.sleep(delay)
-                if self._locked() and not self._fresh.is_set():
+                if self.clock.locked(self.telemetry) and not self._fresh.is_set():
                     # this period's sample is a little late: worth a few ms, not a period
                     try:
                         await asyncio.wait_for(self._fresh.wait(), PHASE_GRACE_S)
@@ -391,7 +378,7 @@ class VehicleAgent:
                         pass
                 self._fresh.clear()
                 deadline += self.step_s
-                deadline += self._phase_correction(deadline)
+                deadline += self.clock.phase_correction(self.telemetry, deadline)
                 if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
                     deadline = loop.time() + self.step_s
             self._guarded_tick(True)
@@ -421,65 +408,6 @@ class VehicleAgent:
         if self._failing_ticks:
             self._event("tick_recovered", failed_in_a_row=self._failing_ticks)
             self._failing_ticks = 0
-
-    def _vehicle_ticks_due(self) -> list[bool] | None:
-        """``clock: vehicle`` — the ticks the vehicle's time_boot_ms says are due, each
-        flagged whether it may use the fresh position.
-
-        One per fresh LOCAL_POSITION_NED; where its time stamp skipped periods (a lost
-        packet), predict-only ticks for them first, so that the control period stays
-        20 ms of vehicle time. With no position, ATTITUDE's time stamp keeps the clock
-        (predict-only ticks: the stale-position hold runs on vehicle time). The wall
-        clock never adds ticks — under load, or in lockstep, a late sample is late,
-        not a missed period; None when the vehicle has been silent VEHICLE_SILENT_S:
-        supervision only (a lost link is seen by its HEARTBEAT).
-        """
-        period_ms = 1000.0 * self.step_s
-        sample = self.sample
-        attitude_boot_ms = self.telemetry.attitude_boot_ms
-        if sample is not None and sample.seq != self._used_seq:
-            stamp = sample.boot_ms
-            behind = (
-                1 if self._tick_boot_ms is None else round((stamp - self._tick_boot_ms) / period_ms)
-            )
-            self._tick_boot_ms = stamp
-            if behind < 1 or behind > MAX_CATCH_UP_TICKS:  # a reboot, or a long gap: restart
-                return [True]
-            return [False] * (behind - 1) + [True]
-        if attitude_boot_ms is not None and self._tick_boot_ms is not None:
-            behind = int((attitude_boot_ms - self._tick_boot_ms) // period_ms)
-            if behind >= 2:  # positions missing beyond a period: keep vehicle time
-                ticks = min(behind - 1, MAX_CATCH_UP_TICKS)
-                self._tick_boot_ms += ticks * period_ms
-                return [False] * ticks
-            if behind < 0:  # the vehicle rebooted
-                self._tick_boot_ms = attitude_boot_ms
-        if time.monotonic() - (self.last_tick or 0.0) >= VEHICLE_SILENT_S:
-            return None
-        return []
-
-    def _locked(self) -> bool:
-        """The position stream runs at our own rate: the real-time clock may lock to it
-        (its mean period: PX4's time stamps step by 16-24 ms around a 20 ms mean)."""
-        period = self.telemetry.mean_stream_period_s
-        return period is not None and abs(period - self.step_s) <= 0.1 * self.step_s
-
-    def _phase_correction(self, next_tick: float) -> float:
-        """Seconds to move the next real-time tick so that it lands just after a sample.
-
-        A free-running 50 Hz clock beside a 50 Hz stream would use each position up
-        to 20 ms old (10 ms on average). Pulled gently towards PHASE_LEAD_S after the
-        arrivals — by at most PHASE_SLEW_S a tick, so the control period stays 20 ms
-        within that — it keeps the period steady and the latency small. Locks only to
-        a stream at our own rate (the boot-time step between samples says so).
-        """
-        sample = self.sample
-        if sample is None or sample.seq == self._phased_seq or not self._locked():
-            return 0.0
-        self._phased_seq = sample.seq
-        target = sample.arrived + PHASE_LEAD_S
-        error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
-        return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))
 
     def _tick(self, use_sample: bool = True, send: bool = True) -> None:
         """One control period. ``send=False``: a period that has already passed on the

@@ -12,6 +12,7 @@ from services import Emulator
 from structlog.testing import capture_logs
 
 from madrc_offboard import reference, vehicle
+from madrc_offboard.clock import TickClock
 from madrc_offboard.config import parse_config
 from madrc_offboard.vehicle import Ending, FlightRefused, Phase, VehicleAgent
 
@@ -128,7 +129,7 @@ def test_a_crashed_tick_loop_is_said_and_lands(tmp_path, monkeypatch):
     and the vehicle goes to the autopilot's landing; before, the task died silently and
     `stop()` swallowed its exception."""
     emulator = Emulator(tmp_path, "alpha")
-    agent, logs = _fly_then_break(emulator, monkeypatch, VehicleAgent, "_vehicle_ticks_due")
+    agent, logs = _fly_then_break(emulator, monkeypatch, TickClock, "vehicle_ticks_due")
     assert agent.ending == Ending.FAILED and "loop crashed" in agent.ending_reason
     crash = next(e for e in logs if e["event"] == "loop_crashed")
     assert crash["log_level"] == "critical" and "a bug in the core" in crash["error"]
