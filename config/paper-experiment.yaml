@@ -21,7 +21,7 @@ vehicle:  # The identified vehicle model (Sections 2 and 5.2): what the controll
   hover_thrust: 0.5  # thrust_map linear: the hover thrust when the autopilot does not report one [-] [0.05, 0.95]; issue 7
 limits:  # What the vehicle may be asked for (NOTES.md §8; the paper has no limits).
   tilt_max_deg: 30.0  # largest commanded tilt acos(cosφ·cosθ) [deg] [1.0, 89.0]; NOTES §8
-  thrust_min: 0.1  # lowest MAVLink thrust sent (0..1; Tc/2) [-] [0.0, 1.0]; Eq. 32
+  thrust_min: 0.1  # lowest MAVLink thrust sent in flight (0..1; Tc/2) [-] [0.0, 1.0]; Eq. 32
   thrust_max: 0.9  # highest MAVLink thrust sent (0..1; Tc/2) [-] (0.0, 1.0]; Eq. 32
 controller:  # Which law and estimator fly the vehicle, and their parameters.
   rate_hz: 50.0  # control rate 1/h [Hz] [10.0, 500.0]; Section 4 (h = 0.02 s)

@@ -95,7 +95,7 @@ class LimitsConfig:
         30.0, "deg", "largest commanded tilt acos(cosφ·cosθ)", "NOTES §8", 1.0, 89.0
     )
     thrust_min: float = param(
-        0.1, "-", "lowest MAVLink thrust sent (0..1; Tc/2)", "Eq. 32", 0.0, 1.0
+        0.1, "-", "lowest MAVLink thrust sent in flight (0..1; Tc/2)", "Eq. 32", 0.0, 1.0
     )
     thrust_max: float = param(
         0.9, "-", "highest MAVLink thrust sent (0..1; Tc/2)", "Eq. 32", 0.0, 1.0, low_open=True

@@ -107,6 +107,7 @@ async def force_disarm(commander: Commander, telemetry: Telemetry) -> None:
 class Disarm(Enum):
     DISARMED = "disarmed"
     REFUSED = "refused"  # for the whole patience: the autopilot's landing must finish it
+    NOT_DETECTED = "not detected"  # its land detector never said ON_GROUND: not asked
 
 
 async def disarm_on_ground(
@@ -122,8 +123,10 @@ async def disarm_on_ground(
 
     An autopilot that reports its landed state (EXTENDED_SYS_STATE) is given
     ``land_detect_s`` of control time (``clock_s``) to say ON_GROUND; one that disarms
-    itself (PX4's COM_DISARM_LAND) has landed the same. Then DISARM, again each second
-    while refused (each refusal logged on ``log``), until ``patience_s`` after the start.
+    itself (PX4's COM_DISARM_LAND) has landed the same; one that does not say it in
+    time is not asked (NOT_DETECTED: a DISARM would only be refused — PX4 SITL with a
+    wandering height estimate refused seven). Then DISARM, again each second while
+    refused (each refusal logged on ``log``), until ``patience_s`` after the start.
     Returns the outcome and the refusals, in order. The caller cancels it when
     something else ends the touchdown (a kill, a lost link)."""
 
@@ -139,6 +142,8 @@ async def disarm_on_ground(
     give_up_s = clock_s() + patience_s
     if telemetry.landed_state_heard and telemetry.armed:
         await for_control_time(min(land_detect_s, patience_s), landed)
+        if not landed():
+            return Disarm.NOT_DETECTED, []
     refusals: list[str] = []
     while telemetry.armed:
         try:

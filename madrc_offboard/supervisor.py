@@ -12,7 +12,8 @@ The rules, in the order they are checked:
    heard disarmed;
 2. no HEARTBEAT for safety.link_lost_s: the flight ends LINK_LOST;
 3. disarmed under us: a landing if it was on the ground, else DISARMED;
-4. out of our mode: PILOT_TOOK_OVER, not fought;
+4. out of our mode: PILOT_TOOK_OVER, not fought (in the air: on the ground after
+   touchdown, the touchdown may have handed it to the autopilot's landing itself);
 5. in the air, no fresh position for stale_position_s: hold level; for
    stale_land_s: the autopilot lands it (POSITION_LOST); position back: resume;
 6. outside the geofence or above the ceiling: stop, hold, then land;
@@ -37,6 +38,8 @@ TOUCHDOWN_PUSH_M = 0.1  # … and the landing's reference this far below it: the
 # is the ground wherever the estimator puts it: PX4's EKF read the grounded vehicle
 # 0.4 m above its take-off point (and wandering ±0.3 m) while our thrust sat at the floor.
 TOUCHDOWN_BLOCKED_M = 0.5
+TOUCHDOWN_BLOCKED_HEIGHT_M = 0.6  # … but within this of the take-off height: a height
+# estimate frozen in the air must not read as the ground and cut the thrust
 FENCE_SETTLED_M = 0.15  # geofence: the hold has settled this close to its point …
 FENCE_SETTLED_M_S = 0.2  # … and this slow, and then the landing begins
 FENCE_HOLD_MAX_S = 3.0  # or after this long, settled or not
@@ -94,10 +97,9 @@ class Action:
 
 @dataclass(frozen=True)
 class Situation:
-    """One tick as the supervisor sees it. Times: ``now_s`` monotonic wall time (the
-    link's HEARTBEAT clock), ``clock_s`` control time (ticks × h)."""
+    """One tick as the supervisor sees it. Time is ``clock_s``, control time (ticks × h);
+    ``link_up`` the HEARTBEAT's age against the wall clock, judged by the agent."""
 
-    now_s: float
     clock_s: float
     phase: Phase
     link_up: bool
@@ -123,11 +125,12 @@ class Watch:
 def on_ground(s: Situation) -> bool:
     """The autopilot's land detector says so (EXTENDED_SYS_STATE), or the position does:
     near the take-off height, still, and held there while the landing's reference goes
-    on into the ground — or, wherever the estimate says it is, still while the reference
-    is TOUCHDOWN_BLOCKED_M below. Height and speed alone are not enough: a slow descent
-    crosses the height band slower than the speed bound, still in the air; and an
-    estimator whose height drifts on the ground (PX4 SITL: 0.25-0.4 m) never comes back
-    to the take-off height — the reference pushing on below is what says "ground"."""
+    on into the ground — or, up to TOUCHDOWN_BLOCKED_HEIGHT_M above it by the estimate,
+    still while the reference is TOUCHDOWN_BLOCKED_M below. Height and speed alone are
+    not enough: a slow descent crosses the height band slower than the speed bound,
+    still in the air; and an estimator whose height drifts on the ground (PX4 SITL:
+    0.25-0.4 m) never comes back to the take-off height — the reference pushing on
+    below is what says "ground"."""
     if s.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND:
         return True
     if s.position_ned_m is None:
@@ -136,8 +139,9 @@ def on_ground(s: Situation) -> bool:
     still = abs(float(s.velocity_ned_m_s[2])) < TOUCHDOWN_SPEED_M_S
     reference = s.reference_position_ned_m
     push_m = math.inf if reference is None else float(reference[2]) - down_m
-    near_ground = down_m >= s.ground_down_m - TOUCHDOWN_HEIGHT_M
-    return still and (push_m > TOUCHDOWN_BLOCKED_M or (near_ground and push_m > TOUCHDOWN_PUSH_M))
+    height_m = s.ground_down_m - down_m
+    blocked = push_m > TOUCHDOWN_BLOCKED_M and height_m < TOUCHDOWN_BLOCKED_HEIGHT_M
+    return still and (blocked or (height_m <= TOUCHDOWN_HEIGHT_M and push_m > TOUCHDOWN_PUSH_M))
 
 
 def supervise(
@@ -161,7 +165,8 @@ def supervise(
             reason = "touched down; the vehicle disarmed itself"
             return watch, (Action(Do.FINISH, Ending.LANDED, reason),)
         return watch, (Action(Do.FINISH, Ending.DISARMED, "the vehicle disarmed", release=True),)
-    if s.our_mode is not None and s.custom_mode != s.our_mode:
+    # on the ground at idle, the touchdown may hand it to the autopilot's landing itself
+    if s.our_mode is not None and s.custom_mode != s.our_mode and s.phase != Phase.TOUCHDOWN:
         reason = f"the vehicle left our mode (custom_mode {s.custom_mode}): not fighting it"
         return watch, (Action(Do.FINISH, Ending.PILOT_TOOK_OVER, reason, release=True),)
     if s.phase not in AIRBORNE:

@@ -58,11 +58,9 @@ class Telemetry:
         self.sys_status = None  # the last SYS_STATUS
         self.ekf_flags: int | None = None  # ArduPilot's EKF_STATUS_REPORT.flags
         self.params: dict[str, tuple[float, float]] = {}  # name → (value, arrived)
-        self.stream_period_s: float | None = None  # boot-time step of the last two samples
         self.mean_stream_period_s: float | None = None  # smoothed over the stream
         self.samples_refused = 0
         self.last_refusal = ""
-        self.last_text = ""
         self._seq = 0
 
     # --- in ------------------------------------------------------------------------------
@@ -91,7 +89,6 @@ class Telemetry:
         elif kind == "EKF_STATUS_REPORT":
             self.ekf_flags = message.flags
         elif kind == "STATUSTEXT":
-            self.last_text = message.text
             return News.TEXT
         elif kind == "PARAM_VALUE" and math.isfinite(message.param_value):
             self.params[message.param_id] = (float(message.param_value), arrived)
@@ -112,7 +109,6 @@ class Telemetry:
         self._seq += 1
         self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
         period = None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
-        self.stream_period_s = period
         if period is not None and 0.0 < period < 1.0:
             mean = self.mean_stream_period_s
             self.mean_stream_period_s = (

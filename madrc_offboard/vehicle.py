@@ -55,7 +55,8 @@ LANDING_BELOW_GROUND_M = 1.0  # the landing aims this far into the ground: on un
 DISARM_PATIENCE_S = 10.0  # an autopilot's land detector may lag ours: ask again this long
 FAILED_TICKS_LAND = 5  # ticks that raise in a row before the autopilot's landing takes over
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
-STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the streams again
+STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the streams again …
+STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
 STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 
@@ -103,6 +104,7 @@ class VehicleAgent:
         self._failing_ticks = 0  # in a row
         self._attitude_stale = False
         self._streams_asked_at = -math.inf
+        self._streams_asked_again = False
         self._stream_rate_said = False
         self.phase = Phase.IDLE
         self.watch = Watch()
@@ -111,10 +113,10 @@ class VehicleAgent:
         self.ground_down_m = 0.0
         self.our_mode: int | None = None
         self._armed_confirmed = False
-        self.hover_thrust: float | None = (
-            None  # MAVLink thrust: the last flight's, or the autopilot's
-        )
+        # MAVLink thrust the take-off starts from: the last flight's, or the autopilot's
+        self.hover_thrust: float | None = None
         self.hover_source = "model"
+        self.learned_hover_thrust: float | None = None  # the last flight's, at its landing
         self.flight: FlightLog | None = None
         self.last_flight_directory: Path | None = None
         self.flight_started = 0.0
@@ -142,6 +144,7 @@ class VehicleAgent:
         self.clock_s = 0.0
         self.sample_clock_s = -math.inf
         self._waiters: list[tuple[object, asyncio.Future]] = []  # (condition, future): _until
+        self._flights = 0  # flights ended: a take-off that sees it change stops
         self.on_tick = None  # the daemon's hook: watchdog and status
 
     # --- what the vehicle says, for the daemon and the tests ------------------------------
@@ -252,6 +255,7 @@ class VehicleAgent:
         if phase != self.phase:
             self.phase = phase
             self._event("phase", **fields)
+            self._wake_waiters()
 
     def _background(self, coroutine, name: str) -> None:
         task = asyncio.create_task(coroutine, name=f"{self.name}-{name}")
@@ -327,14 +331,19 @@ class VehicleAgent:
             now = time.monotonic()
             sample = self.sample
             silent = sample is None or now - sample.arrived > STREAMS_SILENT_S
+            again_s = STREAMS_AGAIN_S if self._streams_asked_again else STREAMS_SILENT_S
             if (
                 self.dialect is not None
                 and self.link_up(now)
                 and silent
-                and now - self._streams_asked_at > STREAMS_SILENT_S
+                and now - self._streams_asked_at > again_s
             ):
-                self._event("streams_again", level="warning")
+                if not self._streams_asked_again:  # said once a silence, not each time
+                    self._event("streams_again", level="warning")
+                self._streams_asked_again = True
                 self._ask_for_streams()
+            elif not silent:
+                self._streams_asked_again = False
             self._check_stream_rate()
             await asyncio.sleep(1.0)
 
@@ -465,7 +474,12 @@ class VehicleAgent:
         for condition, future in self._waiters:
             if future.done():
                 continue
-            if condition():
+            try:
+                holds = condition()
+            except Exception as error:  # the waiter's bug, raised in the waiter, not the loop
+                future.set_exception(error)
+                continue
+            if holds:
                 future.set_result(None)
             else:
                 waiting.append((condition, future))
@@ -630,7 +644,6 @@ class VehicleAgent:
         sample = self.sample
         shaper = self.shaper
         return Situation(
-            now_s=now,
             clock_s=self.clock_s,
             phase=self.phase,
             link_up=self.link_up(now),
@@ -699,12 +712,7 @@ class VehicleAgent:
 
     def _touchdown(self) -> None:
         """On the ground: thrust down to the autopilot's idle, then disarm once its land
-        detector agrees. What the core learned of the hover thrust is kept for the next
-        take-off."""
-        if self.state is not None and self.flying_since_s is not None:
-            if self.clock_s - self.flying_since_s >= HOVER_LEARNED_AFTER_S:
-                self.hover_thrust = float(core.hover_thrust(self.params, self.state)[0])
-                self.hover_source = "last flight"
+        detector agrees."""
         self.touchdown_at_s = self.clock_s
         self.touchdown_thrust = self.last_command[3]
         self._set_phase(Phase.TOUCHDOWN)
@@ -757,6 +765,8 @@ class VehicleAgent:
         self._armed_confirmed = False
         self.watch = Watch()
         self.flying_since_s = None
+        self._flights += 1
+        self._wake_waiters()  # a sequence waiting on this flight sees it end, ticks or not
 
     # --- flights ---------------------------------------------------------------------------------
 
@@ -860,10 +870,12 @@ class VehicleAgent:
         self.ending, self.ending_reason = None, ""
         self.watch = Watch()
         self.state = None  # until the climb: the hover thrust is the known one, not a core's
+        self.shaper = None  # the last flight's heading is not this one's
         self._start_flight_log(f"takeoff to {altitude_m} m")
+        generation = self._flights
         try:
-            await self._prepare(altitude_m)
-            await self._arm_and_climb(altitude_m)
+            await self._prepare(altitude_m, generation)
+            await self._arm_and_climb(altitude_m, generation)
         except (FlightRefused, asyncio.CancelledError) as error:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
                 if self.armed:  # never leave it armed on the ground after a refusal
@@ -878,7 +890,13 @@ class VehicleAgent:
             self.fail(f"take-off failed: {error!r}")
             raise FlightRefused(f"{self.name}: take-off failed: {error!r}") from error
 
-    async def _prepare(self, altitude_m: float) -> None:
+    def _still_ours(self, generation: int) -> None:
+        """After each wait of the take-off: a flight ended meanwhile (a kill, a lost link,
+        a pilot's mode) is not taken up again — the take-off stops there."""
+        if self._flights != generation:
+            raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
+
+    async def _prepare(self, altitude_m: float, generation: int) -> None:
         """Everything before the mode change: the vehicle ready to arm and streaming, its
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
@@ -892,26 +910,34 @@ class VehicleAgent:
         )
         self._check_hover_point(altitude_m)
         await procedures.check_parameters(self.commander, dialect)
-        if self.hover_source != "last flight":
-            autopilots = await procedures.hover_thrust(self.commander, dialect)
-            if autopilots is not None:
-                self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
-                if self.params.linear_hover_thrust is not None:  # the map hovers there
-                    self.params = replace(self.params, linear_hover_thrust=autopilots)
+        autopilots = await procedures.hover_thrust(self.commander, dialect)
+        self._still_ours(generation)
+        if autopilots is not None and self.params.linear_hover_thrust is not None:
+            # the linear map is the autopilot's normalisation: it hovers where it says
+            self.params = replace(self.params, linear_hover_thrust=autopilots)
+        if self.learned_hover_thrust is not None:
+            self.hover_thrust, self.hover_source = self.learned_hover_thrust, "last flight"
+        elif autopilots is not None:
+            self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
         self._event("hover_thrust", thrust=round(self._hover_thrust(), 4), source=self.hover_source)
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
-        self.our_mode = await procedures.enter_our_mode(self.commander, dialect, self.telemetry)
+        self._still_ours(generation)
+        our_mode = await procedures.enter_our_mode(self.commander, dialect, self.telemetry)
+        self._still_ours(generation)
+        self.our_mode = our_mode
 
-    async def _arm_and_climb(self, altitude_m: float) -> None:
+    async def _arm_and_climb(self, altitude_m: float, generation: int) -> None:
         # the ground as the estimator saw it disarmed: once armed, PX4's can drift before
         # lift-off (its land detector no longer holds the height)
         self.ground_down_m = float(self.sample.position_ned_m[2])
         await procedures.arm(self.commander, self.telemetry)
+        self._still_ours(generation)
         self._armed_confirmed = True
         self.spool_started = self.clock_s
         self._set_phase(Phase.SPOOL_UP, motor_start_s=self.dialect.motor_start_s)
         await self._for_control_time(self.dialect.motor_start_s + self.config.flight.spool_up_s)
+        self._still_ours(generation)
         start = self.sample.position_ned_m.copy()
         r0 = self.params.td_r0_m_s2
         self.shaper = Shaper(
@@ -994,7 +1020,18 @@ class VehicleAgent:
 
     def _begin_landing(self, **fields) -> None:
         """Brake, then straight down — on into the ground until touchdown is seen, so that
-        a height estimate that has drifted (PX4's barometer) still ends in touchdown."""
+        a height estimate that has drifted (PX4's barometer) still ends in touchdown.
+        What the core has learned of the hover thrust (its κ, when it estimates one) is
+        kept for the next take-off — now, in the air: on the ground the ESO reads the
+        ground's push as thrust."""
+        learned = (
+            self.params.estimate_thrust_effectiveness
+            and self.state is not None
+            and self.flying_since_s is not None
+            and self.clock_s - self.flying_since_s >= HOVER_LEARNED_AFTER_S
+        )
+        if learned:
+            self.learned_hover_thrust = float(core.hover_thrust(self.params, self.state)[0])
         self.shaper.stop()
         self.shaper.descend_to(
             self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
@@ -1034,14 +1071,23 @@ class VehicleAgent:
 
     async def _disarm_after_touchdown(self) -> None:
         """The idle ramp, then the disarm once the autopilot's land detector agrees (see
-        ``procedures.disarm_on_ground``). Refused for DISARM_PATIENCE_S: its own landing
-        mode finishes the job. Anything else that ends the touchdown (kill, lost link)
-        ends the asking too."""
-        flight = self.config.flight
+        ``procedures.disarm_on_ground``). A detector that has not agreed in
+        flight.land_detect_s: the autopilot's own landing mode, on the ground, disarms
+        when it does — a landing all the same, if within DISARM_PATIENCE_S. Refused for
+        DISARM_PATIENCE_S, or not disarmed by then: NOT_DISARMED, its landing mode has it.
+        Anything else that ends the touchdown (kill, lost link) cancels this; a stalled
+        control loop, or a bug of ours, hands it over too — never left in TOUCHDOWN."""
         try:
-            await self._for_control_time(flight.idle_ramp_s)
-        except FlightRefused:
-            return  # no control time passes: the link supervision ends the flight
+            await self._disarm_steps()
+        except FlightRefused as error:
+            self._autopilot_land()
+            self._finish(Ending.NOT_DISARMED, f"{error}: the autopilot's landing has it", True)
+        except Exception as error:
+            self.fail(f"the disarm after touchdown failed: {error!r}")
+
+    async def _disarm_steps(self) -> None:
+        flight = self.config.flight
+        await self._for_control_time(flight.idle_ramp_s)
         outcome, refusals = await procedures.disarm_on_ground(
             self.commander,
             self.telemetry,
@@ -1051,7 +1097,28 @@ class VehicleAgent:
             self.log.bind(phase=str(self.phase)),
         )
         self.counters["disarms_refused"] += len(refusals)
-        if outcome is procedures.Disarm.REFUSED:
+        if outcome is procedures.Disarm.NOT_DETECTED:
+            # its own landing mode disarms once its detector agrees (ArduPilot's LAND on
+            # the ground at once, PX4's AUTO.LAND after "Landing detected")
+            self._event("land_detector_slow", level="warning", waited_s=flight.land_detect_s)
+            self._autopilot_land()
+            remaining_s = max(DISARM_PATIENCE_S - flight.land_detect_s, 0.0)
+            end_s = self.clock_s + remaining_s
+            await self._until(
+                lambda: not self.armed or self.clock_s >= end_s,
+                10.0 * remaining_s + 30.0,
+                "the control loop stalled",
+            )
+            if self.armed:
+                self._finish(
+                    Ending.NOT_DISARMED,
+                    f"touched down, but its land detector had not agreed after "
+                    f"{DISARM_PATIENCE_S:g} s: the autopilot's landing mode has it, armed",
+                    release=True,
+                )
+                return
+            reason = "touched down; its landing mode disarmed it once its land detector agreed"
+        elif outcome is procedures.Disarm.REFUSED:
             self._event("disarm_failed", level="error", error=refusals[-1])
             self._autopilot_land()
             self._finish(
@@ -1060,10 +1127,13 @@ class VehicleAgent:
                 " the autopilot's landing mode has it, armed",
                 release=True,
             )
-        elif self.phase == Phase.TOUCHDOWN:
+            return
+        else:
+            reason = "touched down and disarmed"
+        if self.phase == Phase.TOUCHDOWN:
             self._finish(
                 Ending.LANDED if self.ending is None else self.ending,
-                self.ending_reason or "touched down and disarmed",
+                self.ending_reason or reason,
             )
 
     async def kill(self) -> None:

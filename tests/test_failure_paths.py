@@ -14,6 +14,7 @@ from structlog.testing import capture_logs
 from madrc_offboard import reference, vehicle
 from madrc_offboard.clock import TickClock
 from madrc_offboard.config import parse_config
+from madrc_offboard.mission import parse_mission
 from madrc_offboard.vehicle import Ending, FlightRefused, Phase, VehicleAgent
 
 
@@ -136,3 +137,55 @@ def test_a_crashed_tick_loop_is_said_and_lands(tmp_path, monkeypatch):
     assert agent.phase in (Phase.RELEASED, Phase.IDLE)
     assert "AUTO.LAND" in [r["mode"] for r in emulator.truth]
     assert np.isclose(float(emulator.truth[-1]["down_m"]), 0.0)
+
+
+def test_a_kill_during_the_take_off_is_not_undone(tmp_path):
+    """A kill while the take-off pre-streams (ArduPilot: GUIDED_NOGPS and ARM would both
+    be accepted): the take-off stops there — before, it woke after the pre-stream, put
+    the vehicle in its mode again, armed it and climbed."""
+    emulator = Emulator(tmp_path, "alpha", "--autopilot", "ardupilot", "--guid-options", "8")
+
+    async def run():
+        agent = _agent(emulator)
+        await _connected(agent)
+        try:
+            takeoff = asyncio.create_task(agent.takeoff(1.0))
+            await _until(lambda: agent.phase == Phase.PRESTREAM, 20, "the pre-stream")
+            await agent.kill()
+            with pytest.raises(FlightRefused, match="take-off ended"):
+                await takeoff
+            await asyncio.sleep(3.0)  # long enough for a mode change, an arm and a spool
+        finally:
+            await agent.stop()
+        return agent
+
+    agent = asyncio.run(asyncio.wait_for(run(), 90))
+    emulator.stop()
+    assert agent.ending == Ending.KILLED
+    assert all(r["armed"] == "0" for r in emulator.truth)
+
+
+def test_a_mission_waiting_on_a_crashed_loop_ends(tmp_path, monkeypatch):
+    """A mission in flight when the tick loop dies: its wait ends with the flight (the
+    waits are woken by the ticks, and the flight's end wakes them too) — not after the
+    mission's 24 h bound, with `fly` hanging."""
+    emulator = Emulator(tmp_path, "alpha")
+    mission = parse_mission("takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: 60.0}\n")
+
+    async def run():
+        agent = _agent(emulator)
+        await _connected(agent)
+        try:
+            await agent.takeoff(1.0)
+            flying = asyncio.create_task(agent.fly_mission(mission))
+            await asyncio.sleep(0.5)
+            monkeypatch.setattr(TickClock, "vehicle_ticks_due", _broken)
+            with pytest.raises(FlightRefused, match="loop crashed"):
+                await asyncio.wait_for(flying, 10.0)
+        finally:
+            await agent.stop()
+        return agent
+
+    agent = asyncio.run(asyncio.wait_for(run(), 90))
+    emulator.stop()
+    assert agent.ending == Ending.FAILED

@@ -186,19 +186,30 @@ def test_disarm_waits_for_a_slower_land_detector(tmp_path):
 
 
 def test_a_disarm_refused_for_long_goes_to_the_autopilots_landing(tmp_path):
-    """Its land detector needs 13 s: after flight.land_detect_s (4 s) waiting for it, then
-    refusals up to 10 s after touchdown, the autopilot's own landing mode is told to
-    finish (it disarms when its detector agrees); the vehicle stays down."""
+    """Its land detector needs 13 s: after flight.land_detect_s (4 s) waiting for it, no
+    DISARM is sent (it would be refused), the autopilot's own landing mode is told to
+    finish (it disarms when its detector agrees) and the flight ends NOT_DISARMED at
+    10 s; the vehicle stays down. Before: refused DISARMs each second for 10 s."""
     flight = fly_mission(
         tmp_path,
         HOP,
-        # DENIED, the emulator's refusal before issue 7: with PX4's own TEMPORARILY_REJECTED
-        # see test_fly_firmware.py::test_px4_disarm_refused_for_long_with_its_own_result
         scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0, "
         "disarm_refused_result: denied}\n",
     )
     assert flight.returncode == 11, flight.stderr[-2000:]  # not disarmed: not a clean end
-    assert "disarming was refused for 10 s" in flight.stderr.strip().splitlines()[-1]
-    assert flight.stderr.count('"disarm_refused"') >= 5 and '"disarm_failed"' in flight.stderr
+    assert "land detector had not agreed after 10 s" in flight.stderr.strip().splitlines()[-1]
+    assert '"disarm_refused"' not in flight.stderr and "Disarming denied" not in flight.stderr
     landed = next(i for i, r in enumerate(flight.truth) if r["mode"] == "AUTO.LAND")
     assert all(float(r["down_m"]) == 0.0 for r in flight.truth[landed:])
+
+
+def test_a_slow_land_detector_is_left_to_the_autopilots_landing_mode(tmp_path):
+    """Its land detector needs 6 s, longer than flight.land_detect_s (4 s): its own
+    landing mode is given the vehicle on the ground, disarms it once the detector agrees,
+    and that is a landing (exit 0) without a DISARM refused."""
+    flight = fly_mission(
+        tmp_path, HOP, scenario="autopilot: {land_detect_s: 6.0, disarm_after_landing_s: 0.0}\n"
+    )
+    _landed(flight)
+    assert "its landing mode disarmed it" in flight.stdout, flight.stdout
+    assert '"disarm_refused"' not in flight.stderr and "Disarming denied" not in flight.stderr

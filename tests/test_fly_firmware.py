@@ -78,28 +78,17 @@ def test_ardupilot_streams_and_land_detector(tmp_path):
     assert t[disarmed] - t[grounded] <= 6.0
 
 
-def test_px4_disarm_refused_for_long_with_its_own_result(tmp_path):
+def test_px4_slow_land_detector_gets_no_disarm_it_would_refuse(tmp_path):
     """As tests/test_fly.py::test_a_disarm_refused_for_long_goes_to_the_autopilots_landing,
-    with the result PX4 really gives a refused disarm: TEMPORARILY_REJECTED (not DENIED).
-    The refusals must still be counted in control time and end in the hand-over."""
+    with PX4's own refusal (TEMPORARILY_REJECTED): no DISARM is sent before its detector
+    agrees, so none is refused; the hand-over to AUTO.LAND at 4 s, NOT_DISARMED at 10 s."""
     flight = fly_mission(
         tmp_path, HOP, scenario="autopilot: {land_detect_s: 13.0, disarm_after_landing_s: 0.0}\n"
     )
-    lifted = next(i for i, r in enumerate(flight.truth) if float(r["down_m"]) < -0.1)
-    grounded = next(float(r["time_s"]) for r in flight.truth[lifted:] if float(r["down_m"]) >= 0.0)
-    disarmed = next((float(r["time_s"]) for r in flight.truth[lifted:] if r["armed"] == "0"), None)
-    refusals = flight.stderr.count('"disarm_refused"')
-    print(
-        f"px4 TEMPORARILY_REJECTED disarms: exit {flight.returncode}, {refusals} refusals "
-        f"logged, disarmed {None if disarmed is None else round(disarmed - grounded, 2)} s "
-        "after ground contact"
-    )
-    assert flight.returncode == 11 and refusals >= 5, (
-        "the agent retries a TEMPORARILY_REJECTED DISARM inside VehicleLink.command with "
-        "wall-time sleeps (asyncio.sleep(command_timeout_s)), so its control-time patience "
-        f"(10 s) and the hand-over to AUTO.LAND are bypassed: exit {flight.returncode}, "
-        f"{refusals} refusals logged, last line: {flight.stderr.strip().splitlines()[-1]}"
-    )
+    last = flight.stderr.strip().splitlines()[-1]
+    assert flight.returncode == 11 and "land detector had not agreed" in last, last
+    assert '"disarm_refused"' not in flight.stderr and "Disarming denied" not in flight.stderr
+    assert "AUTO.LAND" in [r["mode"] for r in flight.truth]
 
 
 # --- 5. ArduPilot's motors start late ---------------------------------------------------------

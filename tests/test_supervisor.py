@@ -24,7 +24,6 @@ OURS = 6 << 16  # PX4 OFFBOARD
 
 def _flying(**changes) -> Situation:
     situation = Situation(
-        now_s=100.0,
         clock_s=10.0,
         phase=Phase.FLYING,
         link_up=True,
@@ -121,6 +120,7 @@ def test_touchdown_once_on_the_ground_for_touchdown_s():
         (-0.5, 0.0, -0.2, False),  # stopped half a metre up, the reference 0.3 m below it
         (-0.4, 0.0, 0.6, True),  # … 1 m below it: held up (PX4's EKF read the ground -0.4)
         (-0.4, -0.3, 0.6, False),  # … but climbing: not held by the ground
+        (-0.8, 0.0, 0.6, False),  # a height estimate frozen 0.8 m up is not the ground
         (0.0, 0.0, 0.05, False),  # the reference not pushing: nothing says "ground"
     ],
 )

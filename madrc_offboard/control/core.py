@@ -342,8 +342,9 @@ def with_hover_thrust(
 
     Level at hover the down axis reads 0 = g − U1/m + z3_D, so z3_D = U1/m − g with
     U1/m the map's (Eq. 32 inverted) specific thrust at that command. Started from
-    zero instead, z3 has to learn it in the air: on PX4's SIH (hover 0.5 against the
-    map's 0.42, z3_D ≈ 2.7 m/s²) the take-off climbed 33–49 cm past its target.
+    zero instead, z3 has to learn it in the air: on PX4's SIH (MPC_THR_HOVER 0.5
+    against the map's 0.42: z3_D = 3.07 m/s² by Eq. 32) the take-off climbed 33–49 cm
+    past its target.
     The thrust effectiveness κ follows (``thrust_effectiveness``).
     """
     specific = params.thrust_model.specific_thrust(np.asarray(hover_thrust_mavlink, dtype=float))
