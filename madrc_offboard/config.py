@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .autopilots import DIALECTS
 from .control.core import ESTIMATORS, LAWS, ControllerParams
 from .control.eso import EsoGains
 from .control.kalman import KalmanNoise
@@ -323,7 +324,7 @@ class SimulationConfig:
 
 
 CLOCKS = ("realtime", "vehicle")
-AUTOPILOTS = ("auto", "px4", "ardupilot")
+AUTOPILOTS = ("auto", *DIALECTS)  # "auto": the HEARTBEAT's autopilot field decides
 
 
 @dataclass(frozen=True)
