@@ -34,8 +34,9 @@ study: install
 
 # Opt-in, not part of `make test`: flies the SITLs the user built (PX4_SITL, ARDUPILOT_SITL;
 # README "Flying real firmware"). Needs root (a network namespace per run).
+# SITL_ARGS passes options on, e.g. SITL_ARGS="--config config/autopilot-thrust.yaml".
 sitl-test: install
-	$(BIN)/python tools/sitl/sitl_test.py
+	$(BIN)/python tools/sitl/sitl_test.py $(SITL_ARGS)
 
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
