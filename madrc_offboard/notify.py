@@ -47,6 +47,7 @@ class Notifier:
             self.send(f"STATUS={status}")
 
     def stopping(self, status: str) -> None:
+        self._last_status = status  # the next tick's line, the same, is not sent again
         self.send("STOPPING=1", f"STATUS={status}")
 
     def tick(self, loop_name: str, expected: int) -> None:
