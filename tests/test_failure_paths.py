@@ -61,9 +61,11 @@ def _fly_then_break(emulator: Emulator, monkeypatch, target, name: str, on_tick=
             await agent.stop()
         return agent
 
-    with capture_logs() as logs:
-        agent = asyncio.run(asyncio.wait_for(run(), 120))
-    emulator.stop()
+    try:
+        with capture_logs() as logs:
+            agent = asyncio.run(asyncio.wait_for(run(), 120))
+    finally:
+        emulator.stop()
     return agent, logs
 
 
@@ -117,8 +119,10 @@ def test_an_error_in_the_take_off_disarms_on_the_ground(tmp_path, monkeypatch):
             await agent.stop()
         return agent, str(refused.value)
 
-    agent, why = asyncio.run(asyncio.wait_for(run(), 60))
-    emulator.stop()
+    try:
+        agent, why = asyncio.run(asyncio.wait_for(run(), 60))
+    finally:
+        emulator.stop()
     assert agent.ending == Ending.FAILED and "no climb" in agent.ending_reason, why
     truth = emulator.truth
     assert truth[-1]["armed"] == "0"
@@ -159,8 +163,10 @@ def test_a_kill_during_the_take_off_is_not_undone(tmp_path):
             await agent.stop()
         return agent
 
-    agent = asyncio.run(asyncio.wait_for(run(), 90))
-    emulator.stop()
+    try:
+        agent = asyncio.run(asyncio.wait_for(run(), 90))
+    finally:
+        emulator.stop()  # also when the flight's assertions fail: no emulator left behind
     assert agent.ending == Ending.KILLED
     assert all(r["armed"] == "0" for r in emulator.truth)
 
@@ -186,6 +192,8 @@ def test_a_mission_waiting_on_a_crashed_loop_ends(tmp_path, monkeypatch):
             await agent.stop()
         return agent
 
-    agent = asyncio.run(asyncio.wait_for(run(), 90))
-    emulator.stop()
+    try:
+        agent = asyncio.run(asyncio.wait_for(run(), 90))
+    finally:
+        emulator.stop()
     assert agent.ending == Ending.FAILED

@@ -54,8 +54,10 @@ def test_the_next_take_off_starts_from_what_the_last_flight_learned(tmp_path):
     scenario = tmp_path / "scenario.yaml"
     scenario.write_text("autopilot: {hover_thrust_param_error: -0.1}\n")
     emulator = Emulator(tmp_path, "alpha", "--scenario", str(scenario))
-    (first, first_thrust), (second, second_thrust) = _two_flights(emulator)
-    emulator.stop()
+    try:
+        (first, first_thrust), (second, second_thrust) = _two_flights(emulator)
+    finally:
+        emulator.stop()
     true_hover = first_thrust / 0.9
     print(f"hover thrust: parameter {first_thrust:.3f}, learned {second_thrust:.3f}")
     assert first == "MPC_THR_HOVER" and second == "last flight"
@@ -64,7 +66,9 @@ def test_the_next_take_off_starts_from_what_the_last_flight_learned(tmp_path):
 
 def test_without_kappa_the_autopilots_hover_is_read_every_take_off(tmp_path):
     emulator = Emulator(tmp_path, "alpha")
-    flights = _two_flights(emulator, "controller: {estimate_thrust_effectiveness: false}\n")
-    emulator.stop()
+    try:
+        flights = _two_flights(emulator, "controller: {estimate_thrust_effectiveness: false}\n")
+    finally:
+        emulator.stop()
     assert [source for source, _ in flights] == ["MPC_THR_HOVER", "MPC_THR_HOVER"]
     assert flights[0][1] == pytest.approx(flights[1][1])
