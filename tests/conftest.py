@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from mavclient import ScriptedClient
 
 from madrc_offboard.config import Config, controller_params, load_config, packaged_config_path
 
@@ -26,3 +27,11 @@ def default_params(default_config):
 @pytest.fixture
 def rng() -> np.random.Generator:
     return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def client():
+    """A scripted MAVLink client (tests/mavclient.py) for an emulator test, closed after."""
+    c = ScriptedClient()
+    yield c
+    c.close()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import os
 import signal
@@ -13,6 +14,16 @@ from pathlib import Path
 from flights import EXECUTABLE, emulator_command, free_udp_port, read_csv
 
 from madrc_offboard import control_socket
+
+
+async def wait_until(condition, timeout_s: float, what: str) -> None:
+    """In a test's own event loop: poll ``condition`` every 20 ms; AssertionError after
+    ``timeout_s``, naming ``what``."""
+    for _ in range(round(timeout_s / 0.02)):
+        if condition():
+            return
+        await asyncio.sleep(0.02)
+    raise AssertionError(f"timed out: {what}")
 
 
 class Emulator:

@@ -11,13 +11,6 @@ from madrc_offboard.mavlink import mavlink
 QUIET = ("--noise-position", "0", "--noise-attitude", "0")
 
 
-@pytest.fixture
-def client():
-    c = ScriptedClient()
-    yield c
-    c.close()
-
-
 def _take_off(c: ScriptedClient, yaw: float = 0.0, down_m: float = -5.0) -> None:
     c.wait(lambda: c.heartbeat() is not None, 10)
     for message_id in (mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED, mavlink.MAVLINK_MSG_ID_ATTITUDE):

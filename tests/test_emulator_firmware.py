@@ -25,13 +25,6 @@ ON_GROUND, IN_AIR = mavlink.MAV_LANDED_STATE_ON_GROUND, mavlink.MAV_LANDED_STATE
 QUIET = ("--noise-position", "0", "--noise-attitude", "0")
 
 
-@pytest.fixture
-def client():
-    c = ScriptedClient()
-    yield c
-    c.close()
-
-
 def _scenario(tmp_path, text: str) -> tuple[str, str]:
     path = tmp_path / "scenario.yaml"
     path.write_text(text)

@@ -23,13 +23,6 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 ON_GROUND = mavlink.MAV_LANDED_STATE_ON_GROUND
 
 
-@pytest.fixture
-def client():
-    c = ScriptedClient()
-    yield c
-    c.close()
-
-
 def _enter_external_mode(c: ScriptedClient, flavour: str) -> None:
     if flavour == "px4":
         c.command(mavlink.MAV_CMD_DO_SET_MODE, 1, 6)

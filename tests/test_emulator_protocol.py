@@ -15,13 +15,6 @@ ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
 POSITION = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 
-@pytest.fixture
-def client():
-    c = ScriptedClient()
-    yield c
-    c.close()
-
-
 def _frame(c: ScriptedClient, message) -> bytes:
     return pack(c.conn.mav, message)
 

@@ -8,7 +8,7 @@ import asyncio
 
 import numpy as np
 import pytest
-from services import Emulator
+from services import Emulator, wait_until
 from structlog.testing import capture_logs
 
 from madrc_offboard import reference, vehicle
@@ -26,17 +26,11 @@ def _agent(emulator: Emulator) -> VehicleAgent:
     return VehicleAgent(config.vehicles[0], config, None)
 
 
-async def _until(condition, timeout_s: float, what: str) -> None:
-    for _ in range(round(timeout_s / 0.02)):
-        if condition():
-            return
-        await asyncio.sleep(0.02)
-    raise AssertionError(f"timed out: {what}")
-
-
 async def _connected(agent: VehicleAgent) -> None:
     await agent.start()
-    await _until(lambda: agent.heartbeat is not None and agent.sample is not None, 20, "vehicle")
+    await wait_until(
+        lambda: agent.heartbeat is not None and agent.sample is not None, 20, "vehicle"
+    )
 
 
 def _broken(*args, **kwargs):
@@ -55,8 +49,8 @@ def _fly_then_break(emulator: Emulator, monkeypatch, target, name: str, on_tick=
         try:
             await agent.takeoff(1.0)
             monkeypatch.setattr(target, name, _broken)
-            await _until(lambda: agent.ending is not None, 10, "the flight to end")
-            await _until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
+            await wait_until(lambda: agent.ending is not None, 10, "the flight to end")
+            await wait_until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
         finally:
             await agent.stop()
         return agent
@@ -114,7 +108,7 @@ def test_an_error_in_the_take_off_disarms_on_the_ground(tmp_path, monkeypatch):
         try:
             with pytest.raises(FlightRefused, match="take-off failed") as refused:
                 await agent.takeoff(1.0)
-            await _until(lambda: not agent.armed, 10, "disarmed")
+            await wait_until(lambda: not agent.armed, 10, "disarmed")
         finally:
             await agent.stop()
         return agent, str(refused.value)
@@ -154,7 +148,7 @@ def test_a_kill_during_the_take_off_is_not_undone(tmp_path):
         await _connected(agent)
         try:
             takeoff = asyncio.create_task(agent.takeoff(1.0))
-            await _until(lambda: agent.phase == Phase.PRESTREAM, 20, "the pre-stream")
+            await wait_until(lambda: agent.phase == Phase.PRESTREAM, 20, "the pre-stream")
             await agent.kill()
             with pytest.raises(FlightRefused, match="take-off ended"):
                 await takeoff

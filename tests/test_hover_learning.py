@@ -5,21 +5,13 @@ autopilot's again when κ is not estimated — in-process agent, lockstep emulat
 import asyncio
 
 import pytest
-from services import Emulator
+from services import Emulator, wait_until
 
 from madrc_offboard.config import parse_config
 from madrc_offboard.mission import parse_mission
 from madrc_offboard.vehicle import Phase, VehicleAgent
 
 HOLD = parse_mission("takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: 4.0}\n")
-
-
-async def _until(condition, timeout_s: float, what: str) -> None:
-    for _ in range(round(timeout_s / 0.02)):
-        if condition():
-            return
-        await asyncio.sleep(0.02)
-    raise AssertionError(f"timed out: {what}")
 
 
 def _two_flights(emulator: Emulator, extra: str = "") -> list[tuple[str, float]]:
@@ -33,13 +25,13 @@ def _two_flights(emulator: Emulator, extra: str = "") -> list[tuple[str, float]]
         await agent.start()
         seen = []
         try:
-            await _until(lambda: agent.sample is not None, 20, "the vehicle")
+            await wait_until(lambda: agent.sample is not None, 20, "the vehicle")
             for _ in range(2):
                 await agent.takeoff(1.0)
                 seen.append((agent.hover_source, agent.hover_thrust))
                 await agent.fly_mission(HOLD)
                 await agent.land()
-                await _until(lambda: agent.phase == Phase.IDLE, 20, "idle after landing")
+                await wait_until(lambda: agent.phase == Phase.IDLE, 20, "idle after landing")
         finally:
             await agent.stop()
         return seen
