@@ -73,12 +73,7 @@ class Commander:
     def send_now(self, spec: CommandSpec) -> None:
         """Once, now, no ACK awaited: for the paths that cannot wait (they resend, or
         hand the vehicle over)."""
-        values = (*spec.params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
-        self.link.send(
-            mavlink.MAVLink_command_long_message(
-                self.link.target_system, self.link.target_component, spec.command, 0, *values
-            )
-        )
+        self.link.command_long(spec.command, spec.params)
 
     async def read_param(self, name: str) -> float:
         """The parameter's value: asked, retried, answered by a PARAM_VALUE that came

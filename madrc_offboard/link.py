@@ -287,6 +287,15 @@ class VehicleLink:
             )
         )
 
+    def command_long(self, command: int, params: tuple[float, ...], confirmation: int = 0) -> None:
+        """COMMAND_LONG to the vehicle, once, its params padded to seven with zeros."""
+        values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        self.send(
+            mavlink.MAVLink_command_long_message(
+                self.target_system, self.target_component, command, confirmation, *values
+            )
+        )
+
     async def command(
         self,
         name: str,
@@ -307,7 +316,6 @@ class VehicleLink:
         TEMPORARILY_REJECTED raises at once, for the caller that paces its own retries
         (PX4 answers a disarm its land detector does not allow so).
         """
-        values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
         last_refusal = None
         for attempt in range(retries + 1):
             if done is not None and done():
@@ -315,11 +323,7 @@ class VehicleLink:
             future = asyncio.get_running_loop().create_future()
             self._acks[command] = future
             self._in_progress.discard(command)
-            self.send(
-                mavlink.MAVLink_command_long_message(
-                    self.target_system, self.target_component, command, min(attempt, 255), *values
-                )
-            )
+            self.command_long(command, params, min(attempt, 255))
             result = await self._wait(future, timeout_s, done)
             if result is None and command in self._in_progress:  # under way: wait for its end
                 result = await self._wait(future, IN_PROGRESS_PATIENCE * timeout_s, done)
