@@ -190,3 +190,44 @@ def iter_fields(cls: type, prefix: str = "") -> typing.Iterator[tuple[str, datac
             yield from iter_fields(typing.get_args(kind)[0], f"{path}[].")
         else:
             yield path, spec
+
+
+def dump_yaml(config: object) -> str:
+    """A configuration dataclass as YAML, every field with its meaning, unit, range and
+    source as a comment (config/*.yaml, and the site files ``identify`` and ``tune`` write)."""
+    return "\n".join(_dump(config, 0, [])) + "\n"
+
+
+def _dump(obj: object, indent: int, out: list[str]) -> list[str]:
+    hints = typing.get_type_hints(type(obj))
+    for f in dataclasses.fields(obj):
+        v = getattr(obj, f.name)
+        pad = "  " * indent
+        if dataclasses.is_dataclass(hints[f.name]):
+            doc = (hints[f.name].__doc__ or "").strip().splitlines()[0]
+            out.append(f"{pad}{f.name}:{'  # ' + doc if doc else ''}")
+            _dump(v, indent + 1, out)
+        elif isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0]):
+            doc = (type(v[0]).__doc__ or "").strip().splitlines()[0]
+            out.append(f"{pad}{f.name}:  # a list; {doc}")
+            for item in v:
+                sub = _dump(item, indent + 2, [])
+                sub[0] = pad + "  - " + sub[0].lstrip()
+                out.extend(sub)
+        else:
+            m = f.metadata
+            if isinstance(v, bool):
+                s = "true" if v else "false"
+            elif isinstance(v, str):
+                s = v if v else '""'
+            elif isinstance(v, tuple):
+                s = "[" + ", ".join(repr(x) for x in v) + "]"
+            else:
+                s = repr(v)
+            rng = ""
+            if m["choices"]:
+                rng = " | ".join(m["choices"])
+            elif m["low"] is not None:
+                rng = f"{'(' if m['low_open'] else '['}{m['low']}, {m['high']}]"
+            out.append(f"{pad}{f.name}: {s}  # {m['doc']} [{m['unit']}] {rng}; {m['paper']}")
+    return out

@@ -2,13 +2,15 @@
 
 import dataclasses
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
-from madrc_offboard.config import controller_params
+from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.control import core
 from madrc_offboard.control.attitude import euler_from_quaternion, tilt_rad
+from madrc_offboard.study import scenarios as sc
 from madrc_offboard.study.scenarios import CONTROLLERS, START_NED_M
 from madrc_offboard.study.simulate import simulate
 from sim_bridge import plant
@@ -208,3 +210,28 @@ def test_tracks_north_at_any_heading(default_params, yaw_deg):
     assert np.mean(np.linalg.norm(final - [1.0, 0.0, -1.0], axis=1)) < 0.01
     assert trace.position_ned_m[:, 0, 0].max() < 1.05
     assert np.abs(trace.position_ned_m[:, 0, 1]).max() < 0.03  # no cross-track excursion
+
+
+def test_conservative_gains_damp_a_vehicle_the_default_limit_cycles_on():
+    """core.conservative: on the bring-up issue's vehicle (T 0.15 s, τ 0.20 s, mass ×1.3,
+    drag 0.3 /s) the default's unit ramp limit-cycles; the conservative gains settle it."""
+    config = load_config(None)
+    default = controller_params(config)
+    slow = core.conservative(default)
+    assert slow.kp[0] == core.CONSERVATIVE_KP and slow.kp[2] == default.kp[2]
+    assert np.all(slow.td_r0_m_s2[:2] <= core.CONSERVATIVE_R0_M_S2)
+    runs = ((sc.SCENARIO_BY_NAME["ramp_1"], sc.Mismatch(0.15 / 0.08, 0.20 / 0.12, 1.3)),)
+    start_tick = round(sc.PREROLL_S / default.step_s)
+    ticks = start_tick + round(sc.SCORED_S / default.step_s)
+    time_s = (np.arange(ticks) - start_tick) * default.step_s
+    reference = sc.reference(runs[0][0], time_s)[:, None, :]
+    vehicle = replace(sc.plant_for(config, runs), linear_drag_per_s=0.3)
+    scores = [
+        sc.Batch(runs, simulate(p, vehicle, reference, sc.START_NED_M, 1), start_tick).scores(
+            default.step_s
+        )[0]
+        for p in (default, slow)
+    ]
+    assert scores[0].tilt_std_deg > 10.0 and scores[0].settle_s is None
+    assert scores[1].tilt_std_deg < 1.0 and scores[1].settle_s is not None
+    assert scores[1].overshoot_cm < 6.0

@@ -8,47 +8,11 @@ every field is written out with its comment.
 
 import dataclasses
 import sys
-import typing
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from madrc_offboard import config as C
-
-
-def dump(obj, indent=0, out=None):
-    hints = typing.get_type_hints(type(obj))
-    for f in dataclasses.fields(obj):
-        v = getattr(obj, f.name)
-        pad = "  " * indent
-        if dataclasses.is_dataclass(hints[f.name]):
-            doc = (hints[f.name].__doc__ or "").strip().splitlines()[0]
-            out.append(f"{pad}{f.name}:{'  # ' + doc if doc else ''}")
-            dump(v, indent + 1, out)
-        elif isinstance(v, tuple) and v and dataclasses.is_dataclass(v[0]):
-            doc = (type(v[0]).__doc__ or "").strip().splitlines()[0]
-            out.append(f"{pad}{f.name}:  # a list; {doc}")
-            for item in v:
-                sub = dump(item, indent + 2, [])
-                sub[0] = pad + "  - " + sub[0].lstrip()
-                out.extend(sub)
-        else:
-            m = f.metadata
-            if isinstance(v, bool):
-                s = "true" if v else "false"
-            elif isinstance(v, str):
-                s = v if v else '""'
-            elif isinstance(v, tuple):
-                s = "[" + ", ".join(repr(x) for x in v) + "]"
-            else:
-                s = repr(v)
-            rng = ""
-            if m["choices"]:
-                rng = " | ".join(m["choices"])
-            elif m["low"] is not None:
-                rng = f"{'(' if m['low_open'] else '['}{m['low']}, {m['high']}]"
-            unit = m["unit"]
-            out.append(f"{pad}{f.name}: {s}  # {m['doc']} [{unit}] {rng}; {m['paper']}")
-    return out
+from madrc_offboard.schema import dump_yaml
 
 
 def R(obj, **kw):
@@ -57,7 +21,7 @@ def R(obj, **kw):
 
 def write(name, cfg, header):
     (Path(__file__).resolve().parents[1] / "config" / name).open("w").write(
-        header.strip() + "\n\n" + "\n".join(dump(cfg, 0, [])) + "\n"
+        header.strip() + "\n\n" + dump_yaml(cfg)
     )
 
 

@@ -356,6 +356,38 @@ def with_hover_thrust(
     return replace(state, z3=z3, history=history, thrust_effectiveness=effectiveness)
 
 
+# Horizontal gains of the conservative hold (``conservative``): kp (m/s)/m^αp, kv 1/s,
+# TD r0 m/s². Measured on the unit ramp (study.simulate, seed 1) with the default model
+# (T 0.08 s, τ 0.12 s) flying vehicles it does not know: at T 0.15 s, τ 0.20 s, mass ×1.3,
+# drag 0.3 /s the default limit-cycles (tilt std 17.9°, overshoot 17.8 cm, never
+# settles) where these settle in 3.9 s (overshoot 4.1 cm, tilt std 0.45°); at T 0.20 s,
+# τ 0.25 s, ×1.3, 0.4 /s in 4.3 s (11.9 cm); at T 0.05 s, τ 0.06 s, ×0.7 in 2.1 s; on the
+# paper's vehicle in 2.3 s (the default: 1.5 s).
+CONSERVATIVE_KP = 1.0
+CONSERVATIVE_KV = 3.0
+CONSERVATIVE_R0_M_S2 = 1.0
+
+
+def conservative(params: ControllerParams) -> ControllerParams:
+    """The same controller with its horizontal cascade (Eq. 29) and TD (Eq. 26) slowed to
+    gains that stay damped on vehicles far slower or more delayed than the model: what the
+    oscillation guard holds and lands with, and what the identification flight flies on.
+    Gains already lower than these are kept; the altitude channel is unchanged."""
+
+    def capped(values: np.ndarray, cap: float) -> np.ndarray:
+        shape = np.broadcast_shapes(np.shape(values), (3,))
+        values = np.array(np.broadcast_to(values, shape), dtype=float)
+        values[..., HORIZONTAL] = np.minimum(values[..., HORIZONTAL], cap)
+        return values
+
+    return replace(
+        params,
+        kp=capped(params.kp, CONSERVATIVE_KP),
+        kv=capped(params.kv, CONSERVATIVE_KV),
+        td_r0_m_s2=capped(params.td_r0_m_s2, CONSERVATIVE_R0_M_S2),
+    )
+
+
 def hover_thrust(params: ControllerParams, state: ControllerState | None) -> np.ndarray:
     """MAVLink thrust (N,) that holds the vehicle level, as the controller now believes:
     the thrust map at the κ of the last tick (1 before the first: one vehicle)."""
