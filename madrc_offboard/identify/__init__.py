@@ -1,0 +1,1 @@
+"""Bring-up, step 1: identify the vehicle's model from flight (issue 8)."""

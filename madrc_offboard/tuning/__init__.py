@@ -1,0 +1,1 @@
+"""Bring-up, step 2: tune the controller's gains by batch simulation (issue 8)."""
