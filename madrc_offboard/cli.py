@@ -60,6 +60,97 @@ def _fly(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
+EXIT_IDENTIFICATION_ABORTED = 13
+EXIT_FIT_UNAVAILABLE = 14
+
+
+def _identify(args: argparse.Namespace) -> int:
+    """``identify --connect URL --out DIR`` flies the identification flight, then fits;
+    ``identify LOG_DIR... --out DIR`` fits flights already recorded."""
+    from .config import load_config
+
+    name = "madrc-offboard identify"
+    if bool(args.connect) == bool(args.log_dirs):
+        print(
+            f"{name}: give either --connect URL (fly an identification flight) or "
+            "LOG_DIR... (fit flights already recorded), not both and not neither",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
+    if args.fly_only and not args.connect:
+        print(f"{name}: --fly-only needs --connect URL", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        print(f"{name}: --out {out} exists and is not a directory", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    log_dirs = [Path(d) for d in args.log_dirs]
+    for directory in log_dirs:
+        missing = [f for f in ("control.csv", "flight.tlog") if not (directory / f).is_file()]
+        if missing:
+            print(
+                f"{name}: {directory} is not a flight log directory (no {', '.join(missing)})",
+                file=sys.stderr,
+            )
+            return EXIT_BAD_INPUT
+    config = load_config(args.config)  # a bad configuration is refused before any flight
+    if args.altitude is not None and not 0.5 <= args.altitude <= config.safety.ceiling_m:
+        print(
+            f"{name}: --altitude {args.altitude} m must be in [0.5, {config.safety.ceiling_m}] "
+            "(safety.ceiling_m)",
+            file=sys.stderr,
+        )
+        return EXIT_BAD_INPUT
+    if args.connect:
+        code, flown = _identification_flight(args, config, out)
+        if code != EXIT_OK or args.fly_only:
+            return code
+        log_dirs = [flown]
+    try:
+        from .identify.fit import identify_flights
+        from .identify.report import write_results
+    except ImportError as error:
+        print(f"{name}: the fit is not available: {error}", file=sys.stderr)
+        return EXIT_FIT_UNAVAILABLE
+    identification = identify_flights(log_dirs, config)
+    written = write_results(identification, config, out)
+    print(f"identify: wrote {out / 'vehicle.yaml'} and {out / 'identify.md'}")
+    if written:
+        print("files: " + ", ".join(str(p) for p in written))
+    return EXIT_OK
+
+
+def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple[int, Path | None]:
+    import asyncio
+
+    from .identify.flight import Plan, identification_flight
+    from .logs import configure
+
+    configure()
+    out.mkdir(parents=True, exist_ok=True)
+    plan = Plan() if args.altitude is None else Plan(altitude_m=args.altitude)
+    outcome = asyncio.run(identification_flight(config, args.connect, out, plan))
+    result = outcome.result
+    where = f"; log {result.log_directory}" if result.log_directory else ""
+    excursion = (
+        f"; largest excursion from the hover point {outcome.largest_excursion_m:.3f} m"
+        if outcome.largest_excursion_m is not None
+        else ""
+    )
+    line = f"identify: flight {result.ending} after {result.duration_s:.1f} s"
+    if result.reason:
+        line += f": {result.reason}"
+    if result.exit_code != 0:
+        print(line + where, file=sys.stderr)
+        return result.exit_code, None
+    if not outcome.complete:
+        why = outcome.aborted or (outcome.excitation.reason if outcome.excitation else "")
+        print(f"{line}; identification incomplete: {why}{excursion}{where}", file=sys.stderr)
+        return EXIT_IDENTIFICATION_ABORTED, None
+    print(line + excursion + where)
+    return EXIT_OK, result.log_directory
+
+
 def _report(args: argparse.Namespace) -> int:
     from .flight_report import report, summary_lines
 
@@ -268,6 +359,34 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_argument("--log-dir", help="where the flight log directory goes")
     fly.set_defaults(handler=_fly)
+    identify = commands.add_parser(
+        "identify",
+        help="identify the vehicle's model: fly an identification flight (--connect) or fit "
+        "recorded flights (LOG_DIR...)",
+        description="With --connect: take off, excite roll, pitch and thrust on top of the "
+        "closed loop (conservative gains) inside a 1 m box, fly a slow pass for the drag, "
+        "land and disarm; then fit. With LOG_DIR...: fit flights already recorded. Writes "
+        "OUT/vehicle.yaml (a site configuration) and OUT/identify.md with plots; the "
+        "flight's logs go to OUT/flight-logs/.",
+    )
+    identify.add_argument(
+        "log_dirs", nargs="*", metavar="LOG_DIR", help="flight log directories to fit"
+    )
+    identify.add_argument("--connect", help="pymavlink connection string: fly the flight")
+    identify.add_argument(
+        "--config",
+        help="configuration file: the model and link flown with (default: the packaged one)",
+    )
+    identify.add_argument("--out", required=True, help="output directory")
+    identify.add_argument(
+        "--altitude", type=float, help="hover height above the take-off point (default 1.5 m)"
+    )
+    identify.add_argument(
+        "--fly-only",
+        action="store_true",
+        help="fly the identification flight and keep its logs; fit later with identify LOG_DIR",
+    )
+    identify.set_defaults(handler=_identify)
     report = commands.add_parser(
         "report",
         help="figures and plots from a flight log",

@@ -58,6 +58,13 @@ CONTROL_FIELDS = (
     "att_yaw_rad",
     "latency_ms",
     "period_ms",
+    # the identification flight's excitation (issue 8), inside cmd_*: body roll and pitch
+    # offsets (rad), specific-thrust offset U1/m (m/s²); ident_segment says what is
+    # excited (hover, roll, pitch, thrust, paused, drag_pass; empty otherwise)
+    "exc_roll_rad",
+    "exc_pitch_rad",
+    "exc_thrust_m_s2",
+    "ident_segment",
 )
 
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -61,6 +62,21 @@ def default_log_root(config: Config, override: str | Path | None) -> Path:
 async def fly(
     config: Config, mission: Mission, connect: str | None = None, log_dir: str | Path | None = None
 ) -> FlightResult:
+    async def procedure(agent: VehicleAgent) -> None:
+        await _flight(agent, mission)
+
+    return await run_flight(config, procedure, connect, log_dir)
+
+
+async def run_flight(
+    config: Config,
+    procedure: Callable[[VehicleAgent], Awaitable[None]],
+    connect: str | None = None,
+    log_dir: str | Path | None = None,
+) -> FlightResult:
+    """Connect, run ``procedure(agent)`` — the flight: take-off to landing — and stop;
+    SIGTERM or SIGINT lands the vehicle. ``fly``'s mission and the identification
+    flight (``identify.flight``) are two such procedures."""
     link_config = replace_connect(config.vehicles[0], connect)
     agent = VehicleAgent(link_config, config, default_log_root(config, log_dir))
     started = time.monotonic()
@@ -74,7 +90,7 @@ async def fly(
         raise
     log_directory = None
     try:
-        flight = asyncio.create_task(_flight(agent, mission))
+        flight = asyncio.create_task(procedure(agent))
         stopper = asyncio.create_task(stop.wait())
         done, _ = await asyncio.wait({flight, stopper}, return_when=asyncio.FIRST_COMPLETED)
         log_directory = agent.flight_directory
@@ -105,6 +121,16 @@ async def fly(
 
 
 async def _flight(agent: VehicleAgent, mission: Mission) -> None:
+    await wait_for_vehicle(agent)
+    # the take-off waits for the rest: streams, position, a healthy estimator
+    await agent.takeoff(mission.takeoff_altitude_m)
+    await agent.fly_mission(mission)
+    if mission.land:
+        await agent.land()
+
+
+async def wait_for_vehicle(agent: VehicleAgent) -> None:
+    """Until the vehicle's first HEARTBEAT; FlightRefused after DISCOVERY_S."""
     deadline = time.monotonic() + DISCOVERY_S
     while agent.heartbeat is None:
         if time.monotonic() > deadline:
@@ -112,11 +138,6 @@ async def _flight(agent: VehicleAgent, mission: Mission) -> None:
                 f"{agent.name}: no vehicle (HEARTBEAT) on {agent.link.url} within {DISCOVERY_S:g} s"
             )
         await asyncio.sleep(0.05)
-    # the take-off waits for the rest: streams, position, a healthy estimator
-    await agent.takeoff(mission.takeoff_altitude_m)
-    await agent.fly_mission(mission)
-    if mission.land:
-        await agent.land()
 
 
 async def _land_on_signal(agent: VehicleAgent, bound_s: float) -> None:

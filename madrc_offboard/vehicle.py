@@ -26,7 +26,7 @@ import asyncio
 import math
 import time
 from collections import deque
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +41,7 @@ from .control import core
 from .errors import ConfigError
 from .flight_report import percentiles
 from .flightlog import FlightLog, flight_directory
+from .identify import excitation as exc
 from .link import VehicleLink
 from .mission import Mission, check_mission
 from .reference import Shaper
@@ -59,6 +60,25 @@ STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the stre
 STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
 STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
+
+
+@dataclass
+class Identification:
+    """The identification flight under way (issue 8): the hover point its box is
+    around, the excitation programme being flown (None between programmes: the
+    drag pass) and how far it has got. ``segment`` is logged while no programme runs."""
+
+    hover_ned_m: np.ndarray
+    box: exc.Box
+    segment: str = ""
+    programme: exc.Programme | None = None
+    progress: exc.Progress = field(default_factory=exc.Progress)
+    budget_s: float = math.inf
+    # U1/m (m/s², the model's) that holds it at the programme's start: the thrust offsets'
+    # base, fixed — κ's estimate moves with the thrust steps themselves
+    hover_specific_m_s2: float = 0.0
+    aborted: str = ""  # why the box was left: the flight lands
+    largest_excursion_m: float = 0.0
 
 
 class VehicleAgent:
@@ -146,6 +166,8 @@ class VehicleAgent:
         self._waiters: list[tuple[object, asyncio.Future]] = []  # (condition, future): _until
         self._flights = 0  # flights ended: a take-off that sees it change stops
         self.on_tick = None  # the daemon's hook: watchdog and status
+        self.identification: Identification | None = None
+        self.offsets = exc.NO_OFFSETS  # this tick's excitation (identification flight)
 
     # --- what the vehicle says, for the daemon and the tests ------------------------------
 
@@ -435,6 +457,7 @@ class VehicleAgent:
             self._used_seq = sample.seq
             self.sample_clock_s = self.clock_s
         self._supervise(now)
+        self._watch_identification()
         command = self._setpoint(now, fresh)
         if command is None:  # nothing is ours to send: a healthy tick all the same
             self._ticked()
@@ -590,7 +613,19 @@ class VehicleAgent:
             shaped.velocity_ned_m_s[None, :],
             shaped.accel_ned_m_s2[None, :],
         )
-        self.state, command, telemetry = core.step(self.params, self.state, reference, measurement)
+        offsets = self.offsets
+        excitation = (
+            None
+            if offsets is exc.NO_OFFSETS or phase != Phase.FLYING
+            else core.Excitation(
+                np.array([offsets.roll_rad]),
+                np.array([offsets.pitch_rad]),
+                np.array([offsets.specific_thrust_m_s2]),
+            )
+        )
+        self.state, command, telemetry = core.step(
+            self.params, self.state, reference, measurement, excitation
+        )
         if phase == Phase.STALE_HOLD:
             thrust = self._hover_thrust()
             self.state = core.record_sent(
@@ -636,7 +671,105 @@ class VehicleAgent:
             f"{latency:.3f}" if latency is not None else "",
             f"{self.periods_ms[-1]:.3f}" if self.periods_ms else "",
         ]
+        offsets = self.offsets if self.phase == Phase.FLYING else exc.NO_OFFSETS
+        identification = self.identification
+        segment = offsets.segment or (identification.segment if identification else "")
+        row += [
+            f"{offsets.roll_rad:.5f}",
+            f"{offsets.pitch_rad:.5f}",
+            f"{offsets.specific_thrust_m_s2:.5f}",
+            segment if self.phase == Phase.FLYING else "",
+        ]
         self.flight.row(row)
+
+    # --- the identification flight (issue 8) ---------------------------------------------------
+
+    def begin_identification(self, box: exc.Box) -> None:
+        """The box is kept around the hover point from now on (``_watch_identification``)."""
+        if self.phase != Phase.FLYING or self.mission_active:
+            raise FlightRefused(
+                f"{self.name}: identification needs the vehicle hovering (it is {self.phase})"
+            )
+        self.identification = Identification(self.shaper.position.copy(), box)
+        self._event(
+            "identification_started",
+            hover=np.round(self.identification.hover_ned_m, 3).tolist(),
+            box_m=2 * box.abort_m,
+        )
+
+    def end_identification(self) -> Identification | None:
+        identification, self.identification = self.identification, None
+        self.offsets = exc.NO_OFFSETS
+        return identification
+
+    async def excite(self, programme: exc.Programme, budget_s: float = math.inf) -> exc.Progress:
+        """Fly ``programme`` on top of the loop from the hover; returns its progress at
+        the end (DONE, or ABORT: the vehicle left the box and is landing)."""
+        identification = self.identification
+        if identification is None or identification.aborted:
+            raise FlightRefused(f"{self.name}: no identification under way")
+        identification.programme = programme
+        identification.progress = exc.Progress()
+        identification.budget_s = budget_s
+        identification.hover_specific_m_s2 = self._specific(self._hover_thrust())
+        self._event("excitation_started", duration_s=round(programme.duration_s, 2))
+        await self._until(
+            lambda: (
+                identification.progress.verdict != exc.RUNNING
+                or self.phase not in (Phase.FLYING, Phase.STALE_HOLD)
+            ),
+            10.0 * budget_s + 60.0 if math.isfinite(budget_s) else 86_400.0,
+            "the excitation did not end",
+        )
+        identification.programme = None
+        self.offsets = exc.NO_OFFSETS
+        progress = identification.progress
+        self._event(
+            "excitation_ended",
+            verdict=progress.verdict,
+            reason=progress.reason,
+            pauses=progress.pauses,
+            largest_excursion_m=round(progress.largest_excursion_m, 3),
+        )
+        return progress
+
+    def _watch_identification(self) -> None:
+        """Each tick while identifying, in FLYING: the box around the hover point, and the
+        programme's offsets for this tick (``excitation.advance``). Beyond the box the
+        identification is abandoned and the vehicle lands, with the reason."""
+        identification = self.identification
+        self.offsets = exc.NO_OFFSETS
+        if identification is None or identification.aborted or self.phase != Phase.FLYING:
+            return
+        if self.sample is None:
+            return
+        excursion = exc.excursion_m(self.sample.position_ned_m, identification.hover_ned_m)
+        identification.largest_excursion_m = max(identification.largest_excursion_m, excursion)
+        programme = identification.programme
+        if programme is not None:
+            identification.progress, self.offsets = exc.advance(
+                programme,
+                identification.box,
+                identification.progress,
+                self.step_s,
+                excursion,
+                identification.hover_specific_m_s2,
+                identification.budget_s,
+            )
+            if identification.progress.verdict == exc.ABORT:
+                self._abort_identification(identification.progress.reason)
+        elif excursion > identification.box.abort_m:
+            box = 2 * identification.box.abort_m
+            self._abort_identification(
+                f"left the {box:g} m box around the hover point by {excursion:.2f} m"
+            )
+
+    def _abort_identification(self, reason: str) -> None:
+        self.identification.aborted = reason
+        self.offsets = exc.NO_OFFSETS
+        self._event("identification_aborted", level="warning", reason=reason)
+        self.mission_active = False
+        self._begin_landing(reason=f"identification aborted: {reason}")
 
     # --- supervision: the pure rules, carried out here -----------------------------------------
 

@@ -91,8 +91,69 @@ def fly_mission(
 ) -> Flight:
     """Fly ``mission`` with `fly` against a lockstep emulator; ``scenario``, if given, is
     the emulator's scenario YAML."""
-    port = free_udp_port()
     (tmp_path / "mission.yaml").write_text(mission)
+    return _against_emulator(
+        tmp_path,
+        lambda port, config_path: fly_command(
+            tmp_path / "mission.yaml", config_path, port, tmp_path / "logs"
+        ),
+        tmp_path / "logs",
+        emulator_flags,
+        config,
+        scenario,
+        timeout_s,
+    )
+
+
+def identify_command(config: Path, port: int, out: Path, *args: str) -> list[str]:
+    """`madrc-offboard identify --connect` listening for the vehicle on 127.0.0.1:port."""
+    return [
+        str(EXECUTABLE),
+        "identify",
+        "--connect",
+        f"udpin:127.0.0.1:{port}",
+        "--config",
+        str(config),
+        "--out",
+        str(out),
+        *args,
+    ]
+
+
+def fly_identification(
+    tmp_path: Path,
+    scenario: str,
+    *identify_args: str,
+    config: str = "",
+    timeout_s: float = 180.0,
+) -> Flight:
+    """`identify --connect --out tmp_path/out` against a lockstep emulator flying
+    ``scenario`` (e.g. ``vehicles.ISSUE_8.scenario_yaml()``); its flight's log directory
+    is under out/flight-logs/ (``identify.flight.FLIGHT_LOGS``)."""
+    out = tmp_path / "out"
+    return _against_emulator(
+        tmp_path,
+        lambda port, config_path: identify_command(config_path, port, out, *identify_args),
+        out / "flight-logs",
+        (),
+        config,
+        scenario,
+        timeout_s,
+    )
+
+
+def _against_emulator(
+    tmp_path: Path,
+    command,
+    logs: Path,
+    emulator_flags: tuple[str, ...],
+    config: str,
+    scenario: str,
+    timeout_s: float,
+) -> Flight:
+    """Run ``command(port, config_path)`` against a lockstep emulator on a free port;
+    the newest directory under ``logs`` is the flight's."""
+    port = free_udp_port()
     if scenario:
         (tmp_path / "scenario.yaml").write_text(scenario)
         emulator_flags = (*emulator_flags, "--scenario", str(tmp_path / "scenario.yaml"))
@@ -106,9 +167,7 @@ def fly_mission(
     )
     try:
         result = subprocess.run(
-            fly_command(
-                tmp_path / "mission.yaml", tmp_path / "config.yaml", port, tmp_path / "logs"
-            ),
+            command(port, tmp_path / "config.yaml"),
             capture_output=True,
             text=True,
             timeout=timeout_s,
@@ -116,7 +175,7 @@ def fly_mission(
     finally:
         emulator.terminate()
         _, emulator_stderr = emulator.communicate(timeout=30)
-    directories = sorted((tmp_path / "logs").glob("*")) if (tmp_path / "logs").exists() else []
+    directories = sorted(logs.glob("*")) if logs.exists() else []
     directory = directories[-1] if directories else None
     control = read_csv(directory / "control.csv") if directory else []
     return Flight(

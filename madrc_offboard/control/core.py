@@ -18,7 +18,9 @@ Structure per tick k (h = 1/rate):
    baselines are compared there).
 6. The observed disturbance is subtracted (Eq. 30) and the result inverted
    into roll, pitch and thrust under the tilt and thrust limits (Eq. 5,
-   ``attitude.invert_acceleration``); Eq. 32 gives the MAVLink thrust.
+   ``attitude.invert_acceleration``); an identification flight's ``Excitation``
+   is added to that command and the limits applied again; Eq. 32 gives the
+   MAVLink thrust.
 7. The limited command is what the histories remember.
 
 Axes are (north, east, down); every array has a leading vehicle axis N.
@@ -37,12 +39,18 @@ loop there cost half of the tick.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 from functools import cached_property
 
 import numpy as np
 
-from .attitude import actuator_acceleration, invert_acceleration, quaternion_from_euler
+from .attitude import (
+    actuator_acceleration,
+    invert_acceleration,
+    quaternion_from_euler,
+    tilt_rad,
+)
 from .baselines import dob_estimate, pp_law
 from .eso import EsoGains, eso_step
 from .kalman import KalmanNoise, KalmanState, kalman_initial, kalman_step
@@ -196,6 +204,23 @@ class Reference:
     yaw_rad: np.ndarray
     velocity_ned_m_s: np.ndarray | None = None
     accel_ned_m_s2: np.ndarray | None = None
+
+
+@dataclass(frozen=True)
+class Excitation:
+    """Offsets added to the loop's own command (identification flight, issue 8), per
+    vehicle (N,): body roll and pitch in rad, specific thrust U1/m in m/s² (the model's,
+    as the command history holds it).
+
+    They are added inside the core, before the limits and the histories, so that the
+    ESO and the predictor (Eqs. 8, 13, 15) roll out the command the vehicle really got:
+    an offset sent behind their back is a model error to them, which z3 learns and the
+    loop fights with the ESO's lag.
+    """
+
+    roll_rad: np.ndarray
+    pitch_rad: np.ndarray
+    specific_thrust_m_s2: np.ndarray
 
 
 @dataclass(frozen=True)
@@ -418,13 +443,55 @@ def _actuator_model(
     return modelled
 
 
+def _excited(
+    params: ControllerParams,
+    excitation: Excitation,
+    roll_rad: np.ndarray,
+    pitch_rad: np.ndarray,
+    yaw_rad: np.ndarray,
+    specific_thrust_m_s2: np.ndarray,
+    effectiveness: np.ndarray,
+    commanded_accel_m_s2: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The command with the excitation's offsets added, under the same limits as the
+    loop's own (``invert_acceleration``): the tilt acos(cφ·cθ) scaled back into
+    limits.tilt_max, the specific thrust into the MAVLink thrust range. Returns roll,
+    pitch (rad), specific thrust (m/s²) and the acceleration commanded on the model
+    (Eq. 5's forward map, DESIGN.md's NED equations) for the DOB."""
+    roll = roll_rad + excitation.roll_rad
+    pitch = pitch_rad + excitation.pitch_rad
+    # Scaled back along its own direction by the s that solves cos(sφ)·cos(sθ) = cos(tilt_max):
+    # Newton from the linear guess tilt_max/tilt (acos(cφ·cθ) is not linear in s), to
+    # rounding in three steps. A tolerance: the loop's own command may sit on the limit.
+    tilt = tilt_rad(roll, pitch)
+    over = tilt > params.tilt_max_rad + 1e-12
+    scale = params.tilt_max_rad / np.maximum(tilt, 1e-12)
+    for _ in range(3):
+        residual = np.cos(scale * roll) * np.cos(scale * pitch) - math.cos(params.tilt_max_rad)
+        slope = -roll * np.sin(scale * roll) * np.cos(scale * pitch) - pitch * np.cos(
+            scale * roll
+        ) * np.sin(scale * pitch)
+        scale = scale - residual / np.where(np.abs(slope) > 1e-12, slope, -1.0)
+    roll = np.where(over, roll * scale, roll)
+    pitch = np.where(over, pitch * scale, pitch)
+    low, high = params.specific_thrust_range_m_s2
+    thrust = np.clip(specific_thrust_m_s2 + excitation.specific_thrust_m_s2, low, high)
+    moved = (roll != roll_rad) | (pitch != pitch_rad) | (thrust != specific_thrust_m_s2)
+    accel = actuator_acceleration(roll, pitch, yaw_rad, effectiveness * thrust, params.gravity_m_s2)
+    return roll, pitch, thrust, np.where(moved[:, None], accel, commanded_accel_m_s2)
+
+
 def step(
     params: ControllerParams,
     state: ControllerState,
     reference: Reference,
     measurement: Measurement,
+    excitation: Excitation | None = None,
 ) -> tuple[ControllerState, Command, Telemetry]:
-    """One control tick for N vehicles. See the module docstring for the order."""
+    """One control tick for N vehicles. See the module docstring for the order.
+
+    ``excitation``, when given, is added to the limited command (``Excitation``); zero
+    offsets give the same tick, bit for bit, as none."""
     h = params.step_s
     g = params.gravity_m_s2
     yaw = reference.yaw_rad
@@ -568,6 +635,17 @@ def step(
         effectiveness * thrust_high,
     )
     specific_thrust = physical_thrust / effectiveness
+    if excitation is not None:
+        roll, pitch, specific_thrust, commanded_accel = _excited(
+            params,
+            excitation,
+            roll,
+            pitch,
+            yaw,
+            specific_thrust,
+            effectiveness,
+            commanded_accel,
+        )
     thrust = np.clip(
         params.thrust_model.mavlink_thrust(specific_thrust), params.thrust_min, params.thrust_max
     )

@@ -1,0 +1,140 @@
+"""`madrc-offboard identify --connect`: the identification flight (issue 8), flown by the
+real CLI against the lockstep emulator on vehicles of the family (tests/vehicles.py),
+judged on the emulator's truth file; and its refusals of bad arguments."""
+
+import importlib.util
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from flights import fly_identification
+from pymavlink import mavutil
+from vehicles import FAMILY, ISSUE_8
+
+from madrc_offboard.config import controller_params, load_config
+from madrc_offboard.flightlog import CONTROL_FIELDS
+
+MODEL = controller_params(load_config(None)).thrust_model  # the flights' (default) model
+FIT_AVAILABLE = importlib.util.find_spec("madrc_offboard.identify.fit") is not None
+SEGMENTS = {"hover", "roll", "pitch", "thrust", "drag_pass"}
+STEP_RAD = np.radians(4.0)
+
+
+def _truth(flight):
+    t = np.array([float(r["time_s"]) for r in flight.truth])
+    p = np.array(
+        [[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in flight.truth]
+    )
+    armed = np.array([r["armed"] in ("1", "True", "true") for r in flight.truth])
+    return t, p, armed
+
+
+def _identification_rows(flight):
+    return [r for r in flight.control if r["ident_segment"] and r["vehicle_time_s"]]
+
+
+def _check_flight(flight, vehicle):
+    """The issue's rules for the flight, from the emulator's truth; the figures it measured."""
+    assert flight.returncode == 0, flight.stderr[-2000:]
+    assert "identify: flight LANDED" in flight.stdout
+    t, p, armed = _truth(flight)
+    assert armed.any() and not armed[-1], "armed, then disarmed at the end"
+    flight_s = float(t[armed][-1] - t[armed][0])
+    assert flight_s < 120.0
+    ground = p[0, 2]
+    assert abs(p[-1, 2] - ground) < 0.05, "back on the ground"
+    rows = _identification_rows(flight)
+    assert {r["ident_segment"] for r in rows} >= SEGMENTS
+    start, end = float(rows[0]["vehicle_time_s"]), float(rows[-1]["vehicle_time_s"])
+    hover = np.array([float(rows[0][k]) for k in ("raw_n", "raw_e", "raw_d")])
+    window = (t >= start) & (t <= end)
+    excursion = np.abs(p[window] - hover).max(axis=0)
+    assert np.all(excursion < 0.5), f"left the 1 m box: {excursion}"
+    pass_start = next(float(r["vehicle_time_s"]) for r in rows if r["ident_segment"] == "drag_pass")
+    excited = (t >= start) & (t < pass_start)
+    excitation_excursion = np.abs(p[excited] - hover).max(axis=0)
+    # the excitation went out: offsets of 4° in the sent command, each axis in its turn
+    for axis in ("roll", "pitch"):
+        offsets = np.array([float(r[f"exc_{axis}_rad"]) for r in rows])
+        in_segment = np.array([r["ident_segment"] == axis for r in rows])
+        assert np.isclose(offsets.max(), STEP_RAD, atol=1e-5)
+        assert np.isclose(offsets.min(), -STEP_RAD, atol=1e-5)
+        assert np.all(offsets[~in_segment] == 0.0)
+    # thrust: ±8 % of the hover thrust, in the model's specific thrust (heavier: more)
+    thrust = np.array([float(r["exc_thrust_m_s2"]) for r in rows])
+    hover_thrust = np.mean([float(r["cmd_thrust"]) for r in rows if r["ident_segment"] == "hover"])
+    hover_specific = float(MODEL.specific_thrust(np.array(hover_thrust)))
+    assert thrust.max() == pytest.approx(0.08 * hover_specific, rel=0.05)
+    assert thrust.min() == pytest.approx(-0.08 * hover_specific, rel=0.05)
+    return flight_s, excursion, excitation_excursion
+
+
+@pytest.mark.parametrize("vehicle", FAMILY, ids=[v.name for v in FAMILY])
+def test_the_identification_flight_keeps_to_its_box_and_time(tmp_path, vehicle):
+    flight = fly_identification(tmp_path, vehicle.scenario_yaml(), "--fly-only")
+    flight_s, excursion, excitation_excursion = _check_flight(flight, vehicle)
+    print(
+        f"{vehicle.name}: flight {flight_s:.1f} s armed; largest excursion from the hover "
+        f"point N/E/D {np.round(excursion, 3).tolist()} m, "
+        f"{np.round(excitation_excursion, 3).tolist()} m before the drag pass"
+    )
+    # the logs stay behind, for `identify LOG_DIR` to fit again
+    directory = flight.log_directory
+    assert directory is not None and directory.parent == tmp_path / "out" / "flight-logs"
+    assert {"control.csv", "flight.tlog", "meta.json"} <= {p.name for p in directory.iterdir()}
+    assert list(flight.control[0]) == list(CONTROL_FIELDS)
+
+
+def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp_path):
+    """Without --fly-only the fit follows the flight (issue 8's lead writes it); in a build
+    without it, the flight is flown and kept and the exit says why nothing was fitted."""
+    flight = fly_identification(tmp_path, ISSUE_8.scenario_yaml())
+    out = tmp_path / "out"
+    if FIT_AVAILABLE:
+        _check_flight(flight, ISSUE_8)
+        assert (out / "vehicle.yaml").is_file() and (out / "identify.md").is_file()
+    else:
+        assert flight.returncode == 14, flight.stderr[-2000:]
+        assert "the fit is not available" in flight.stderr.strip().splitlines()[-1]
+        assert "identify: flight LANDED" in flight.stdout
+    log = mavutil.mavlink_connection(str(flight.log_directory / "flight.tlog"))
+    counts = {"ATTITUDE": 0, "LOCAL_POSITION_NED": 0, "SET_ATTITUDE_TARGET": 0}
+    while (message := log.recv_match(type=list(counts))) is not None:
+        counts[message.get_type()] += 1
+    assert min(counts.values()) > 1000, counts  # 50 Hz over the flight, in and out
+
+
+def _run(*args, cwd=None):
+    return subprocess.run(
+        [sys.executable, "-m", "madrc_offboard", "identify", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=cwd,
+    )
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--out", "o"], "give either --connect URL"),
+        (["--connect", "udpin:127.0.0.1:9", "logs", "--out", "o"], "not both"),
+        (["--fly-only", "logs", "--out", "o"], "--fly-only needs --connect"),
+        (["empty", "--out", "o"], "empty is not a flight log directory (no control.csv, "),
+        (["--connect", "udpin:127.0.0.1:9", "--out", "afile"], "exists and is not a directory"),
+        (["--connect", "udpin:127.0.0.1:9", "--out", "o", "--altitude", "0.1"], "--altitude 0.1"),
+        (["--connect", "udpin:127.0.0.1:9", "--out", "o", "--config", "bad.yaml"], "bad.yaml:1"),
+        (["--connect", "udpin:no-such-host.invalid:5", "--out", "o"], "cannot open"),
+    ],
+)
+def test_bad_arguments_are_one_line_and_exit_2(tmp_path, args, message):
+    (tmp_path / "empty").mkdir()
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "bad.yaml").write_text("limits: {tilt_max_deg: 120}\n")
+    result = _run(*args, cwd=tmp_path)
+    assert result.returncode == 2, result.stderr
+    assert "Traceback" not in result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert message in lines[-1]
+    assert not (tmp_path / "o" / "flight-logs").exists()
