@@ -42,6 +42,7 @@ bench: install
 	$(BIN)/python benchmarks/bench_tick.py
 	$(BIN)/python benchmarks/bench_lockstep.py
 	$(BIN)/python benchmarks/bench_link.py
+	$(BIN)/python benchmarks/bench_identify_flight.py
 
 clean:
 	rm -rf $(VENV) demo-out study-out sitl-out build dist *.egg-info .pytest_cache .ruff_cache

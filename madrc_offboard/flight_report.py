@@ -22,6 +22,9 @@ import numpy as np
 from .errors import ConfigError
 
 BAND_M = 0.02  # settling band, as in the study
+# control.csv's columns that are not numbers (flightlog.TEXT_FIELDS; not imported from
+# there: it would load pymavlink for a report)
+TEXT_FIELDS = ("phase", "ident_segment")
 
 
 def _load(directory: Path) -> dict[str, np.ndarray]:
@@ -39,8 +42,10 @@ def _load(directory: Path) -> dict[str, np.ndarray]:
     def column(name: str) -> np.ndarray:
         return np.array([float(r[name]) if r[name] not in ("", None) else np.nan for r in rows])
 
-    data = {name: column(name) for name in rows[0] if name != "phase"}
-    data["phase"] = np.array([r["phase"] for r in rows])
+    data = {name: column(name) for name in rows[0] if name not in TEXT_FIELDS}
+    for name in TEXT_FIELDS:
+        if name in rows[0]:  # a log of an earlier version may lack ident_segment
+            data[name] = np.array([r[name] for r in rows])
     return data
 
 

@@ -66,6 +66,7 @@ CONTROL_FIELDS = (
     "exc_thrust_m_s2",
     "ident_segment",
 )
+TEXT_FIELDS = ("phase", "ident_segment")  # the columns of control.csv that are not numbers
 
 
 def flight_directory(root: Path, vehicle: str) -> Path:

@@ -3,6 +3,7 @@ real CLI against the lockstep emulator on vehicles of the family (tests/vehicles
 judged on the emulator's truth file; and its refusals of bad arguments."""
 
 import importlib.util
+import json
 import subprocess
 import sys
 
@@ -103,6 +104,14 @@ def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp
     while (message := log.recv_match(type=list(counts))) is not None:
         counts[message.get_type()] += 1
     assert min(counts.values()) > 1000, counts  # 50 Hz over the flight, in and out
+    # `report` reads the identification flight's log too (ident_segment is text)
+    report = subprocess.run(
+        [sys.executable, "-m", "madrc_offboard", "report", str(flight.log_directory)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert report.returncode == 0, report.stderr
 
 
 def _run(*args, cwd=None):
@@ -138,3 +147,49 @@ def test_bad_arguments_are_one_line_and_exit_2(tmp_path, args, message):
     lines = result.stderr.strip().splitlines()
     assert message in lines[-1]
     assert not (tmp_path / "o" / "flight-logs").exists()
+
+
+def _with_gust(vehicle, accel_east_m_s2: float, duration_s: float) -> str:
+    """The vehicle's scenario with an eastward gust from 10.5 s after boot: in the quiet
+    hover that opens the excitation (≈ 9.5-12.5 s after boot; the phase between the
+    emulator's boot and our take-off varies by ±0.5 s from run to run, and a gust on a
+    doublet would add to or take from it as the phase falls)."""
+    gust = (
+        f"  gusts:\n    - {{start_s: 10.5, duration_s: {duration_s}, "
+        f"accel_ned_m_s2: [0.0, {accel_east_m_s2}, 0.0]}}\n"
+    )
+    return vehicle.scenario_yaml().replace("disturbance:\n", "disturbance:\n" + gust)
+
+
+def test_a_gust_pauses_the_excitation_and_the_flight_still_completes(tmp_path):
+    """1.2 m/s² for 1.5 s pushes it past 0.35 m (measured 0.42-0.43 m in four runs): the
+    offsets stop, the loop brings it back within 0.15 m, the interrupted level is flown
+    again from its start, and the rest follows."""
+    flight = fly_identification(tmp_path, _with_gust(ISSUE_8, 1.2, 1.5), "--fly-only")
+    _check_flight(flight, ISSUE_8)
+    rows = _identification_rows(flight)
+    segments = [r["ident_segment"] for r in rows]
+    last_pause = len(segments) - 1 - segments[::-1].index("paused")
+    after = segments[last_pause + 1 :]
+    assert after[0] == "hover"
+    assert after.index("roll") == 150  # the whole 3 s quiet hover again, at 50 Hz
+    assert all(float(r["exc_roll_rad"]) == 0.0 for r in rows if r["ident_segment"] == "paused")
+    excursions = [
+        json.loads(line)["largest_excursion_m"]
+        for line in flight.stderr.splitlines()
+        if line.startswith("{") and '"excitation_ended"' in line
+    ]
+    assert 0.35 < excursions[0] < 0.5
+
+
+def test_leaving_the_box_abandons_the_identification_and_lands(tmp_path):
+    flight = fly_identification(tmp_path, _with_gust(ISSUE_8, 4.0, 2.0), "--fly-only")
+    assert flight.returncode == 13, flight.stderr[-2000:]
+    last = flight.stderr.strip().splitlines()[-1]
+    assert "identify: flight LANDED" in last
+    assert "identification incomplete: left the 1 m box around the hover point" in last
+    _, p, armed = _truth(flight)
+    assert armed.any() and not armed[-1] and abs(p[-1, 2] - p[0, 2]) < 0.05
+    segments = {r["ident_segment"] for r in flight.control}
+    assert "drag_pass" not in segments and "thrust" not in segments
+    assert (flight.log_directory / "control.csv").is_file()
