@@ -99,6 +99,35 @@ def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp
         assert flight.returncode == 14, flight.stderr[-2000:]
         assert "the fit is not available" in flight.stderr.strip().splitlines()[-1]
         assert "identify: flight LANDED" in flight.stdout
+    meta = json.loads((flight.log_directory / "meta.json").read_text())
+    summary = meta["identification"]
+    assert summary["excitation"] == {"verdict": "done", "reason": "", "pauses": 0}
+    assert summary["drag_pass"]["flown"] and not summary["aborted"]
+    assert summary["heading_rad"] == pytest.approx(np.radians(ISSUE_8.yaw_deg), abs=0.02)
+    assert len(summary["programme"]) == 28 and meta["ending"] == "LANDED"
+    # flown on core.conservative's horizontal gains, the default's vertical ones
+    assert summary["gains"]["kp"][:2] == [1.0, 1.0] and summary["gains"]["kv"][:2] == [3.0, 3.0]
+    assert summary["gains"]["td_r0_m_s2"] == [1.0, 1.0, 2.0]
+    # the same fit again from the logs left behind
+    refit = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "madrc_offboard",
+            "identify",
+            str(flight.log_directory),
+            "--out",
+            str(tmp_path / "refit"),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    if FIT_AVAILABLE:
+        assert refit.returncode == 0, refit.stderr
+        assert (tmp_path / "refit" / "vehicle.yaml").is_file()
+    else:
+        assert refit.returncode == 14 and "the fit is not available" in refit.stderr
     log = mavutil.mavlink_connection(str(flight.log_directory / "flight.tlog"))
     counts = {"ATTITUDE": 0, "LOCAL_POSITION_NED": 0, "SET_ATTITUDE_TARGET": 0}
     while (message := log.recv_match(type=list(counts))) is not None:
@@ -193,3 +222,6 @@ def test_leaving_the_box_abandons_the_identification_and_lands(tmp_path):
     segments = {r["ident_segment"] for r in flight.control}
     assert "drag_pass" not in segments and "thrust" not in segments
     assert (flight.log_directory / "control.csv").is_file()
+    meta = json.loads((flight.log_directory / "meta.json").read_text())
+    assert "left the 1 m box" in meta["identification"]["aborted"]
+    assert not meta["identification"]["drag_pass"]["flown"]

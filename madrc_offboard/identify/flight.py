@@ -134,8 +134,56 @@ async def _identification(agent: VehicleAgent, plan: Plan, outcome: Outcome) -> 
         if identification is not None:
             outcome.aborted = identification.aborted
             outcome.largest_excursion_m = round(identification.largest_excursion_m, 3)
+            if agent.flight is not None:  # meta.json, written as the flight's log closes
+                agent.flight.meta["identification"] = _summary(
+                    plan, identification, outcome, agent.shaper.yaw, agent.params
+                )
     if agent.phase in (Phase.FLYING, Phase.LANDING, Phase.STALE_HOLD):
         await agent.land()
+
+
+def _summary(
+    plan: Plan, identification, outcome: Outcome, yaw_rad: float, params: core.ControllerParams
+) -> dict:
+    """What was flown, for meta.json: the fit and a reader can see the design."""
+    progress = outcome.excitation
+    return {
+        # core.conservative's, per axis (north, east, down)
+        "gains": {
+            "kp": np.asarray(params.kp, dtype=float).round(4).tolist(),
+            "kv": np.asarray(params.kv, dtype=float).round(4).tolist(),
+            "td_r0_m_s2": np.asarray(params.td_r0_m_s2, dtype=float).round(4).tolist(),
+        },
+        "hover_ned_m": outcome.hover_ned_m,
+        "heading_rad": round(yaw_rad, 5),
+        "hover_specific_thrust_m_s2": round(identification.hover_specific_m_s2, 5),
+        "box_m": {
+            "pause": plan.box.pause_m,
+            "resume": plan.box.resume_m,
+            "abort": plan.box.abort_m,
+        },
+        "programme": [
+            {
+                "segment": level.segment,
+                "roll_rad": round(level.roll_rad, 6),
+                "pitch_rad": round(level.pitch_rad, 6),
+                "thrust_share": level.thrust_share,
+                "duration_s": level.duration_s,
+            }
+            for level in plan.programme.levels
+        ],
+        "drag_pass": {
+            "amplitude_m": plan.pass_amplitude_m,
+            "speed_m_s": plan.pass_speed_m_s,
+            "round_trips": plan.pass_round_trips,
+            "flown": outcome.drag_pass_flown,
+        },
+        "excitation": None
+        if progress is None
+        else {"verdict": progress.verdict, "reason": progress.reason, "pauses": progress.pauses},
+        "aborted": outcome.aborted,
+        "largest_excursion_m": outcome.largest_excursion_m,
+    }
 
 
 async def identification_flight(
