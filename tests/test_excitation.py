@@ -73,6 +73,10 @@ def test_offsets_follow_the_programme_in_control_time():
     # the thrust offset is its share of the hover specific thrust
     assert np.max(np.abs(thrust)) == pytest.approx(0.08 * HOVER_SPECIFIC_M_S2)
     assert {o.segment for o in offsets[:-2]} == {"hover", "roll", "pitch", "thrust"}
+    # each level lasts its whole number of periods: 40 at +4°, then 40 at −4° (0.8 s)
+    edges = np.flatnonzero(np.diff(roll) != 0.0) + 1
+    assert np.diff(edges)[:3].tolist() == [40, 40, 60]
+    assert offsets[ticks - 1].segment == "thrust" and offsets[ticks] == exc.NO_OFFSETS
     assert offsets[-1] == exc.NO_OFFSETS
 
 

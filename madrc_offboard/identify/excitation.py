@@ -82,6 +82,10 @@ class Programme:
 
     def index_at(self, programme_s: float) -> int | None:
         """The level held at programme time ``programme_s`` (s); None once it is over."""
+        # within 1 ns of a boundary is on it: programme time is summed from control
+        # periods, and 0.02 s is not exact in binary — each level lasts a whole number
+        # of periods, none gains or loses one to rounding
+        programme_s = programme_s + 1e-9
         if programme_s >= self.duration_s or programme_s < 0.0:
             return None
         return int(np.searchsorted(self.starts_s, programme_s, side="right") - 1)
