@@ -115,7 +115,7 @@ def _identify(args: argparse.Namespace) -> int:
     identification = identify_flights(log_dirs, config)
     written = write_results(identification, config, out)
     print(f"identify: wrote {out / 'vehicle.yaml'} and {out / 'identify.md'}")
-    if written:
+    if isinstance(written, list | tuple) and written:  # the plots, if it says which
         print("files: " + ", ".join(str(p) for p in written))
     return EXIT_OK
 

@@ -84,6 +84,7 @@ class Outcome:
             and not self.aborted
             and self.excitation is not None
             and self.excitation.verdict == exc.DONE
+            and not self.excitation.reason  # the whole programme, not cut by its budget
             and self.drag_pass_flown
         )
 
