@@ -103,3 +103,18 @@ def test_leaving_the_box_aborts_and_the_budget_ends_it():
     progress, _ = _run(programme, [0.4] * 200, budget_s=2.0)
     assert progress.verdict == exc.DONE and "budget" in progress.reason
     assert progress.largest_excursion_m == pytest.approx(0.4)
+
+
+def test_the_drag_pass_runs_along_the_heading_about_the_hover_point_and_ends_on_it():
+    from madrc_offboard.identify.flight import drag_pass
+    from madrc_offboard.mission import Hold, Ramp
+
+    hover = np.array([1.0, -2.0, -1.5])
+    mission = drag_pass(hover, math.radians(-60.0), 0.35, 0.4, 2)
+    ramps = [s for s in mission.segments if isinstance(s, Ramp)]
+    assert len(ramps) == 5 and isinstance(mission.segments[-1], Hold)
+    points = np.array([r.to_ned_m for r in ramps]) - hover
+    forward = np.array([math.cos(math.radians(-60.0)), math.sin(math.radians(-60.0)), 0.0])
+    np.testing.assert_allclose(points[:4], np.outer([0.35, -0.35, 0.35, -0.35], forward))
+    np.testing.assert_allclose(points[4], 0.0, atol=1e-12)
+    assert {r.speed_m_s for r in ramps} == {0.4} and not mission.land
