@@ -198,6 +198,16 @@ def dump_yaml(config: object) -> str:
     return "\n".join(_dump(config, 0, [])) + "\n"
 
 
+def _yaml_number(value: object) -> str:
+    """repr, but a float that YAML 1.1 (PyYAML) reads back as a float: ``9e-06`` is a
+    string there, ``9.0e-06`` a number."""
+    text = repr(value)
+    if isinstance(value, float) and "e" in text and "." not in text:
+        mantissa, exponent = text.split("e")
+        text = f"{mantissa}.0e{exponent}"
+    return text
+
+
 def _dump(obj: object, indent: int, out: list[str]) -> list[str]:
     hints = typing.get_type_hints(type(obj))
     for f in dataclasses.fields(obj):
@@ -221,9 +231,9 @@ def _dump(obj: object, indent: int, out: list[str]) -> list[str]:
             elif isinstance(v, str):
                 s = v if v else '""'
             elif isinstance(v, tuple):
-                s = "[" + ", ".join(repr(x) for x in v) + "]"
+                s = "[" + ", ".join(_yaml_number(x) for x in v) + "]"
             else:
-                s = repr(v)
+                s = _yaml_number(v)
             rng = ""
             if m["choices"]:
                 rng = " | ".join(m["choices"])
