@@ -25,6 +25,7 @@ Residuals of neighbouring samples are correlated, so these are lower bounds.
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -90,7 +91,9 @@ def load_flight(directory: Path, our_system_id: int = 255) -> FlightRecord:
             r for r in csv.DictReader(handle) if r.get("vehicle_time_s") and r.get("cmd_thrust")
         ]
     if not rows:
-        raise IdentifyError(f"{control_path}: no tick with a command and a vehicle time")
+        raise IdentifyError(
+            f"{control_path}: no tick with a command and a vehicle time{_ending(directory)}"
+        )
     time_s = np.array([float(r["vehicle_time_s"]) for r in rows])
     keep = np.concatenate([[True], np.diff(time_s) > 0.0])  # ticks without a fresh sample
     rows = [r for r, k in zip(rows, keep, strict=True) if k]
@@ -128,7 +131,9 @@ def load_flight(directory: Path, our_system_id: int = 255) -> FlightRecord:
     att = _unique_sorted(np.array(attitude))
     pos = _unique_sorted(np.array(position))
     if not flying.any():
-        raise IdentifyError(f"{control_path}: the vehicle never flew (no '{FLYING_PHASE}' tick)")
+        raise IdentifyError(
+            f"{control_path}: the vehicle never flew (no '{FLYING_PHASE}' tick){_ending(directory)}"
+        )
     first_flying = time_s[np.argmax(flying)]
     before = pos[:, 0] <= first_flying
     ground = float(pos[before, 3][: max(1, before.sum() // 4)].mean()) if before.any() else 0.0
@@ -145,6 +150,17 @@ def load_flight(directory: Path, our_system_id: int = 255) -> FlightRecord:
         flying=_stretches(time_s, flying),
         ground_down_m=ground,
     )
+
+
+def _ending(directory: Path) -> str:
+    """How the flight ended, from its meta.json, for an error about its logs."""
+    try:
+        meta = json.loads((directory / "meta.json").read_text())
+    except (OSError, ValueError):
+        return ""
+    if not isinstance(meta, dict) or "ending" not in meta:
+        return ""
+    return f" (the flight ended {meta['ending']}: {meta.get('reason', '')})"
 
 
 def _unique_sorted(rows: np.ndarray) -> np.ndarray:
