@@ -17,7 +17,11 @@ STATUSTEXT on the harness's link, never from what `fly` says about itself (excep
 exit code, its one-line reason, and its tlog for setpoints sent after a take-over).
 
     python tools/sitl/sitl_test.py [--firmware px4|ardupilot]... [--scenario NAME]...
-                                   [--out DIR] [--json]
+                                   [--out DIR] [--json] [--config F] [--bring-up]
+
+``--bring-up`` is issue 8's bring-up, per firmware: ``identify --connect`` (from
+``--config``), ``tune`` of the vehicle.yaml it wrote, then the ramp and diagonal flights
+on the tuned.yaml — the commands a user would run, nothing edited by hand.
 
 Exit status: 0 every check passed, 1 some check failed, 2 no firmware found.
 """
@@ -44,6 +48,10 @@ import scorer  # noqa: E402
 from relay import Relay  # noqa: E402
 
 SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
+# opt-in (--scenario identify, or --bring-up): `identify --connect`'s flight and fit
+EXTRA_SCENARIOS = ("identify",)
+IDENTIFY_TIMEOUT_S = 420  # the flight (≤ 2 min armed) after the readiness wait, then the fit
+BRING_UP_FLIGHTS = ("ramp", "diagonal")  # flown on tune's output after identify
 TARGET_M = 1.0
 FLY_TIMEOUT_S = 300  # generous: `fly` itself waits for the vehicle to be ready
 RUN_TIMEOUT_S = 600
@@ -64,6 +72,7 @@ EXPECTED_EXIT = {  # fly's exit code (madrc_offboard/fly.py) each scenario shoul
     "stale": (6, "6 POSITION_LOST"),
     "takeover": (7, "7 PILOT_TOOK_OVER"),
     "kill": (None, "-"),
+    "identify": (0, "0 identified"),
 }
 LIMITS = {  # the issue's "must show"
     "takeoff overshoot (cm)": 5.0,
@@ -75,6 +84,8 @@ LIMITS = {  # the issue's "must show"
     "touchdown to disarm (s)": 5.0,
     "kill to disarm (s)": 2.0,
     "stale drift (cm)": 50.0,
+    "identification armed (s)": 120.0,  # issue 8: "all within 2 minutes of flight"
+    "identification excursion (m)": 0.5,  # … "inside a 1 m box around the hover point"
 }
 
 
@@ -309,6 +320,14 @@ class Run:
         self.finish_fly(process, 180.0)
         self.settle_down(60.0)
 
+    def scenario_identify(self) -> None:
+        """`identify --connect` flies its own flight and fits; its outputs stay in the run."""
+        args = ["identify", "--connect", self.firmware.fly_url, *site_config()]
+        self.observed["fly_started_s"] = self.now()
+        process = self.cli(*args, "--out", str(self.dir / "identified"), name="fly")
+        self.finish_fly(process, IDENTIFY_TIMEOUT_S)
+        self.settle_down(20.0)
+
     def scenario_sigterm(self) -> None:
         def terminate(process):
             self.observed["signal_s"] = self.now()
@@ -431,6 +450,18 @@ def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> d
                 EXPECTED_EXIT[scenario][1],
             )
         return {"figures": figures, "checks": checks}
+    if scenario == "identify":
+        figures = scorer.identification_box(position, heartbeat)
+        armed = figures.get("armed_s")
+        check(checks, "identification armed (s)", armed, within(armed, "identification armed (s)"))
+        excursion = figures.get("excursion_n_e_d_m")
+        worst = None if excursion is None else max(excursion)
+        name = "identification excursion (m)"
+        check(checks, name, excursion, within(worst, name), "≤ 0.5 per axis")
+        written = (run_dir / "identified" / "vehicle.yaml").is_file()
+        check(checks, "vehicle.yaml written", written, written, "yes")
+        check(checks, "identify exit", code, code == 0, EXPECTED_EXIT[scenario][1])
+        return {"figures": figures, "checks": checks}
     goal, move_s = MOVES.get(scenario, (None, 0.0))
     figures = scorer.score_flight(position, heartbeat, TARGET_M, goal, move_s)
     refusals = scorer.refused_disarms(load["statustext"], load["acks"])
@@ -545,7 +576,15 @@ def run_one(firmware_name: str, scenario: str, run_dir: Path) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--firmware", action="append", choices=sorted(FIRMWARES))
-    parser.add_argument("--scenario", action="append", choices=SCENARIOS)
+    parser.add_argument("--scenario", action="append", choices=SCENARIOS + EXTRA_SCENARIOS)
+    parser.add_argument(
+        "--bring-up",
+        action="store_true",
+        help="per firmware: identify (from --config), tune its vehicle.yaml, then fly "
+        + " and ".join(BRING_UP_FLIGHTS)
+        + " on the tuned configuration — the bring-up of issue 8, nothing edited by hand",
+    )
+    parser.add_argument("--tune-args", default="", help="extra arguments for tune (--bring-up)")
     parser.add_argument("--out", default="sitl-out", help="per-run logs (default: sitl-out)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
     parser.add_argument(
@@ -579,36 +618,11 @@ def main(argv: list[str] | None = None) -> int:
             results.append({"firmware": name, "skipped": missing})
             continue
         found += 1
+        if args.bring_up:
+            results.extend(bring_up(name, out, args.tune_args.split()))
+            continue
         for scenario in args.scenario or SCENARIOS:
-            run_dir = out / f"{name}-{scenario}"
-            shutil.rmtree(run_dir, ignore_errors=True)
-            run_dir.mkdir(parents=True)
-            print(f"{name} {scenario}: flying (logs in {run_dir})", flush=True)
-            command = ["unshare", "-n", "-m", "nice", "-n", "5", sys.executable, __file__]
-            command += ["--run-one", name, scenario, "--out", str(run_dir)]
-            run = subprocess.Popen(command)  # unshare and nice exec: this is the run itself
-            try:
-                run.wait(timeout=RUN_TIMEOUT_S)
-            except subprocess.TimeoutExpired:
-                run.terminate()  # it stops its SITL and children, then writes its result
-                try:
-                    run.wait(timeout=120)
-                except subprocess.TimeoutExpired:
-                    run.kill()
-                    run.wait()
-            path = run_dir / "result.json"
-            if path.exists():
-                results.append(json.loads(path.read_text()))
-            else:
-                results.append(
-                    {
-                        "firmware": name,
-                        "scenario": scenario,
-                        "checks": [
-                            {"figure": "run", "value": "no result", "limit": "", "ok": False}
-                        ],
-                    }
-                )
+            results.append(run_scenario(name, scenario, out / f"{name}-{scenario}"))
     if args.json:
         print(json.dumps(results, indent=2, default=str))
     else:
@@ -618,6 +632,76 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     failed = any(c["ok"] is False for r in results for c in r.get("checks", []))
     return 1 if failed else 0
+
+
+def run_scenario(name: str, scenario: str, run_dir: Path) -> dict:
+    """One run in its own namespace (this script, re-executed with --run-one): its result."""
+    shutil.rmtree(run_dir, ignore_errors=True)
+    run_dir.mkdir(parents=True)
+    print(f"{name} {scenario}: flying (logs in {run_dir})", flush=True)
+    command = ["unshare", "-n", "-m", "nice", "-n", "5", sys.executable, __file__]
+    command += ["--run-one", name, scenario, "--out", str(run_dir)]
+    run = subprocess.Popen(command)  # unshare and nice exec: this is the run itself
+    timeout_s = RUN_TIMEOUT_S + (IDENTIFY_TIMEOUT_S if scenario == "identify" else 0)
+    try:
+        run.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        run.terminate()  # it stops its SITL and children, then writes its result
+        try:
+            run.wait(timeout=120)
+        except subprocess.TimeoutExpired:
+            run.kill()
+            run.wait()
+    path = run_dir / "result.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    return {
+        "firmware": name,
+        "scenario": scenario,
+        "checks": [{"figure": "run", "value": "no result", "limit": "", "ok": False}],
+    }
+
+
+def bring_up(name: str, out: Path, tune_args: list[str]) -> list[dict]:
+    """identify → tune → fly on one firmware, each step the CLI a user would run."""
+    identified = run_scenario(name, "identify", out / f"{name}-identify")
+    vehicle = out / f"{name}-identify" / "identified" / "vehicle.yaml"
+    if not vehicle.is_file():
+        return [identified]
+    tuned = vehicle.with_name("tuned.yaml")
+    print(f"{name}: tune --config {vehicle} --out {tuned}", flush=True)
+    started = time.monotonic()
+    command = [sys.executable, "-m", "madrc_offboard.cli", "tune", "--config", str(vehicle)]
+    done = subprocess.run(
+        [*command, "--out", str(tuned), *tune_args],
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+    )
+    (out / f"{name}-identify" / "tune.stdout").write_text(done.stdout + done.stderr)
+    tune = {
+        "firmware": name,
+        "scenario": "tune",
+        "checks": [
+            {
+                "figure": "tune exit",
+                "value": done.returncode,
+                "limit": "0",
+                "ok": done.returncode == 0,
+            },
+            {
+                "figure": "tune wall time (s)",
+                "value": round(time.monotonic() - started, 1),
+                "limit": "",
+                "ok": None,
+            },
+        ],
+    }
+    if done.returncode != 0:
+        return [identified, tune]
+    os.environ["SITL_CONFIG"] = str(tuned)  # the flights after it fly the tuned file
+    flown = [run_scenario(name, s, out / f"{name}-{s}") for s in BRING_UP_FLIGHTS]
+    return [identified, tune, *flown]
 
 
 def table(results: list[dict]) -> str:
