@@ -109,7 +109,9 @@ def test_identify_recovers_a_family_of_emulated_vehicles(tmp_path, capsys):
         written = load_config(tmp_path / f"identified{index}" / "vehicle.yaml")
         assert written == out
         assert written.vehicle.mass_kg == pytest.approx(truth["mass"], rel=0.03)
-        delay_steps = round(truth["tau"] / 0.02)
+        # N_L + 2 of the written delay (τ = 0.25 s is 12.5 periods: either side is right)
+        delay_steps = round(written.vehicle.attitude_delay_s / 0.02)
+        assert abs(delay_steps - truth["tau"] / 0.02) <= 0.5 + 1e-9
         assert written.controller.horizontal.predictor.horizon_steps == delay_steps + 2
         assert written.vehicle.drag_per_s == pytest.approx(truth["drag"], abs=0.03)
         for name in ("identify.md", "attitude.png", "translation.png"):
