@@ -120,4 +120,9 @@ safety:  # What the service does when things go wrong.
   ceiling_m: 20.0  # highest altitude above the take-off point [m] [0.5, 1000.0]; -
   link_lost_s: 3.0  # no HEARTBEAT this long: the link is lost [s] [0.5, 60.0]; -
   shutdown_s: 60.0  # SIGTERM: bound on landing before the service exits regardless [s] [1.0, 600.0]; -
+  oscillation_window_s: 4.0  # oscillation guard: window of the commanded tilt's RMS and of its reversals [s] [0.5, 60.0]; issue 8
+  oscillation_tilt_rms_deg: 8.0  # oscillation guard: the commanded tilt's RMS about its running mean must exceed this [deg] [0.5, 90.0]; issue 8
+  oscillation_band_deg: 10.0  # oscillation guard: a reversal counts once the tilt swings past ±this about its mean [deg] [0.5, 90.0]; issue 8
+  oscillation_reversals: 4  # oscillation guard: reversals on one axis within the window that, with the RMS, trip it [-] [2, 1000]; issue 8
+  oscillation_hold_s: 3.0  # oscillation guard: after the trip, hold on the conservative gains this long, then land [s] [0.0, 60.0]; issue 8
   orphan: land  # a vehicle found armed in our mode (our last run died): tell its autopilot to land it, or leave it (another program flies it) [-] land | leave; -

@@ -481,6 +481,51 @@ class SafetyConfig:
         1.0,
         600.0,
     )
+    # The oscillation guard (issue 8; madrc_offboard/oscillation.py). Chosen by
+    # measurement (tests/test_oscillation.py): over every study scenario and mismatch
+    # corner the commanded tilt reverses past the band at most 2 times in a window (a
+    # hard step: accelerate, brake), its RMS at most 9.6°; the bring-up issue's vehicle
+    # (T 0.15 s, τ 0.20 s, mass +30 %) reaches 4 reversals 2.8 s after the unit ramp starts.
+    oscillation_window_s: float = param(
+        4.0,
+        "s",
+        "oscillation guard: window of the commanded tilt's RMS and of its reversals",
+        "issue 8",
+        0.5,
+        60.0,
+    )
+    oscillation_tilt_rms_deg: float = param(
+        8.0,
+        "deg",
+        "oscillation guard: the commanded tilt's RMS about its running mean must exceed this",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_band_deg: float = param(
+        10.0,
+        "deg",
+        "oscillation guard: a reversal counts once the tilt swings past ±this about its mean",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_reversals: int = param(
+        4,
+        "-",
+        "oscillation guard: reversals on one axis within the window that, with the RMS, trip it",
+        "issue 8",
+        2,
+        1000,
+    )
+    oscillation_hold_s: float = param(
+        3.0,
+        "s",
+        "oscillation guard: after the trip, hold on the conservative gains this long, then land",
+        "issue 8",
+        0.0,
+        60.0,
+    )
     orphan: str = param(
         "land",
         "-",

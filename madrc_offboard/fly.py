@@ -30,6 +30,7 @@ EXIT_CODES = {
     Ending.SIGTERM: 10,
     Ending.NOT_DISARMED: 11,
     Ending.FAILED: 12,
+    Ending.OSCILLATION: 13,
 }
 DISCOVERY_S = 30.0
 

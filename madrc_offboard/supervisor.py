@@ -17,7 +17,10 @@ The rules, in the order they are checked:
 5. in the air, no fresh position for stale_position_s: hold level; for
    stale_land_s: the autopilot lands it (POSITION_LOST); position back: resume;
 6. outside the geofence or above the ceiling: stop, hold, then land;
-7. landing: on the ground for flight.touchdown_s: touchdown.
+7. flying, a sustained oscillation of the commanded tilt (``oscillation.observe``
+   with safety.oscillation_*): stop the mission, hold on the conservative gains for
+   safety.oscillation_hold_s, then land (OSCILLATION);
+8. landing: on the ground for flight.touchdown_s: touchdown.
 """
 
 from __future__ import annotations
@@ -30,6 +33,7 @@ import numpy as np
 
 from .config import FlightConfig, SafetyConfig
 from .mavlink import mavlink
+from .oscillation import OscillationLimits, OscillationWatch, observe
 
 TOUCHDOWN_HEIGHT_M = 0.2  # touchdown by position: this close to the take-off height …
 TOUCHDOWN_SPEED_M_S = 0.15  # … slower than this vertically …
@@ -71,6 +75,7 @@ class Ending(StrEnum):
     DISARMED = "DISARMED"
     KILLED = "KILLED"
     SIGTERM = "SIGTERM"
+    OSCILLATION = "OSCILLATION"  # a sustained oscillation: held on conservative gains, landed
     NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
     FAILED = "FAILED"  # an error in this service: the autopilot's landing has it, the reason says
 
@@ -82,6 +87,7 @@ class Do(StrEnum):
     STALE_HOLD = "stale_hold"  # hold level, reference frozen
     RESUME = "resume"  # the position is back
     GEOFENCE_HOLD = "geofence_hold"  # stop the mission, hold where the reference stops
+    OSCILLATION_HOLD = "oscillation_hold"  # stop the mission, hold on conservative gains
     BEGIN_LANDING = "begin_landing"
     TOUCHDOWN = "touchdown"
 
@@ -114,12 +120,16 @@ class Situation:
     reference_position_ned_m: np.ndarray | None  # where the reference is going
     reference_idle: bool
     ground_down_m: float  # the take-off point's down coordinate
+    # (roll, pitch) in rad of the last setpoint the core flew, None when it flies none
+    command_tilt_rad: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
 class Watch:
     touchdown_since_s: float | None = None  # control time it first looked landed
     fence_hold_since_s: float | None = None  # control time a geofence hold began
+    oscillation: OscillationWatch = field(default_factory=OscillationWatch)
+    oscillation_hold_since_s: float | None = None  # control time the guard's hold began
 
 
 def on_ground(s: Situation) -> bool:
@@ -185,8 +195,56 @@ def supervise(
     if s.phase == Phase.STALE_HOLD:
         return watch, (Action(Do.RESUME),)
     if s.phase == Phase.FLYING:
-        return _geofence(s, watch, safety)
-    return _touchdown(s, watch, flight)
+        watch, fence = _geofence(s, watch, safety)
+        if fence:  # a fence's hold or landing begins: the guard looks again next tick
+            return watch, fence
+        return _oscillation(s, watch, safety)
+    return _touchdown(s, replace(watch, oscillation=OscillationWatch()), flight)
+
+
+def oscillation_limits(safety: SafetyConfig) -> OscillationLimits:
+    return OscillationLimits(
+        window_s=safety.oscillation_window_s,
+        tilt_rms_rad=math.radians(safety.oscillation_tilt_rms_deg),
+        reversal_band_rad=math.radians(safety.oscillation_band_deg),
+        reversals=safety.oscillation_reversals,
+    )
+
+
+def _oscillation(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watch, tuple]:
+    """Rule 7. Once tripped, the hold runs its time and the landing begins (the landing
+    is flown on the same conservative gains); a landing begun meanwhile (a geofence
+    hold that ended first) ends the hold, since the phase is no longer FLYING."""
+    since = watch.oscillation_hold_since_s
+    if since is not None:
+        if s.clock_s - since >= safety.oscillation_hold_s:
+            return replace(watch, oscillation_hold_since_s=None), (Action(Do.BEGIN_LANDING),)
+        return watch, ()
+    if s.command_tilt_rad is None:
+        return replace(watch, oscillation=OscillationWatch()), ()
+    limits = oscillation_limits(safety)
+    seen, verdict = observe(watch.oscillation, s.clock_s, s.command_tilt_rad, limits)
+    watch = replace(watch, oscillation=seen)
+    if not verdict.tripped:
+        return watch, ()
+    rms_deg = math.degrees(verdict.tilt_rms_rad)
+    reason = (
+        f"sustained oscillation: commanded tilt RMS {rms_deg:.1f}° with {verdict.reversals} "
+        f"reversals in {limits.window_s:g} s (limits {safety.oscillation_tilt_rms_deg:g}°, "
+        f"{limits.reversals}): mission stopped, holding on conservative gains for "
+        f"{safety.oscillation_hold_s:g} s, then landing"
+    )
+    fields = {
+        "tilt_rms_deg": round(rms_deg, 2),
+        "reversals": verdict.reversals,
+        "window_s": limits.window_s,
+        "position": None if s.position_ned_m is None else np.round(s.position_ned_m, 3).tolist(),
+        "reference": None
+        if s.reference_position_ned_m is None
+        else np.round(s.reference_position_ned_m, 3).tolist(),
+    }
+    action = Action(Do.OSCILLATION_HOLD, Ending.OSCILLATION, reason, fields=fields)
+    return replace(watch, oscillation_hold_since_s=s.clock_s), (action,)
 
 
 def _geofence(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watch, tuple]:

@@ -73,6 +73,7 @@ class VehicleAgent:
         self.link_config = link_config
         self.log_root = log_root
         self.params = controller_params(config)
+        self._params_before_guard: core.ControllerParams | None = None  # the guard's swap
         self.step_s = self.params.step_s
         self.telemetry = Telemetry(config.safety.max_speed_m_s, self.step_s)
         self.link = VehicleLink(
@@ -658,6 +659,9 @@ class VehicleAgent:
             reference_position_ned_m=None if shaper is None else shaper.position,
             reference_idle=shaper is None or shaper.idle,
             ground_down_m=self.ground_down_m,
+            command_tilt_rad=(self.last_command[0], self.last_command[1])
+            if self.phase == Phase.FLYING and self.state is not None
+            else None,
         )
 
     def _supervise(self, now: float) -> None:
@@ -688,10 +692,49 @@ class VehicleAgent:
             self._event("geofence", level="warning", **action.fields)
             self.mission_active = False
             self.shaper.stop()
+        elif do == Do.OSCILLATION_HOLD:
+            self._oscillation_hold(action)
         elif do == Do.BEGIN_LANDING:
             self._begin_landing()
         elif do == Do.TOUCHDOWN:
             self._touchdown()
+
+    def _oscillation_hold(self, action: Action) -> None:
+        """The guard tripped: the mission stops, the reference brakes and holds where it
+        stops, and the rest of this flight — the hold, then the landing the supervisor
+        begins after safety.oscillation_hold_s — is flown on ``core.conservative``'s
+        slowed horizontal gains. Only gains change: the state arrays keep their shapes,
+        so the observers carry on where they are. The first cause of a flight's end
+        stays its ending (a geofence hold that came first)."""
+        if self.ending is None:
+            self.ending, self.ending_reason = action.ending, action.reason
+        was = self.mission_active
+        self.mission_active = False
+        self.shaper.stop()
+        if self._params_before_guard is None:
+            self._params_before_guard = self.params
+        self.params = core.conservative(self.params)
+        self._event(
+            "oscillation",
+            level="warning",
+            mission_stopped=was,
+            hold_s=self.config.safety.oscillation_hold_s,
+            kp=np.round(self.params.kp, 3).tolist(),
+            kv=np.round(self.params.kv, 3).tolist(),
+            r0_m_s2=np.round(self.params.td_r0_m_s2, 3).tolist(),
+            **action.fields,
+        )
+
+    @property
+    def guard_holding(self) -> bool:
+        """The oscillation guard's hold is on: the supervisor lands the vehicle next."""
+        return self.phase == Phase.FLYING and self.watch.oscillation_hold_since_s is not None
+
+    async def _land_after_guard(self, what: str) -> None:
+        """A sequence (take-off, mission) that the guard ended: wait for the guard's own
+        hold and landing to finish, then stop that sequence with the reason."""
+        await self.land()
+        raise FlightRefused(f"{self.name}: {what} ended: {self.ending_reason}")
 
     def _resume(self, sample: Sample) -> None:
         """The position is back after a stale hold. The reference, frozen meanwhile,
@@ -765,6 +808,8 @@ class VehicleAgent:
         self._armed_confirmed = False
         self.watch = Watch()
         self.flying_since_s = None
+        if self._params_before_guard is not None:  # the next flight flies the configured gains
+            self.params, self._params_before_guard = self._params_before_guard, None
         self._flights += 1
         self._wake_waiters()  # a sequence waiting on this flight sees it end, ticks or not
 
@@ -962,6 +1007,8 @@ class VehicleAgent:
             60.0 + altitude_m / self.config.flight.takeoff_speed_m_s,
             "the take-off climb did not finish",
         )
+        if self.guard_holding:
+            await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
             raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
@@ -978,6 +1025,8 @@ class VehicleAgent:
             raise FlightRefused(f"{self.name}: a mission is already running; `mission stop` first")
         if self.watch.fence_hold_since_s is not None:
             raise FlightRefused(f"{self.name}: holding after the geofence; it lands next")
+        if self.guard_holding:
+            raise FlightRefused(f"{self.name}: holding after an oscillation; it lands next")
         s = self.config.safety
         try:
             check_mission(
@@ -1007,6 +1056,8 @@ class VehicleAgent:
         if self.mission_active:
             self.mission_active = False
             self._event("mission_done")
+        elif self.guard_holding:  # landed by the guard, whether the mission lands or not
+            await self._land_after_guard("mission")
         elif self.phase not in (Phase.FLYING,):
             raise FlightRefused(f"{self.name}: mission ended: {self.ending_reason}")
 
@@ -1048,6 +1099,12 @@ class VehicleAgent:
             self.phase_before_stale = Phase.LANDING
         elif self.phase != Phase.FLYING and self.phase != Phase.LANDING:
             raise FlightRefused(f"{self.name}: not flying ({self.phase})")
+        if self.guard_holding:
+            # the guard's hold runs its time first; the supervisor then begins the landing
+            hold_s = self.config.safety.oscillation_hold_s
+            await self._until(
+                lambda: not self.guard_holding, 10.0 * hold_s + 30.0, "the control loop stalled"
+            )
         if self.phase == Phase.FLYING:
             self.mission_active = False
             self._begin_landing()
@@ -1130,6 +1187,8 @@ class VehicleAgent:
             return
         else:
             reason = "touched down and disarmed"
+        if self.ending == Ending.OSCILLATION:  # the one-line reason says it came down
+            self.ending_reason = f"{self.ending_reason}; {reason}"
         if self.phase == Phase.TOUCHDOWN:
             self._finish(
                 Ending.LANDED if self.ending is None else self.ending,

@@ -1,5 +1,6 @@
 """The safety rules as a pure function: a Situation in, actions out — no sockets, no loop."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -143,3 +144,44 @@ def test_someone_elses_flight_is_over_when_it_is_disarmed():
     foreign = _flying(phase=Phase.FOREIGN, armed=False, our_mode=None)
     assert _do(foreign) == [(Do.BECOME_IDLE, None)]
     assert _do(replace(foreign, armed=True)) == []
+
+
+def _swinging(clock_s: float, amplitude_deg: float = 20.0) -> Situation:
+    """Flying with the commanded tilt swinging at 1 Hz, as the bring-up issue's limit cycle."""
+    tilt = math.radians(amplitude_deg) * math.sin(2.0 * math.pi * clock_s)
+    return _flying(clock_s=clock_s, command_tilt_rad=(tilt, -0.5 * tilt))
+
+
+def test_a_sustained_oscillation_stops_the_mission_holds_then_lands():
+    watch, trips = Watch(), []
+    for k in range(500):
+        clock_s = 10.0 + 0.02 * k
+        watch, actions = supervise(_swinging(clock_s), watch, SAFETY, FLIGHT)
+        trips += [(clock_s, a) for a in actions]
+        if actions:
+            break
+    ((tripped_at, action),) = trips
+    assert (action.do, action.ending) == (Do.OSCILLATION_HOLD, Ending.OSCILLATION)
+    assert tripped_at - 10.0 < 3.0  # a few swings, not the whole mission
+    assert action.fields["tilt_rms_deg"] > SAFETY.oscillation_tilt_rms_deg
+    assert action.fields["reversals"] >= SAFETY.oscillation_reversals
+    assert "sustained oscillation" in action.reason and "conservative gains" in action.reason
+    assert watch.oscillation_hold_since_s == tripped_at
+    # the hold runs its time — swinging or not, the guard does not trip twice — then lands
+    during = _swinging(tripped_at + SAFETY.oscillation_hold_s - 0.1)
+    assert _do(during, watch) == []
+    after = _swinging(tripped_at + SAFETY.oscillation_hold_s)
+    assert _do(after, watch) == [(Do.BEGIN_LANDING, None)]
+
+
+def test_a_small_swing_or_no_command_never_trips():
+    watch = Watch()
+    for k in range(1000):
+        situation = _swinging(10.0 + 0.02 * k, amplitude_deg=0.8 * SAFETY.oscillation_band_deg)
+        watch, actions = supervise(situation, watch, SAFETY, FLIGHT)
+        assert actions == ()
+    # outside FLYING (or with no command of the core's) the detector starts afresh
+    landing = replace(_swinging(40.0), phase=Phase.LANDING, position_ned_m=np.array([0, 0, -1.0]))
+    assert supervise(landing, watch, SAFETY, FLIGHT)[0].oscillation.clock_s is None
+    quiet = replace(_swinging(40.0), command_tilt_rad=None)
+    assert supervise(quiet, watch, SAFETY, FLIGHT)[0].oscillation.clock_s is None

@@ -1,0 +1,87 @@
+"""The oscillation guard in flight (issue 8): `fly` of the unit ramp with the default
+configuration on the bring-up issue's vehicle, against the lockstep emulator — real
+processes, real UDP — scored from the emulator's ground truth."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from flights import fly_mission, move_start, truth_arrays
+
+from madrc_offboard.config import load_config
+from madrc_offboard.fly import EXIT_CODES
+from madrc_offboard.supervisor import Ending
+
+SAFETY = load_config(None).safety
+UNIT_RAMP = """\
+takeoff_altitude: 1.0
+segments:
+  - hold: {duration: 3.0}
+  - ramp: {to: [1.0, 0.0, -1.0], speed: 1.0}
+  - hold: {duration: 5.0}
+land: true
+"""
+# T 0.15 s, τ 0.20 s, mass 30 % above the thrust map's, linear drag 0.3 /s, heading −60°:
+# with the default gains the unit ramp limit-cycles (issue 8: tilt std 16.6–24.8°)
+ISSUE_VEHICLE = """\
+vehicle:
+  mass_kg: 0.897
+  attitude_time_constant_s: 0.15
+  attitude_delay_s: 0.20
+  linear_drag_per_s: 0.3
+initial:
+  yaw_deg: -60.0
+"""
+
+
+def _tilt_std_deg(t, roll, pitch, start_s, end_s):
+    window = (t >= start_s) & (t < end_s)
+    return math.degrees(math.sqrt(np.var(roll[window]) + np.var(pitch[window])))
+
+
+def test_the_guard_lands_the_limit_cycling_vehicle_with_the_reason(tmp_path):
+    flight = fly_mission(tmp_path, UNIT_RAMP, scenario=ISSUE_VEHICLE)
+    # the ending, its exit code and the one-line reason
+    assert flight.returncode == EXIT_CODES[Ending.OSCILLATION] == 13, flight.stderr[-3000:]
+    last = flight.stderr.strip().splitlines()[-1]
+    assert last.startswith("fly: OSCILLATION after ") and "sustained oscillation" in last, last
+    assert "touched down and disarmed" in last
+    meta = json.loads((flight.log_directory / "meta.json").read_text())
+    assert meta["ending"] == "OSCILLATION" and "conservative gains" in meta["reason"]
+    # the structured event with the measured figures
+    (event,) = [
+        json.loads(line) for line in flight.stderr.splitlines() if '"event": "oscillation"' in line
+    ]
+    assert event["level"] == "warning" and event["mission_stopped"] is True
+    assert event["tilt_rms_deg"] > SAFETY.oscillation_tilt_rms_deg
+    assert event["reversals"] >= SAFETY.oscillation_reversals
+    assert event["kp"][:2] == [1.0, 1.0]  # core.conservative's horizontal gains
+    # when: a few seconds into the move; the hold ran its time, then the landing began
+    t, p, roll, pitch = truth_arrays(flight)
+    ramp_s = move_start(flight)
+    landing_s = flight.phase_start("landing")
+    trip_s = landing_s - SAFETY.oscillation_hold_s
+    before = _tilt_std_deg(t, roll, pitch, trip_s - 2.0, trip_s)
+    # the hold's first second brakes the swing it caught; its last two are the hold
+    during = _tilt_std_deg(t, roll, pitch, trip_s + 1.0, landing_s)
+    flying = t >= ramp_s
+    overshoot_cm = 100.0 * (p[flying, 0].max() - 1.0)
+    armed = np.array([r["armed"] == "1" for r in flight.truth])
+    disarmed_s = float(t[np.flatnonzero(armed)[-1] + 1])
+    print(
+        f"guard: tripped {trip_s - ramp_s:.2f} s after the ramp began; commanded tilt std "
+        f"{before:.1f}° in the 2 s before, {during:.2f}° in the hold's last 2 s; overshoot "
+        f"{overshoot_cm:.1f} cm; disarmed {disarmed_s - trip_s:.2f} s after the trip"
+    )
+    assert 0.0 < trip_s - ramp_s < 5.0  # measured 2.8 s
+    assert before > 10.0  # it was limit-cycling (measured 18°) …
+    assert during < 4.0  # … and on the conservative gains it stopped (measured 2.2°)
+    # the hold ends near its point, and the vehicle came down by our controller, disarmed
+    hold_end = (t >= landing_s - 0.5) & (t < landing_s)
+    assert np.max(np.linalg.norm(p[hold_end, :2] - [1.0, 0.0], axis=1)) < 0.05
+    assert p[-1, 2] == pytest.approx(0.0, abs=1e-6) and flight.truth[-1]["armed"] == "0"
+    airborne = [r for r in flight.truth if float(r["down_m"]) < -0.05]
+    assert {r["mode"] for r in airborne} == {"OFFBOARD"}
+    # the mission's last hold (5 s) was cut short: the landing began before it would have
+    assert landing_s < ramp_s + 1.0 + 5.0
