@@ -482,10 +482,12 @@ class SafetyConfig:
         600.0,
     )
     # The oscillation guard (issue 8; madrc_offboard/oscillation.py). Chosen by
-    # measurement (tests/test_oscillation.py): over every study scenario and mismatch
-    # corner the commanded tilt reverses past the band at most 2 times in a window (a
-    # hard step: accelerate, brake), its RMS at most 9.6°; the bring-up issue's vehicle
-    # (T 0.15 s, τ 0.20 s, mass +30 %) reaches 4 reversals 2.8 s after the unit ramp starts.
+    # measurement (tests/test_oscillation*.py): over every study scenario and mismatch
+    # corner the commanded tilt swings past the band and back at most 2 times in a window
+    # (a hard step: accelerate, brake), its RMS reaching 9.6°; the emulator's flights at
+    # most 3 (two sines across the blower's jet). The bring-up issue's vehicle (T 0.15 s,
+    # τ 0.20 s, mass +30 %) reaches 5 reversals 3.4 s after the unit ramp starts, in the
+    # pure study and in the emulator alike.
     oscillation_window_s: float = param(
         4.0,
         "s",
@@ -511,7 +513,7 @@ class SafetyConfig:
         90.0,
     )
     oscillation_reversals: int = param(
-        4,
+        5,
         "-",
         "oscillation guard: reversals on one axis within the window that, with the RMS, trip it",
         "issue 8",

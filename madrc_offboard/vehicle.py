@@ -74,6 +74,8 @@ class VehicleAgent:
         self.log_root = log_root
         self.params = controller_params(config)
         self._params_before_guard: core.ControllerParams | None = None  # the guard's swap
+        # the oscillation detector's largest figures this flight: its margin, in meta.json
+        self.oscillation_peak = {"reversals": 0, "tilt_rms_deg": 0.0}
         self.step_s = self.params.step_s
         self.telemetry = Telemetry(config.safety.max_speed_m_s, self.step_s)
         self.link = VehicleLink(
@@ -671,6 +673,11 @@ class VehicleAgent:
         self.watch, actions = supervise(
             situation, self.watch, self.config.safety, self.config.flight
         )
+        seen = self.watch.oscillation
+        if seen.clock_s is not None:
+            peak = self.oscillation_peak
+            peak["reversals"] = max(peak["reversals"], seen.reversal_count())
+            peak["tilt_rms_deg"] = max(peak["tilt_rms_deg"], math.degrees(seen.tilt_rms_rad))
         for action in actions:
             self._carry_out(action)
 
@@ -870,6 +877,10 @@ class VehicleAgent:
                 counters=dict(self.counters),
                 latency_ms=percentiles(self.latencies_ms),
                 period_ms=percentiles(self.periods_ms),
+                oscillation_peak={
+                    "reversals": self.oscillation_peak["reversals"],
+                    "tilt_rms_deg": round(self.oscillation_peak["tilt_rms_deg"], 2),
+                },
             )
             self.flight = None
 
@@ -914,6 +925,7 @@ class VehicleAgent:
         self.check_takeoff(altitude_m)
         self.ending, self.ending_reason = None, ""
         self.watch = Watch()
+        self.oscillation_peak = {"reversals": 0, "tilt_rms_deg": 0.0}
         self.state = None  # until the climb: the hover thrust is the known one, not a core's
         self.shaper = None  # the last flight's heading is not this one's
         self._start_flight_log(f"takeoff to {altitude_m} m")

@@ -71,14 +71,14 @@ def test_nothing_the_study_flies_trips_it(study_batch):
         f"{math.degrees(LIMITS.tilt_rms_rad):.0f}°, reached only with fewer reversals)"
     )
     # measured: 2 reversals (the raw step and the 2 m/s ramp on a slow, delayed corner:
-    # accelerate, brake) — the threshold is two reversals above anything flown
+    # accelerate, brake) — the threshold (5) is three above anything the study flies
     assert worst_reversals <= LIMITS.reversals - 2
 
 
 def test_the_issues_vehicle_trips_it_within_a_few_seconds():
     """The unit ramp on the bring-up issue's vehicle limit-cycles (the pure core against
     the pure plant, as the study flies): the guard trips within 4 s of the ramp's start
-    (measured 2.8 s, tilt RMS 11.6°)."""
+    (measured 3.4 s)."""
     ramp = scenarios.SCENARIO_BY_NAME["ramp_1"]
     runs = ((ramp, scenarios.NOMINAL),)
     plant_params = replace(scenarios.plant_for(CONFIG, runs), **ISSUE_VEHICLE)

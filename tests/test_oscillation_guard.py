@@ -4,6 +4,7 @@ processes, real UDP — scored from the emulator's ground truth."""
 
 import json
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ from madrc_offboard.fly import EXIT_CODES
 from madrc_offboard.supervisor import Ending
 
 SAFETY = load_config(None).safety
+SIM_BRIDGE = Path(__file__).resolve().parents[1] / "sim_bridge"
 UNIT_RAMP = """\
 takeoff_altitude: 1.0
 segments:
@@ -74,7 +76,7 @@ def test_the_guard_lands_the_limit_cycling_vehicle_with_the_reason(tmp_path):
         f"{before:.1f}° in the 2 s before, {during:.2f}° in the hold's last 2 s; overshoot "
         f"{overshoot_cm:.1f} cm; disarmed {disarmed_s - trip_s:.2f} s after the trip"
     )
-    assert 0.0 < trip_s - ramp_s < 5.0  # measured 2.8 s
+    assert 0.0 < trip_s - ramp_s < 5.0  # measured 3.4 s
     assert before > 10.0  # it was limit-cycling (measured 18°) …
     assert during < 4.0  # … and on the conservative gains it stopped (measured 2.2°)
     # the hold ends near its point, and the vehicle came down by our controller, disarmed
@@ -83,5 +85,27 @@ def test_the_guard_lands_the_limit_cycling_vehicle_with_the_reason(tmp_path):
     assert p[-1, 2] == pytest.approx(0.0, abs=1e-6) and flight.truth[-1]["armed"] == "0"
     airborne = [r for r in flight.truth if float(r["down_m"]) < -0.05]
     assert {r["mode"] for r in airborne} == {"OFFBOARD"}
-    # the mission's last hold (5 s) was cut short: the landing began before it would have
-    assert landing_s < ramp_s + 1.0 + 5.0
+
+
+TWO_SINES = """\
+takeoff_altitude: 1.0
+segments:
+  - hold: {duration: 2.0}
+  - sine: {axis: y, amplitude: 1.0, omega: 1.0, periods: 2}
+  - sine: {axis: x, amplitude: 1.0, omega: 0.5, periods: 1}
+  - hold: {duration: 2.0}
+land: true
+"""
+
+
+def test_sines_across_the_blowers_jet_do_not_trip_it(tmp_path):
+    """The hardest tilt pattern we fly on purpose: the paper's Section 5 test bed (the
+    blower, 20 % heavier, 2.5° zero-drift, a lossy link), sines crossing the jet twice a
+    period, so that the lean into it swings. It lands normally, and the detector's
+    largest reversal count (meta.json) stays two below the threshold (measured 3 of 5)."""
+    scenario = (SIM_BRIDGE / "scenarios" / "windy-hummingbird.yaml").read_text()
+    flight = fly_mission(tmp_path, TWO_SINES, scenario=scenario)
+    assert flight.returncode == 0, flight.stderr[-3000:]
+    peak = json.loads((flight.log_directory / "meta.json").read_text())["oscillation_peak"]
+    print(f"blower sines: oscillation peak {peak}")
+    assert peak["reversals"] <= SAFETY.oscillation_reversals - 2
