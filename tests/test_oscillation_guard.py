@@ -9,9 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from flights import fly_mission, move_start, truth_arrays
+from services import Daemon, Emulator
 
+from madrc_offboard import control_socket
 from madrc_offboard.config import load_config
 from madrc_offboard.fly import EXIT_CODES
+from madrc_offboard.mission import load_mission, mission_to_json
 from madrc_offboard.supervisor import Ending
 
 SAFETY = load_config(None).safety
@@ -109,3 +112,49 @@ def test_sines_across_the_blowers_jet_do_not_trip_it(tmp_path):
     peak = json.loads((flight.log_directory / "meta.json").read_text())["oscillation_peak"]
     print(f"blower sines: oscillation peak {peak}")
     assert peak["reversals"] <= SAFETY.oscillation_reversals - 2
+
+
+def test_the_daemon_guard_stops_the_mission_holds_and_lands(tmp_path):
+    """`serve` flying the same vehicle: a mission started over the control socket is
+    stopped by the guard, another is refused during the hold, and the vehicle lands and
+    disarms with the ending and reason in `status`."""
+    scenario = tmp_path / "issue-vehicle.yaml"
+    scenario.write_text(ISSUE_VEHICLE)
+    mission_file = tmp_path / "ramp.yaml"
+    mission_file.write_text(UNIT_RAMP.replace("land: true", "land: false"))
+    mission = {"command": "mission_start", "mission": mission_to_json(load_mission(mission_file))}
+    alpha = Emulator(tmp_path, "alpha", "--scenario", str(scenario))
+    daemon = Daemon(tmp_path, {"alpha": alpha.port})
+    try:
+        daemon.start()
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+
+        def hovering() -> bool:  # the climb over (the take-off returns before)
+            alpha_status = daemon.vehicle("alpha")
+            return (
+                alpha_status["phase"] == "flying"
+                and abs(alpha_status["position_ned_m"][2] + 1.0) < 0.05
+                and abs(alpha_status["velocity_ned_m_s"][2]) < 0.05
+            )
+
+        daemon.wait(hovering, 60, "hover")
+        started = control_socket.request(daemon.socket, mission, timeout_s=10.0)
+        assert started["ok"], started
+        daemon.wait(lambda: daemon.vehicle("alpha")["mission"] is None, 60, "the guard")
+        status = daemon.vehicle("alpha")
+        if status["phase"] == "flying":  # the hold (3 s at ≤ 3× real time): nothing new
+            refused = control_socket.request(daemon.socket, mission, timeout_s=10.0)
+            assert not refused["ok"] and "holding after an oscillation" in str(refused), refused
+            print(f"during the hold, a mission: {refused}")
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
+        final = daemon.vehicle("alpha")
+        assert final["ending"] == "OSCILLATION" and "sustained oscillation" in final["reason"]
+        assert "touched down" in final["reason"]
+    finally:
+        assert daemon.stop() == 0
+        alpha.stop()
+    events = [e for e in daemon.events() if e.get("event") == "oscillation"]
+    assert len(events) == 1 and events[0]["reversals"] >= SAFETY.oscillation_reversals
+    truth = alpha.truth
+    assert float(truth[-1]["down_m"]) == 0.0 and truth[-1]["armed"] == "0"
