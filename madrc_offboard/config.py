@@ -514,6 +514,53 @@ class SafetyConfig:
         1.0,
         600.0,
     )
+    # The oscillation guard (issue 8; madrc_offboard/oscillation.py). Chosen by
+    # measurement (tests/test_oscillation*.py): over every study scenario and mismatch
+    # corner the commanded tilt swings past the band and back at most 2 times in a window
+    # (a hard step: accelerate, brake), its RMS reaching 9.6°; the emulator's flights at
+    # most 3 (two sines across the blower's jet). The bring-up issue's vehicle (T 0.15 s,
+    # τ 0.20 s, mass +30 %) reaches 5 reversals 3.4 s after the unit ramp starts, in the
+    # pure study and in the emulator alike.
+    oscillation_window_s: float = param(
+        4.0,
+        "s",
+        "oscillation guard: window of the commanded tilt's RMS and of its reversals",
+        "issue 8",
+        0.5,
+        60.0,
+    )
+    oscillation_tilt_rms_deg: float = param(
+        8.0,
+        "deg",
+        "oscillation guard: the commanded tilt's RMS about its running mean must exceed this",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_band_deg: float = param(
+        10.0,
+        "deg",
+        "oscillation guard: a reversal counts once the tilt swings past ±this about its mean",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_reversals: int = param(
+        5,
+        "-",
+        "oscillation guard: reversals on one axis within the window that, with the RMS, trip it",
+        "issue 8",
+        2,
+        1000,
+    )
+    oscillation_hold_s: float = param(
+        3.0,
+        "s",
+        "oscillation guard: after the trip, hold on the conservative gains this long, then land",
+        "issue 8",
+        0.0,
+        60.0,
+    )
     orphan: str = param(
         "land",
         "-",
