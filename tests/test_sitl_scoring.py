@@ -109,3 +109,15 @@ def test_no_arming_scores_nothing(scorer, recording):
     heartbeat = dict(recording["heartbeat"], armed=np.zeros_like(recording["heartbeat"]["armed"]))
     figures = scorer.score_flight(recording["position"], heartbeat, 1.0, (1.0, 0.0, -1.0), 6.0)
     assert figures["takeoff"]["overshoot_cm"] is None and "move" not in figures
+
+
+def test_identification_box(scorer, recording):
+    """The synthetic flight as an identification flight: armed from the 4.5 s HEARTBEAT to the 20.5 s one; its hover point
+    is where it first levels at its median height (x = 0), and the ramp took it 1.03 m
+    north of it at that height."""
+    figures = scorer.identification_box(recording["position"], recording["heartbeat"])
+    assert figures["armed_s"] == pytest.approx(16.0)  # the beats at 4.5 and 20.5 s
+    assert figures["hover_height_m"] == pytest.approx(1.0, abs=0.01)
+    north, east, down = figures["excursion_n_e_d_m"]
+    assert north == pytest.approx(1.03, abs=0.005) and east == 0.0
+    assert down == pytest.approx(0.08, abs=0.01)
