@@ -112,12 +112,13 @@ def test_no_arming_scores_nothing(scorer, recording):
 
 
 def test_identification_box(scorer, recording):
-    """The synthetic flight as an identification flight: armed from the 4.5 s HEARTBEAT to the 20.5 s one; its hover point
-    is where it first levels at its median height (x = 0), and the ramp took it 1.03 m
-    north of it at that height."""
+    """The synthetic flight as an identification flight, armed from the 4.5 s HEARTBEAT to
+    the 20.5 s one. Its hovering span runs from 0.9 m up in the climb to 0.9 m down in
+    the landing; its median point is the 1 m north it spent most of that span at, so the
+    box is 1 m north (the start of the span) and 0.1 m down (the span's ends)."""
     figures = scorer.identification_box(recording["position"], recording["heartbeat"])
-    assert figures["armed_s"] == pytest.approx(16.0)  # the beats at 4.5 and 20.5 s
+    assert figures["armed_s"] == pytest.approx(16.0)
     assert figures["hover_height_m"] == pytest.approx(1.0, abs=0.01)
     north, east, down = figures["excursion_n_e_d_m"]
-    assert north == pytest.approx(1.03, abs=0.005) and east == 0.0
-    assert down == pytest.approx(0.08, abs=0.01)
+    assert north == pytest.approx(1.0, abs=0.01) and east == 0.0
+    assert down == pytest.approx(0.1, abs=0.01)

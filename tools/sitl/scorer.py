@@ -472,8 +472,8 @@ class Recorder:
 
 def identification_box(position: dict, heartbeat: dict) -> dict:
     """The identification flight (issue 8): how long it was armed, and how far it went
-    from its hover point — the position at the first second spent within 10 cm of the
-    flight's median height — per axis, while within 0.3 m of that height."""
+    from its hover point — the median position over its hovering span, from the first
+    to the last sample within 10 cm of the flight's median height — per axis, in that span."""
     changes = armed_changes(heartbeat)
     armed = [t for t, a in changes if a]
     disarmed = [t for t, a in changes if not a and armed and t > armed[0]]
@@ -482,25 +482,21 @@ def identification_box(position: dict, heartbeat: dict) -> dict:
     }
     if not armed:
         return figures
-    time_all, arrival_all, ned_all = positions(position)
+    _, arrival_all, ned_all = positions(position)
     stand = ground_ned_m(arrival_all, ned_all, armed[0])
-    flight = arrival_all >= armed[0]
-    ned = ned_all[flight]
+    ned = ned_all[arrival_all >= armed[0]]
     height = float(stand[2]) - ned[:, 2]
     up = height > 0.3
     if up.sum() < 50:
         return figures
     level = float(np.median(height[up]))
     near = np.nonzero(np.abs(height - level) < 0.1)[0]
-    time_s = time_all[flight]
-    first = near[(time_s[near] >= time_s[near[0]]) & (time_s[near] < time_s[near[0]] + 1.0)]
-    hover = ned[first].mean(axis=0)
-    aloft = np.abs(height - level) < 0.3
-    excursion = np.abs(ned[aloft] - hover).max(axis=0)
+    span = ned[near[0] : near[-1] + 1]
+    hover = np.median(span, axis=0)
     figures.update(
         {
             "hover_height_m": round(level, 2),
-            "excursion_n_e_d_m": [round(float(x), 3) for x in excursion],
+            "excursion_n_e_d_m": [round(float(x), 3) for x in np.abs(span - hover).max(axis=0)],
         }
     )
     return figures
