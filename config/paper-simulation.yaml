@@ -86,6 +86,12 @@ simulation:  # The simulated vehicle of ``study`` (and the emulator's defaults):
   attitude_noise_rad: 0.02  # noise amplitude on the attitude dynamics [rad] [0.0, 0.5]; Section 4
   noise_distribution: uniform  # uniform on ±amplitude, or gaussian with std = amplitude [-] uniform | gaussian; Section 4
   seed: 1  # noise seed (every controller sees the same noise) [-] [0, 2147483648]; -
+  attitude_zero_drift_deg: [0.0, 0.0]  # (roll, pitch) offset of the thrust axis from the attitude the autopilot regulates, flown by the study's and tune's simulated vehicles [deg] [-10.0, 10.0]; Section 5.1
+uncertainty:  # 1-σ confidence of the identified vehicle model (identify writes it; tune draws from it).
+  attitude_time_constant_s: 0.0  # 1-σ of vehicle.attitude_time_constant_s [s] [0.0, 1.0]; Eq. 6; issue 8
+  attitude_delay_s: 0.0  # 1-σ of vehicle.attitude_delay_s [s] [0.0, 1.0]; Eq. 6; issue 8
+  thrust_scale: 0.0  # 1-σ of the thrust effectiveness (effective mass, hover thrust), relative [-] [0.0, 1.0]; Eq. 32; issue 8
+  drag_per_s: 0.0  # 1-σ of vehicle.drag_per_s [1/s] [0.0, 5.0]; issue 8
 service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   system_id: 255  # our MAVLink system id [-] [1, 255]; DESIGN.md
   component_id: 190  # our MAVLink component id [-] [1, 255]; DESIGN.md
@@ -121,4 +127,9 @@ safety:  # What the service does when things go wrong.
   ceiling_m: 20.0  # highest altitude above the take-off point [m] [0.5, 1000.0]; -
   link_lost_s: 3.0  # no HEARTBEAT this long: the link is lost [s] [0.5, 60.0]; -
   shutdown_s: 60.0  # SIGTERM: bound on landing before the service exits regardless [s] [1.0, 600.0]; -
+  oscillation_window_s: 4.0  # oscillation guard: window of the commanded tilt's RMS and of its reversals [s] [0.5, 60.0]; issue 8
+  oscillation_tilt_rms_deg: 8.0  # oscillation guard: the commanded tilt's RMS about its running mean must exceed this [deg] [0.5, 90.0]; issue 8
+  oscillation_band_deg: 10.0  # oscillation guard: a reversal counts once the tilt swings past ±this about its mean [deg] [0.5, 90.0]; issue 8
+  oscillation_reversals: 5  # oscillation guard: reversals on one axis within the window that, with the RMS, trip it [-] [2, 1000]; issue 8
+  oscillation_hold_s: 3.0  # oscillation guard: after the trip, hold on the conservative gains this long, then land [s] [0.0, 60.0]; issue 8
   orphan: land  # a vehicle found armed in our mode (our last run died): tell its autopilot to land it, or leave it (another program flies it) [-] land | leave; -

@@ -321,6 +321,39 @@ class SimulationConfig:
         choices=("uniform", "gaussian"),
     )
     seed: int = param(1, "-", "noise seed (every controller sees the same noise)", "-", 0, 2**31)
+    attitude_zero_drift_deg: tuple[float, float] = param(
+        (0.0, 0.0),
+        "deg",
+        "(roll, pitch) offset of the thrust axis from the attitude the autopilot regulates, "
+        "flown by the study's and tune's simulated vehicles",
+        "Section 5.1",
+        -10.0,
+        10.0,
+    )
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """1-σ confidence of the identified vehicle model (identify writes it; tune draws from it).
+
+    ``tune``'s Monte Carlo flies vehicles drawn from the identified values with these
+    standard deviations, plus ±20 % on T, τ and mass."""
+
+    attitude_time_constant_s: float = param(
+        0.0, "s", "1-σ of vehicle.attitude_time_constant_s", "Eq. 6; issue 8", 0.0, 1.0
+    )
+    attitude_delay_s: float = param(
+        0.0, "s", "1-σ of vehicle.attitude_delay_s", "Eq. 6; issue 8", 0.0, 1.0
+    )
+    thrust_scale: float = param(
+        0.0,
+        "-",
+        "1-σ of the thrust effectiveness (effective mass, hover thrust), relative",
+        "Eq. 32; issue 8",
+        0.0,
+        1.0,
+    )
+    drag_per_s: float = param(0.0, "1/s", "1-σ of vehicle.drag_per_s", "issue 8", 0.0, 5.0)
 
 
 CLOCKS = ("realtime", "vehicle")
@@ -481,6 +514,53 @@ class SafetyConfig:
         1.0,
         600.0,
     )
+    # The oscillation guard (issue 8; madrc_offboard/oscillation.py). Chosen by
+    # measurement (tests/test_oscillation*.py): over every study scenario and mismatch
+    # corner the commanded tilt swings past the band and back at most 2 times in a window
+    # (a hard step: accelerate, brake), its RMS reaching 9.6°; the emulator's flights at
+    # most 3 (two sines across the blower's jet). The bring-up issue's vehicle (T 0.15 s,
+    # τ 0.20 s, mass +30 %) reaches 5 reversals 3.4 s after the unit ramp starts, in the
+    # pure study and in the emulator alike.
+    oscillation_window_s: float = param(
+        4.0,
+        "s",
+        "oscillation guard: window of the commanded tilt's RMS and of its reversals",
+        "issue 8",
+        0.5,
+        60.0,
+    )
+    oscillation_tilt_rms_deg: float = param(
+        8.0,
+        "deg",
+        "oscillation guard: the commanded tilt's RMS about its running mean must exceed this",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_band_deg: float = param(
+        10.0,
+        "deg",
+        "oscillation guard: a reversal counts once the tilt swings past ±this about its mean",
+        "issue 8",
+        0.5,
+        90.0,
+    )
+    oscillation_reversals: int = param(
+        5,
+        "-",
+        "oscillation guard: reversals on one axis within the window that, with the RMS, trip it",
+        "issue 8",
+        2,
+        1000,
+    )
+    oscillation_hold_s: float = param(
+        3.0,
+        "s",
+        "oscillation guard: after the trip, hold on the conservative gains this long, then land",
+        "issue 8",
+        0.0,
+        60.0,
+    )
     orphan: str = param(
         "land",
         "-",
@@ -497,6 +577,7 @@ class Config:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     vehicles: tuple[VehicleLinkConfig, ...] = (VehicleLinkConfig(),)
     flight: FlightConfig = field(default_factory=FlightConfig)

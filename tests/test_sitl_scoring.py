@@ -109,3 +109,16 @@ def test_no_arming_scores_nothing(scorer, recording):
     heartbeat = dict(recording["heartbeat"], armed=np.zeros_like(recording["heartbeat"]["armed"]))
     figures = scorer.score_flight(recording["position"], heartbeat, 1.0, (1.0, 0.0, -1.0), 6.0)
     assert figures["takeoff"]["overshoot_cm"] is None and "move" not in figures
+
+
+def test_identification_box(scorer, recording):
+    """The synthetic flight as an identification flight, armed from the 4.5 s HEARTBEAT to
+    the 20.5 s one. Its hovering span runs from 0.9 m up in the climb to 0.9 m down in
+    the landing; its median point is the 1 m north it spent most of that span at, so the
+    box is 1 m north (the start of the span) and 0.1 m down (the span's ends)."""
+    figures = scorer.identification_box(recording["position"], recording["heartbeat"])
+    assert figures["armed_s"] == pytest.approx(16.0)
+    assert figures["hover_height_m"] == pytest.approx(1.0, abs=0.01)
+    north, east, down = figures["excursion_n_e_d_m"]
+    assert north == pytest.approx(1.0, abs=0.01) and east == 0.0
+    assert down == pytest.approx(0.1, abs=0.01)

@@ -468,3 +468,35 @@ class Recorder:
             self.connection.close()
         except OSError:
             pass
+
+
+def identification_box(position: dict, heartbeat: dict) -> dict:
+    """The identification flight (issue 8): how long it was armed, and how far it went
+    from its hover point — the median position over its hovering span, from the first
+    to the last sample within 10 cm of the flight's median height — per axis, in that span."""
+    changes = armed_changes(heartbeat)
+    armed = [t for t, a in changes if a]
+    disarmed = [t for t, a in changes if not a and armed and t > armed[0]]
+    figures: dict = {
+        "armed_s": None if not armed or not disarmed else round(disarmed[-1] - armed[0], 1)
+    }
+    if not armed:
+        return figures
+    _, arrival_all, ned_all = positions(position)
+    stand = ground_ned_m(arrival_all, ned_all, armed[0])
+    ned = ned_all[arrival_all >= armed[0]]
+    height = float(stand[2]) - ned[:, 2]
+    up = height > 0.3
+    if up.sum() < 50:
+        return figures
+    level = float(np.median(height[up]))
+    near = np.nonzero(np.abs(height - level) < 0.1)[0]
+    span = ned[near[0] : near[-1] + 1]
+    hover = np.median(span, axis=0)
+    figures.update(
+        {
+            "hover_height_m": round(level, 2),
+            "excursion_n_e_d_m": [round(float(x), 3) for x in np.abs(span - hover).max(axis=0)],
+        }
+    )
+    return figures
