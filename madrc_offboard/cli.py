@@ -60,8 +60,9 @@ def _fly(args: argparse.Namespace) -> int:
     return result.exit_code
 
 
-EXIT_IDENTIFICATION_ABORTED = 13
-EXIT_FIT_UNAVAILABLE = 14
+# identify's own exit (fly's endings keep theirs: 13 is OSCILLATION): the flight landed
+# without the whole excitation (the box was left, or its time budget spent)
+EXIT_IDENTIFICATION_INCOMPLETE = 14
 
 
 def _identify(args: argparse.Namespace) -> int:
@@ -106,17 +107,22 @@ def _identify(args: argparse.Namespace) -> int:
         if code != EXIT_OK or args.fly_only:
             return code
         log_dirs = [flown]
+    from .identify.fit import IdentifyError, identify_flights
+    from .identify.report import write_results
+
     try:
-        from .identify.fit import identify_flights
-        from .identify.report import write_results
-    except ImportError as error:
-        print(f"{name}: the fit is not available: {error}", file=sys.stderr)
-        return EXIT_FIT_UNAVAILABLE
-    identification = identify_flights(log_dirs, config)
-    written = write_results(identification, config, out)
-    print(f"identify: wrote {out / 'vehicle.yaml'} and {out / 'identify.md'}")
-    if isinstance(written, list | tuple) and written:  # the plots, if it says which
-        print("files: " + ", ".join(str(p) for p in written))
+        identification = identify_flights(log_dirs, config)
+    except IdentifyError as error:
+        print(f"{name}: cannot fit: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    identified = write_results(identification, config, out)
+    v = identified.vehicle
+    print(
+        f"identify: T {identification.time_constant_s:.3f} s, τ {identification.delay_s:.3f} s, "
+        f"N_U {v.thrust_delay_steps}, hover thrust {identification.hover_thrust.value:.3f}, "
+        f"drag {identification.translation.drag_per_s.value:.3f} /s; wrote "
+        f"{out / 'vehicle.yaml'} and {out / 'identify.md'} (+ attitude.png, translation.png)"
+    )
     return EXIT_OK
 
 
@@ -146,7 +152,7 @@ def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple
     if not outcome.complete:
         why = outcome.aborted or (outcome.excitation.reason if outcome.excitation else "")
         print(f"{line}; identification incomplete: {why}{excursion}{where}", file=sys.stderr)
-        return EXIT_IDENTIFICATION_ABORTED, None
+        return EXIT_IDENTIFICATION_INCOMPLETE, None
     print(line + excursion + where)
     return EXIT_OK, result.log_directory
 

@@ -2,7 +2,6 @@
 real CLI against the lockstep emulator on vehicles of the family (tests/vehicles.py),
 judged on the emulator's truth file; and its refusals of bad arguments."""
 
-import importlib.util
 import json
 import subprocess
 import sys
@@ -17,7 +16,6 @@ from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.flightlog import CONTROL_FIELDS
 
 MODEL = controller_params(load_config(None)).thrust_model  # the flights' (default) model
-FIT_AVAILABLE = importlib.util.find_spec("madrc_offboard.identify.fit") is not None
 SEGMENTS = {"hover", "roll", "pitch", "thrust", "drag_pass"}
 STEP_RAD = np.radians(4.0)
 
@@ -88,17 +86,13 @@ def test_the_identification_flight_keeps_to_its_box_and_time(tmp_path, vehicle):
 
 
 def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp_path):
-    """Without --fly-only the fit follows the flight (issue 8's lead writes it); in a build
-    without it, the flight is flown and kept and the exit says why nothing was fitted."""
+    """Without --fly-only the fit follows the flight, and `identify LOG_DIR` fits the logs
+    it left behind again."""
     flight = fly_identification(tmp_path, ISSUE_8.scenario_yaml())
     out = tmp_path / "out"
-    if FIT_AVAILABLE:
-        _check_flight(flight, ISSUE_8)
-        assert (out / "vehicle.yaml").is_file() and (out / "identify.md").is_file()
-    else:
-        assert flight.returncode == 14, flight.stderr[-2000:]
-        assert "the fit is not available" in flight.stderr.strip().splitlines()[-1]
-        assert "identify: flight LANDED" in flight.stdout
+    _check_flight(flight, ISSUE_8)
+    assert (out / "vehicle.yaml").is_file() and (out / "identify.md").is_file()
+    assert "identify: flight LANDED" in flight.stdout and "wrote" in flight.stdout
     meta = json.loads((flight.log_directory / "meta.json").read_text())
     summary = meta["identification"]
     assert summary["excitation"] == {"verdict": "done", "reason": "", "pauses": 0}
@@ -116,6 +110,8 @@ def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp
             "madrc_offboard",
             "identify",
             str(flight.log_directory),
+            "--config",
+            str(tmp_path / "config.yaml"),  # the flight's own
             "--out",
             str(tmp_path / "refit"),
         ],
@@ -123,11 +119,8 @@ def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp
         text=True,
         timeout=300,
     )
-    if FIT_AVAILABLE:
-        assert refit.returncode == 0, refit.stderr
-        assert (tmp_path / "refit" / "vehicle.yaml").is_file()
-    else:
-        assert refit.returncode == 14 and "the fit is not available" in refit.stderr
+    assert refit.returncode == 0, refit.stderr
+    assert (tmp_path / "refit" / "vehicle.yaml").read_text() == (out / "vehicle.yaml").read_text()
     log = mavutil.mavlink_connection(str(flight.log_directory / "flight.tlog"))
     counts = {"ATTITUDE": 0, "LOCAL_POSITION_NED": 0, "SET_ATTITUDE_TARGET": 0}
     while (message := log.recv_match(type=list(counts))) is not None:
@@ -213,7 +206,7 @@ def test_a_gust_pauses_the_excitation_and_the_flight_still_completes(tmp_path):
 
 def test_leaving_the_box_abandons_the_identification_and_lands(tmp_path):
     flight = fly_identification(tmp_path, _with_gust(ISSUE_8, 4.0, 2.0), "--fly-only")
-    assert flight.returncode == 13, flight.stderr[-2000:]
+    assert flight.returncode == 14, flight.stderr[-2000:]
     last = flight.stderr.strip().splitlines()[-1]
     assert "identify: flight LANDED" in last
     assert "identification incomplete: left the 1 m box around the hover point" in last
