@@ -31,12 +31,10 @@ land: true
 """
 CONSERVATIVE = "controller: {horizontal: {td: {r0_m_s2: 1.0}, madrc: {kp: 1.0, kv: 3.0}}}\n"
 
-# T 0.05–0.2 s, τ 0.06–0.25 s, mass ±30 %, drag 0–0.4 /s, several headings (issue 8)
+# identify's own flight covers the family (test_identify_flight.py); here, logs of
+# ordinary flights (`identify LOG_DIR`): the low and the high corner of the ranges
 FAMILY = (
     dict(T=0.05, tau=0.06, mass=0.69 * 0.7, drag=0.0, yaw=0.0),
-    dict(T=0.08, tau=0.12, mass=0.69, drag=0.1, yaw=30.0),
-    dict(T=0.12, tau=0.16, mass=0.69 * 1.15, drag=0.2, yaw=-120.0),
-    dict(T=0.15, tau=0.20, mass=0.897, drag=0.3, yaw=-60.0),
     dict(T=0.20, tau=0.25, mass=0.69 * 1.3, drag=0.4, yaw=90.0),
 )
 
@@ -64,9 +62,10 @@ def test_a_directory_without_logs_is_refused_by_name(tmp_path):
         fit.load_flight(tmp_path)
 
 
-def test_identify_recovers_a_family_of_emulated_vehicles(tmp_path, capsys):
-    """Five vehicles the controller's model does not know: T and τ within 10 %, hover
-    thrust within 3 %, drag within 25 % (0.03 /s where it is 0): issue 8's bounds."""
+def test_identify_fits_the_logs_of_ordinary_flights(tmp_path, capsys):
+    """Two vehicles the controller's model does not know, flown on a sine and steps (no
+    excitation): T and τ within 10 %, hover thrust within 3 %, drag within 25 % (0.03 /s
+    where it is 0) — issue 8's bounds — and the noise levels."""
 
     def one(index: int):
         directory = tmp_path / f"vehicle{index}"

@@ -14,6 +14,8 @@ from vehicles import FAMILY, ISSUE_8
 
 from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.flightlog import CONTROL_FIELDS
+from madrc_offboard.identify.fit import identify_flights
+from sim_bridge import plant
 
 MODEL = controller_params(load_config(None)).thrust_model  # the flights' (default) model
 SEGMENTS = {"hover", "roll", "pitch", "thrust", "drag_pass"}
@@ -70,14 +72,34 @@ def _check_flight(flight, vehicle):
 
 
 @pytest.mark.parametrize("vehicle", FAMILY, ids=[v.name for v in FAMILY])
-def test_the_identification_flight_keeps_to_its_box_and_time(tmp_path, vehicle):
-    flight = fly_identification(tmp_path, vehicle.scenario_yaml(), "--fly-only")
+def test_identify_keeps_to_its_box_and_time_and_recovers_the_vehicle(tmp_path, vehicle):
+    """The issue's bounds on every vehicle of the family: the flight inside the 1 m box
+    and 2 min; T and τ within 10 %, hover thrust within 3 %, drag within 25 % (0.03 /s
+    where it is 0), from the logs the flight left (the same fit the CLI ran)."""
+    flight = fly_identification(tmp_path, vehicle.scenario_yaml())
     flight_s, excursion, excitation_excursion = _check_flight(flight, vehicle)
+    written = load_config(tmp_path / "out" / "vehicle.yaml")
+    ident = identify_flights([flight.log_directory], load_config(tmp_path / "config.yaml"))
+    hover = float(plant.PlantParams(mass_kg=vehicle.mass_kg).hover_thrust()[0])
+    errors = {
+        "T": ident.time_constant_s.value / vehicle.attitude_time_constant_s - 1.0,
+        "τ": ident.delay_s.value / vehicle.attitude_delay_s - 1.0,
+        "hover": ident.hover_thrust.value / hover - 1.0,
+    }
+    drag = ident.translation.drag_per_s.value
     print(
         f"{vehicle.name}: flight {flight_s:.1f} s armed; largest excursion from the hover "
         f"point N/E/D {np.round(excursion, 3).tolist()} m, "
-        f"{np.round(excitation_excursion, 3).tolist()} m before the drag pass"
+        f"{np.round(excitation_excursion, 3).tolist()} m before the drag pass; "
+        + ", ".join(f"{k} {v:+.1%}" for k, v in errors.items())
+        + f", drag {drag:.3f} /s (true {vehicle.linear_drag_per_s}), N_U "
+        f"{written.vehicle.thrust_delay_steps}"
     )
+    assert abs(errors["T"]) < 0.10 and abs(errors["τ"]) < 0.10 and abs(errors["hover"]) < 0.03
+    assert abs(drag - vehicle.linear_drag_per_s) <= max(0.25 * vehicle.linear_drag_per_s, 0.03)
+    assert written.vehicle.thrust_delay_steps == round(vehicle.thrust_delay_s / 0.02)
+    assert written.vehicle.mass_kg == pytest.approx(vehicle.mass_kg, rel=0.03)
+    assert written.vehicle.drag_per_s == pytest.approx(drag, abs=1e-3)
     # the logs stay behind, for `identify LOG_DIR` to fit again
     directory = flight.log_directory
     assert directory is not None and directory.parent == tmp_path / "out" / "flight-logs"
