@@ -88,9 +88,11 @@ def fly_mission(
     config: str = "",
     scenario: str = "",
     timeout_s: float = 180.0,
+    config_file: Path | None = None,
 ) -> Flight:
     """Fly ``mission`` with `fly` against a lockstep emulator; ``scenario``, if given, is
-    the emulator's scenario YAML."""
+    the emulator's scenario YAML. ``config_file`` (lockstep itself, e.g. one that identify
+    or tune wrote from a lockstep configuration) is flown as it is, instead of ``config``."""
     (tmp_path / "mission.yaml").write_text(mission)
     return _against_emulator(
         tmp_path,
@@ -102,6 +104,7 @@ def fly_mission(
         config,
         scenario,
         timeout_s,
+        config_file,
     )
 
 
@@ -150,6 +153,7 @@ def _against_emulator(
     config: str,
     scenario: str,
     timeout_s: float,
+    config_file: Path | None = None,
 ) -> Flight:
     """Run ``command(port, config_path)`` against a lockstep emulator on a free port;
     the newest directory under ``logs`` is the flight's."""
@@ -157,7 +161,10 @@ def _against_emulator(
     if scenario:
         (tmp_path / "scenario.yaml").write_text(scenario)
         emulator_flags = (*emulator_flags, "--scenario", str(tmp_path / "scenario.yaml"))
-    (tmp_path / "config.yaml").write_text(LOCKSTEP_CONFIG + config)
+    config_path = config_file
+    if config_path is None:
+        config_path = tmp_path / "config.yaml"
+        config_path.write_text(LOCKSTEP_CONFIG + config)
     truth = tmp_path / "truth.csv"
     emulator = subprocess.Popen(
         emulator_command(port, truth, *emulator_flags),
@@ -167,7 +174,7 @@ def _against_emulator(
     )
     try:
         result = subprocess.run(
-            command(port, tmp_path / "config.yaml"),
+            command(port, config_path),
             capture_output=True,
             text=True,
             timeout=timeout_s,
