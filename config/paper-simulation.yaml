@@ -86,6 +86,12 @@ simulation:  # The simulated vehicle of ``study`` (and the emulator's defaults):
   attitude_noise_rad: 0.02  # noise amplitude on the attitude dynamics [rad] [0.0, 0.5]; Section 4
   noise_distribution: uniform  # uniform on ±amplitude, or gaussian with std = amplitude [-] uniform | gaussian; Section 4
   seed: 1  # noise seed (every controller sees the same noise) [-] [0, 2147483648]; -
+  attitude_zero_drift_deg: [0.0, 0.0]  # (roll, pitch) offset of the thrust axis from the attitude the autopilot regulates, flown by the study's and tune's simulated vehicles [deg] [-10.0, 10.0]; Section 5.1
+uncertainty:  # 1-σ confidence of the identified vehicle model (identify writes it; tune draws from it).
+  attitude_time_constant_s: 0.0  # 1-σ of vehicle.attitude_time_constant_s [s] [0.0, 1.0]; Eq. 6; issue 8
+  attitude_delay_s: 0.0  # 1-σ of vehicle.attitude_delay_s [s] [0.0, 1.0]; Eq. 6; issue 8
+  thrust_scale: 0.0  # 1-σ of the thrust effectiveness (effective mass, hover thrust), relative [-] [0.0, 1.0]; Eq. 32; issue 8
+  drag_per_s: 0.0  # 1-σ of vehicle.drag_per_s [1/s] [0.0, 5.0]; issue 8
 service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   system_id: 255  # our MAVLink system id [-] [1, 255]; DESIGN.md
   component_id: 190  # our MAVLink component id [-] [1, 255]; DESIGN.md

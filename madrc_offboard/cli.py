@@ -15,6 +15,8 @@ from .errors import ConfigError
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
+DEFAULT_TUNE_BUDGET = 1000  # tuning.run.DEFAULT_BUDGET (not imported: the CLI starts fast)
+DEFAULT_TUNE_SAMPLES = 12  # tuning.run.DEFAULT_SAMPLES
 
 
 def _study(args: argparse.Namespace) -> int:
@@ -58,6 +60,41 @@ def _fly(args: argparse.Namespace) -> int:
         line += f": {result.reason}"
     print(line + where + timing, file=sys.stdout if result.exit_code == 0 else sys.stderr)
     return result.exit_code
+
+
+def _tune(args: argparse.Namespace) -> int:
+    import os
+
+    from .config import load_config
+    from .progress import ProgressBar
+    from .tuning import run
+    from .tuning.search import batches, population_size
+    from .tuning.space import search_space
+
+    for name in ("budget", "samples", "workers"):
+        if getattr(args, name) is not None and getattr(args, name) < 1:
+            print(
+                f"madrc-offboard tune: --{name} must be >= 1, got {getattr(args, name)}",
+                file=sys.stderr,
+            )
+            return EXIT_BAD_INPUT
+    config = load_config(args.config)
+    workers = args.workers or os.cpu_count() or 1
+    progress = ProgressBar(batches(args.budget, population_size(search_space(config))))
+    try:
+        with run.dask_evaluator(args.scheduler, workers) as (map_chunks, threads):
+            outcome = run.tune(
+                config, args.budget, args.seed, args.samples, map_chunks, threads, progress
+            )
+    except OSError as error:  # an unreachable scheduler: distributed's TimeoutError/OSError
+        print(f"madrc-offboard tune: cannot use the Dask cluster: {error}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    lines = run.table(outcome, args.config, args.budget, args.seed)
+    run.write_tuned(Path(args.out), outcome, lines)
+    result = outcome.result
+    progress.finish(f"objective {result.best_objective:.4f} (start {result.start_objective:.4f})")
+    print("\n".join(lines))
+    return EXIT_OK
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -268,6 +305,39 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fly.add_argument("--log-dir", help="where the flight log directory goes")
     fly.set_defaults(handler=_fly)
+    tune = commands.add_parser(
+        "tune",
+        help="search the controller's gains by batch simulation (Dask) for a configuration",
+        description="Search the horizontal gains (TD r0, ESO poles, k_p, k_v, α_p, δ, horizon) "
+        "with CMA-ES over the study's scenarios, robust over a Monte Carlo of the identified "
+        "vehicle, on a Dask cluster; write the configuration with the tuned gains.",
+    )
+    tune.add_argument(
+        "--config", required=True, help="the site configuration to tune (e.g. DIR/vehicle.yaml)"
+    )
+    tune.add_argument("--out", required=True, help="where the tuned configuration goes")
+    tune.add_argument(
+        "--budget",
+        type=int,
+        default=DEFAULT_TUNE_BUDGET,
+        help=f"candidate evaluations (default {DEFAULT_TUNE_BUDGET})",
+    )
+    tune.add_argument("--seed", type=int, default=1, help="Monte Carlo, noise and search seed")
+    tune.add_argument(
+        "--scheduler", help="a Dask scheduler, tcp://HOST:8786 (default: a LocalCluster)"
+    )
+    tune.add_argument(
+        "--workers",
+        type=int,
+        help="LocalCluster worker processes (default: one per core)",
+    )
+    tune.add_argument(
+        "--samples",
+        type=int,
+        default=DEFAULT_TUNE_SAMPLES,
+        help=f"Monte Carlo vehicles per candidate (default {DEFAULT_TUNE_SAMPLES})",
+    )
+    tune.set_defaults(handler=_tune)
     report = commands.add_parser(
         "report",
         help="figures and plots from a flight log",

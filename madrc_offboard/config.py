@@ -321,6 +321,39 @@ class SimulationConfig:
         choices=("uniform", "gaussian"),
     )
     seed: int = param(1, "-", "noise seed (every controller sees the same noise)", "-", 0, 2**31)
+    attitude_zero_drift_deg: tuple[float, float] = param(
+        (0.0, 0.0),
+        "deg",
+        "(roll, pitch) offset of the thrust axis from the attitude the autopilot regulates, "
+        "flown by the study's and tune's simulated vehicles",
+        "Section 5.1",
+        -10.0,
+        10.0,
+    )
+
+
+@dataclass(frozen=True)
+class UncertaintyConfig:
+    """1-σ confidence of the identified vehicle model (identify writes it; tune draws from it).
+
+    ``tune``'s Monte Carlo flies vehicles drawn from the identified values with these
+    standard deviations, plus ±20 % on T, τ and mass."""
+
+    attitude_time_constant_s: float = param(
+        0.0, "s", "1-σ of vehicle.attitude_time_constant_s", "Eq. 6; issue 8", 0.0, 1.0
+    )
+    attitude_delay_s: float = param(
+        0.0, "s", "1-σ of vehicle.attitude_delay_s", "Eq. 6; issue 8", 0.0, 1.0
+    )
+    thrust_scale: float = param(
+        0.0,
+        "-",
+        "1-σ of the thrust effectiveness (effective mass, hover thrust), relative",
+        "Eq. 32; issue 8",
+        0.0,
+        1.0,
+    )
+    drag_per_s: float = param(0.0, "1/s", "1-σ of vehicle.drag_per_s", "issue 8", 0.0, 5.0)
 
 
 CLOCKS = ("realtime", "vehicle")
@@ -497,6 +530,7 @@ class Config:
     limits: LimitsConfig = field(default_factory=LimitsConfig)
     controller: ControllerConfig = field(default_factory=ControllerConfig)
     simulation: SimulationConfig = field(default_factory=SimulationConfig)
+    uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     vehicles: tuple[VehicleLinkConfig, ...] = (VehicleLinkConfig(),)
     flight: FlightConfig = field(default_factory=FlightConfig)

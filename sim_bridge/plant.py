@@ -19,7 +19,10 @@ Model, integrated at ``substeps`` per control period (default 10 → 500 Hz):
   one sample per control period, on roll and pitch (see ``draw_noise``).
 - Thrust: MAVLink thrust ∈ [0, 1] → rotor command Tc = 2·thrust → U1 by Fig. 11's
   quadratic (``RotorCurve``), delayed by N_U periods (Section 2.2), scaled by
-  ``thrust_scale`` to model a wrong thrust map. Zero when disarmed.
+  ``thrust_scale`` to model a wrong thrust map. Zero when disarmed. With
+  ``linear_full_thrust_n`` the thrust is instead an autopilot's normalised thrust
+  (PX4, ArduPilot), linear in force: U1 = thrust·linear_full_thrust_n, so a
+  vehicle of mass m hovering at thrust h has linear_full_thrust_n = m·g/h.
 - Constant disturbance acceleration d (Fig. 9) and the wind of a draft blower
   (Section 5.3, Fig. 19): a round jet whose centreline speed is constant over a
   core length and then decays as 1/distance, with a Gaussian cross-section that
@@ -167,6 +170,8 @@ class PlantParams:
     attitude_zero_drift_rad: object = (0.0, 0.0)
     disturbance_accel_m_s2: object = (0.0, 0.0, 0.0)
     linear_drag_per_s: object = 0.0  # a = … − d·v (PX4's SIH quadrotor: 1.0 /s)
+    # None: Fig. 11's rotor curve; else U1 (N) at MAVLink thrust 1 of a thrust linear in force
+    linear_full_thrust_n: object = None
     blower: Blower | None = None
     ground_down_m: float = 0.0
     position_noise_m: float = 0.005
@@ -189,6 +194,8 @@ class PlantParams:
             "thrust_scale": (_per_vehicle(self.thrust_scale, n), 0.0),
             "attitude_time_constant_s": (_per_vehicle(self.attitude_time_constant_s, n), 0.0),
         }
+        if self.linear_full_thrust_n is not None:
+            checks["linear_full_thrust_n"] = (_per_vehicle(self.linear_full_thrust_n, n), 0.0)
         for name, (values, low) in checks.items():
             if not np.all(np.isfinite(values)) or np.any(values <= low):
                 raise ValueError(f"plant {name} must be finite and > {low}, got {values}")
@@ -242,6 +249,11 @@ class PlantParams:
             "drift_rad": _per_vehicle(self.attitude_zero_drift_rad, n, 2),
             "disturbance_m_s2": _per_vehicle(self.disturbance_accel_m_s2, n, 3),
             "linear_drag_per_s": _per_vehicle(self.linear_drag_per_s, n),
+            "linear_full_thrust_n": (
+                None
+                if self.linear_full_thrust_n is None
+                else _per_vehicle(self.linear_full_thrust_n, n)
+            ),
         }
 
     @cached_property
@@ -254,7 +266,17 @@ class PlantParams:
         U1 = specific·m / thrust_scale through the true rotors' inverse."""
         a = self.arrays
         total = np.asarray(specific_thrust_m_s2) * a["mass_kg"] / a["thrust_scale"]
+        if a["linear_full_thrust_n"] is not None:
+            return np.clip(total / a["linear_full_thrust_n"], 0.0, 1.0)
         return self.rotors.mavlink_thrust(total)
+
+    def total_thrust_n(self, mavlink_thrust: np.ndarray) -> np.ndarray:
+        """U1 (N) of each vehicle (the last axis) at a MAVLink thrust, before
+        ``thrust_scale``: the rotor curve, or the linear map."""
+        full = self.arrays["linear_full_thrust_n"]
+        if full is None:
+            return self.rotors.total_thrust_n(mavlink_thrust)
+        return full * np.clip(mavlink_thrust, 0.0, 1.0)
 
     def hover_thrust(self) -> np.ndarray:
         """MAVLink thrust that holds each vehicle level (N,): U1 = m·g."""
@@ -457,7 +479,7 @@ def step(
         a["lag_input"], delayed.transpose(1, 0, 2)
     ).transpose(1, 0, 2)
     thrust = history[rows, a["thrust_back"], 3]  # (substeps, N)
-    total = np.where(armed, a["thrust_scale"] * params.rotors.total_thrust_n(thrust), 0.0)
+    total = np.where(armed, a["thrust_scale"] * params.total_thrust_n(thrust), 0.0)
     # a = g·e_D + R·F_body/m + d, with the thrust along body −z: F_body = (0, 0, −U1)
     thrust_body = np.zeros((*total.shape, 3))  # F_body/m, m/s²
     thrust_body[..., 2] = -total / mass

@@ -10,6 +10,7 @@ disturbance (Fig. 9) switched on when the reference starts.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -116,7 +117,9 @@ class Batch:
 
 
 def plant_for(config: Config, runs: tuple[tuple[Scenario, Mismatch], ...]) -> plant.PlantParams:
-    """The simulated vehicles: the configured model, scaled per run, with Section 4's noise."""
+    """The simulated vehicles: the configured model, scaled per run, with Section 4's noise,
+    the configured drag and attitude zero-drift (Section 5.1), and the configured thrust map
+    (Eq. 32's rotor curve, or a thrust linear in force hovering at vehicle.hover_thrust)."""
     v = config.vehicle
     step_s = 1.0 / config.controller.rate_hz
     sim = config.simulation
@@ -135,7 +138,19 @@ def plant_for(config: Config, runs: tuple[tuple[Scenario, Mismatch], ...]) -> pl
         position_noise_m=sim.position_noise_m,
         attitude_noise_rad=sim.attitude_noise_rad,
         noise_distribution=sim.noise_distribution,
+        linear_drag_per_s=v.drag_per_s,
+        attitude_zero_drift_rad=tuple(math.radians(d) for d in sim.attitude_zero_drift_deg),
+        linear_full_thrust_n=linear_full_thrust_n(config),
     )
+
+
+def linear_full_thrust_n(config: Config) -> float | None:
+    """``vehicle.thrust_map`` linear: the plant's U1 (N) at MAVLink thrust 1 of the configured
+    vehicle (m·g/hover_thrust: it hovers at vehicle.hover_thrust); None for Eq. 32's curve."""
+    v = config.vehicle
+    if v.thrust_map != "linear":
+        return None
+    return v.mass_kg * v.gravity_m_s2 / v.hover_thrust
 
 
 def fly(

@@ -49,19 +49,25 @@ def simulate(
     yaw_rad: float = 0.0,
     disturbance: np.ndarray | None = None,
     disturbance_start_tick: int = 0,
+    noise: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Trace:
     """Fly ``reference_ned_m`` (ticks, vehicles, 3) from a hover at ``start_ned_m``.
 
     The noise is drawn from ``seed`` alone, so two batches with the same seed and
     vehicle count see the same noise. ``disturbance`` (vehicles, 3) in m/s², if
     given, replaces the plant's constant disturbance from ``disturbance_start_tick`` on.
+    ``noise`` — (position (ticks, vehicles, 3) in m, attitude (ticks, vehicles, 2) in
+    rad), as ``plant.draw_noise`` returns it — replaces the draw from ``seed``: tuning
+    draws each run's noise on its own, so that a run does not depend on its batch.
     """
     ticks, vehicles, _ = reference_ned_m.shape
     start = np.broadcast_to(np.asarray(start_ned_m, dtype=float), (vehicles, 3))
     plant_state = plant.initial_state(plant_params, start, yaw_rad)
     state = core.initial_state(controller, start, yaw_rad=yaw_rad)
-    position_noise, attitude_noise = plant.draw_noise(
-        np.random.default_rng(seed), plant_params, ticks
+    position_noise, attitude_noise = (
+        plant.draw_noise(np.random.default_rng(seed), plant_params, ticks)
+        if noise is None
+        else noise
     )
     yaw = np.full(vehicles, yaw_rad)
     fresh = np.ones(vehicles, dtype=bool)

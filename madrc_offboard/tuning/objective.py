@@ -1,0 +1,64 @@
+"""``tune``'s objective: ITAE (Section 4's criterion) plus penalties past the issue's limits.
+
+Per flight (``evaluate.Flights``):
+
+    J = ITAE + w_os·(overshoot − 5 cm)⁺ + w_tilt·(tilt std − 2°)⁺
+             + w_settle·(settle − 2.5 s)⁺ + w_sse·(SSE − 1 cm)⁺
+
+with a flight that never settles counted as settling at ``NEVER_SETTLED_S``. A
+candidate's objective is the sum over the scenarios of J, averaged over the
+Monte Carlo's vehicles: what it is expected to cost on a vehicle drawn from the
+identification's confidence. A flight whose scores are not finite (a candidate
+that diverged) costs ``DIVERGED``.
+
+The weights put a limit's violation on the scale of the ITAE of a whole flight
+(≈ 0.4–0.55 m·s² for the default on its own vehicle): 5 cm of excess overshoot,
+1° of excess tilt std, 1 s of excess settling or 1 cm of excess SSE each cost about
+as much as flying the scenario again. Limits are the issue's "must show" figures.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from madrc_offboard.study.scenarios import SCORED_S
+
+from .evaluate import Flights, Problem, fly
+from .space import Gains
+
+OVERSHOOT_LIMIT_CM = 5.0
+TILT_STD_LIMIT_DEG = 2.0
+SETTLE_LIMIT_S = 2.5
+SSE_LIMIT_CM = 1.0
+WEIGHT_OVERSHOOT_PER_CM = 0.1
+WEIGHT_TILT_STD_PER_DEG = 0.5
+WEIGHT_SETTLE_PER_S = 0.5
+WEIGHT_SSE_PER_CM = 0.5
+NEVER_SETTLED_S = 2.0 * SCORED_S
+DIVERGED = 1e3
+
+
+def flight_cost(flights: Flights) -> np.ndarray:
+    """J of each flight, (candidates, scenarios, vehicles)."""
+    settle = np.where(np.isnan(flights.settle_s), NEVER_SETTLED_S, flights.settle_s)
+    cost = (
+        flights.itae
+        + WEIGHT_OVERSHOOT_PER_CM * np.maximum(flights.overshoot_cm - OVERSHOOT_LIMIT_CM, 0.0)
+        + WEIGHT_TILT_STD_PER_DEG * np.maximum(flights.tilt_std_deg - TILT_STD_LIMIT_DEG, 0.0)
+        + WEIGHT_SETTLE_PER_S * np.maximum(settle - SETTLE_LIMIT_S, 0.0)
+        + WEIGHT_SSE_PER_CM * np.maximum(flights.sse_cm - SSE_LIMIT_CM, 0.0)
+    )
+    return np.where(np.isfinite(cost), np.minimum(cost, DIVERGED), DIVERGED)
+
+
+def objective(flights: Flights) -> np.ndarray:
+    """Each candidate's objective (candidates,): Σ over scenarios, mean over vehicles."""
+    return flight_cost(flights).sum(axis=1).mean(axis=1)
+
+
+def candidate_objectives(problem: Problem, candidates: Sequence[Gains]) -> np.ndarray:
+    """Fly a chunk of candidates (one batch) and return their objectives: the task a Dask
+    worker runs."""
+    return objective(fly(problem, candidates))
