@@ -15,8 +15,8 @@ from .errors import ConfigError
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
-DEFAULT_TUNE_BUDGET = 1000  # tuning.run.DEFAULT_BUDGET (not imported: the CLI starts fast)
-DEFAULT_TUNE_SAMPLES = 12  # tuning.run.DEFAULT_SAMPLES
+DEFAULT_TUNE_BUDGET = 600  # tuning.run.DEFAULT_BUDGET (not imported: the CLI starts fast)
+DEFAULT_TUNE_SAMPLES = 8  # tuning.run.DEFAULT_SAMPLES
 
 
 def _study(args: argparse.Namespace) -> int:

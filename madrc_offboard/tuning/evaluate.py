@@ -37,19 +37,21 @@ from .space import Gains, batch_controller
 UNIFORM_SPREAD = 0.2  # the issue's ±20 % on T, τ and mass, on top of the identified 1-σ
 NO_GROUND_DOWN_M = 1e9
 MONTE_CARLO, NOMINAL = 0, 1  # noise streams: the Monte Carlo's flights, the nominal table's
+NOMINAL_SHARE = 0.5  # the identified vehicle's weight in the objective (``with_nominal``)
 
 
 @dataclass(frozen=True)
 class Vehicles:
     """Simulated vehicles, per vehicle (M,): attitude time constant T (s), delay τ (s), mass
     (kg, the plant's; the controller keeps the configured one), thrust scale (-, actual /
-    mapped thrust), linear drag (1/s)."""
+    mapped thrust), linear drag (1/s), and the vehicle's weight in the objective (Σ = 1)."""
 
     time_constant_s: np.ndarray
     delay_s: np.ndarray
     mass_kg: np.ndarray
     thrust_scale: np.ndarray
     drag_per_s: np.ndarray
+    weight: np.ndarray
 
     @property
     def count(self) -> int:
@@ -65,6 +67,7 @@ def nominal_vehicle(config: Config) -> Vehicles:
         mass_kg=np.array([v.mass_kg]),
         thrust_scale=np.ones(1),
         drag_per_s=np.array([v.drag_per_s]),
+        weight=np.ones(1),
     )
 
 
@@ -95,6 +98,22 @@ def draw_vehicles(config: Config, samples: int, seed: int) -> Vehicles:
         mass_kg=v.mass_kg * spread(),
         thrust_scale=thrust_scale,
         drag_per_s=drag,
+        weight=np.full(samples, 1.0 / samples),
+    )
+
+
+def with_nominal(config: Config, draws: Vehicles, share: float = NOMINAL_SHARE) -> Vehicles:
+    """The identified vehicle first, weighted ``share``, then the draws sharing the rest.
+
+    The identification's best estimate is the likeliest vehicle: weighted as one draw
+    among eight, the robust optimum on the bring-up issue's vehicle traded its nominal
+    unit ramp for the corners (settling 1.56 → 2.54 s, past the issue's 2.5 s) while the
+    Monte Carlo mean halved. Half the weight on it keeps the nominal flight good."""
+    nominal = nominal_vehicle(config)
+    fields = ("time_constant_s", "delay_s", "mass_kg", "thrust_scale", "drag_per_s")
+    return Vehicles(
+        **{f: np.concatenate((getattr(nominal, f), getattr(draws, f))) for f in fields},
+        weight=np.concatenate(([share], (1.0 - share) * draws.weight)),
     )
 
 
@@ -202,16 +221,19 @@ def fly(problem: Problem, candidates: Sequence[Gains]) -> Flights:
         np.tile(np.concatenate(parts, axis=1), (1, len(candidates), 1))
         for parts in zip(*noises, strict=True)
     )
-    trace = simulate(
-        batch_controller(controller_params(config), candidates, runs),
-        _plant(problem, len(candidates)),
-        references,
-        sc.START_NED_M,
-        problem.seed,
-        disturbance=disturbance,
-        disturbance_start_tick=start_tick,
-        noise=noise,
-    )
+    # a candidate far off may go unstable: its flights score as diverged (objective.DIVERGED)
+    # instead of warning about the overflow on the way
+    with np.errstate(over="ignore", invalid="ignore"):
+        trace = simulate(
+            batch_controller(controller_params(config), candidates, runs),
+            _plant(problem, len(candidates)),
+            references,
+            sc.START_NED_M,
+            problem.seed,
+            disturbance=disturbance,
+            disturbance_start_tick=start_tick,
+            noise=noise,
+        )
     k = start_tick
     scores = [
         score(

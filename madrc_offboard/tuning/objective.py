@@ -7,9 +7,9 @@ Per flight (``evaluate.Flights``):
 
 with a flight that never settles counted as settling at ``NEVER_SETTLED_S``. A
 candidate's objective is the sum over the scenarios of J, averaged over the
-Monte Carlo's vehicles: what it is expected to cost on a vehicle drawn from the
-identification's confidence. A flight whose scores are not finite (a candidate
-that diverged) costs ``DIVERGED``.
+vehicles with their weights (``evaluate.with_nominal``: half on the identified
+vehicle, half on the Monte Carlo's draws from the identification's confidence). A
+flight whose scores are not finite (a candidate that diverged) costs ``DIVERGED``.
 
 The weights put a limit's violation on the scale of the ITAE of a whole flight
 (≈ 0.4–0.55 m·s² for the default on its own vehicle): 5 cm of excess overshoot,
@@ -53,12 +53,13 @@ def flight_cost(flights: Flights) -> np.ndarray:
     return np.where(np.isfinite(cost), np.minimum(cost, DIVERGED), DIVERGED)
 
 
-def objective(flights: Flights) -> np.ndarray:
-    """Each candidate's objective (candidates,): Σ over scenarios, mean over vehicles."""
-    return flight_cost(flights).sum(axis=1).mean(axis=1)
+def objective(flights: Flights, weight: np.ndarray) -> np.ndarray:
+    """Each candidate's objective (candidates,): Σ over scenarios, weighted mean over the
+    vehicles (``weight`` (vehicles,), Σ = 1)."""
+    return flight_cost(flights).sum(axis=1) @ weight
 
 
 def candidate_objectives(problem: Problem, candidates: Sequence[Gains]) -> np.ndarray:
     """Fly a chunk of candidates (one batch) and return their objectives: the task a Dask
     worker runs."""
-    return objective(fly(problem, candidates))
+    return objective(fly(problem, candidates), problem.vehicles.weight)

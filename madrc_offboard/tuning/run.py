@@ -30,8 +30,10 @@ from madrc_offboard.study.scenarios import SCENARIOS
 
 from . import evaluate, objective, search, space
 
-DEFAULT_BUDGET = 1000  # candidate evaluations: ≈ 3 min on the 2-core CI machine (bench_tune)
-DEFAULT_SAMPLES = 12  # Monte Carlo vehicles per candidate (× 6 scenarios = 72 flights)
+DEFAULT_BUDGET = 600  # candidate evaluations: ≈ 3 min on the 2-core CI machine (bench_tune)
+DEFAULT_SAMPLES = (
+    8  # Monte Carlo vehicles per candidate (+ the identified one, × 6 scenarios = 54 flights)
+)
 DEFAULT_SEED = 1
 WORKER_ENVIRONMENT = {
     "OMP_NUM_THREADS": "1",
@@ -116,7 +118,8 @@ def tune(
     progress: Callable[[str], None] | None = None,
 ) -> TuneOutcome:
     """Search the configuration's horizontal gains; ``chunks`` per generation."""
-    problem = evaluate.Problem(config, evaluate.draw_vehicles(config, samples, seed), seed)
+    draws = evaluate.draw_vehicles(config, samples, seed)
+    problem = evaluate.Problem(config, evaluate.with_nominal(config, draws), seed)
 
     def evaluate_population(candidates: Sequence[space.Gains]) -> np.ndarray:
         parts = [list(part) for part in np.array_split(np.array(candidates, dtype=object), chunks)]
@@ -165,10 +168,10 @@ def table(outcome: TuneOutcome, source: str, budget: int, seed: int) -> list[str
     b, a = outcome.nominal_before, outcome.nominal_after
     lines = [
         f"madrc-offboard tune --config {source} --budget {budget} --seed {seed}: "
-        f"{r.evaluations} candidates flown on {outcome.samples} Monte Carlo vehicles × "
-        f"{len(SCENARIOS)} scenarios",
-        f"Monte Carlo objective (ITAE + penalties; Σ scenarios, mean over vehicles): "
-        f"{r.start_objective:.4f} → {r.best_objective:.4f}",
+        f"{r.evaluations} candidates flown on the identified vehicle and {outcome.samples} "
+        f"Monte Carlo vehicles × {len(SCENARIOS)} scenarios",
+        f"objective (ITAE + penalties; Σ scenarios; ½ identified vehicle + ½ Monte Carlo "
+        f"mean): {r.start_objective:.4f} → {r.best_objective:.4f}",
         "",
         f"{'nominal vehicle':<16}{'settle s':>18}{'SSE cm':>16}{'overshoot cm':>16}"
         f"{'tilt std °':>16}{'ITAE':>18}",
