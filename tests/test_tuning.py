@@ -255,14 +255,16 @@ vehicle: {mass_kg: 0.897, attitude_time_constant_s: 0.15, attitude_delay_s: 0.20
 
 
 def test_the_tuned_file_flies_the_unit_ramp_on_the_emulator(tmp_path):
-    """`fly --config tuned.yaml` against the lockstep emulator flying the issue's vehicle:
-    the tuned file is a site configuration as it stands (a small budget here)."""
+    """`fly --config tuned.yaml` against the lockstep emulator flying the issue's vehicle,
+    tuned from what identify writes (horizon N_L + 2): the tuned file is a site
+    configuration as it stands, and the unit ramp meets the issue's limits (a small budget
+    here; at the default budget: settle 1.28 s, overshoot 1.9 cm, tilt std 1.38°)."""
     from flights import Flight, emulator_command, fly_command, read_csv, score
 
     from madrc_offboard.demo import free_udp_port
 
     lockstep = dataclasses.replace(
-        issue_vehicle(8), service=dataclasses.replace(Config().service, clock="vehicle")
+        issue_vehicle(12), service=dataclasses.replace(Config().service, clock="vehicle")
     )
     source, tuned = tmp_path / "vehicle.yaml", tmp_path / "tuned.yaml"
     source.write_text(dump_yaml(lockstep))
@@ -301,3 +303,4 @@ def test_the_tuned_file_flies_the_unit_ramp_on_the_emulator(tmp_path):
     figures = score(flight, [1.0, 0.0, -1.0])
     print(f"tuned at budget 21: {figures}")
     assert figures.overshoot_cm <= 5.0 and figures.sse_cm <= 1.0 and figures.tilt_std_deg <= 2.0
+    assert figures.settle_after_moving_s is not None and figures.settle_after_moving_s <= 2.5

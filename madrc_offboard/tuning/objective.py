@@ -2,8 +2,8 @@
 
 Per flight (``evaluate.Flights``):
 
-    J = ITAE + w_os·(overshoot − 5 cm)⁺ + w_tilt·(tilt std − 2°)⁺
-             + w_settle·(settle − 2.5 s)⁺ + w_sse·(SSE − 1 cm)⁺
+    J = ITAE + w_os·(overshoot − 5 cm)⁺ + w_tilt·(tilt std − 1.5°)⁺
+             + w_settle·(settle − 2.5 s)⁺ + w_sse·(SSE − 1 cm)⁺ + w_time·settle
 
 with a flight that never settles counted as settling at ``NEVER_SETTLED_S``. A
 candidate's objective is the sum over the scenarios of J, averaged over the
@@ -13,8 +13,14 @@ flight whose scores are not finite (a candidate that diverged) costs ``DIVERGED`
 
 The weights put a limit's violation on the scale of the ITAE of a whole flight
 (≈ 0.4–0.55 m·s² for the default on its own vehicle): 5 cm of excess overshoot,
-1° of excess tilt std, 1 s of excess settling or 1 cm of excess SSE each cost about
+0.5° of excess tilt std, 1 s of excess settling or 1 cm of excess SSE each cost about
 as much as flying the scenario again. Limits are the issue's "must show" figures.
+ITAE hardly sees a slow creep inside the last few centimetres, so the settling time
+also counts on its own (w_time, 0.4 per s: a second of settling weighs about as much
+as a flight's ITAE). Measured at the default budget: without it, on the bring-up
+issue's vehicle, the optimum let the nominal unit ramp's settling grow from 1.56 s to
+2.50 s; at 0.2 per s, on default.yaml, the ITAE fell 21 % but the unit ramp's settling
+grew from 1.54 s to 2.06 s and its tilt std doubled.
 """
 
 from __future__ import annotations
@@ -29,13 +35,14 @@ from .evaluate import Flights, Problem, fly
 from .space import Gains
 
 OVERSHOOT_LIMIT_CM = 5.0
-TILT_STD_LIMIT_DEG = 2.0
+TILT_STD_LIMIT_DEG = 1.5  # the issue's 2°, less a margin for a real flight's extra noise
 SETTLE_LIMIT_S = 2.5
 SSE_LIMIT_CM = 1.0
 WEIGHT_OVERSHOOT_PER_CM = 0.1
-WEIGHT_TILT_STD_PER_DEG = 0.5
+WEIGHT_TILT_STD_PER_DEG = 1.0
 WEIGHT_SETTLE_PER_S = 0.5
 WEIGHT_SSE_PER_CM = 0.5
+WEIGHT_SETTLE_TIME_PER_S = 0.4
 NEVER_SETTLED_S = 2.0 * SCORED_S
 DIVERGED = 1e3
 
@@ -49,6 +56,7 @@ def flight_cost(flights: Flights) -> np.ndarray:
         + WEIGHT_TILT_STD_PER_DEG * np.maximum(flights.tilt_std_deg - TILT_STD_LIMIT_DEG, 0.0)
         + WEIGHT_SETTLE_PER_S * np.maximum(settle - SETTLE_LIMIT_S, 0.0)
         + WEIGHT_SSE_PER_CM * np.maximum(flights.sse_cm - SSE_LIMIT_CM, 0.0)
+        + WEIGHT_SETTLE_TIME_PER_S * settle
     )
     return np.where(np.isfinite(cost), np.minimum(cost, DIVERGED), DIVERGED)
 

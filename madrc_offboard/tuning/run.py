@@ -30,7 +30,7 @@ from madrc_offboard.study.scenarios import SCENARIOS
 
 from . import evaluate, objective, search, space
 
-DEFAULT_BUDGET = 600  # candidate evaluations: ≈ 3 min on the 2-core CI machine (bench_tune)
+DEFAULT_BUDGET = 600  # candidate evaluations: 2–3.5 min on the 2-core CI machine (bench_tune)
 DEFAULT_SAMPLES = (
     8  # Monte Carlo vehicles per candidate (+ the identified one, × 6 scenarios = 54 flights)
 )
