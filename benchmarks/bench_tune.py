@@ -13,7 +13,12 @@ Measured in one run, on the configuration given (default: the packaged default.y
     PYTHONPATH=. .venv/bin/python benchmarks/bench_tune.py [--config F] [--skip-default]
 
 The figures depend on the machine's load: other processes on a 2-core machine take
-the second worker's core.
+the second worker's core. Measured on the 2-core CI machine with other sessions running
+(load average 2–3), on the bring-up issue's vehicle: 308–329 flights/s in process;
+254–267 flights/s on 1 worker, 252–275 on 2 (1 → 2 workers 0.98–1.08×); the default
+budget (600 candidates, 32 400 flights) 109–128 s here, 164–202 s from the CLI under
+heavier load. Two plain worker processes flying 5 candidates each took 1.1–1.7 s
+against 2.0–2.2 s for one flying 10 (≈ 1.6× when the second core is free).
 """
 
 from __future__ import annotations
