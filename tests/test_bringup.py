@@ -17,8 +17,6 @@ UNIT_RAMP = (
     Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
 ).read_text()
 GOAL_NED_M = (1.0, 0.0, -1.0)
-# tune's budget here: a CI-sized search; the closing note's figures are at the default
-CI_BUDGET = "60"
 
 
 def bring_up(tmp_path: Path, vehicle) -> tuple:
@@ -27,8 +25,8 @@ def bring_up(tmp_path: Path, vehicle) -> tuple:
     vehicle_yaml = tmp_path / "identify" / "out" / "vehicle.yaml"
     tuned_yaml = tmp_path / "tuned.yaml"
     tune = [sys.executable, "-m", "madrc_offboard", "tune", "--config", str(vehicle_yaml)]
-    tuned = subprocess.run(
-        [*tune, "--out", str(tuned_yaml), "--budget", CI_BUDGET, "--seed", "1"],
+    tuned = subprocess.run(  # at tune's defaults (budget 600, seed 1), as a user runs it
+        [*tune, "--out", str(tuned_yaml)],
         capture_output=True,
         text=True,
         timeout=900,
@@ -48,7 +46,7 @@ def test_the_issue_vehicle_flies_the_unit_ramp_after_identify_and_tune(tmp_path)
         (tmp_path / directory).mkdir()
     flight, identified, tuned, table = bring_up(tmp_path, ISSUE_8)
     figures = score(flight, GOAL_NED_M)
-    print(f"\nissue-8 after identify → tune (budget {CI_BUDGET}) → fly: {figures}\n{table}")
+    print(f"\nissue-8 after identify → tune → fly: {figures}\n{table}")
     assert identified.vehicle.attitude_delay_s == 0.2
     assert figures.sse_cm <= 1.0 and figures.overshoot_cm <= 5.0
     assert figures.settle_after_moving_s is not None and figures.settle_after_moving_s <= 2.5

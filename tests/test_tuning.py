@@ -133,6 +133,25 @@ def test_the_search_never_ends_worse_than_its_start():
     assert result.start_objective == only.start_objective
 
 
+def test_the_search_never_trades_the_identified_vehicle_for_the_monte_carlo():
+    """A synthetic landscape whose objective keeps falling away from the start while the
+    identified vehicle's cost (the second column) rises: the result stays at the start,
+    and every candidate it could have chosen instead was one that made that cost worse."""
+    config = Config()
+    sp, start = space.search_space(config), space.gains_of(config)
+    origin = sp.encode(start)
+    seen = []
+
+    def evaluate_population(candidates):
+        distance = np.array([np.linalg.norm(sp.encode(c) - origin) for c in candidates])
+        seen.extend(distance)
+        return np.stack([1.0 - distance, 1.0 + distance], axis=1)
+
+    result = search.search(sp, start, evaluate_population, 31, 1)
+    assert result.best == start and result.best_objective == result.start_objective == 1.0
+    assert max(seen) > 0.0  # it did fly other candidates, each better on the objective alone
+
+
 def test_same_seed_same_result_however_the_generations_are_chunked():
     config = issue_vehicle(8)
     one = run.tune(config, budget=21, seed=3, samples=2, chunks=1)

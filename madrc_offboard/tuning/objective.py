@@ -68,6 +68,9 @@ def objective(flights: Flights, weight: np.ndarray) -> np.ndarray:
 
 
 def candidate_objectives(problem: Problem, candidates: Sequence[Gains]) -> np.ndarray:
-    """Fly a chunk of candidates (one batch) and return their objectives: the task a Dask
-    worker runs."""
-    return objective(fly(problem, candidates), problem.vehicles.weight)
+    """Fly a chunk of candidates (one batch): the task a Dask worker runs. Returns
+    (candidates, 2): each one's objective, and its Σ J on the first vehicle — the
+    identified one in tune's problem (``evaluate.with_nominal``), which the search keeps
+    from getting worse (``search``)."""
+    cost = flight_cost(fly(problem, candidates)).sum(axis=1)
+    return np.stack([cost @ problem.vehicles.weight, cost[:, 0]], axis=1)

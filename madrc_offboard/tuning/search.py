@@ -7,6 +7,14 @@ configuration's gains exactly — is flown in the first batch with the first
 generation, and the result is the best candidate flown, the start included (ties go
 to the earlier), so tuning never ends worse than it began on the objective.
 
+When ``evaluate`` also gives each candidate's cost on the identified vehicle (a second
+column), the result is also never worse than the start there: the Monte Carlo's
+corners may not buy robustness with the vehicle that was measured. Measured on the
+bring-up issue's vehicle at the default budget: without this the objective fell
+12.7 → 9.4 while the identified vehicle's unit ramp settled in 2.62 s instead of
+1.58 s (2.18 s on the emulator). CMA-ES is told the objective plus
+``NOMINAL_GUARD_WEIGHT`` times the excess, so that it searches where the rule holds.
+
 Reproducible: CMA-ES draws its samples from a numpy Generator seeded by ``seed``
 (its ``randn`` option), never from numpy's global state, and writes no files.
 """
@@ -23,6 +31,7 @@ import numpy as np
 from .space import Gains, SearchSpace
 
 INITIAL_STEP = 0.2  # CMA-ES's σ0 on the unit cube: a fifth of every range
+NOMINAL_GUARD_WEIGHT = 10.0  # per unit of the identified vehicle's cost past the start's
 
 
 @dataclass(frozen=True)
@@ -94,16 +103,21 @@ def search(
         if progress is not None:
             so_far = "the start" if first else f"best so far {best_objective:.4f}"
             progress(f"{evaluations + len(flown)} candidates; {so_far}")
-        objectives = np.asarray(evaluate(flown), dtype=float)
-        objectives = np.where(np.isfinite(objectives), objectives, math.inf)
+        values = np.asarray(evaluate(flown), dtype=float)
+        values = np.where(np.isfinite(values), values, math.inf)
+        objectives = values[:, 0] if values.ndim == 2 else values
+        nominal = values[:, 1] if values.ndim == 2 else np.zeros_like(values)
         evaluations += len(flown)
         if first:
-            start_objective = float(objectives[0])
-        index = int(np.argmin(objectives))
-        if objectives[index] < best_objective:
-            best, best_objective = flown[index], float(objectives[index])
+            start_objective, start_nominal = float(objectives[0]), float(nominal[0])
+        excess = np.maximum(nominal - start_nominal, 0.0)
+        allowed = np.where(excess <= 1e-12, objectives, math.inf)
+        index = int(np.argmin(allowed))
+        if allowed[index] < best_objective:
+            best, best_objective = flown[index], float(allowed[index])
         if count == lam:
-            strategy.tell(points, list(objectives[-count:]))
+            told = objectives + NOMINAL_GUARD_WEIGHT * excess
+            strategy.tell(points, list(told[-count:]))
         remaining -= count
         first = False
         history.append(best_objective)
