@@ -14,9 +14,10 @@ What is fitted, and from what (all times are the vehicle's, time_boot_ms):
   Fitted as the velocity change over 0.1 s intervals, so that no velocity is
   differentiated: the thrust delay τ_U (→ N_U), the scale c (→ hover thrust, and
   the effective mass m/κ), the drag d and the zero-drift (δφ, δθ).
-- **Noise**: the position noise is the part of LOCAL_POSITION_NED a local
-  quadratic (0.2 s) does not follow; the attitude noise is the input noise of the
-  fitted attitude loop that explains its residual.
+- **Noise**: the position noise is the part of LOCAL_POSITION_NED's second
+  differences over 20–200 ms that the fitted Eq. 2 does not explain
+  (``position_noise_m``); the attitude noise is the input noise of the fitted attitude
+  loop that explains its residual.
 
 Each value comes with a 1-σ confidence from the least-squares Jacobian, σ²·(JᵀJ)⁻¹.
 Residuals of neighbouring samples are correlated, so these are lower bounds.
@@ -31,7 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from scipy import optimize, signal
+from scipy import optimize
 
 from ..control.thrust_map import ThrustModel
 from ..mavlink import mavutil  # MAVLink 2 before pymavlink parses anything
@@ -41,7 +42,7 @@ WARM_UP_S = 1.0  # of each flying stretch: the fit's initial state is a guess
 MIN_HEIGHT_M = 0.3  # ground effect and the take-off's contact stay out of the thrust fit
 INTERVAL_S = 0.1  # the translation fit's velocity-change intervals
 GRID_S = 0.005  # the translation fit's integration step
-NOISE_WINDOW = 11  # position samples of the local quadratic (0.2 s at 50 Hz)
+NOISE_SPANS = (1, 5, 10)  # ± samples of the position noise's second differences
 DELAY_GRID_S = np.arange(0.0, 0.45, 0.01)  # the attitude delay's coarse search
 
 
@@ -395,6 +396,18 @@ def _thrust_axis(attitude: np.ndarray, drift_roll: float, drift_pitch: float) ->
     return np.stack([cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr], axis=1)
 
 
+def _model_acceleration(g: _Grid, params: np.ndarray, gravity: np.ndarray) -> np.ndarray:
+    """Eq. 2's acceleration (NED m/s²) over each grid step at (τ_U, c, d, δφ, δθ)."""
+    delay, scale, drag, drift_roll, drift_pitch = params
+    # the mean of the delayed thrust over each grid step, from its exact integral
+    held = _held_integral(g, g.time_s - delay)
+    specific = scale * np.diff(held) / GRID_S
+    axis = _thrust_axis(g.attitude[:-1] + 0.5 * np.diff(g.attitude, axis=0),
+                        drift_roll, drift_pitch)  # fmt: skip
+    mid_velocity = 0.5 * (g.velocity[1:] + g.velocity[:-1])
+    return gravity - specific[:, None] * axis - drag * mid_velocity
+
+
 def fit_translation(
     records: list[FlightRecord], thrust_model: ThrustModel, gravity_m_s2: float
 ) -> TranslationFit:
@@ -405,16 +418,9 @@ def fit_translation(
     gravity = np.array([0.0, 0.0, gravity_m_s2])
 
     def model(params: np.ndarray) -> list[np.ndarray]:
-        delay, scale, drag, drift_roll, drift_pitch = params
         out = []
         for g in grids:
-            # the mean of the delayed thrust over each grid step, from its exact integral
-            held = _held_integral(g, g.time_s - delay)
-            specific = scale * np.diff(held) / GRID_S
-            axis = _thrust_axis(g.attitude[:-1] + 0.5 * np.diff(g.attitude, axis=0),
-                                drift_roll, drift_pitch)  # fmt: skip
-            mid_velocity = 0.5 * (g.velocity[1:] + g.velocity[:-1])
-            accel = gravity - specific[:, None] * axis - drag * mid_velocity
+            accel = _model_acceleration(g, params, gravity)
             cumulative = np.concatenate([np.zeros((1, 3)), np.cumsum(accel * GRID_S, axis=0)])
             out.append(cumulative[g.stops] - cumulative[g.starts])
         return out
@@ -459,21 +465,75 @@ def fit_translation(
     )
 
 
-def position_noise_m(records: list[FlightRecord]) -> float:
-    """Std of the position measurement noise: what a local quadratic over NOISE_WINDOW
-    samples leaves, divided by √(1 − h₀) (h₀ the filter's centre weight: the share of a
-    sample's own noise the quadratic follows)."""
-    residuals = []
-    for r in records:
-        keep = _in_flight(r, r.position_time_s, WARM_UP_S)
-        if keep.sum() < 4 * NOISE_WINDOW:
-            continue
-        smooth = signal.savgol_filter(r.position_ned_m, NOISE_WINDOW, 2, axis=0)
-        residuals.append((r.position_ned_m - smooth)[keep])
-    if not residuals:
+def position_noise_m(
+    records: list[FlightRecord],
+    thrust_model: ThrustModel,
+    translation: TranslationFit,
+    gravity_m_s2: float,
+) -> float:
+    """The white position noise (std, m per sample) that explains what the fitted model
+    (Eq. 2) does not, in the band the observer listens to.
+
+    For each sample, the second difference of the position over ±k samples less the
+    model's double integral of the acceleration over the same span (exact for any
+    motion the model explains) is noise: σ²·1.5 for white noise of std σ, whatever k.
+    Taken at k = 1, 5 and 10 samples (20–200 ms at 50 Hz: the ESO's poles are 8–20 rad/s)
+    and the largest kept. On the emulator (white, ±5 mm uniform: 2.9 mm) it reads
+    2.8–3.0 mm at every k; on PX4's SIH, whose estimator wanders, 0.24 mm at 20 ms but
+    4.4 mm at 200 ms — the one-sample figure alone let tune raise the observer's gains
+    until PX4's own estimate made the tilt oscillate (the guard landed it); ArduPilot's
+    SITL 0.07–0.28 mm."""
+    params = np.array(
+        [
+            translation.thrust_delay_s.value,
+            translation.thrust_scale.value,
+            translation.drag_per_s.value,
+            translation.zero_drift_rad[0].value,
+            translation.zero_drift_rad[1].value,
+        ]
+    )
+    gravity = np.array([0.0, 0.0, gravity_m_s2])
+    worst = 0.0
+    for k in NOISE_SPANS:
+        residuals = []
+        for r in records:
+            g = _translation_grid(r, thrust_model.specific_thrust)
+            if g is None:
+                continue
+            accel = _model_acceleration(g, params, gravity)
+            # ∫∫a on the grid: exact for a piecewise-constant a, then interpolated
+            velocity = np.concatenate([np.zeros((1, 3)), np.cumsum(accel * GRID_S, axis=0)])
+            steps = 0.5 * (velocity[1:] + velocity[:-1]) * GRID_S
+            double = np.concatenate([np.zeros((1, 3)), np.cumsum(steps, axis=0)])
+            t, p = r.position_time_s, r.position_ned_m
+            centre = np.arange(k, len(t) - k)
+            inside = _in_flight(r, t, WARM_UP_S)
+            centre = centre[
+                inside[centre - k]
+                & inside[centre + k]
+                & (t[centre - k] >= g.time_s[0])
+                & (t[centre + k] <= g.time_s[-1])
+            ]
+            if centre.size < 20:
+                continue
+            before, after = centre - k, centre + k
+            w_before = (t[after] - t[centre]) / (t[after] - t[before])
+            w_after = (t[centre] - t[before]) / (t[after] - t[before])
+
+            def combination(
+                values: np.ndarray, b=before, c=centre, a=after, wb=w_before, wa=w_after
+            ):
+                return wa[:, None] * values[a] - values[c] + wb[:, None] * values[b]
+
+            modelled = np.stack(
+                [np.interp(t, g.time_s, double[:, axis]) for axis in range(3)], axis=1
+            )
+            residuals.append(combination(p) - combination(modelled))
+        if residuals:
+            worst = max(worst, float(np.std(np.concatenate(residuals)) / math.sqrt(1.5)))
+    if worst == 0.0:
         raise IdentifyError("too few position samples in flight to measure their noise")
-    centre = signal.savgol_coeffs(NOISE_WINDOW, 2)[NOISE_WINDOW // 2]
-    return float(np.std(np.concatenate(residuals)) / math.sqrt(1.0 - centre))
+    return worst
 
 
 def attitude_noise_rad(fit: AttitudeFit, step_s: float) -> float:
@@ -534,7 +594,7 @@ def identify(
         roll=roll,
         pitch=pitch,
         translation=translation,
-        position_noise_m=position_noise_m(records),
+        position_noise_m=position_noise_m(records, thrust_model, translation, gravity_m_s2),
         attitude_noise_rad=0.5
         * (attitude_noise_rad(roll, step_s) + attitude_noise_rad(pitch, step_s)),
         hover_thrust=Estimate(hover, abs(slope) * scale.std),

@@ -663,7 +663,19 @@ def run_scenario(name: str, scenario: str, run_dir: Path) -> dict:
 
 
 def bring_up(name: str, out: Path, tune_args: list[str]) -> list[dict]:
-    """identify → tune → fly on one firmware, each step the CLI a user would run."""
+    """identify → tune → fly on one firmware, each step the CLI a user would run. The
+    identification flies the site configuration (--config); the flights, the tuned file."""
+    base = os.environ.get("SITL_CONFIG")
+    try:
+        return _bring_up(name, out, tune_args)
+    finally:  # the next firmware's identification starts from the site's file again
+        if base is None:
+            os.environ.pop("SITL_CONFIG", None)
+        else:
+            os.environ["SITL_CONFIG"] = base
+
+
+def _bring_up(name: str, out: Path, tune_args: list[str]) -> list[dict]:
     identified = run_scenario(name, "identify", out / f"{name}-identify")
     vehicle = out / f"{name}-identify" / "identified" / "vehicle.yaml"
     if not vehicle.is_file():
