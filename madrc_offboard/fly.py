@@ -8,6 +8,7 @@ SIGTERM or SIGINT while airborne lands the vehicle (bounded by
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
@@ -104,6 +105,9 @@ async def run_flight(
             try:
                 flight.result()
             except FlightRefused as error:
+                if agent.airborne:  # refused in the air (a mission past the fence): land it
+                    with contextlib.suppress(TimeoutError, FlightRefused):
+                        await agent.land_within(config.safety.shutdown_s)
                 if agent.ending is None:
                     agent.ending, agent.ending_reason = Ending.REFUSED, str(error)
                 elif not agent.ending_reason:

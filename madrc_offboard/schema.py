@@ -15,6 +15,7 @@ default that something else fills in, e.g. the emulator's per-flavour defaults;
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -198,6 +199,18 @@ def dump_yaml(config: object) -> str:
     return "\n".join(_dump(config, 0, [])) + "\n"
 
 
+def _yaml_string(value: str) -> str:
+    """The string as it reads back: plain when YAML would read it as this very string,
+    quoted otherwise (``on``, ``""``, ``a: b``, ``x # y``)."""
+    plain = value
+    try:
+        if value and yaml.safe_load(plain) == value and "#" not in value:
+            return plain
+    except yaml.YAMLError:
+        pass
+    return json.dumps(value, ensure_ascii=False)
+
+
 def _yaml_number(value: object) -> str:
     """repr, but a float that YAML 1.1 (PyYAML) reads back as a float: ``9e-06`` is a
     string there, ``9.0e-06`` a number."""
@@ -229,7 +242,7 @@ def _dump(obj: object, indent: int, out: list[str]) -> list[str]:
             if isinstance(v, bool):
                 s = "true" if v else "false"
             elif isinstance(v, str):
-                s = v if v else '""'
+                s = _yaml_string(v)
             elif isinstance(v, tuple):
                 s = "[" + ", ".join(_yaml_number(x) for x in v) + "]"
             else:

@@ -746,6 +746,12 @@ class VehicleAgent:
             return
         if self.sample is None:
             return
+        if self.guard_holding or self.watch.fence_hold_since_s is not None:
+            # a hold of the supervisor's (rule 6 or 7) lands the vehicle: no more offsets
+            why = "the oscillation guard" if self.guard_holding else "the geofence"
+            identification.aborted = f"{why} stopped the identification"
+            self._event("identification_aborted", level="warning", reason=identification.aborted)
+            return
         excursion = exc.excursion_m(self.sample.position_ned_m, identification.hover_ned_m)
         identification.largest_excursion_m = max(identification.largest_excursion_m, excursion)
         programme = identification.programme
@@ -850,6 +856,8 @@ class VehicleAgent:
             self.ending, self.ending_reason = action.ending, action.reason
         was = self.mission_active
         self.mission_active = False
+        # the brake, the hold and the landing are shaped with the conservative TD bound too
+        self.shaper.r0[:2] = np.minimum(self.shaper.r0[:2], core.CONSERVATIVE_R0_M_S2)
         self.shaper.stop()
         if self._params_before_guard is None:
             self._params_before_guard = self.params
@@ -861,7 +869,7 @@ class VehicleAgent:
             hold_s=self.config.safety.oscillation_hold_s,
             kp=np.round(self.params.kp, 3).tolist(),
             kv=np.round(self.params.kv, 3).tolist(),
-            r0_m_s2=np.round(self.params.td_r0_m_s2, 3).tolist(),
+            r0_m_s2=np.round(self.shaper.r0, 3).tolist(),
             **action.fields,
         )
 
@@ -929,7 +937,10 @@ class VehicleAgent:
             Ending.POSITION_LOST,
             Ending.DISARMED,
             Ending.FAILED,
+            Ending.NOT_DISARMED,  # still armed outweighs why it landed (exit 11, not 13 or 5)
         ):
+            if self.ending is not None and self.ending_reason and ending == Ending.NOT_DISARMED:
+                reason = f"{self.ending_reason}; {reason}"
             self.ending = ending
             self.ending_reason = reason
         self.mission_active = False

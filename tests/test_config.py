@@ -136,3 +136,23 @@ def test_controller_params_carry_the_model(default_config):
         default_config, controller=dataclasses.replace(default_config.controller, rate_hz=100.0)
     )
     assert controller_params(faster).attitude_delay_steps == 12
+
+
+def test_dump_yaml_reads_back_what_it_wrote(tmp_path):
+    """identify and tune write the user's configuration back out: a vehicle named "on",
+    a connection string, a path with " #" in it, and tiny floats come back unchanged."""
+    import dataclasses
+
+    from madrc_offboard.config import Config, load_config
+    from madrc_offboard.schema import dump_yaml
+
+    base = Config()
+    vehicle = dataclasses.replace(base.vehicles[0], name="on", connect="udpin:0.0.0.0:14540")
+    config = dataclasses.replace(
+        base,
+        vehicles=(vehicle,),
+        service=dataclasses.replace(base.service, log_dir="/srv/flights #1"),
+        uncertainty=dataclasses.replace(base.uncertainty, thrust_scale=9e-06),
+    )
+    (tmp_path / "site.yaml").write_text(dump_yaml(config))
+    assert load_config(tmp_path / "site.yaml") == config

@@ -113,6 +113,7 @@ async def _identification(agent: VehicleAgent, plan: Plan, outcome: Outcome) -> 
     await agent.fly_mission(Mission(0.0, (Hold(plan.settle_s),), False, "identification: settle"))
     agent.begin_identification(plan.box)
     outcome.hover_ned_m = np.round(agent.identification.hover_ned_m, 3).tolist()
+    refused: FlightRefused | None = None
     try:
         outcome.excitation = await agent.excite(plan.programme, plan.excitation_budget_s)
         if outcome.excitation.verdict == exc.DONE and agent.phase == Phase.FLYING:
@@ -127,9 +128,11 @@ async def _identification(agent: VehicleAgent, plan: Plan, outcome: Outcome) -> 
             )
             await agent.fly_mission(mission)
             outcome.drag_pass_flown = not agent.identification.aborted
-    except FlightRefused:
+    except FlightRefused as error:
         if not (agent.identification and agent.identification.aborted):
-            raise  # the flight's own ending (link, pilot, …): run_flight reports it
+            refused = error  # the flight's own ending (link, pilot, …): run_flight reports it
+            if agent.identification is not None:
+                agent.identification.aborted = str(error)
     finally:
         identification = agent.end_identification()
         if identification is not None:
@@ -140,7 +143,9 @@ async def _identification(agent: VehicleAgent, plan: Plan, outcome: Outcome) -> 
                     plan, identification, outcome, agent.shaper.yaw, agent.params
                 )
     if agent.phase in (Phase.FLYING, Phase.LANDING, Phase.STALE_HOLD):
-        await agent.land()
+        await agent.land()  # also after a refusal: never leave it in the air
+    if refused is not None:
+        raise refused
 
 
 def _summary(

@@ -91,12 +91,18 @@ def identified_config(base: Config, ident: Identification) -> Config:
         ),
     )
     relative_scale = tr.thrust_scale.std / tr.thrust_scale.value
+    u = type(base.uncertainty)
+
+    def sigma(value: float, name: str) -> float:
+        # a singular fit's σ is inf: the field's widest, so that the file still loads
+        return round(_within(value if math.isfinite(value) else math.inf, u, name), 6)
+
     uncertainty = replace(
         base.uncertainty,
-        attitude_time_constant_s=round(ident.time_constant_s.std, 6),
-        attitude_delay_s=round(ident.delay_s.std, 6),
-        thrust_scale=round(relative_scale, 6),
-        drag_per_s=round(tr.drag_per_s.std, 6),
+        attitude_time_constant_s=sigma(ident.time_constant_s.std, "attitude_time_constant_s"),
+        attitude_delay_s=sigma(ident.delay_s.std, "attitude_delay_s"),
+        thrust_scale=sigma(relative_scale, "thrust_scale"),
+        drag_per_s=sigma(tr.drag_per_s.std, "drag_per_s"),
     )
     return replace(
         modelled,

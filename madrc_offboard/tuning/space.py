@@ -43,6 +43,13 @@ HORIZON_ABOVE_N_L = 6
 HORIZON_MAX = 30  # controller.horizontal.predictor.horizon_steps's range
 BETA_MAX = (2.0, 100.0, 1000.0)  # controller.horizontal.eso.beta1..3's ranges
 REMARK2_MARGIN = 0.999  # r0 strictly under g·tan(tilt_max)
+# k_v·(T + τ) at most this: the velocity loop no faster than the attitude loop's lag and
+# delay allow without trusting the predictor beyond the identified model (Eq. 6 is
+# fitted to ±4° doublets; a real autopilot's rate and acceleration limits slow its
+# larger steps). Measured on ArduPilot's SITL (T 0.153 s, τ 0.04 s): k_v 11.4 (2.2)
+# flew the unit ramp (settle 1.24 s); k_v 19.8 (3.8), whose simulated tilt std was
+# 0.43°, limit-cycled on it (tilt RMS 16°; the guard landed it). The default: 1.0.
+KV_LAG_PRODUCT_MAX = 2.0
 
 
 @dataclass(frozen=True)
@@ -180,13 +187,15 @@ def search_space(config: Config) -> SearchSpace:
     r0_high = min(TD_R0_M_S2[1], REMARK2_MARGIN * reachable)
     eso = config.controller.horizontal.eso
     horizon_low = max(1, n_l - HORIZON_BELOW_N_L)
+    lag_and_delay_s = config.vehicle.attitude_time_constant_s + config.vehicle.attitude_delay_s
+    kv_high = KV_LAG_PRODUCT_MAX / lag_and_delay_s
     return SearchSpace(
         dimensions=(
             Dimension("td_r0_m_s2", min(TD_R0_M_S2[0], r0_high / 2.0), r0_high),
             Dimension("eso_velocity_pole_rad_s", *ESO_VELOCITY_POLE_RAD_S),
             Dimension("eso_disturbance_pole_rad_s", *ESO_DISTURBANCE_POLE_RAD_S),
             Dimension("kp", *KP),
-            Dimension("kv", *KV),
+            Dimension("kv", KV[0], max(2.0 * KV[0], min(KV[1], kv_high))),
             Dimension("alpha_p", *ALPHA_P, log=False),
             Dimension("delta_m", *DELTA_M),
             Dimension(

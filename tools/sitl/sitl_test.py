@@ -52,6 +52,7 @@ SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
 EXTRA_SCENARIOS = ("identify",)
 IDENTIFY_TIMEOUT_S = 420  # the flight (≤ 2 min armed) after the readiness wait, then the fit
 BRING_UP_FLIGHTS = ("ramp", "diagonal")  # flown on tune's output after identify
+TUNE_TIMEOUT_S = 1800  # tune's default budget takes 1–4 min on 2 cores
 TARGET_M = 1.0
 FLY_TIMEOUT_S = 300  # generous: `fly` itself waits for the vehicle to be ready
 RUN_TIMEOUT_S = 600
@@ -684,12 +685,16 @@ def _bring_up(name: str, out: Path, tune_args: list[str]) -> list[dict]:
     print(f"{name}: tune --config {vehicle} --out {tuned}", flush=True)
     started = time.monotonic()
     command = [sys.executable, "-m", "madrc_offboard.cli", "tune", "--config", str(vehicle)]
-    done = subprocess.run(
-        [*command, "--out", str(tuned), *tune_args],
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-    )
+    try:
+        done = subprocess.run(
+            [*command, "--out", str(tuned), *tune_args],
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            capture_output=True,
+            text=True,
+            timeout=TUNE_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as expired:
+        done = subprocess.CompletedProcess(expired.cmd, "timed out", "", str(expired))
     (out / f"{name}-identify" / "tune.stdout").write_text(done.stdout + done.stderr)
     tune = {
         "firmware": name,
