@@ -152,7 +152,11 @@ def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple
         print(line + where, file=sys.stderr)
         return result.exit_code, None
     if not outcome.complete:
-        why = outcome.aborted or (outcome.excitation.reason if outcome.excitation else "")
+        why = (
+            outcome.aborted
+            or (outcome.excitation.reason if outcome.excitation else "")
+            or "the excitation or the drag pass did not run to its end"
+        )
         print(f"{line}; identification incomplete: {why}{excursion}{where}", file=sys.stderr)
         return EXIT_IDENTIFICATION_INCOMPLETE, None
     print(line + excursion + where)

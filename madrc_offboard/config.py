@@ -649,6 +649,21 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             f"is {delay_steps:.2f} control periods; Eq. 7's model needs a whole number "
             f"(±0.25) at controller.rate_hz = {config.controller.rate_hz}",
         )
+    safety = config.safety
+    if safety.oscillation_band_deg >= limits.tilt_max_deg:
+        fail(
+            "safety.oscillation_band_deg",
+            safety.oscillation_band_deg,
+            f"must be below limits.tilt_max_deg = {limits.tilt_max_deg}: a swing past it "
+            "could never be commanded, and the oscillation guard would never trip",
+        )
+    if safety.oscillation_tilt_rms_deg >= limits.tilt_max_deg:
+        fail(
+            "safety.oscillation_tilt_rms_deg",
+            safety.oscillation_tilt_rms_deg,
+            f"must be below limits.tilt_max_deg = {limits.tilt_max_deg}: the guard could "
+            "never trip",
+        )
 
 
 def load_config(path: str | Path | None = None) -> Config:

@@ -83,6 +83,8 @@ def observe(
 ) -> tuple[OscillationWatch, Verdict]:
     """One control tick: ``tilt_rad`` the commanded (roll, pitch) in rad at control time
     ``clock_s`` (s). Returns the new watch and whether it trips now."""
+    if not (math.isfinite(tilt_rad[0]) and math.isfinite(tilt_rad[1])):
+        return watch, Verdict(False, 0.0, 0)  # a NaN would poison the running mean for good
     if watch.clock_s is None:
         # the first tick: the running mean starts on it, not on level (a take-off into
         # a steady wind begins leaning)

@@ -156,3 +156,18 @@ def test_dump_yaml_reads_back_what_it_wrote(tmp_path):
     )
     (tmp_path / "site.yaml").write_text(dump_yaml(config))
     assert load_config(tmp_path / "site.yaml") == config
+
+
+def test_an_oscillation_band_the_tilt_limit_cannot_reach_is_refused(tmp_path):
+    from madrc_offboard.config import load_config
+    from madrc_offboard.errors import ConfigError
+
+    slow = "controller: {horizontal: {td: {r0_m_s2: 1.0}}}\n"  # under g·tan 10° = 1.73 m/s²
+    (tmp_path / "site.yaml").write_text("limits: {tilt_max_deg: 10.0}\n" + slow)
+    with pytest.raises(ConfigError, match=r"safety\.oscillation_band_deg = 10\.0: must be below"):
+        load_config(tmp_path / "site.yaml")
+    (tmp_path / "site.yaml").write_text(
+        "limits: {tilt_max_deg: 10.0}\nsafety: {oscillation_band_deg: 5.0, "
+        "oscillation_tilt_rms_deg: 4.0}\n" + slow
+    )
+    assert load_config(tmp_path / "site.yaml").safety.oscillation_band_deg == 5.0

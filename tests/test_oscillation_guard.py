@@ -124,7 +124,9 @@ def test_the_daemon_guard_stops_the_mission_holds_and_lands(tmp_path):
     mission_file.write_text(UNIT_RAMP.replace("land: true", "land: false"))
     mission = {"command": "mission_start", "mission": mission_to_json(load_mission(mission_file))}
     alpha = Emulator(tmp_path, "alpha", "--scenario", str(scenario))
-    daemon = Daemon(tmp_path, {"alpha": alpha.port})
+    # a long hold, so that the refusal during it is always seen (3 s of vehicle time at
+    # up to 3× real time could pass before status is asked)
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}, config="safety: {oscillation_hold_s: 20.0}\n")
     try:
         daemon.start()
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
@@ -142,11 +144,10 @@ def test_the_daemon_guard_stops_the_mission_holds_and_lands(tmp_path):
         started = control_socket.request(daemon.socket, mission, timeout_s=10.0)
         assert started["ok"], started
         daemon.wait(lambda: daemon.vehicle("alpha")["mission"] is None, 60, "the guard")
-        status = daemon.vehicle("alpha")
-        if status["phase"] == "flying":  # the hold (3 s at ≤ 3× real time): nothing new
-            refused = control_socket.request(daemon.socket, mission, timeout_s=10.0)
-            assert not refused["ok"] and "holding after an oscillation" in str(refused), refused
-            print(f"during the hold, a mission: {refused}")
+        assert daemon.vehicle("alpha")["phase"] == "flying"  # the hold: nothing new
+        refused = control_socket.request(daemon.socket, mission, timeout_s=10.0)
+        assert not refused["ok"] and "holding after an oscillation" in str(refused), refused
+        print(f"during the hold, a mission: {refused}")
         daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
         final = daemon.vehicle("alpha")
         assert final["ending"] == "OSCILLATION" and "sustained oscillation" in final["reason"]

@@ -108,22 +108,28 @@ def load_flight(directory: Path, our_system_id: int = 255) -> FlightRecord:
     thrust = np.array([float(r["cmd_thrust"]) for r in rows])
     flying = np.array([r["phase"] == FLYING_PHASE for r in rows])
 
-    attitude: list[tuple[float, float, float, float]] = []
-    position: list[tuple[float, ...]] = []
+    attitude_by_source: dict[tuple[int, int], list[tuple[float, ...]]] = {}
+    position_by_source: dict[tuple[int, int], list[tuple[float, ...]]] = {}
     log = mavutil.mavlink_connection(str(tlog_path), dialect="common")
     try:
         while (message := log.recv_match(type=["ATTITUDE", "LOCAL_POSITION_NED"])) is not None:
-            if message.get_srcSystem() == our_system_id:
+            source = (message.get_srcSystem(), message.get_srcComponent())
+            if source[0] == our_system_id:
                 continue
             seconds = message.time_boot_ms / 1000.0
             if message.get_type() == "ATTITUDE":
-                attitude.append((seconds, message.roll, message.pitch, message.yaw))
+                row = (seconds, message.roll, message.pitch, message.yaw)
+                attitude_by_source.setdefault(source, []).append(row)
             else:
-                position.append(
-                    (seconds, message.x, message.y, message.z, message.vx, message.vy, message.vz)
-                )
+                row = (seconds, message.x, message.y, message.z, message.vx, message.vy, message.vz)
+                position_by_source.setdefault(source, []).append(row)
     finally:
         log.close()
+    # the vehicle is the source of most positions; another system's or component's
+    # messages on the same link (a second vehicle, a companion) are not mixed in
+    vehicle = max(position_by_source, key=lambda k: len(position_by_source[k]), default=None)
+    attitude = attitude_by_source.get(vehicle, [])
+    position = position_by_source.get(vehicle, [])
     if len(attitude) < 50 or len(position) < 50:
         raise IdentifyError(
             f"{tlog_path}: {len(attitude)} ATTITUDE and {len(position)} LOCAL_POSITION_NED "
