@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from flights import fly_mission, move_start, truth_arrays
 from services import Daemon, Emulator
+from vehicles import ISSUE_8
 
 from madrc_offboard import control_socket
 from madrc_offboard.config import load_config
@@ -19,25 +20,11 @@ from madrc_offboard.supervisor import Ending
 
 SAFETY = load_config(None).safety
 SIM_BRIDGE = Path(__file__).resolve().parents[1] / "sim_bridge"
-UNIT_RAMP = """\
-takeoff_altitude: 1.0
-segments:
-  - hold: {duration: 3.0}
-  - ramp: {to: [1.0, 0.0, -1.0], speed: 1.0}
-  - hold: {duration: 5.0}
-land: true
-"""
-# T 0.15 s, τ 0.20 s, mass 30 % above the thrust map's, linear drag 0.3 /s, heading −60°:
+UNIT_RAMP = (
+    Path(__file__).resolve().parents[1] / "madrc_offboard/missions/unit-ramp.yaml"
+).read_text()
 # with the default gains the unit ramp limit-cycles (issue 8: tilt std 16.6–24.8°)
-ISSUE_VEHICLE = """\
-vehicle:
-  mass_kg: 0.897
-  attitude_time_constant_s: 0.15
-  attitude_delay_s: 0.20
-  linear_drag_per_s: 0.3
-initial:
-  yaw_deg: -60.0
-"""
+ISSUE_VEHICLE = ISSUE_8.scenario_yaml()
 
 
 def _tilt_std_deg(t, roll, pitch, start_s, end_s):
