@@ -1,13 +1,11 @@
 """When the control loop ticks: pure decisions over the telemetry's time stamps.
 
 Two clocks (``service.clock``):
-- ``realtime``: a monotonic 50 Hz deadline, phase-locked, gently, to a position
-  stream at our own rate so that it ticks just after each sample
-  (``TickClock.phase_correction``); a locked tick waits up to PHASE_GRACE_S for a
-  sample that is a little late rather than using it a period later. Measured in
-  real time against the emulator: position-in → setpoint-out latency p50 3 ms
-  instead of the ~10 ms a free-running clock gives; on PX4 SITL, whose clock runs
-  1-3 % slow, p50 1.9 ms locked, 10.7 ms not.
+- ``realtime``: each fresh sample is answered at once, with a deadline that keeps the
+  50 Hz when samples are late or lost (``ticker.Ticker``, which asks ``locked``
+  here whether the stream runs at our rate). Before issue 9 a deadline
+  phase-locked to the stream waited for each tick: position-in → setpoint-out
+  latency p50 3 ms, 3.5 ms seen from the vehicle.
 - ``vehicle``: the vehicle's time_boot_ms says which ticks are due
   (``TickClock.vehicle_ticks_due``), so that a lockstep vehicle, faster than real
   time, sees the same flight.
@@ -17,16 +15,8 @@ The agent owns the loop and the sockets; this only decides.
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
-
 from .telemetry import Telemetry
 
-PHASE_LEAD_S = 0.002  # real-time clock: tick this long after a position arrives …
-PHASE_GAIN = 0.2  # … pulled there by this share of the phase error per sample …
-PHASE_SLEW_S = 0.002  # … by at most this much per tick: PX4 SITL's clock runs 1-3 % slow
-PHASE_GRACE_S = 0.003  # a locked tick waits this long for a sample that is late
 VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
 MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
 
@@ -35,7 +25,6 @@ class TickClock:
     def __init__(self, step_s: float) -> None:
         self.step_s = step_s
         self.tick_boot_ms: float | None = None  # clock: vehicle — the last tick's vehicle time
-        self._phased_seq = 0  # the sample the real-time clock last locked to
 
     def positions_missing(self, attitude_boot_ms: int) -> bool:
         """clock: vehicle — an ATTITUDE this far past the last tick: positions are
@@ -89,20 +78,3 @@ class TickClock:
         (its mean period: PX4's time stamps step by 16-24 ms around a 20 ms mean)."""
         period = telemetry.mean_stream_period_s
         return period is not None and abs(period - self.step_s) <= 0.1 * self.step_s
-
-    def phase_correction(self, telemetry: Telemetry, next_tick: float) -> float:
-        """Seconds to move the next real-time tick so that it lands just after a sample.
-
-        A free-running 50 Hz clock beside a 50 Hz stream would use each position up
-        to 20 ms old (10 ms on average). Pulled gently towards PHASE_LEAD_S after the
-        arrivals — by at most PHASE_SLEW_S a tick, so the control period stays 20 ms
-        within that — it keeps the period steady and the latency small. Locks only to
-        a stream at our own rate.
-        """
-        sample = telemetry.sample
-        if sample is None or sample.seq == self._phased_seq or not self.locked(telemetry):
-            return 0.0
-        self._phased_seq = sample.seq
-        target = sample.arrived + PHASE_LEAD_S
-        error = math.remainder(next_tick - target, self.step_s)  # in (-h/2, h/2]
-        return float(np.clip(-PHASE_GAIN * error, -PHASE_SLEW_S, PHASE_SLEW_S))

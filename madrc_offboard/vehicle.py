@@ -12,7 +12,9 @@ Who does what (each below the agent, none calling back up into it):
 The agent owns the flight's state (phase, reference, controller state, ending),
 carries out the supervisor's actions and sequences the procedures.
 
-The tick (50 Hz, when ``clock.TickClock`` says) takes the freshest accepted
+The tick (50 Hz: as each sample arrives, by the process's ``ticker.Ticker``, which
+steps the cores of all the vehicles due together; in lockstep when
+``clock.TickClock`` says) takes the freshest accepted
 position and the measured attitude, steps the pure core with the shaped
 reference, and sends SET_ATTITUDE_TARGET. A tick with no fresh sample still runs:
 the observer predicts without a correction. A stream at another rate than ours
@@ -34,7 +36,7 @@ import structlog
 
 from . import procedures
 from .autopilots import Dialect, detect, dialect_for
-from .clock import PHASE_GRACE_S, VEHICLE_SILENT_S, TickClock
+from .clock import VEHICLE_SILENT_S, TickClock
 from .commands import Commander, FlightRefused
 from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
@@ -47,6 +49,7 @@ from .mission import Mission, check_mission
 from .reference import Shaper
 from .supervisor import AIRBORNE, NOT_OURS, Action, Do, Ending, Phase, Situation, Watch, supervise
 from .telemetry import News, Sample, Telemetry
+from .ticker import Ticker
 
 __all__ = ["Ending", "FlightRefused", "Phase", "Sample", "VehicleAgent", "replace_connect"]
 
@@ -87,6 +90,7 @@ class VehicleAgent:
         link_config: VehicleLinkConfig,
         config: Config,
         log_root: Path | None,
+        ticker: Ticker | None = None,
     ) -> None:
         self.name = link_config.name
         self.config = config
@@ -114,6 +118,8 @@ class VehicleAgent:
         self._used_seq = 0
         self._vehicle_clock = config.service.clock == "vehicle"
         self.clock = TickClock(self.step_s)
+        # the real-time clock of every vehicle of this process (the daemon's shared one)
+        self.ticker = ticker if ticker is not None else Ticker(self.step_s)
         self._fresh = asyncio.Event()
         self.counters: dict[str, int] = {
             "samples_refused": 0,
@@ -221,8 +227,11 @@ class VehicleAgent:
         self._running = True
         self._tasks = [
             asyncio.create_task(self._heartbeat_loop(), name=f"{self.name}-heartbeat"),
-            asyncio.create_task(self._tick_loop(), name=f"{self.name}-tick"),
         ]
+        if self._vehicle_clock:
+            self._tasks.append(asyncio.create_task(self._lockstep_loop(), name=f"{self.name}-tick"))
+        else:
+            self.ticker.add(self)
         for task in self._tasks:
             task.add_done_callback(self._loop_ended)
         self._event("link_opened", connect=self.link.url)
@@ -255,6 +264,7 @@ class VehicleAgent:
             except (TimeoutError, asyncio.CancelledError):
                 pass
         self._running = False
+        self.ticker.remove(self)
         tasks = [*self._tasks, self._sequence, *self._side_tasks]
         for task in tasks:
             if task is not None and not task.done():
@@ -292,7 +302,10 @@ class VehicleAgent:
     def _on_message(self, message, arrived: float) -> None:
         news = self.telemetry.on_message(message, arrived)
         if news is News.POSITION:
-            self._fresh.set()
+            if self._vehicle_clock:
+                self._fresh.set()
+            else:
+                self.ticker.sample_arrived(self)
         elif news is News.ATTITUDE:
             if self._vehicle_clock and (
                 self.sample is None or self.clock.positions_missing(message.time_boot_ms)
@@ -380,73 +393,68 @@ class VehicleAgent:
         self._stream_rate_said = True
         self._event("stream_rate", level="warning", asked_hz=asked, measured_hz=round(rate, 1))
 
-    async def _tick_loop(self) -> None:
-        loop = asyncio.get_running_loop()
-        deadline = loop.time() + self.step_s
-        lockstep = self._vehicle_clock
+    async def _lockstep_loop(self) -> None:
+        """``clock: vehicle``: the ticks the vehicle's time stamps say are due, each as
+        its sample arrives (the real-time clock is the process's ``Ticker``)."""
         while self._running:
-            if lockstep:
-                try:
-                    await asyncio.wait_for(self._fresh.wait(), VEHICLE_SILENT_S)
-                except TimeoutError:
-                    pass
-                self._fresh.clear()
-                silent_s = time.monotonic() - (self.last_tick or 0.0)
-                due = self.clock.vehicle_ticks_due(self.telemetry, self._used_seq, silent_s)
-                if due is None:  # the vehicle is silent: watch it, but its time stands still
-                    self._supervise(time.monotonic())
-                    self._wake_waiters()
-                    continue
-                for index, use_sample in enumerate(due):  # only the present one is sent
-                    self._guarded_tick(use_sample, send=index == len(due) - 1)
+            try:
+                await asyncio.wait_for(self._fresh.wait(), VEHICLE_SILENT_S)
+            except TimeoutError:
+                pass
+            self._fresh.clear()
+            silent_s = time.monotonic() - (self.last_tick or 0.0)
+            due = self.clock.vehicle_ticks_due(self.telemetry, self._used_seq, silent_s)
+            if due is None:  # the vehicle is silent: watch it, but its time stands still
+                self._supervise(time.monotonic())
+                self._wake_waiters()
                 continue
-            else:
-                delay = deadline - loop.time()
-                if delay > 0:
-                    await asyncio.sleep(delay)
-                if self.clock.locked(self.telemetry) and not self._fresh.is_set():
-                    # this period's sample is a little late: worth a few ms, not a period
-                    try:
-                        await asyncio.wait_for(self._fresh.wait(), PHASE_GRACE_S)
-                    except TimeoutError:
-                        pass
-                self._fresh.clear()
-                deadline += self.step_s
-                deadline += self.clock.phase_correction(self.telemetry, deadline)
-                if loop.time() - deadline > 5 * self.step_s:  # stalled: start again from now
-                    deadline = loop.time() + self.step_s
-            self._guarded_tick(True)
+            for index, use_sample in enumerate(due):  # only the present one is sent
+                self._guarded_tick(use_sample, send=index == len(due) - 1)
 
     def _guarded_tick(self, use_sample: bool, send: bool = True) -> None:
-        """A tick that raises is a bug of ours: the loop outlives it, but it is not a
+        """One tick on its own: its core step taken alone (the ``Ticker`` batches them)."""
+        steps = self.tick_steps(use_sample, send)
+        try:
+            call = next(steps)
+            steps.send(core.step(*call))
+        except StopIteration:
+            pass
+        except Exception as error:
+            self.tick_failed(error)
+            return
+        self.tick_done()
+
+    def tick_failed(self, error: Exception) -> None:
+        """A tick that raised is a bug of ours: the loop outlives it, but it is not a
         healthy tick (no watchdog ping), it is said once, and FAILED_TICKS_LAND of them
         in a row hand the vehicle to its autopilot (no setpoints are going out)."""
-        try:
-            self._tick(use_sample, send)
-        except Exception as error:
-            self._wake_waiters()
-            self.counters["failed_ticks"] += 1
-            self._failing_ticks += 1
-            if self._failing_ticks == 1:
-                self._event("tick_failed", level="error", error=repr(error))
-            if self._failing_ticks == FAILED_TICKS_LAND:
-                self._event(
-                    "ticks_failing",
-                    level="critical",
-                    in_a_row=self._failing_ticks,
-                    error=repr(error),
-                )
-                self.fail(f"{self._failing_ticks} control ticks in a row failed: {error!r}")
-            return
+        self._wake_waiters()
+        self.counters["failed_ticks"] += 1
+        self._failing_ticks += 1
+        if self._failing_ticks == 1:
+            self._event("tick_failed", level="error", error=repr(error))
+        if self._failing_ticks == FAILED_TICKS_LAND:
+            self._event(
+                "ticks_failing",
+                level="critical",
+                in_a_row=self._failing_ticks,
+                error=repr(error),
+            )
+            self.fail(f"{self._failing_ticks} control ticks in a row failed: {error!r}")
+
+    def tick_done(self) -> None:
         self._wake_waiters()
         if self._failing_ticks:
             self._event("tick_recovered", failed_in_a_row=self._failing_ticks)
             self._failing_ticks = 0
 
-    def _tick(self, use_sample: bool = True, send: bool = True) -> None:
-        """One control period. ``send=False``: a period that has already passed on the
-        vehicle (clock: vehicle, catching up) — the core steps, but nothing is sent, and
-        the predictor remembers the command the vehicle really flew then, the last one."""
+    def tick_steps(self, use_sample: bool = True, send: bool = True):
+        """One control period, as a generator: it yields the arguments of its
+        ``core.step`` (when the phase flies the core) and takes back what the step
+        returned, so that a ``Ticker`` can step many vehicles' cores in one call.
+        ``send=False``: a period that has already passed on the vehicle (clock: vehicle,
+        catching up) — the core steps, but nothing is sent, and the predictor remembers
+        the command the vehicle really flew then, the last one."""
         now = time.monotonic()
         self.counters["ticks"] += 1
         self.clock_s += self.step_s
@@ -461,11 +469,11 @@ class VehicleAgent:
             self.sample_clock_s = self.clock_s
         self._supervise(now)
         self._watch_identification()
-        command = self._setpoint(now, fresh)
+        command = yield from self._setpoint(now, fresh)
         if command is None:  # nothing is ours to send: a healthy tick all the same
             self._ticked()
             return
-        roll, pitch, yaw, thrust, telemetry = command
+        roll, pitch, yaw, thrust, telemetry, quaternion = command
         if not send:
             if self.state is not None:
                 roll, pitch, yaw, thrust = self.last_command
@@ -480,7 +488,8 @@ class VehicleAgent:
                 self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, None)
             self._ticked()
             return
-        quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
+        if quaternion is None:  # not the core's command: a phase of the take-off or landing
+            quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
         boot_ms = sample.boot_ms if sample is not None else 0
         self.link.attitude_target(boot_ms, quaternion, thrust)
         self.counters["setpoints_sent"] += 1
@@ -574,7 +583,8 @@ class VehicleAgent:
         return state
 
     def _setpoint(self, now: float, fresh: bool):
-        """(roll, pitch, yaw, thrust, telemetry) for this tick, or None to send nothing."""
+        """(roll, pitch, yaw, thrust, telemetry, quaternion or None) for this tick, or None
+        to send nothing; a generator (``tick_steps``), yielding its core step's arguments."""
         phase = self.phase
         yaw = self.shaper.yaw if self.shaper is not None else float(self.attitude[2])
         if phase in NOT_OURS:
@@ -582,7 +592,7 @@ class VehicleAgent:
         if phase == Phase.PRESTREAM:
             # idle: PX4 reads a thrust over 0.09 on the ground as a take-off ("Takeoff
             # detected" at arming), and its EKF's height then drifted 26 cm before lift-off
-            return 0.0, 0.0, yaw, self.dialect.idle_thrust, None
+            return 0.0, 0.0, yaw, self.dialect.idle_thrust, None, None
         if phase == Phase.TOUCHDOWN:
             # down to the autopilot's idle, gently: its land detector wants it there
             share = min(
@@ -596,6 +606,7 @@ class VehicleAgent:
                 yaw,
                 self.touchdown_thrust + share * (idle - self.touchdown_thrust),
                 None,
+                None,
             )
         if phase == Phase.SPOOL_UP:
             # idle while the motors are still starting, then the ramp to hover
@@ -603,7 +614,7 @@ class VehicleAgent:
             share = min(max(elapsed, 0.0) / max(self.config.flight.spool_up_s, 1e-6), 1.0)
             idle = self.dialect.idle_thrust
             thrust = idle + share * (self._hover_thrust() - idle)
-            return 0.0, 0.0, yaw, thrust, None
+            return 0.0, 0.0, yaw, thrust, None, None
         # flying: the core, with the shaped reference — frozen while the position is stale
         shaped = self.shaper.held() if phase == Phase.STALE_HOLD else self.shaper.step()
         position = self._measured_position(now) if self.sample is not None else self.state.z1[0]
@@ -626,8 +637,12 @@ class VehicleAgent:
                 np.array([offsets.specific_thrust_m_s2]),
             )
         )
-        self.state, command, telemetry = core.step(
-            self.params, self.state, reference, measurement, excitation
+        self.state, command, telemetry = yield (
+            self.params,
+            self.state,
+            reference,
+            measurement,
+            excitation,
         )
         if phase == Phase.STALE_HOLD:
             thrust = self._hover_thrust()
@@ -638,13 +653,14 @@ class VehicleAgent:
                 np.array([shaped.yaw_rad]),
                 np.array([self._specific(thrust)]),
             )
-            return 0.0, 0.0, shaped.yaw_rad, thrust, telemetry
+            return 0.0, 0.0, shaped.yaw_rad, thrust, telemetry, None
         return (
             float(command.roll_rad[0]),
             float(command.pitch_rad[0]),
             float(command.yaw_rad[0]),
             float(command.thrust[0]),
             telemetry,
+            command.quaternion[0],
         )
 
     def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency) -> None:

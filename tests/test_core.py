@@ -96,6 +96,48 @@ def test_n_vehicles_step_like_n_single_vehicles(default_params):
             np.testing.assert_allclose(batch_cmd.thrust[i], cmd.thrust[0], atol=1e-12)
 
 
+def test_stacked_single_vehicle_states_step_as_one_batch(default_params):
+    """What the daemon's ticker does (issue 9): three N = 1 states, stacked, stepped in one
+    call with one vehicle excited and two not, and taken apart again, are each what
+    stepping that vehicle alone gives — and the next tick goes on from the taken state."""
+    starts = [np.array([[0.1 * i, 0.2, -1.0]]) for i in range(3)]
+    alone = [core.initial_state(default_params, s) for s in starts]
+    together = list(alone)
+    excitation = core.Excitation(np.array([0.05]), np.array([-0.03]), np.array([0.4]))
+    rng = np.random.default_rng(2)
+    for _ in range(40):
+        measurements = [
+            core.Measurement(s + rng.normal(0, 0.004, (1, 3)), np.ones(1, bool), np.zeros((1, 3)))
+            for s in starts
+        ]
+        references = [
+            core.Reference(s + [[0.5, 0.0, -0.2]], np.array([0.3 * i]))
+            for i, s in enumerate(starts)
+        ]
+        excitations = [None, excitation, None]
+        state, command, telemetry = core.step(
+            default_params,
+            core.stack(together),
+            core.stack(references),
+            core.stack(measurements),
+            core.stack([core.no_excitation(1) if e is None else e for e in excitations]),
+        )
+        for i in range(3):
+            alone[i], single, single_telemetry = core.step(
+                default_params, alone[i], references[i], measurements[i], excitations[i]
+            )
+            together[i] = core.take(state, i)
+            np.testing.assert_allclose(
+                core.take(command, i).quaternion, single.quaternion, atol=1e-12
+            )
+            np.testing.assert_allclose(
+                core.take(telemetry, i).eso_position_m, single_telemetry.eso_position_m, atol=1e-12
+            )
+            np.testing.assert_allclose(together[i].history, alone[i].history, atol=1e-12)
+    assert core.stack(measurements).position_ned_m.shape == (3, 3)
+    assert core.stack([core.Reference(s, np.zeros(1)) for s in starts]).velocity_ned_m_s is None
+
+
 def test_quaternion_matches_the_euler_command(default_params):
     state = core.initial_state(default_params, np.array([[0.0, 0.0, -1.0]]))
     for yaw in (0.0, math.radians(90), math.radians(225)):

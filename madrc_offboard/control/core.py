@@ -691,3 +691,50 @@ def step(
         commanded_accel_m_s2=commanded_accel,
     )
     return new_state, command, telemetry
+
+
+# --- one step for many vehicles (issue 9) -------------------------------------------------
+#
+# The daemon holds one ControllerState per vehicle (N = 1), so that a vehicle's flight is
+# its own; a worker serving many steps them together: ``stack`` the inputs along the
+# vehicle axis, one ``step``, then ``take`` each vehicle's rows back. Any of these
+# dataclasses (state, reference, measurement, excitation, command, telemetry) works.
+
+
+def stack(items: list):
+    """The per-vehicle dataclasses ``items`` (each N = 1, or more) joined along the
+    vehicle axis: arrays concatenated, nested dataclasses stacked field by field;
+    a field that is None in every item stays None."""
+    first = items[0]
+    values = {}
+    for name in first.__dataclass_fields__:
+        parts = [getattr(item, name) for item in items]
+        head = parts[0]
+        if head is None:
+            values[name] = None
+        elif isinstance(head, np.ndarray):
+            values[name] = np.concatenate(parts)
+        else:
+            values[name] = stack(parts)
+    return type(first)(**values)
+
+
+def take(batch, index: int):
+    """Vehicle ``index`` of a stacked dataclass, as an N = 1 one (views, not copies:
+    ``step`` never writes into its arrays)."""
+    values = {}
+    for name in batch.__dataclass_fields__:
+        value = getattr(batch, name)
+        if value is None:
+            values[name] = None
+        elif isinstance(value, np.ndarray):
+            values[name] = value[index : index + 1]
+        else:
+            values[name] = take(value, index)
+    return type(batch)(**values)
+
+
+def no_excitation(vehicles: int) -> Excitation:
+    """Zero offsets: a vehicle of a batch whose others are being excited."""
+    zeros = np.zeros(vehicles)
+    return Excitation(zeros, zeros, zeros)

@@ -1,0 +1,133 @@
+"""Where a position's answer spends its time: datagram in → setpoint's sendto out.
+
+One vehicle, the real-time emulator as a subprocess over loopback UDP, the agent in
+this process (so that its path can be stamped): it takes off, hovers and flies the
+unit ramp. Each answered sample is stamped at
+  readable   the link's reader is called (the loop woke on the socket)
+  parsed     the datagram is parsed and dispatched (telemetry has the sample)
+  tick       the ticker's batch starts
+  core_in    the tick has its core.step arguments (supervisor, reference, inputs)
+  core_out   core.step returned
+  send_in    the setpoint is built (quaternion, thrust) and goes to pymavlink
+  sent       sendto returned (and the tlog has it)
+and the figures are the medians and p99 of each stage, in ms. The outside view (the
+emulator's clock: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received) is
+``bench_fleet.py``'s. Prints figures; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from madrc_offboard import ticker as ticker_module
+from madrc_offboard.config import parse_config
+from madrc_offboard.demo import free_udp_port
+from madrc_offboard.link import VehicleLink
+from madrc_offboard.mission import load_mission
+from madrc_offboard.vehicle import VehicleAgent
+
+STAGES = ("readable", "parsed", "tick", "core_in", "core_out", "send_in", "sent")
+MISSION = Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
+
+
+def _stamping():
+    """Wrap the path's functions so that each records perf_counter() at its stage."""
+    now = time.perf_counter
+    stamps: dict[str, float] = {}
+    rows: list[list[float]] = []
+
+    readable = VehicleLink._readable
+
+    def stamped_readable(self):
+        stamps.clear()
+        stamps["readable"] = now()
+        readable(self)
+        stamps.setdefault("parsed", now())
+
+    run = ticker_module.Ticker._run
+
+    def stamped_run(self):
+        stamps["tick"] = now()
+        run(self)
+
+    step = ticker_module.core.step
+
+    def stamped_step(*args, **kwargs):
+        stamps["core_in"] = now()
+        result = step(*args, **kwargs)
+        stamps["core_out"] = now()
+        return result
+
+    attitude_target = VehicleLink.attitude_target
+
+    def stamped_attitude_target(self, *args, **kwargs):
+        stamps["send_in"] = now()
+        attitude_target(self, *args, **kwargs)
+        stamps["sent"] = now()
+        if all(stage in stamps for stage in STAGES):
+            rows.append([stamps[stage] for stage in STAGES])
+        stamps.clear()
+
+    VehicleLink._readable = stamped_readable
+    ticker_module.Ticker._run = stamped_run
+    ticker_module.core.step = stamped_step
+    VehicleLink.attitude_target = stamped_attitude_target
+    return rows
+
+
+async def _fly(port: int) -> None:
+    config = parse_config(f'vehicles: [{{name: bench, connect: "udpin:127.0.0.1:{port}"}}]\n')
+    agent = VehicleAgent(config.vehicles[0], config, None)
+    await agent.start()
+    for _ in range(500):
+        if agent.heartbeat is not None and agent.sample is not None:
+            break
+        await asyncio.sleep(0.02)
+    try:
+        await agent.takeoff(1.0)
+        await agent.fly_mission(load_mission(MISSION))
+        await agent.land()
+    finally:
+        await agent.stop()
+
+
+def main() -> None:
+    port = free_udp_port()
+    emulator = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "madrc_offboard",
+            "emulator",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+        ],
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        rows = _stamping()
+        asyncio.run(_fly(port))
+    finally:
+        emulator.terminate()
+        emulator.wait(30)
+    times = np.array(rows)
+    print(f"{len(times)} answered samples (one vehicle, real time)")
+    print(f"{'stage':<22} {'p50 ms':>8} {'p99 ms':>8}")
+    for index in range(1, len(STAGES)):
+        spans = 1000.0 * (times[:, index] - times[:, index - 1])
+        name = f"{STAGES[index - 1]} → {STAGES[index]}"
+        print(f"{name:<22} {np.percentile(spans, 50):8.3f} {np.percentile(spans, 99):8.3f}")
+    total = 1000.0 * (times[:, -1] - times[:, 0])
+    print(
+        f"{'readable → sent':<22} {np.percentile(total, 50):8.3f} {np.percentile(total, 99):8.3f}"
+    )
+
+
+if __name__ == "__main__":
+    main()

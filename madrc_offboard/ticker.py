@@ -1,0 +1,233 @@
+"""The real-time clock of every vehicle in this process: it answers each sample at once
+and steps the cores of all the vehicles due together in one call (issue 9).
+
+When a vehicle ticks (``service.clock: realtime``):
+- **a fresh position answers itself**: its tick runs on the loop's next turn, so the
+  setpoint leaves within the tick's own cost of the datagram (an issue-9 user
+  measured 3.5 ms p50 with the phase-locked deadline before, 0.49 ms with a
+  naive pymavlink script that answers each sample). Only to a stream at our own
+  rate (``TickClock.locked``), and never sooner than MIN_GAP of a period after
+  the last tick — a late sample followed by a punctual one is one period, not two;
+- **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
+  ticks predict-only GRACE_S after a period without one, then every period until
+  they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
+  free-running 50 Hz deadline, each sample carried to the tick by its velocity.
+
+Every vehicle due on one turn of the loop is ticked in one batch: each vehicle's
+``tick_steps`` runs up to its core step; the steps of vehicles sharing parameters
+are stacked into one ``core.step`` (the core is vectorised: 100 vehicles cost about
+as much as 2 alone) and each vehicle's rows go back to finish its tick. Each batch's
+cost is measured (``TickBudget``, the daemon's tick budget).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import time
+from dataclasses import dataclass, field
+
+import structlog
+
+from .control import core
+
+log = structlog.get_logger("madrc_offboard")
+
+MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last tick
+GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
+EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
+STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
+
+
+@dataclass
+class Slot:
+    """One vehicle's timing: its last tick, its deadline, whether a sample waits to be
+    answered."""
+
+    agent: object
+    last_s: float
+    deadline_s: float
+    answer: bool = False
+
+
+@dataclass
+class BatchStats:
+    """What the ticker has done, for ``status`` and the tick budget."""
+
+    batches: int = 0
+    ticks: int = 0
+    largest: int = 0
+    busy_s: float = 0.0  # wall time inside batches
+    recent: list = field(default_factory=list)  # (ended monotonic s, vehicles, seconds)
+
+
+class Ticker:
+    def __init__(self, step_s: float) -> None:
+        self.step_s = step_s
+        self.slots: dict[int, Slot] = {}  # by id(agent), in the order they were added
+        self.stats = BatchStats()
+        self.on_batch = None  # the daemon's hook: (vehicles, seconds) after each batch
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._timer: asyncio.TimerHandle | None = None
+        self._timer_at = math.inf
+        self._soon = False
+
+    # --- membership -------------------------------------------------------------------
+
+    def add(self, agent) -> None:
+        self._loop = asyncio.get_running_loop()
+        now = self._loop.time()
+        self.slots[id(agent)] = Slot(agent, -math.inf, now + self.step_s)
+        self._schedule(now)
+
+    def remove(self, agent) -> None:
+        self.slots.pop(id(agent), None)
+        if not self.slots and self._timer is not None:
+            self._timer.cancel()
+            self._timer, self._timer_at = None, math.inf
+
+    def sample_arrived(self, agent) -> None:
+        """A fresh position for ``agent``: answered on the loop's next turn, with every
+        other vehicle whose sample came in on this one — unless its stream is not at our
+        rate, or it came sooner than MIN_GAP of a period after the last tick (a late
+        sample just after a deadline's tick: the next one, a period on, is answered)."""
+        slot = self.slots.get(id(agent))
+        if slot is None:
+            return
+        if not agent.clock.locked(agent.telemetry):
+            return  # the free-running deadline's tick takes it
+        now = self._loop.time()
+        if now - slot.last_s < MIN_GAP * self.step_s:
+            # this period's sample, late after its deadline's tick: the next is due a
+            # period after it — the deadline moves there, so the next one is answered
+            slot.deadline_s = max(slot.deadline_s, now + self.step_s + GRACE_S)
+            self._schedule(now)
+            return
+        slot.answer = True
+        if not self._soon:
+            self._soon = True
+            self._loop.call_soon(self._run)
+
+    # --- when ---------------------------------------------------------------------------
+
+    @staticmethod
+    def _due_at(slot: Slot) -> float:
+        return -math.inf if slot.answer else slot.deadline_s
+
+    def _schedule(self, now: float) -> None:
+        earliest = min((self._due_at(s) for s in self.slots.values()), default=math.inf)
+        if earliest == self._timer_at:
+            return
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        self._timer_at = earliest
+        if math.isfinite(earliest):
+            self._timer = self._loop.call_at(max(earliest, now), self._run)
+
+    # --- the batch ------------------------------------------------------------------------
+
+    def _run(self) -> None:
+        self._soon = False
+        if self._timer is not None:  # run early (a sample): its timer is replaced below
+            self._timer.cancel()
+        self._timer, self._timer_at = None, math.inf
+        now = self._loop.time()
+        try:
+            due = [s for s in self.slots.values() if self._due_at(s) <= now + EARLY_S]
+            if due:
+                self._tick(due, now)
+        except Exception as error:  # a bug of ours outside every vehicle's own tick
+            log.critical("ticker_failed", error=repr(error))
+            for slot in list(self.slots.values()):
+                slot.agent.fail(f"the tick loop crashed: {error!r}")
+        finally:
+            self._schedule(self._loop.time())
+
+    def _tick(self, due: list[Slot], now: float) -> None:
+        started = time.perf_counter()
+        waiting = []  # (slot, its steps, its core.step arguments)
+        for slot in due:
+            self._advance(slot, now)
+            steps = slot.agent.tick_steps(True, True)
+            try:
+                waiting.append((slot, steps, next(steps)))
+            except StopIteration:
+                slot.agent.tick_done()
+            except Exception as error:
+                slot.agent.tick_failed(error)
+        groups: dict[int, list] = {}
+        for entry in waiting:  # one core step per parameter set (a guard's hold has its own)
+            groups.setdefault(id(entry[2][0]), []).append(entry)
+        for group in groups.values():
+            for (slot, steps, _), result in zip(group, _step_together(group), strict=True):
+                try:
+                    if isinstance(result, Exception):
+                        raise result
+                    steps.send(result)
+                except StopIteration:
+                    slot.agent.tick_done()
+                except Exception as error:
+                    slot.agent.tick_failed(error)
+        seconds = time.perf_counter() - started
+        stats = self.stats
+        stats.batches += 1
+        stats.ticks += len(due)
+        stats.largest = max(stats.largest, len(due))
+        stats.busy_s += seconds
+        if self.on_batch is not None:
+            self.on_batch(len(due), seconds)
+
+    def _advance(self, slot: Slot, now: float) -> None:
+        """The slot's next deadline, from this tick: a period and GRACE_S after a sample
+        it answered; a period after the deadline it kept (samples missing, or a stream
+        not at our rate), from now if that deadline is STALLED_PERIODS behind."""
+        if slot.answer:
+            slot.deadline_s = now + self.step_s + GRACE_S
+        else:
+            slot.deadline_s += self.step_s
+            if now - slot.deadline_s > STALLED_PERIODS * self.step_s:
+                slot.deadline_s = now + self.step_s
+        slot.last_s = now
+        slot.answer = False
+
+
+def _step_together(group: list) -> list:
+    """The core steps of ``group`` (same parameters), in one call when there are several:
+    each vehicle's (state, command, telemetry), or the exception its step raised."""
+    calls = [call for _, _, call in group]
+    if len(calls) == 1:
+        try:
+            return [core.step(*calls[0])]
+        except Exception as error:
+            return [error]
+    params = calls[0][0]
+    excitations = [call[4] for call in calls]
+    if all(e is None for e in excitations):
+        excitation = None
+    else:
+        excitation = core.stack([core.no_excitation(1) if e is None else e for e in excitations])
+    try:
+        state, command, telemetry = core.step(
+            params,
+            core.stack([call[1] for call in calls]),
+            core.stack([call[2] for call in calls]),
+            core.stack([call[3] for call in calls]),
+            excitation,
+        )
+    except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
+        return _step_together_alone(calls)
+    return [
+        (core.take(state, i), core.take(command, i), core.take(telemetry, i))
+        for i in range(len(calls))
+    ]
+
+
+def _step_together_alone(calls: list) -> list:
+    results = []
+    for call in calls:
+        try:
+            results.append(core.step(*call))
+        except Exception as error:
+            results.append(error)
+    return results
