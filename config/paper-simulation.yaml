@@ -99,6 +99,9 @@ service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   stream_hz: 50.0  # LOCAL_POSITION_NED and ATTITUDE rate asked of the vehicle [Hz] [1.0, 200.0]; DESIGN.md
   control_socket: ""  # control socket path; empty: $RUNTIME_DIRECTORY/control.sock, else /run/madrc-offboard/control.sock [-] ; -
   log_dir: ""  # flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights [-] ; -
+  workers: 0  # worker processes the vehicles are shared among; 0: one per core (never more than vehicles; one: all in the daemon's own process) [-] [0, 64]; -
+  tick_budget: 0.7  # share of one core a worker may spend on its vehicles; a take-off past it is refused [-] [0.05, 1.0]; -
+  tick_late_ms: 5.0  # a tick this late after its sample or deadline counts as late [ms] [0.5, 20.0]; -
 vehicles:  # a list; One vehicle the service flies.
   - name: vehicle1  # its name in status, logs and control commands [-] ; -
     connect: udpin:127.0.0.1:14540  # pymavlink connection string (PX4 SITL's offboard port) [-] ; DESIGN.md

@@ -391,6 +391,26 @@ class ServiceConfig:
     log_dir: str = param(
         "", "-", "flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights", "-"
     )
+    workers: int = param(
+        0,
+        "-",
+        "worker processes the vehicles are shared among; 0: one per core (never more "
+        "than vehicles; one: all in the daemon's own process)",
+        "-",
+        0,
+        64,
+    )
+    tick_budget: float = param(
+        0.7,
+        "-",
+        "share of one core a worker may spend on its vehicles; a take-off past it is refused",
+        "-",
+        0.05,
+        1.0,
+    )
+    tick_late_ms: float = param(
+        5.0, "ms", "a tick this late after its sample or deadline counts as late", "-", 0.5, 20.0
+    )
 
 
 @dataclass(frozen=True)

@@ -1,12 +1,13 @@
 """``madrc-offboard serve``: the daemon (systemd's ExecStart).
 
-Every vehicle of the configuration gets its own link, controller, flights and
-logs (``VehicleAgent``); the control socket takes commands for them
-(``control_socket``); systemd hears READY=1 once the links are open, a one-line
-STATUS= whenever it changes, WATCHDOG=1 from the control loops' own ticks, and
-STOPPING=1 on SIGTERM — after which every airborne vehicle lands (bounded by
-``safety.shutdown_s``, past which its autopilot is told to land it) and the
-service exits.
+The vehicles of the configuration are flown by one ``Fleet`` in this process, or
+sharded over worker processes (``service.workers``: one per core by default, each
+with its own ``Fleet``; ``workers.py``). Either way this process alone serves the
+control socket (``control_socket``) and talks to systemd: READY=1 once every link
+is open, a one-line STATUS= whenever it changes (tick overruns included), WATCHDOG=1
+only while every vehicle's — every worker's — ticks go on, and STOPPING=1 on SIGTERM,
+after which every airborne vehicle lands (bounded by ``safety.shutdown_s``, past
+which its autopilot is told to land it) and the service exits.
 """
 
 from __future__ import annotations
@@ -23,44 +24,83 @@ import structlog
 from .config import Config
 from .control_socket import MAX_REQUEST_BYTES, socket_path
 from .errors import ConfigError
+from .fleet import COMMANDS, NOTHING_TO_DO, Fleet
 from .fly import default_log_root
-from .mission import mission_from_json
 from .notify import Notifier
 from .signals import ignore_stop_signals, stop_on_signals
-from .vehicle import FlightRefused, VehicleAgent
+from .workers import Worker, shards, worker_count
 
 log = structlog.get_logger("madrc_offboard")
-COMMANDS = ("status", "takeoff", "mission_start", "mission_stop", "land", "kill")
+STATUS_EVERY_S = 0.2  # the STATUS= line is rebuilt at most this often
+# what each command's answer lists, merged over the workers
+LISTED = {
+    "kill": "killed",
+    "takeoff": "taking_off",
+    "mission_start": "vehicles",
+    "mission_stop": "holding",
+    "land": "landing",
+}
 
 
 class Service:
-    def __init__(self, config: Config, socket: Path | None = None) -> None:
+    def __init__(self, config: Config, socket: Path | None = None, level: str = "info") -> None:
         self.config = config
         self.socket = socket or socket_path(config.service.control_socket)
         self.log_root = default_log_root(config, None)
         self.notifier = Notifier()
-        self.agents = {v.name: VehicleAgent(v, config, self.log_root) for v in config.vehicles}
-        for agent in self.agents.values():
-            agent.on_tick = self._on_tick
+        self.names = [v.name for v in config.vehicles]
+        count = worker_count(config)
+        self.fleet: Fleet | None = None
+        self.workers: list[Worker] = []
+        self.owner: dict[str, Worker] = {}
+        if count == 1:
+            self.fleet = Fleet(
+                list(enumerate(config.vehicles)), config, self.log_root, self._on_tick
+            )
+        else:
+            for index, indices in enumerate(shards(config, count)):
+                worker = Worker(index, config, indices, self.log_root, level)
+                worker.on_report = self._on_report
+                self.workers.append(worker)
+                self.owner.update({name: worker for name in worker.names})
         self.started = time.monotonic()
         self.stopping = False
-        self._flights: set[asyncio.Task] = set()
+        self._status_built = -1.0
 
-    def _on_tick(self, agent: VehicleAgent) -> None:
-        self.notifier.tick(agent.name, len(self.agents))
-        if self.notifier.enabled:  # outside systemd, no line to build each tick
+    def _on_tick(self, agent) -> None:
+        self.notifier.tick(agent.name, len(self.names))
+        self._notify_status()
+
+    def _on_report(self, worker: Worker) -> None:
+        ticks = worker.report.get("ticks", 0)
+        if ticks != getattr(worker, "_ticks_heard", None):  # its vehicles tick: it is alive
+            worker._ticks_heard = ticks
+            self.notifier.tick(f"worker{worker.index}", len(self.workers))
+        self._notify_status()
+
+    def _notify_status(self) -> None:
+        now = time.monotonic()
+        if self.notifier.enabled and now - self._status_built >= STATUS_EVERY_S:
+            self._status_built = now
             self.notifier.status(self.status_line())
 
     def status_line(self) -> str:
-        parts = []
-        for agent in self.agents.values():
-            part = f"{agent.name}: {agent.phase}"
-            if agent.heartbeat is None:
-                part += " (no vehicle)"
-            elif agent.armed:
-                part += " (armed)"
-            parts.append(part)
-        return ("stopping; " if self.stopping else "") + "; ".join(parts)
+        if self.fleet is not None:
+            parts = self.fleet.status_parts()
+            overruns = self.fleet.budget.overruns
+        else:
+            by_name = {}
+            overruns = 0
+            for worker in self.workers:
+                if not worker.alive:
+                    by_name.update({n: f"{n}: worker {worker.index} down" for n in worker.names})
+                    continue
+                for part in worker.report.get("status", []):
+                    by_name[part.split(":", 1)[0]] = part
+                overruns += worker.report.get("ticking", {}).get("overruns", 0)
+            parts = [by_name.get(n, f"{n}: starting") for n in self.names]
+        line = ("stopping; " if self.stopping else "") + "; ".join(parts)
+        return line + (f"; tick overruns: {overruns} s" if overruns else "")
 
     # --- lifecycle ------------------------------------------------------------------------
 
@@ -70,14 +110,23 @@ class Service:
 
         stop_on_signals(loop, stop)
         self.log_root.mkdir(parents=True, exist_ok=True)
-        for index, agent in enumerate(self.agents.values()):  # in config.vehicles' order
-            await agent.start(f"vehicles[{index}].connect")
+        try:
+            if self.fleet is not None:
+                await self.fleet.start()
+            else:
+                for worker in self.workers:
+                    worker.start()
+                await asyncio.gather(*(w.wait_ready() for w in self.workers))
+        except BaseException:
+            await self._stop_fleets(0.0)
+            raise
         server = await self._listen()
         self.notifier.ready(self.status_line())
         log.info(
             "service_ready",
             socket=str(self.socket),
-            vehicles=list(self.agents),
+            vehicles=self.names,
+            workers=max(1, len(self.workers)),
             log_dir=str(self.log_root),
         )
         try:
@@ -110,34 +159,23 @@ class Service:
         bound = self.config.safety.shutdown_s
         self.notifier.stopping(self.status_line())
         log.info("service_stopping", bound_s=bound)
-        airborne = [a for a in self.agents.values() if a.airborne]
-        for task in list(self._flights):
-            task.cancel()
-        results = await asyncio.gather(
-            *(self._land_within(a, bound) for a in airborne), return_exceptions=True
-        )
-        for agent, result in zip(airborne, results, strict=True):
-            if isinstance(result, BaseException):
-                log.warning("shutdown_landing_failed", vehicle=agent.name, error=repr(result))
+        await self._stop_fleets(bound)
         server.close()
         try:
             await asyncio.wait_for(server.wait_closed(), 2.0)
         except TimeoutError:
             pass
-        for agent in self.agents.values():
-            await agent.stop()
         try:
             self.socket.unlink()
         except FileNotFoundError:
             pass
         log.info("service_stopped")
 
-    async def _land_within(self, agent: VehicleAgent, bound_s: float) -> None:
-        try:
-            await agent.land_within(bound_s)
-        finally:
-            if agent.ending is None or str(agent.ending) == "LANDED":
-                agent.ending_reason = "SIGTERM: landed before stopping"
+    async def _stop_fleets(self, bound_s: float) -> None:
+        if self.fleet is not None:
+            await self.fleet.land_all(bound_s)
+            await self.fleet.stop()
+        await asyncio.gather(*(w.shutdown(bound_s) for w in self.workers))
 
     # --- the control socket ---------------------------------------------------------------
 
@@ -170,14 +208,6 @@ class Service:
         writer.write((json.dumps(answer) + "\n").encode())
         await writer.drain()
 
-    def _targets(self, request: dict) -> list[VehicleAgent]:
-        name = request.get("vehicle")
-        if name is None:
-            return list(self.agents.values())
-        if name not in self.agents:
-            raise FlightRefused(f"no vehicle named {name!r} (vehicles: {', '.join(self.agents)})")
-        return [self.agents[name]]
-
     async def handle(self, request: dict) -> dict:
         command = request.get("command")
         if command not in COMMANDS:
@@ -187,92 +217,74 @@ class Service:
             }
         if self.stopping and command not in ("status", "kill"):  # kill: the emergency, always
             return {"ok": False, "error": "the service is stopping (landing first)"}
-        try:
-            targets = self._targets(request)
-            if command == "status":
-                return {
-                    "ok": True,
-                    "service": {
-                        "uptime_s": round(time.monotonic() - self.started, 1),
-                        "socket": str(self.socket),
-                        "log_dir": str(self.log_root),
-                        "status": self.status_line(),
-                    },
-                    "vehicles": [a.status() for a in targets],
+        name = request.get("vehicle")
+        if name is not None and name not in self.names:
+            return {
+                "ok": False,
+                "error": f"no vehicle named {name!r} (vehicles: {', '.join(self.names)})",
+            }
+        if self.fleet is not None:
+            answer = await self.fleet.handle(request)
+        elif name is not None:
+            answer = await self.owner[name].request(request)
+        else:
+            answer = await self._handle_everywhere(command, request)
+        if command == "status" and answer.get("ok"):
+            answer = {"ok": True, "service": self._service_status(), **answer}
+        return answer
+
+    async def _handle_everywhere(self, command: str, request: dict) -> dict:
+        """A request for every vehicle, over the workers: tried first on each (all or
+        none), then carried out; the answers' vehicle lists merged in config order."""
+        workers = self.workers
+        if command != "status":
+            tried = await asyncio.gather(
+                *(w.request({**request, "dry_run": True}) for w in workers)
+            )
+            errors = [a["error"] for a in tried if not a.get("ok")]
+            real = [e for e in errors if e not in NOTHING_TO_DO]
+            if real or len(errors) == len(workers):
+                return {"ok": False, "error": (real or errors)[0]}
+            workers = [w for w, a in zip(workers, tried, strict=True) if a.get("ok")]
+        answers = await asyncio.gather(*(w.request(request) for w in workers))
+        failed = [a for a in answers if not a.get("ok")]
+        if command == "status":
+            vehicles = [v for a in answers if a.get("ok") for v in a["vehicles"]]
+            order = {n: i for i, n in enumerate(self.names)}
+            vehicles.sort(key=lambda v: order.get(v["name"], 0))
+            down = [n for w in self.workers if not w.alive for n in w.names]
+            return {"ok": True, "vehicles": vehicles, "unavailable": down}
+        if failed and len(failed) == len(answers):
+            return failed[0]
+        key = LISTED[command]
+        merged = {"ok": True, key: [n for a in answers if a.get("ok") for n in a.get(key, [])]}
+        if command == "mission_start":
+            merged["mission"] = next(a["mission"] for a in answers if a.get("ok"))
+        if failed:
+            merged["errors"] = [a["error"] for a in failed]
+        return merged
+
+    def _service_status(self) -> dict:
+        status = {
+            "uptime_s": round(time.monotonic() - self.started, 1),
+            "socket": str(self.socket),
+            "log_dir": str(self.log_root),
+            "status": self.status_line(),
+        }
+        if self.fleet is not None:
+            status["workers"] = [
+                {
+                    "worker": 0,
+                    "pid": os.getpid(),
+                    "alive": True,
+                    "vehicles": self.names,
+                    **self.fleet.ticking(),
                 }
-            if command == "kill":
-                for agent in targets:
-                    self._spawn(agent, agent.kill())
-                return {"ok": True, "killed": [a.name for a in targets]}
-            if command == "takeoff":
-                altitude = request.get("altitude_m")
-                if not isinstance(altitude, int | float) or isinstance(altitude, bool):
-                    return {"ok": False, "error": "takeoff needs altitude_m, a number"}
-                for agent in targets:  # all or none
-                    agent.check_takeoff(float(altitude))
-                for agent in targets:
-                    self._spawn(agent, agent.takeoff(float(altitude)))
-                return {"ok": True, "taking_off": [a.name for a in targets]}
-            if command == "mission_start":
-                mission = mission_from_json(request.get("mission") or {})
-                for agent in targets:  # all or none
-                    agent.check_mission_start(mission)
-                for agent in targets:
-                    agent.start_mission(mission)
-                    self._spawn(agent, self._mission_then_land(agent, mission))
-                return {
-                    "ok": True,
-                    "mission": mission.source,
-                    "vehicles": [a.name for a in targets],
-                }
-            if command == "mission_stop":
-                running = [a for a in targets if a.mission_active]
-                if not running:
-                    raise FlightRefused("no mission is running")
-                for agent in running:
-                    agent.stop_mission()
-                return {"ok": True, "holding": [a.name for a in running]}
-            if command == "land":
-                if request.get("vehicle") is None:  # all of them: those in the air
-                    targets = [a for a in targets if a.airborne]
-                    if not targets:
-                        raise FlightRefused("no vehicle is in the air")
-                for agent in targets:
-                    if not agent.airborne:
-                        raise FlightRefused(f"{agent.name}: not in the air ({agent.phase})")
-                for agent in targets:
-                    self._spawn(agent, agent.land())
-                return {"ok": True, "landing": [a.name for a in targets]}
-        except (FlightRefused, ConfigError) as error:
-            return {"ok": False, "error": str(error)}
-        return {"ok": False, "error": "unreachable"}
-
-    async def _mission_then_land(self, agent: VehicleAgent, mission) -> None:
-        await agent._until(
-            lambda: agent.shaper.idle or not agent.mission_active, 86_400.0, "mission did not end"
-        )
-        if agent.mission_active:
-            agent.mission_active = False
-            agent._event("mission_done")
-            if mission.land:
-                await agent.land()
-
-    def _spawn(self, agent: VehicleAgent, coroutine) -> None:
-        task = asyncio.create_task(self._guarded(agent, coroutine))
-        self._flights.add(task)
-        task.add_done_callback(self._flights.discard)
-
-    async def _guarded(self, agent: VehicleAgent, coroutine) -> None:
-        try:
-            await coroutine
-        except FlightRefused as error:
-            log.warning("request_failed", vehicle=agent.name, error=str(error))
-        except asyncio.CancelledError:
-            raise
-        except Exception as error:  # a failed flight must not take the service down …
-            log.error("request_crashed", vehicle=agent.name, error=repr(error))
-            agent.fail(f"a request crashed: {error!r}")  # … nor leave the vehicle undefined
+            ]
+        else:
+            status["workers"] = [w.status() for w in self.workers]
+        return status
 
 
-def serve(config: Config, socket: Path | None = None) -> int:
-    return asyncio.run(Service(config, socket).run())
+def serve(config: Config, socket: Path | None = None, level: str = "info") -> int:
+    return asyncio.run(Service(config, socket, level).run())

@@ -66,7 +66,8 @@ class Ticker:
         self.step_s = step_s
         self.slots: dict[int, Slot] = {}  # by id(agent), in the order they were added
         self.stats = BatchStats()
-        self.on_batch = None  # the daemon's hook: (vehicles, seconds) after each batch
+        self.on_batch = None  # the daemon's hook after each batch: (ticks, core steps, late)
+        self.late_s = math.inf  # a tick later than this after its sample or deadline is late
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
@@ -147,7 +148,11 @@ class Ticker:
     def _tick(self, due: list[Slot], now: float) -> None:
         started = time.perf_counter()
         waiting = []  # (slot, its steps, its core.step arguments)
+        late = 0
         for slot in due:
+            sample = slot.agent.telemetry.sample
+            since = sample.arrived if slot.answer and sample is not None else slot.deadline_s
+            late += now - since > self.late_s
             self._advance(slot, now)
             steps = slot.agent.tick_steps(True, True)
             try:
@@ -176,7 +181,7 @@ class Ticker:
         stats.largest = max(stats.largest, len(due))
         stats.busy_s += seconds
         if self.on_batch is not None:
-            self.on_batch(len(due), seconds)
+            self.on_batch(len(due), len(waiting), late)
 
     def _advance(self, slot: Slot, now: float) -> None:
         """The slot's next deadline, from this tick: a period and GRACE_S after a sample

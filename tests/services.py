@@ -72,12 +72,14 @@ class Daemon:
         config: str = "",
         clock: str = "vehicle",
         env: dict | None = None,
+        service: str = "",
     ) -> None:
+        """``service``: more keys of the service section (``workers: 2``)."""
         self.tmp_path = tmp_path
         self.socket = tmp_path / "control.sock"
         lines = [
             f"service: {{clock: {clock}, control_socket: {self.socket}, "
-            f"log_dir: {tmp_path / 'flights'}}}",
+            f"log_dir: {tmp_path / 'flights'}{', ' + service if service else ''}}}",
             "vehicles:",
         ]
         for name, port in vehicles.items():

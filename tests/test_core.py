@@ -111,7 +111,7 @@ def test_stacked_single_vehicle_states_step_as_one_batch(default_params):
             for s in starts
         ]
         references = [
-            core.Reference(s + [[0.5, 0.0, -0.2]], np.array([0.3 * i]))
+            core.Reference(s + np.array([[0.5, 0.0, -0.2]]), np.array([0.3 * i]))
             for i, s in enumerate(starts)
         ]
         excitations = [None, excitation, None]

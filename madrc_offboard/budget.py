@@ -1,0 +1,142 @@
+"""The tick budget of one worker (issue 9): can it serve one more vehicle at 50 Hz, and
+is it serving the ones it has?
+
+Pure decisions over two measurements the worker takes:
+- each batch of ticks: how many vehicles, and how many of them ticked late — more
+  than ``service.tick_late_ms`` after their sample arrived or their deadline passed
+  (the loop was busy elsewhere);
+- each second: the CPU the worker's process used, as a share of one core, and how
+  many vehicles it flies or has agreed to fly (``committed``).
+
+The cost of a flying vehicle's tick is learnt from those seconds — the load above the
+idle load, shared among the ticks that stepped a core — starting from PRIOR_TICK_S. A take-off is
+refused when the load it would bring passes ``service.tick_budget``, or while the
+worker is overrun. A second with late ticks past LATE_SHARE, or a load past the budget,
+is an overrun: said (a transient one) and counted; SUSTAINED_S of them in a row stop
+new missions until it is over, and each further second sheds one vehicle — the
+caller lands the newest take-off.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from .commands import FlightRefused
+
+PRIOR_TICK_S = 0.0004  # CPU per flying vehicle-tick before any is measured: decode, tick, log
+LEARNED_AFTER_S = 3  # seconds with vehicles flying before their measured cost counts
+SMOOTHING = 0.3  # of each second's figures into the running ones
+LATE_SHARE = 0.01  # late ticks past this share of a second's ticks: an overrun
+SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
+RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
+
+
+@dataclass(frozen=True)
+class Verdict:
+    transient: bool = False  # this second was an overrun
+    shed: bool = False  # … one of several in a row: land a vehicle
+    fields: dict = field(default_factory=dict)
+
+
+class TickBudget:
+    def __init__(self, service, rate_hz: float) -> None:
+        self.budget = service.tick_budget  # share of one core
+        self.rate_hz = rate_hz
+        self.ticks = 0  # this second's
+        self.core_ticks = 0  # … of them, ticks that stepped a core (a vehicle in the air)
+        self.late = 0
+        self.overruns = 0  # seconds
+        self.late_ticks = 0  # all time
+        self.in_a_row = 0
+        self.calm = RECOVERED_S
+        self.load = 0.0  # share of a core, smoothed
+        self.idle_load: float | None = None
+        self.tick_s = PRIOR_TICK_S
+        self.flying_for = 0
+        self.shed = 0
+
+    def batch(self, ticks: int, core_ticks: int, late: int) -> None:
+        self.ticks += ticks
+        self.core_ticks += core_ticks
+        self.late += late
+
+    def second(self, load: float, committed: int) -> Verdict:
+        """The last second's figures; returns what to do about them."""
+        ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
+        self.ticks = self.core_ticks = self.late = 0
+        self.late_ticks += late
+        self.load += SMOOTHING * (load - self.load)
+        if committed == 0:
+            self.flying_for = 0
+            self.idle_load = (
+                load
+                if self.idle_load is None
+                else self.idle_load + SMOOTHING * (load - self.idle_load)
+            )
+        else:
+            self.flying_for += 1
+            if self.flying_for > LEARNED_AFTER_S and self.idle_load is not None and core_ticks:
+                measured = max(load - self.idle_load, 0.0) / core_ticks
+                self.tick_s += SMOOTHING * (measured - self.tick_s)
+        overrun = (ticks > 0 and late > LATE_SHARE * ticks) or load > self.budget
+        if not overrun:
+            self.in_a_row = 0
+            self.calm += 1
+            return Verdict()
+        self.overruns += 1
+        self.in_a_row += 1
+        self.calm = 0
+        fields = {
+            "load": round(load, 3),
+            "budget": self.budget,
+            "late_ticks": late,
+            "ticks": ticks,
+            "in_a_row": self.in_a_row,
+            "vehicles": committed,
+        }
+        shed = self.in_a_row >= SUSTAINED_S
+        self.shed += shed
+        return Verdict(transient=True, shed=shed, fields=fields)
+
+    @property
+    def overrun(self) -> bool:
+        """Sustained, or not long over: no new take-off or mission."""
+        return self.in_a_row >= SUSTAINED_S or (self.overruns > 0 and self.calm < RECOVERED_S)
+
+    def projected_load(self, vehicles: int) -> float:
+        return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz
+
+    def check_takeoff(self, committed: int, more: int) -> None:
+        if self.overrun:
+            raise FlightRefused(self._overrun_reason())
+        load = self.projected_load(committed + more)
+        if load > self.budget:
+            raise FlightRefused(
+                f"this worker cannot serve {committed + more} vehicles at "
+                f"{self.rate_hz:g} Hz: they would need {load:.0%} of a core "
+                f"({1000 * self.tick_s:.2f} ms of CPU a tick each, measured; idle "
+                f"{self.idle_load or 0.0:.0%}) against service.tick_budget {self.budget:.0%} "
+                f"(it flies {committed}); add workers or cores"
+            )
+
+    def check_mission(self) -> None:
+        if self.overrun:
+            raise FlightRefused(self._overrun_reason())
+
+    def _overrun_reason(self) -> str:
+        return (
+            f"the daemon is overrun ({self.overruns} s of overrun, load {self.load:.0%} of a "
+            f"core against service.tick_budget {self.budget:.0%}): no new take-off or "
+            "mission until it has recovered"
+        )
+
+    def figures(self) -> dict:
+        return {
+            "load": round(self.load, 3),
+            "idle_load": None if self.idle_load is None else round(self.idle_load, 3),
+            "tick_ms": round(1000 * self.tick_s, 3),
+            "overruns": self.overruns,
+            "late_ticks": self.late_ticks,
+            "shed": self.shed,
+            "overrun": self.overrun,
+        }

@@ -1,0 +1,256 @@
+"""The vehicles one process flies: their agents, their shared ``Ticker``, the tick
+budget, and the control requests for them.
+
+The daemon's one worker when it runs in one process; each worker process's own when
+the vehicles are sharded (``service.workers``, ``workers.py``). A request is the
+control socket's JSON object; the answer is the one the socket sends back.
+``dry_run``: every check of the request, nothing done — a request for the vehicles
+of several workers is first tried on all of them, so that it is all or none.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from pathlib import Path
+
+import structlog
+
+from .budget import TickBudget
+from .config import Config, VehicleLinkConfig
+from .errors import ConfigError
+from .mission import mission_from_json
+from .supervisor import NOT_OURS, Phase
+from .ticker import Ticker
+from .vehicle import FlightRefused, VehicleAgent
+
+log = structlog.get_logger("madrc_offboard")
+COMMANDS = ("status", "takeoff", "mission_start", "mission_stop", "land", "kill")
+NOTHING_TO_DO = ("no mission is running", "no vehicle is in the air")  # for all: not an error
+BUDGET_EVERY_S = 1.0
+
+
+class Fleet:
+    def __init__(
+        self,
+        vehicles: list[tuple[int, VehicleLinkConfig]],
+        config: Config,
+        log_root: Path,
+        on_tick=None,
+    ) -> None:
+        """``vehicles``: (index in config.vehicles, its configuration) — the index names
+        the field of a connection string that cannot be opened."""
+        self.config = config
+        self.indices = {v.name: index for index, v in vehicles}
+        self.ticker = Ticker(1.0 / config.controller.rate_hz)
+        self.agents = {v.name: VehicleAgent(v, config, log_root, self.ticker) for _, v in vehicles}
+        for agent in self.agents.values():
+            agent.on_tick = on_tick
+        self.budget = TickBudget(config.service, config.controller.rate_hz)
+        self.ticker.on_batch = self.budget.batch
+        self.ticker.late_s = config.service.tick_late_ms / 1000.0
+        self.stopping = False
+        self._flights: set[asyncio.Task] = set()
+        self._budget_task: asyncio.Task | None = None
+        self._taken_off: dict[str, float] = {}  # name → when its take-off was accepted
+        self._taking_off: set[str] = set()  # accepted, not yet streaming
+
+    # --- lifecycle ------------------------------------------------------------------------
+
+    async def start(self) -> None:
+        for name, agent in self.agents.items():  # in config.vehicles' order
+            await agent.start(f"vehicles[{self.indices[name]}].connect")
+        if self.config.service.clock == "realtime":  # lockstep runs as fast as it can
+            self._budget_task = asyncio.create_task(self._watch_budget(), name="tick-budget")
+
+    async def land_all(self, bound_s: float) -> None:
+        """SIGTERM: every airborne vehicle lands within ``bound_s`` (past it, its
+        autopilot is told to land it); nothing new is accepted meanwhile."""
+        self.stopping = True
+        airborne = [a for a in self.agents.values() if a.airborne]
+        for task in list(self._flights):
+            task.cancel()
+        results = await asyncio.gather(
+            *(self._land_within(a, bound_s) for a in airborne), return_exceptions=True
+        )
+        for agent, result in zip(airborne, results, strict=True):
+            if isinstance(result, BaseException):
+                log.warning("shutdown_landing_failed", vehicle=agent.name, error=repr(result))
+
+    async def stop(self) -> None:
+        if self._budget_task is not None:
+            self._budget_task.cancel()
+        for agent in self.agents.values():
+            await agent.stop()
+
+    async def _land_within(self, agent: VehicleAgent, bound_s: float) -> None:
+        try:
+            await agent.land_within(bound_s)
+        finally:
+            if agent.ending is None or str(agent.ending) == "LANDED":
+                agent.ending_reason = "SIGTERM: landed before stopping"
+
+    # --- what it says -----------------------------------------------------------------------
+
+    def status_parts(self) -> list[str]:
+        parts = []
+        for agent in self.agents.values():
+            part = f"{agent.name}: {agent.phase}"
+            if agent.heartbeat is None:
+                part += " (no vehicle)"
+            elif agent.armed:
+                part += " (armed)"
+            parts.append(part)
+        return parts
+
+    def ticking(self) -> dict:
+        """The ticker's and the budget's figures, for ``status``."""
+        stats = self.ticker.stats
+        return {
+            "batches": stats.batches,
+            "ticks": stats.ticks,
+            "largest_batch": stats.largest,
+            **self.budget.figures(),
+        }
+
+    # --- the tick budget ----------------------------------------------------------------
+
+    def _committed(self) -> list[VehicleAgent]:
+        """The vehicles this worker flies or has agreed to fly: each costs a full tick."""
+        return [
+            a for a in self.agents.values() if a.phase not in NOT_OURS or a.name in self._taking_off
+        ]
+
+    async def _watch_budget(self) -> None:
+        """Once a second: the budget's verdict on the last second. A sustained overrun
+        lands the vehicles it cannot serve, the newest take-off first."""
+        cpu_before, wall_before = time.process_time(), time.monotonic()
+        while True:
+            await asyncio.sleep(BUDGET_EVERY_S)
+            cpu, wall = time.process_time(), time.monotonic()
+            flying = self._committed()
+            verdict = self.budget.second(
+                (cpu - cpu_before) / max(wall - wall_before, 1e-6), len(flying)
+            )
+            cpu_before, wall_before = cpu, wall
+            if verdict.transient:
+                log.warning("tick_overrun", **verdict.fields)
+            if verdict.shed:
+                newest = max(
+                    (a for a in flying if a.phase == Phase.FLYING),
+                    key=lambda a: self._taken_off.get(a.name, 0.0),
+                    default=None,
+                )
+                if newest is not None:
+                    log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
+                    if newest.mission_active:
+                        newest.stop_mission()
+                    self._spawn(newest, newest.land())
+
+    # --- requests ---------------------------------------------------------------------------
+
+    def _targets(self, request: dict) -> list[VehicleAgent]:
+        name = request.get("vehicle")
+        if name is None:
+            return list(self.agents.values())
+        if name not in self.agents:
+            raise FlightRefused(f"no vehicle named {name!r} (vehicles: {', '.join(self.agents)})")
+        return [self.agents[name]]
+
+    async def handle(self, request: dict) -> dict:
+        command = request.get("command")
+        if command not in COMMANDS:
+            return {
+                "ok": False,
+                "error": f"unknown command {command!r} (one of {', '.join(COMMANDS)})",
+            }
+        if self.stopping and command not in ("status", "kill"):  # kill: the emergency, always
+            return {"ok": False, "error": "the service is stopping (landing first)"}
+        dry_run = bool(request.get("dry_run"))
+        try:
+            targets = self._targets(request)
+            if command == "status":
+                return {"ok": True, "vehicles": [a.status() for a in targets]}
+            if command == "kill":
+                if not dry_run:
+                    for agent in targets:
+                        self._spawn(agent, agent.kill())
+                return {"ok": True, "killed": [a.name for a in targets]}
+            if command == "takeoff":
+                altitude = request.get("altitude_m")
+                if not isinstance(altitude, int | float) or isinstance(altitude, bool):
+                    return {"ok": False, "error": "takeoff needs altitude_m, a number"}
+                for agent in targets:  # all or none
+                    agent.check_takeoff(float(altitude))
+                self.budget.check_takeoff(len(self._committed()), len(targets))
+                if not dry_run:
+                    for agent in targets:
+                        self._taken_off[agent.name] = time.monotonic()
+                        self._taking_off.add(agent.name)
+                        self._spawn(agent, agent.takeoff(float(altitude)), self._taking_off.discard)
+                return {"ok": True, "taking_off": [a.name for a in targets]}
+            if command == "mission_start":
+                mission = mission_from_json(request.get("mission") or {})
+                for agent in targets:  # all or none
+                    agent.check_mission_start(mission)
+                self.budget.check_mission()
+                if not dry_run:
+                    for agent in targets:
+                        agent.start_mission(mission)
+                        self._spawn(agent, self._mission_then_land(agent, mission))
+                return {
+                    "ok": True,
+                    "mission": mission.source,
+                    "vehicles": [a.name for a in targets],
+                }
+            if command == "mission_stop":
+                running = [a for a in targets if a.mission_active]
+                if not running:
+                    raise FlightRefused("no mission is running")
+                if not dry_run:
+                    for agent in running:
+                        agent.stop_mission()
+                return {"ok": True, "holding": [a.name for a in running]}
+            if command == "land":
+                if request.get("vehicle") is None:  # all of them: those in the air
+                    targets = [a for a in targets if a.airborne]
+                    if not targets:
+                        raise FlightRefused("no vehicle is in the air")
+                for agent in targets:
+                    if not agent.airborne:
+                        raise FlightRefused(f"{agent.name}: not in the air ({agent.phase})")
+                if not dry_run:
+                    for agent in targets:
+                        self._spawn(agent, agent.land())
+                return {"ok": True, "landing": [a.name for a in targets]}
+        except (FlightRefused, ConfigError) as error:
+            return {"ok": False, "error": str(error)}
+        return {"ok": False, "error": "unreachable"}
+
+    async def _mission_then_land(self, agent: VehicleAgent, mission) -> None:
+        await agent._until(
+            lambda: agent.shaper.idle or not agent.mission_active, 86_400.0, "mission did not end"
+        )
+        if agent.mission_active:
+            agent.mission_active = False
+            agent._event("mission_done")
+            if mission.land:
+                await agent.land()
+
+    def _spawn(self, agent: VehicleAgent, coroutine, then=None) -> None:
+        task = asyncio.create_task(self._guarded(agent, coroutine))
+        self._flights.add(task)
+        task.add_done_callback(self._flights.discard)
+        if then is not None:
+            task.add_done_callback(lambda _: then(agent.name))
+
+    async def _guarded(self, agent: VehicleAgent, coroutine) -> None:
+        try:
+            await coroutine
+        except FlightRefused as error:
+            log.warning("request_failed", vehicle=agent.name, error=str(error))
+        except asyncio.CancelledError:
+            raise
+        except Exception as error:  # a failed flight must not take the service down …
+            log.error("request_crashed", vehicle=agent.name, error=repr(error))
+            agent.fail(f"a request crashed: {error!r}")  # … nor leave the vehicle undefined
