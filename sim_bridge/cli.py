@@ -48,7 +48,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=DEFAULT_CONNECT,
         help="pymavlink connection string (default: %(default)s, PX4 SITL's offboard port)",
     )
-    link.add_argument("--sysid", type=int, default=1, help="MAVLink system id (default: 1)")
+    link.add_argument(
+        "--vehicles",
+        type=int,
+        default=1,
+        metavar="M",
+        help="emulate M vehicles from one process, as PX4 SITL's multi-instance: vehicle k "
+        "(0..M-1) on the --connect port + k with system id --sysid + k (default: 1)",
+    )
+    link.add_argument(
+        "--sysid",
+        type=int,
+        default=1,
+        help="MAVLink system id (default: 1); of the first vehicle with --vehicles",
+    )
     link.add_argument("--compid", type=int, default=1, help="MAVLink component id (default: 1)")
     link.add_argument(
         "--lockstep",
@@ -73,7 +86,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--duration", type=float, metavar="S", help="stop after this much simulated time"
     )
     link.add_argument(
-        "--truth", type=Path, metavar="FILE.csv", help="write the true state every step (CSV)"
+        "--truth",
+        type=Path,
+        metavar="FILE.csv",
+        help="write the true state every step (CSV); with --vehicles M > 1 one file per "
+        "vehicle, <stem>-<sysid><suffix> (truth-1.csv ... truth-M.csv)",
+    )
+    link.add_argument(
+        "--timing-out",
+        type=Path,
+        metavar="FILE.json",
+        help="at exit, write each vehicle's outside-view timing (position sent -> setpoint "
+        'received latency, setpoint period; the summary\'s "timing") to this JSON file',
     )
     scenario = parser.add_argument_group("the scenario (flags override --scenario)")
     scenario.add_argument("--scenario", type=Path, metavar="FILE.yaml", help="scenario file")
@@ -159,6 +183,13 @@ def main(args: argparse.Namespace) -> int:
     from .emulator import EmulatorOptions, run_emulator
 
     scenario = scenario_from_args(args)
+    if not 1 <= args.vehicles <= 256 - args.sysid:
+        raise ConfigError(
+            "--vehicles",
+            args.vehicles,
+            f"must be 1..{256 - args.sysid}: one MAVLink system id each, from --sysid "
+            f"{args.sysid} up to 255",
+        )
     try:
         options = EmulatorOptions(
             connect=args.connect,
@@ -169,6 +200,8 @@ def main(args: argparse.Namespace) -> int:
             speed=args.speed,
             duration_s=args.duration,
             truth_path=args.truth,
+            vehicles=args.vehicles,
+            timing_path=args.timing_out,
         )
     except ValueError as error:
         raise ConfigError("command line", None, str(error)) from None

@@ -5,6 +5,13 @@ string: ``udpout:127.0.0.1:14540`` as PX4 SITL's offboard port by default,
 ``udpin:``, ``tcp:``), the faulty-link model in both directions, the clock,
 and the ground-truth file.
 
+Fleet. ``--vehicles M`` emulates M vehicles from one process, as PX4 SITL's
+multi-instance does: vehicle k (0..M−1) has the connection string's port + k,
+system id ``--sysid`` + k, its own autopilot, link faults, noise and truth file
+(``<stem>-<sysid><suffix>``); the plant is one vectorised ``plant.step`` of all M a
+period (the cost of a lone vehicle's step is mostly numpy's per-call overhead, so
+100 cost little more than one). One ``epoll`` waits on all M sockets.
+
 Time. Real time by default: one 20 ms plant step per 20 ms of wall clock, or
 per 20 ms / ``--speed``. ``--lockstep``: while a controller is streaming
 setpoints, each step waits until a SET_ATTITUDE_TARGET has arrived after the
@@ -20,16 +27,27 @@ Robustness. Whatever arrives — garbage, truncated frames, bad CRCs, unknown
 messages, NaN setpoints — is dropped and counted; the counts are in the
 summary printed (JSON, on stderr) when the emulator stops (SIGINT, SIGTERM or
 ``--duration``).
+
+Timing. Each vehicle measures its controller from outside (``sim_bridge.timing``):
+position sent → setpoint received, and the setpoint period. A state datagram is
+stamped with CLOCK_REALTIME just before it is written; a setpoint's arrival is the
+kernel's receive stamp (SO_TIMESTAMPNS) over UDP, so the time the emulator spends
+stepping the other vehicles does not count, and the time of ``recv`` otherwise.
+The summary's ``timing`` holds it (a dict for one vehicle, a list for a fleet);
+``--timing-out FILE.json`` writes the same JSON to a file.
 """
 
 from __future__ import annotations
 
 import csv
 import dataclasses
+import errno
 import json
 import math
 import select
 import signal
+import socket
+import struct
 import sys
 import time
 from collections import Counter
@@ -43,6 +61,7 @@ from madrc_offboard.errors import ConfigError
 from madrc_offboard.mavlink import (
     frame_message_ids,
     mavlink,
+    mavutil,
     open_connection,
     pack,
     parse_datagram,
@@ -53,6 +72,7 @@ from .autopilot import Actuation, Autopilot, VehicleView
 from .defaults import DEFAULT_CONNECT
 from .faults import FaultyChannel
 from .scenario import Scenario, plant_params
+from .timing import LinkTiming
 
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -60,6 +80,9 @@ ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 ENGAGED_S = 0.5  # lockstep waits for a controller that sent a setpoint this recently
 NOISE_BLOCK = 1000  # noise samples drawn at a time
 DATAGRAM_BYTES = 1400  # frames that fall due together share a datagram up to this size
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; SCM_TIMESTAMPNS is the same
+TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec (64-bit Linux)
+STAMP_BUFFER = socket.CMSG_SPACE(TIMESPEC.size)
 TRUTH_FIELDS = (
     "time_s",
     "north_m",
@@ -91,6 +114,8 @@ class EmulatorOptions:
     speed: float | None = None  # pacing multiple; in lockstep a ceiling (None: none)
     duration_s: float | None = None
     truth_path: Path | None = None
+    vehicles: int = 1  # vehicle k: port + k, system id system_id + k
+    timing_path: Path | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
@@ -98,12 +123,54 @@ class EmulatorOptions:
                 f"system and component ids must be 1..255, got {self.system_id}, "
                 f"{self.component_id}"
             )
+        if self.vehicles < 1:
+            raise ValueError(f"--vehicles must be >= 1, got {self.vehicles}")
+        if self.system_id + self.vehicles - 1 > 255:
+            raise ValueError(
+                f"--vehicles {self.vehicles} from system id {self.system_id} needs ids up to "
+                f"{self.system_id + self.vehicles - 1}; MAVLink system ids end at 255"
+            )
         if self.speed is not None and not (self.speed > 0 and math.isfinite(self.speed)):
             raise ValueError(f"speed must be a positive number, got {self.speed}")
         if not self.lockstep_timeout_s > 0:
             raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s}")
+
+
+PORTED_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
+
+
+def fleet_urls(url: str, vehicles: int) -> list[str]:
+    """Vehicle k's connection string: ``url`` with its port + k (k = 0..vehicles−1).
+
+    One vehicle keeps ``url`` as given (a serial device too). A fleet needs a
+    ``scheme:host:port`` of UDP or TCP, as PX4 SITL's instances each take the next port.
+    """
+    if vehicles == 1:
+        return [url]
+    scheme, _, rest = url.partition(":")
+    host, sep, port = rest.rpartition(":")
+    if scheme not in PORTED_SCHEMES or not sep or not host or not port.isdigit():
+        raise ConfigError(
+            "--connect",
+            url,
+            f"--vehicles {vehicles} needs a UDP or TCP connection with a port "
+            f"({'/'.join(PORTED_SCHEMES)}:HOST:PORT), one port per vehicle",
+        )
+    first = int(port)
+    if first + vehicles - 1 > 65535:
+        raise ConfigError(
+            "--connect", url, f"--vehicles {vehicles} from port {first} goes past port 65535"
+        )
+    return [f"{scheme}:{host}:{first + k}" for k in range(vehicles)]
+
+
+def truth_paths(path: Path, system_ids: list[int]) -> list[Path]:
+    """One truth file per vehicle: ``path`` itself for one, else ``<stem>-<sysid><suffix>``."""
+    if len(system_ids) == 1:
+        return [path]
+    return [path.with_name(f"{path.stem}-{sid}{path.suffix}") for sid in system_ids]
 
 
 def _batches(frames: list[bytes]) -> list[bytes]:
@@ -136,17 +203,263 @@ class TruthLog:
         self.file.close()
 
 
+def _kernel_stamps(connection) -> socket.socket | None:
+    """The UDP socket with receive time stamps switched on, or None (not UDP, or refused)."""
+    sock = getattr(connection, "port", None)
+    if not isinstance(connection, mavutil.mavudp) or not isinstance(sock, socket.socket):
+        return None
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    except OSError:
+        return None
+    return sock
+
+
+class Vehicle:
+    """One emulated vehicle's shell: its link, autopilot, faults, noise, truth file and
+    timing. The plant is the fleet's (``Emulator``): one vectorised step for all."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        params: plant.PlantParams,
+        options: EmulatorOptions,
+        url: str,
+        system_id: int,
+        seeds: list[np.random.SeedSequence],
+        truth_path: Path | None,
+    ) -> None:
+        self.url = url
+        self.system_id = system_id
+        self.noise_seed = seeds[0]
+        self.noise_rng = np.random.default_rng(self.noise_seed)
+        self.uplink = FaultyChannel(
+            scenario.link.uplink, scenario.link.blackouts, np.random.default_rng(seeds[1])
+        )
+        self.downlink = FaultyChannel(
+            scenario.link.downlink, scenario.link.blackouts, np.random.default_rng(seeds[2])
+        )
+        self.autopilot = Autopilot(scenario, params, system_id, options.component_id)
+        self.lockstep = options.lockstep
+        self.counters: Counter[str] = Counter()
+        self.actuation = Actuation(0.0, 0.0, math.radians(scenario.initial.yaw_deg), 0.0, False)
+        self.view: VehicleView | None = None
+        try:
+            self.connection, self.datagrams = open_connection(url, system_id, options.component_id)
+        except OSError as error:
+            raise ConfigError("--connect", url, f"cannot open: {error}") from None
+        self.fd = self.connection.fd
+        self.stamped_socket = _kernel_stamps(self.connection)
+        self.timing = LinkTiming(system_id, self.stamped_socket is not None)
+        self.last_setpoint_datagram_s = -math.inf
+        self.answered = True
+        try:
+            self.truth = (
+                TruthLog(truth_path, max(1, round(1.0 / params.step_s))) if truth_path else None
+            )
+        except OSError as error:
+            self.connection.close()
+            raise ConfigError(
+                "--truth", str(truth_path), f"cannot be written: {error.strerror}"
+            ) from None
+
+    def close(self) -> None:
+        if self.truth:
+            self.truth.close()
+        self.connection.close()
+
+    def engaged(self, sim_s: float) -> bool:
+        return sim_s - self.last_setpoint_datagram_s <= ENGAGED_S
+
+    # --- the link -------------------------------------------------------------------------
+
+    def send(self, message, sim_s: float, component_id: int | None = None) -> None:
+        """Into the downlink, from the autopilot — or from another component of its system."""
+        mav = self.connection.mav
+        if component_id is None:
+            self.downlink.push(pack(mav, message), sim_s)
+            return
+        own, mav.srcComponent = mav.srcComponent, component_id
+        try:
+            self.downlink.push(pack(mav, message), sim_s)
+        finally:
+            mav.srcComponent = own
+
+    def flush(self, sim_s: float) -> bool:
+        """Write the frames due now; True if a state (LOCAL_POSITION_NED) went out.
+
+        Over UDP the frames due together share datagrams of up to ``DATAGRAM_BYTES``,
+        as PX4's MAVLink module sends them; faults were already applied frame by frame.
+        A datagram with a state is time-stamped (CLOCK_REALTIME) just before it is written.
+        """
+        frames = self.downlink.pop_due(sim_s)
+        if not frames:
+            return False
+        datagrams = _batches(frames) if self.datagrams else frames
+        state_sent = False
+        for data in datagrams:
+            ids = frame_message_ids(data)
+            departure_ns = time.time_ns()
+            try:
+                self.connection.write(data)
+            except OSError:
+                self.counters["write_errors"] += 1
+                continue
+            self.counters["datagrams_out"] += 1
+            if STATE_ID in ids:
+                self.timing.state_sent(departure_ns)
+                state_sent = True
+            # with the positions dropped, a lockstep client ticks on ATTITUDE's time stamps
+            elif self.autopilot.positions_dropped and ATTITUDE_ID in ids:
+                state_sent = True
+        return state_sent
+
+    def _receive(self) -> tuple[bytes, int] | None:
+        """One datagram (or chunk) and its arrival time (ns, CLOCK_REALTIME), or None.
+
+        Over UDP the arrival is the kernel's receive stamp (SO_TIMESTAMPNS): how long
+        the emulator was busy stepping the other vehicles does not count. As pymavlink's
+        own ``mavudp.recv`` does, a server remembers who wrote to it.
+        """
+        sock = self.stamped_socket
+        if sock is None:
+            data = self.connection.recv(65535)
+            return (data, time.time_ns()) if data else None
+        try:
+            data, ancillary, _, address = sock.recvmsg(65535, STAMP_BUFFER)
+        except OSError as error:
+            if error.errno in (errno.EAGAIN, errno.EWOULDBLOCK, errno.ECONNREFUSED):
+                return None
+            raise
+        arrival_ns = None
+        for level, kind, payload in ancillary:
+            if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(payload) >= 16:
+                seconds, nanoseconds = TIMESPEC.unpack_from(payload)
+                arrival_ns = seconds * 1_000_000_000 + nanoseconds
+        if arrival_ns is None:
+            arrival_ns = time.time_ns()
+        connection = self.connection
+        if connection.udp_server:
+            connection.clients.add(address)
+            connection.clients_last_alive[address] = time.time()
+        elif connection.broadcast:
+            connection.last_address = address
+        return (data, arrival_ns) if data else None
+
+    def read(self, sim_s: float) -> None:
+        """Everything waiting on the socket, through the uplink faults, into the autopilot."""
+        while True:
+            try:
+                received = self._receive()
+            except OSError:
+                self.counters["read_errors"] += 1
+                break
+            if received is None:
+                break
+            data, arrival_ns = received
+            data = bytes(data) if not isinstance(data, bytes) else data
+            self.counters["datagrams_in"] += 1
+            if SETPOINT_ID in frame_message_ids(data):
+                self.timing.setpoint_arrived(arrival_ns)
+                self.last_setpoint_datagram_s = sim_s
+                self.answered = True
+            self.uplink.push(data, sim_s)
+        self.deliver(sim_s)
+
+    def _count_malformed(self) -> None:
+        """A frame that could not be used: the emulator's and its autopilot's summaries."""
+        self.counters["malformed"] += 1
+        self.autopilot.counters["malformed"] += 1
+
+    def deliver(self, sim_s: float) -> None:
+        for data in self.uplink.pop_due(sim_s):
+            messages = parse_datagram(self.connection.mav, data, self.datagrams)
+            if messages is None:  # a hostile frame must not take the vehicle down
+                self._count_malformed()
+                continue
+            for message in messages:
+                if message.get_type() == "BAD_DATA":
+                    self._count_malformed()
+                    continue
+                self.counters["messages_in"] += 1
+                try:
+                    replies = self.autopilot.handle(message, sim_s, self.view)
+                except (ValueError, TypeError, OverflowError, AttributeError):
+                    self._count_malformed()
+                    continue
+                for reply in replies:
+                    self.send(reply, sim_s)
+        self.flush(sim_s)
+
+    # --- one step, before and after the plant ------------------------------------------------
+
+    def control(self, sim_s: float) -> bool:
+        """The autopilot's command for the coming period (``actuation``) and its events;
+        True when the vehicle has just been armed (its flight's noise starts afresh)."""
+        actuation, events = self.autopilot.control(sim_s, self.view)
+        armed_now = actuation.armed and not self.actuation.armed
+        self.actuation = actuation
+        for message in events:
+            self.send(message, sim_s)
+        return armed_now
+
+    def report(self, sim_s: float, state: plant.PlantState, index: int) -> None:
+        """After the plant's step: the truth row, the telemetry due, out to the link."""
+        if self.truth:
+            self._write_truth(sim_s, state, index)
+        autopilot = self.autopilot
+        for message in autopilot.telemetry(sim_s, self.view):
+            self.send(message, sim_s)
+            if message.get_type() == "HEARTBEAT":  # the system's other components beside it
+                for component_id, heartbeat in autopilot.other_heartbeats():
+                    self.send(heartbeat, sim_s, component_id)
+        if self.flush(sim_s) and self.lockstep:
+            self.answered = False
+
+    def _write_truth(self, sim_s: float, state: plant.PlantState, index: int) -> None:
+        a = self.actuation
+        self.truth.write(
+            [
+                f"{sim_s:.3f}",
+                *(f"{x:.6f}" for x in state.position_ned_m[index]),
+                *(f"{x:.6f}" for x in state.velocity_ned_m_s[index]),
+                *(f"{x:.6f}" for x in state.attitude_rad[index]),
+                f"{a.roll_rad:.6f}",
+                f"{a.pitch_rad:.6f}",
+                f"{a.yaw_rad:.6f}",
+                f"{a.thrust:.6f}",
+                int(self.autopilot.armed),
+                self.autopilot.mode_name,
+                self.autopilot.landed_state(sim_s, self.view),
+            ]
+        )
+
+    def stats(self) -> dict:
+        return {
+            "counters": dict(self.counters),
+            "autopilot": dict(self.autopilot.counters),
+            "uplink": asdict(self.uplink.stats),
+            "downlink": asdict(self.downlink.stats),
+        }
+
+
 class Emulator:
+    """M vehicles (``options.vehicles``) from one process: one plant of N = M vehicles,
+    stepped once per control period for all, and a ``Vehicle`` shell for each."""
+
     def __init__(self, scenario: Scenario, options: EmulatorOptions) -> None:
         self.scenario = scenario
         self.options = options
-        self.params = plant_params(scenario)
+        count = options.vehicles
+        urls = fleet_urls(options.connect, count)
+        self.vehicle_params = plant_params(scenario)  # one vehicle: each autopilot's own
+        self.params = dataclasses.replace(self.vehicle_params, vehicles=count)
         self.step_s = self.params.step_s
         initial = scenario.initial
         self.state = plant.initial_state(
             self.params, initial.position_ned_m, math.radians(initial.yaw_deg), hovering=False
         )
-        # a gust is the constant disturbance plus the gust's, for its window
+        # a gust is the constant disturbance plus the gust's, for its window (all vehicles)
         base = np.asarray(scenario.disturbance.accel_ned_m_s2)
         self.gusts = [
             (
@@ -158,243 +471,157 @@ class Emulator:
             )
             for g in scenario.disturbance.gusts
         ]
-        seeds = np.random.SeedSequence(scenario.noise.seed).spawn(3)
-        self.noise_seed = seeds[0]
-        self.noise_rng = np.random.default_rng(self.noise_seed)
-        self.uplink = FaultyChannel(
-            scenario.link.uplink, scenario.link.blackouts, np.random.default_rng(seeds[1])
+        # vehicle k's noise, uplink and downlink seeds are children 3k..3k+2 of the
+        # scenario's seed: vehicle 0 of a fleet gets what a lone vehicle gets
+        seeds = np.random.SeedSequence(scenario.noise.seed).spawn(3 * count)
+        system_ids = [options.system_id + k for k in range(count)]
+        truths = (
+            truth_paths(options.truth_path, system_ids) if options.truth_path else [None] * count
         )
-        self.downlink = FaultyChannel(
-            scenario.link.downlink, scenario.link.blackouts, np.random.default_rng(seeds[2])
-        )
-        self.autopilot = Autopilot(scenario, self.params, options.system_id, options.component_id)
-        self.counters: Counter[str] = Counter()
+        self.vehicles: list[Vehicle] = []
+        try:
+            for k in range(count):
+                self.vehicles.append(
+                    Vehicle(
+                        scenario,
+                        self.vehicle_params,
+                        options,
+                        urls[k],
+                        system_ids[k],
+                        seeds[3 * k : 3 * k + 3],
+                        truths[k],
+                    )
+                )
+        except ConfigError:
+            for vehicle in self.vehicles:
+                vehicle.close()
+            raise
+        if options.timing_path is not None:
+            try:  # refused now, not after the flight
+                options.timing_path.write_text("")
+            except OSError as error:
+                for vehicle in self.vehicles:
+                    vehicle.close()
+                raise ConfigError(
+                    "--timing-out", str(options.timing_path), f"cannot be written: {error.strerror}"
+                ) from None
+        self.by_fd = {v.fd: v for v in self.vehicles}
+        self.rows = np.arange(count)
+        self.position_noise = np.empty((NOISE_BLOCK, count, 3))
+        self.attitude_noise = np.empty((NOISE_BLOCK, count, 2))
+        self.noise_index = np.zeros(count, dtype=int)
+        for k in range(count):
+            self._draw_noise(k)
         self.sim_s = 0.0
         self.steps = 0
-        self.noise_index = NOISE_BLOCK
-        self._draw_noise()
-        self.view = self._observe()
-        self.actuation = Actuation(0.0, 0.0, math.radians(initial.yaw_deg), 0.0, False)
-        try:
-            self.connection, self.datagrams = open_connection(
-                options.connect, options.system_id, options.component_id
-            )
-        except OSError as error:
-            raise ConfigError("--connect", options.connect, f"cannot open: {error}") from None
-        self.last_setpoint_datagram_s = -math.inf
-        self.answered = True
         self.stop_requested = False
         self.idle_s = 0.0  # wall time spent waiting for the link
-        try:
-            self.truth = (
-                TruthLog(options.truth_path, max(1, round(1.0 / self.step_s)))
-                if options.truth_path
-                else None
-            )
-        except OSError as error:
-            self.connection.close()
-            raise ConfigError(
-                "--truth", str(options.truth_path), f"cannot be written: {error.strerror}"
-            ) from None
+        self._observe()
+        self.poller = _Poller([v.fd for v in self.vehicles])
 
     # --- noise and the plant --------------------------------------------------------------
 
-    def _draw_noise(self) -> None:
-        self.position_noise, self.attitude_noise = plant.draw_noise(
-            self.noise_rng, self.params, NOISE_BLOCK
-        )
-        self.noise_index = 0
+    def _draw_noise(self, k: int) -> None:
+        """Vehicle k's next block of noise, from its own generator."""
+        vehicle = self.vehicles[k]
+        position, attitude = plant.draw_noise(vehicle.noise_rng, self.vehicle_params, NOISE_BLOCK)
+        self.position_noise[:, k] = position[:, 0]
+        self.attitude_noise[:, k] = attitude[:, 0]
+        self.noise_index[k] = 0
 
-    def _observe(self) -> VehicleView:
-        out = plant.observe(self.params, self.state, self.position_noise[self.noise_index])
-        return VehicleView(
-            out.position_ned_m[0],
-            out.velocity_ned_m_s[0],
-            out.attitude_rad[0],
-            bool(out.on_ground[0]),
+    def _observe(self) -> None:
+        out = plant.observe(
+            self.params, self.state, self.position_noise[self.noise_index, self.rows]
         )
+        for k, vehicle in enumerate(self.vehicles):
+            vehicle.view = VehicleView(
+                out.position_ned_m[k],
+                out.velocity_ned_m_s[k],
+                out.attitude_rad[k],
+                bool(out.on_ground[k]),
+            )
 
     def step(self) -> None:
-        """One control period: the autopilot decides, the plant moves, telemetry goes out."""
-        actuation, events = self.autopilot.control(self.sim_s, self.view)
-        if actuation.armed and not self.actuation.armed:
-            # each flight's noise starts afresh at arming, from the seed and the flight's
-            # number: how long the vehicle idled first (wall time, before a lockstep
-            # client engaged) does not change what a flight sees — lockstep flights repeat
-            self.noise_rng = np.random.default_rng(self.noise_seed.spawn(1)[0])
-            self._draw_noise()
-        self.actuation = actuation
-        for message in events:
-            self.send(message)
+        """One control period: the autopilots decide, the plant moves all, telemetry goes out."""
+        count = len(self.vehicles)
+        commands = np.empty((5, count))
+        for k, vehicle in enumerate(self.vehicles):
+            if vehicle.control(self.sim_s):
+                # each flight's noise starts afresh at arming, from the seed and the flight's
+                # number: how long the vehicle idled first (wall time, before a lockstep
+                # client engaged) does not change what a flight sees — lockstep flights repeat
+                vehicle.noise_rng = np.random.default_rng(vehicle.noise_seed.spawn(1)[0])
+                self._draw_noise(k)
+            a = vehicle.actuation
+            commands[:, k] = (a.roll_rad, a.pitch_rad, a.yaw_rad, a.thrust, a.armed)
         command = plant.PlantCommand(
-            np.array([actuation.roll_rad]),
-            np.array([actuation.pitch_rad]),
-            np.array([actuation.yaw_rad]),
-            np.array([actuation.thrust]),
-            np.array([actuation.armed]),
+            commands[0], commands[1], commands[2], commands[3], commands[4] != 0.0
         )
         params = next((p for start, end, p in self.gusts if start <= self.sim_s < end), self.params)
-        self.state = plant.step(params, self.state, command, self.attitude_noise[self.noise_index])
+        self.state = plant.step(
+            params, self.state, command, self.attitude_noise[self.noise_index, self.rows]
+        )
         self.steps += 1
         self.sim_s = self.steps * self.step_s
         self.noise_index += 1
-        if self.noise_index >= NOISE_BLOCK:
-            self._draw_noise()
-        self.view = self._observe()
-        if self.truth:
-            self._write_truth()
-        for message in self.autopilot.telemetry(self.sim_s, self.view):
-            self.send(message)
-            if message.get_type() == "HEARTBEAT":  # the system's other components beside it
-                for component_id, heartbeat in self.autopilot.other_heartbeats():
-                    self.send(heartbeat, component_id)
-        if self.flush() and self.options.lockstep:
-            self.answered = False
-
-    def _write_truth(self) -> None:
-        s, a = self.state, self.actuation
-        self.truth.write(
-            [
-                f"{self.sim_s:.3f}",
-                *(f"{x:.6f}" for x in s.position_ned_m[0]),
-                *(f"{x:.6f}" for x in s.velocity_ned_m_s[0]),
-                *(f"{x:.6f}" for x in s.attitude_rad[0]),
-                f"{a.roll_rad:.6f}",
-                f"{a.pitch_rad:.6f}",
-                f"{a.yaw_rad:.6f}",
-                f"{a.thrust:.6f}",
-                int(self.autopilot.armed),
-                self.autopilot.mode_name,
-                self.autopilot.landed_state(self.sim_s, self.view),
-            ]
-        )
-
-    # --- the link -------------------------------------------------------------------------
-
-    def send(self, message, component_id: int | None = None) -> None:
-        """Into the downlink, from the autopilot — or from another component of its system."""
-        mav = self.connection.mav
-        if component_id is None:
-            self.downlink.push(pack(mav, message), self.sim_s)
-            return
-        own, mav.srcComponent = mav.srcComponent, component_id
-        try:
-            self.downlink.push(pack(mav, message), self.sim_s)
-        finally:
-            mav.srcComponent = own
-
-    def flush(self) -> bool:
-        """Write the frames due now; True if a state (LOCAL_POSITION_NED) went out.
-
-        Over UDP the frames due together share datagrams of up to ``DATAGRAM_BYTES``,
-        as PX4's MAVLink module sends them; faults were already applied frame by frame.
-        """
-        frames = self.downlink.pop_due(self.sim_s)
-        if not frames:
-            return False
-        datagrams = _batches(frames) if self.datagrams else frames
-        state_sent = False
-        for data in datagrams:
-            try:
-                self.connection.write(data)
-            except OSError:
-                self.counters["write_errors"] += 1
-                continue
-            self.counters["datagrams_out"] += 1
-            ids = frame_message_ids(data)
-            # with the positions dropped, a lockstep client ticks on ATTITUDE's time stamps
-            state_sent = (
-                state_sent
-                or STATE_ID in ids
-                or (self.autopilot.positions_dropped and ATTITUDE_ID in ids)
-            )
-        return state_sent
-
-    def read(self) -> None:
-        """Everything waiting on the socket, through the uplink faults, into the autopilot."""
-        while True:
-            try:
-                data = self.connection.recv(65535)
-            except OSError:
-                self.counters["read_errors"] += 1
-                break
-            if not data:
-                break
-            data = bytes(data) if not isinstance(data, bytes) else data
-            self.counters["datagrams_in"] += 1
-            if SETPOINT_ID in frame_message_ids(data):
-                self.last_setpoint_datagram_s = self.sim_s
-                self.answered = True
-            self.uplink.push(data, self.sim_s)
-        self.deliver()
-
-    def _count_malformed(self) -> None:
-        """A frame that could not be used: the emulator's and its autopilot's summaries."""
-        self.counters["malformed"] += 1
-        self.autopilot.counters["malformed"] += 1
-
-    def deliver(self) -> None:
-        for data in self.uplink.pop_due(self.sim_s):
-            messages = parse_datagram(self.connection.mav, data, self.datagrams)
-            if messages is None:  # a hostile frame must not take the vehicle down
-                self._count_malformed()
-                continue
-            for message in messages:
-                if message.get_type() == "BAD_DATA":
-                    self._count_malformed()
-                    continue
-                self.counters["messages_in"] += 1
-                try:
-                    replies = self.autopilot.handle(message, self.sim_s, self.view)
-                except (ValueError, TypeError, OverflowError, AttributeError):
-                    self._count_malformed()
-                    continue
-                for reply in replies:
-                    self.send(reply)
-        self.flush()
+        for k in np.flatnonzero(self.noise_index >= NOISE_BLOCK):
+            self._draw_noise(int(k))
+        self._observe()
+        for k, vehicle in enumerate(self.vehicles):
+            vehicle.report(self.sim_s, self.state, k)
 
     # --- the loop -------------------------------------------------------------------------
 
-    @property
-    def engaged(self) -> bool:
-        return self.sim_s - self.last_setpoint_datagram_s <= ENGAGED_S
+    def _take(self, ready_fds) -> None:
+        """Read the vehicles whose sockets are ready; deliver what their uplinks held back."""
+        for fd in ready_fds:
+            self.by_fd[fd].read(self.sim_s)
+        ready = set(ready_fds)
+        for vehicle in self.vehicles:
+            if vehicle.fd not in ready and vehicle.uplink.holds_back:
+                vehicle.deliver(self.sim_s)
 
     def _wait(self, timeout_s: float) -> None:
-        timeout_s = max(0.0, timeout_s)
         waited_from = time.perf_counter()
-        try:
-            select.select([self.connection.fd], [], [], timeout_s)
-        except (OSError, ValueError):
-            time.sleep(timeout_s)
+        ready = self.poller.wait(max(0.0, timeout_s))
         self.idle_s += time.perf_counter() - waited_from
-        self.read()
+        self._take(ready)
+
+    def _waiting(self) -> list[Vehicle]:
+        """The engaged vehicles whose controllers have not answered the last state yet."""
+        sim_s = self.sim_s
+        return [v for v in self.vehicles if not v.answered and v.engaged(sim_s)]
 
     def run(self) -> dict:
         started = time.perf_counter()
         period = self.step_s / (self.options.speed or 1.0)
         ceiling = self.options.speed is not None  # in lockstep too: no faster than --speed
         next_step = started + period
-        self.send(self.autopilot.heartbeat())
-        self.flush()
+        for vehicle in self.vehicles:
+            vehicle.send(vehicle.autopilot.heartbeat(), self.sim_s)
+            vehicle.flush(self.sim_s)
         try:
             while not self.stop_requested:
                 if self.options.duration_s is not None and self.sim_s >= self.options.duration_s:
                     break
-                if self.options.lockstep and self.engaged:
+                if self.options.lockstep and any(v.engaged(self.sim_s) for v in self.vehicles):
                     waited_from = time.perf_counter()
-                    if self.answered:  # no wait: still take what has arrived meanwhile
-                        self.read()
-                    while not self.answered and not self.stop_requested:
+                    waiting = self._waiting()
+                    if not waiting:  # no wait: still take what has arrived meanwhile
+                        self._take(self.poller.wait(0.0))
+                    while waiting and not self.stop_requested:
                         remaining = self.options.lockstep_timeout_s - (
                             time.perf_counter() - waited_from
                         )
                         if remaining <= 0:
                             # a controller that misses an answer is no longer driving the
                             # clock: pace in real time until its next setpoint
-                            self.counters["lockstep_timeouts"] += 1
-                            self.last_setpoint_datagram_s = -math.inf
+                            for vehicle in waiting:
+                                vehicle.counters["lockstep_timeouts"] += 1
+                                vehicle.last_setpoint_datagram_s = -math.inf
                             break
                         self._wait(remaining)
+                        waiting = self._waiting()
                     if ceiling and time.perf_counter() < next_step:
                         self._wait(next_step - time.perf_counter())
                     self.step()
@@ -414,13 +641,37 @@ class Emulator:
                 # late by over a step (a stall, or leaving lockstep): no catch-up burst
                 next_step = max(next_step + period, time.perf_counter() - period)
         finally:
-            if self.truth:
-                self.truth.close()
-            self.connection.close()
+            self.poller.close()
+            for vehicle in self.vehicles:
+                vehicle.close()
         wall_s = time.perf_counter() - started
-        return {
-            "event": "emulator_stopped",
-            "flavour": self.autopilot.flavour,
+        return self.summary(wall_s)
+
+    def timing(self) -> dict | list[dict]:
+        """The outside view of each vehicle's controller (``sim_bridge.timing``): one dict
+        for one vehicle, a list in system-id order for a fleet."""
+        timings = [v.timing.summary() for v in self.vehicles]
+        return timings[0] if len(timings) == 1 else timings
+
+    def summary(self, wall_s: float) -> dict:
+        """The summary printed at exit. One vehicle: its counters and link statistics; a
+        fleet: their sums, and each vehicle's under ``per_vehicle``."""
+        stats = [v.stats() for v in self.vehicles]
+        fleet = len(self.vehicles) > 1
+        head = {"event": "emulator_stopped", "flavour": self.vehicles[0].autopilot.flavour}
+        if fleet:
+            head["vehicles"] = len(self.vehicles)
+        totals = stats[0]
+        if fleet:
+            totals = {
+                key: dict(sum((Counter(s[key]) for s in stats), Counter()))
+                for key in ("counters", "autopilot")
+            } | {
+                key: {f: sum(s[key][f] for s in stats) for f in stats[0][key]}
+                for key in ("uplink", "downlink")
+            }
+        summary = {
+            **head,
             "steps": self.steps,
             "sim_s": round(self.sim_s, 3),
             "wall_s": round(wall_s, 3),
@@ -429,39 +680,68 @@ class Emulator:
             "busy_speed_x": round(self.sim_s / (wall_s - self.idle_s), 2)
             if wall_s > self.idle_s
             else None,
-            "counters": dict(self.counters),
-            "autopilot": dict(self.autopilot.counters),
-            "uplink": asdict(self.uplink.stats),
-            "downlink": asdict(self.downlink.stats),
+            **totals,
         }
+        if fleet:
+            summary["per_vehicle"] = [
+                {"system_id": v.system_id, "connect": v.url, **s}
+                for v, s in zip(self.vehicles, stats, strict=True)
+            ]
+        summary["timing"] = self.timing()
+        return summary
+
+
+class _Poller:
+    """Readiness of all the vehicles' sockets in one call (epoll where there is one)."""
+
+    def __init__(self, fds: list[int]) -> None:
+        self.fds = fds
+        self.epoll = None
+        if hasattr(select, "epoll"):
+            self.epoll = select.epoll()
+            for fd in fds:
+                self.epoll.register(fd, select.EPOLLIN)
+
+    def wait(self, timeout_s: float) -> list[int]:
+        try:
+            if self.epoll is not None:
+                return [fd for fd, _ in self.epoll.poll(timeout_s)]
+            return select.select(self.fds, [], [], timeout_s)[0]
+        except (OSError, ValueError):
+            time.sleep(timeout_s)
+            return list(self.fds)
+
+    def close(self) -> None:
+        if self.epoll is not None:
+            self.epoll.close()
 
 
 def run_emulator(scenario: Scenario, options: EmulatorOptions) -> dict:
-    """Run until SIGINT/SIGTERM or the duration; print the start and the summary on stderr."""
+    """Run until SIGINT/SIGTERM or the duration; print the start and the summary on stderr
+    (and the timing to ``options.timing_path``)."""
     emulator = Emulator(scenario, options)
 
     def stop(signum, frame) -> None:
         emulator.stop_requested = True
 
     previous = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    print(
-        json.dumps(
-            {
-                "event": "emulator_started",
-                "connect": options.connect,
-                "flavour": scenario.autopilot.flavour,
-                "system_id": options.system_id,
-                "lockstep": options.lockstep,
-                "speed": options.speed,
-            }
-        ),
-        file=sys.stderr,
-        flush=True,
-    )
+    started = {
+        "event": "emulator_started",
+        "connect": options.connect,
+        "flavour": scenario.autopilot.flavour,
+        "system_id": options.system_id,
+        "lockstep": options.lockstep,
+        "speed": options.speed,
+    }
+    if options.vehicles > 1:
+        started["vehicles"] = options.vehicles
+    print(json.dumps(started), file=sys.stderr, flush=True)
     try:
         summary = emulator.run()
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    if options.timing_path is not None:
+        options.timing_path.write_text(json.dumps(summary["timing"]) + "\n")
     print(json.dumps(summary), file=sys.stderr, flush=True)
     return summary

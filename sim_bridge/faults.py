@@ -56,6 +56,11 @@ class FaultyChannel:
             or s.corrupt
         )
 
+    @property
+    def holds_back(self) -> bool:
+        """Datagrams are queued for later (latency, reordering): ``pop_due`` may release some."""
+        return bool(self._queue)
+
     def in_blackout(self, now_s: float) -> bool:
         return any(b.start_s <= now_s < b.start_s + b.duration_s for b in self.blackouts)
 

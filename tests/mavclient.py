@@ -72,9 +72,9 @@ def altitude_hold(target_down_m: float, gain: float = 0.12, damping: float = 0.1
 class ScriptedClient:
     """A ground station in a hundred lines: pymavlink, synchronous, no framework."""
 
-    def __init__(self) -> None:
+    def __init__(self, port: int = 0) -> None:
         self.conn = mavutil.mavlink_connection(
-            "udpin:127.0.0.1:0", source_system=255, source_component=190
+            f"udpin:127.0.0.1:{port}", source_system=255, source_component=190
         )
         self.port = self.conn.port.getsockname()[1]
         self.latest: dict[str, object] = {}

@@ -1,0 +1,183 @@
+"""``emulator --vehicles M``: M vehicles from one process on consecutive ports, system ids
+1..M, each its own autopilot and truth file; and the outside-view timing each vehicle
+measures of its controller. Real UDP, real pymavlink framing, a real subprocess; the
+timing's bookkeeping also on synthetic time stamps (``sim_bridge.timing`` is pure)."""
+
+from __future__ import annotations
+
+import json
+import random
+import subprocess
+import time
+
+import pytest
+from mavclient import EXECUTABLE, ScriptedClient, altitude_hold, emulator, read_truth
+
+from madrc_offboard.mavlink import mavlink
+from sim_bridge.timing import LinkTiming, SampleRing
+
+POSITION = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+ARM_DISARM = mavlink.MAV_CMD_COMPONENT_ARM_DISARM
+SET_MODE = mavlink.MAV_CMD_DO_SET_MODE
+ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+MS = 1_000_000  # ns
+
+
+def _consecutive_clients(count: int) -> list[ScriptedClient]:
+    """Scripted clients listening on ``count`` consecutive free ports."""
+    for _ in range(50):
+        base = random.randrange(20_000, 60_000)
+        clients: list[ScriptedClient] = []
+        try:
+            for k in range(count):
+                clients.append(ScriptedClient(base + k))
+            return clients
+        except OSError:
+            for c in clients:
+                c.close()
+    raise RuntimeError(f"no {count} consecutive free UDP ports")
+
+
+def _fresh_heartbeat(c: ScriptedClient):
+    """A HEARTBEAT sent after what is queued on the client's socket now."""
+    for _ in range(100_000):
+        if c.pump(0.0) is None:
+            break
+    c.latest.pop("HEARTBEAT", None)
+    c.wait(lambda: c.heartbeat() is not None, 5)
+    return c.heartbeat()
+
+
+def test_three_vehicles_on_consecutive_ports_are_independent(tmp_path):
+    clients = _consecutive_clients(3)
+    truth, timing_file = tmp_path / "truth.csv", tmp_path / "timing.json"
+    driven = clients[1]
+    driven.target_system = 2
+    flags = ("--vehicles", "3", "--lockstep", "--truth", str(truth))
+    try:
+        with emulator(clients[0].port, *flags, "--timing-out", str(timing_file)) as run:
+            for k, c in enumerate(clients):
+                c.wait(lambda c=c: c.heartbeat() is not None, 10)
+                assert c.heartbeat().get_srcSystem() == k + 1  # system ids 1..3, by port
+            assert driven.set_rate(POSITION, 50) == ACCEPTED
+            driven.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+            driven.fly_for(1.5)  # PX4 refuses OFFBOARD before a second of setpoints
+            assert driven.command(SET_MODE, 1, 6) == ACCEPTED
+            assert driven.command(ARM_DISARM, 1) == ACCEPTED
+            driven.controller = altitude_hold(-1.0)
+            driven.fly_for(4.0)
+            # a missed answer (80 ms of wall time without a setpoint) is one gap over 40 ms
+            driven.controller = None
+            started = time.monotonic()
+            while time.monotonic() - started < 0.08:
+                driven.pump(0.01)
+            driven.controller = altitude_hold(-1.0)
+            driven.fly_for(1.0)
+            armed = mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+            assert _fresh_heartbeat(driven).base_mode & armed
+            driven.controller = None  # lockstep times out: real time, the others drain
+            assert not _fresh_heartbeat(clients[0]).base_mode & armed
+            assert not _fresh_heartbeat(clients[2]).base_mode & armed
+    finally:
+        for c in clients:
+            c.close()
+    assert run.process.returncode == 0, run.stderr
+    summary = run.summary
+    assert summary["vehicles"] == 3
+    assert [v["system_id"] for v in summary["per_vehicle"]] == [1, 2, 3]
+    assert [v["connect"] for v in summary["per_vehicle"]] == [
+        f"udpout:127.0.0.1:{c.port}" for c in clients
+    ]
+    # truth-1.csv … truth-3.csv: only the driven vehicle armed and climbed
+    columns = [read_truth(tmp_path / f"truth-{sid}.csv") for sid in (1, 2, 3)]
+    assert not truth.exists()
+    assert max(columns[1]["armed"]) == 1 and min(columns[1]["down_m"]) < -0.5
+    for idle in (columns[0], columns[2]):
+        assert max(idle["armed"]) == 0 and min(idle["down_m"]) > -0.01
+    assert len({len(c["time_s"]) for c in columns}) == 1  # one plant step for all three
+
+    timing = summary["timing"]
+    assert json.loads(timing_file.read_text()) == timing
+    assert [t["system_id"] for t in timing] == [1, 2, 3]
+    flown = timing[1]
+    assert flown["clock"] == "kernel"
+    assert flown["latency_ms"]["count"] > 100
+    assert 0.0 <= flown["latency_ms"]["p50"] < 20.0
+    assert flown["latency_ms"]["p50"] <= flown["latency_ms"]["p99"] <= flown["latency_ms"]["max"]
+    assert flown["setpoint_period_ms"]["count"] > 100
+    assert flown["gaps_over_40ms"] >= 1 and flown["max_gap_ms"] >= 40.0
+    for idle in (timing[0], timing[2]):  # never answered: no latency, no period
+        assert idle["latency_ms"]["count"] == 0 and idle["setpoint_period_ms"]["count"] == 0
+        assert idle["states_sent"] > 0 and idle["unanswered"] == idle["states_sent"]
+
+
+def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_path):
+    timing_file = tmp_path / "timing.json"
+    with emulator(client.port, "--timing-out", str(timing_file)) as run:
+        client.wait(lambda: client.heartbeat() is not None, 10)
+        assert client.set_rate(POSITION, 50) == ACCEPTED
+        client.controller = lambda p, v, t: (0.0, 0.0, 0.0, 0.0)
+        client.fly_for(2.0)  # real time: a setpoint every 20 ms
+    assert run.process.returncode == 0, run.stderr
+    timing = run.summary["timing"]
+    assert json.loads(timing_file.read_text()) == timing
+    assert timing["system_id"] == 1 and "vehicles" not in run.summary
+    assert timing["latency_ms"]["count"] > 50 and timing["latency_ms"]["p50"] < 20.0
+    assert 10.0 < timing["setpoint_period_ms"]["p50"] < 30.0
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (("--vehicles", "0"), "--vehicles = 0: must be 1..255"),
+        (("--vehicles", "256"), "--vehicles = 256: must be 1..255"),
+        (("--vehicles", "10", "--sysid", "250"), "--vehicles = 10: must be 1..6"),
+        (("--vehicles", "2", "--connect", "/dev/ttyUSB0,57600"), "needs a UDP or TCP"),
+        (("--vehicles", "2", "--connect", "udpout:localhost"), "needs a UDP or TCP"),
+    ],
+)
+def test_a_fleet_that_cannot_be_addressed_is_refused(flags, message):
+    done = subprocess.run(
+        [str(EXECUTABLE), "emulator", *flags, "--duration", "0.1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert done.returncode == 2
+    assert message in done.stderr
+    assert "emulator_started" not in done.stderr
+
+
+def test_latency_is_from_each_state_to_the_first_setpoint_after_it():
+    timing = LinkTiming(7, kernel_stamps=True)
+    timing.state_sent(0)
+    timing.state_sent(5 * MS)
+    timing.setpoint_arrived(6 * MS)  # answers both: 6 ms and 1 ms
+    timing.setpoint_arrived(26 * MS)  # no state before it: a period, no latency
+    timing.state_sent(27 * MS)
+    timing.setpoint_arrived(1000 * MS)  # 973 ms later: not an answer, and not a period
+    summary = timing.summary()
+    assert summary["latency_ms"]["count"] == 2 and summary["latency_ms"]["max"] == 6.0
+    assert summary["setpoint_period_ms"]["count"] == 1
+    assert summary["max_gap_ms"] == 20.0 and summary["gaps_over_40ms"] == 0
+    assert summary["states_sent"] == 3 and summary["unanswered"] == 1
+
+
+def test_gaps_over_40_ms_are_counted_and_half_a_second_ends_an_engagement():
+    timing = LinkTiming(1, kernel_stamps=False)
+    arrivals = [0, 20, 40, 100, 120, 700, 720]  # ms: a 60 ms gap, then a 580 ms silence
+    for t in arrivals:
+        timing.setpoint_arrived(t * MS)
+    summary = timing.summary()
+    assert summary["setpoint_period_ms"]["count"] == 5
+    assert summary["gaps_over_40ms"] == 1 and summary["max_gap_ms"] == 60.0
+    assert summary["clock"] == "recv"
+
+
+def test_the_sample_ring_keeps_memory_bounded():
+    ring = SampleRing(capacity=100)
+    for k in range(10_000):
+        ring.add(float(k))
+    assert len(ring.values) == 100 and ring.count == 10_000
+    assert ring.max == 9999.0
+    assert ring.summary()["p50"] == pytest.approx(9949.5)  # of the last 100 only
