@@ -19,10 +19,11 @@ import structlog
 from .budget import TickBudget
 from .config import Config, VehicleLinkConfig
 from .errors import ConfigError
+from .flight_report import percentiles
 from .mission import mission_from_json
 from .supervisor import NOT_OURS, Phase
 from .ticker import Ticker
-from .vehicle import FlightRefused, VehicleAgent
+from .vehicle import FlightRefused, SharedParams, VehicleAgent, daemon_params
 
 log = structlog.get_logger("madrc_offboard")
 COMMANDS = ("status", "takeoff", "mission_start", "mission_stop", "land", "kill")
@@ -43,7 +44,10 @@ class Fleet:
         self.config = config
         self.indices = {v.name: index for index, v in vehicles}
         self.ticker = Ticker(1.0 / config.controller.rate_hz)
-        self.agents = {v.name: VehicleAgent(v, config, log_root, self.ticker) for _, v in vehicles}
+        shared = SharedParams(daemon_params(config))  # their cores step together
+        self.agents = {
+            v.name: VehicleAgent(v, config, log_root, self.ticker, shared) for _, v in vehicles
+        }
         for agent in self.agents.values():
             agent.on_tick = on_tick
         self.budget = TickBudget(config.service, config.controller.rate_hz)
@@ -110,6 +114,8 @@ class Fleet:
             "batches": stats.batches,
             "ticks": stats.ticks,
             "largest_batch": stats.largest,
+            "batch_ms": percentiles(stats.batch_ms),
+            "lag_ms": percentiles(stats.lag_ms),
             **self.budget.figures(),
         }
 

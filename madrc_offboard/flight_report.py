@@ -67,17 +67,38 @@ def _stack(data, prefix: str) -> np.ndarray:
     return np.stack([data[f"{prefix}_n"], data[f"{prefix}_e"], data[f"{prefix}_d"]], axis=1)
 
 
+class Recent:
+    """The last ``size`` figures of a series (ms), in a numpy ring: appended every tick,
+    their percentiles taken without copying a deque into an array."""
+
+    def __init__(self, size: int) -> None:
+        self._values = np.empty(size)
+        self._count = 0
+        self.last: float | None = None
+
+    def append(self, value: float) -> None:
+        self._values[self._count % len(self._values)] = value
+        self._count += 1
+        self.last = value
+
+    def __len__(self) -> int:
+        return min(self._count, len(self._values))
+
+    def values(self) -> np.ndarray:
+        return self._values[: len(self)]
+
+
 def percentiles(values) -> dict[str, float | None]:
     """p50, p99 and max of the finite ``values`` (ms, as given), rounded to 3 decimals;
     None each when there are none. The service's `status` and `report` both use it."""
-    values = np.asarray(values, dtype=float)
+    if isinstance(values, Recent):
+        values = values.values()
+    values = values if isinstance(values, np.ndarray) else np.fromiter(values, dtype=float)
     values = values[np.isfinite(values)]
     if values.size == 0:
         return {"p50": None, "p99": None, "max": None}
-    return {
-        key: round(float(np.percentile(values, q)), 3)
-        for key, q in (("p50", 50), ("p99", 99), ("max", 100))
-    }
+    p50, p99, most = np.percentile(values, (50, 99, 100)).tolist()  # one sort, not three
+    return {"p50": round(p50, 3), "p99": round(p99, 3), "max": round(most, 3)}
 
 
 def analyse(directory: Path) -> dict:

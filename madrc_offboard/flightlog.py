@@ -94,6 +94,15 @@ class FlightLog:
 
     def row(self, values: list) -> None:
         self._writer.writerow(values)
+        self._written()
+
+    def line(self, text: str) -> None:
+        """A row already formatted: fields without commas or quotes (numbers, our own
+        names), as ``row`` would write them — the control loop's, formatted at once."""
+        self._file.write(text + "\r\n")
+        self._written()
+
+    def _written(self) -> None:
         now = time.monotonic()
         if now - self._last_flush >= 1.0:
             self._file.flush()

@@ -95,17 +95,20 @@ class Telemetry:
         return None
 
     def _on_position(self, message, arrived: float) -> News:
-        position = np.array([message.x, message.y, message.z], dtype=float)
-        velocity = np.array([message.vx, message.vy, message.vz], dtype=float)
-        if not (np.all(np.isfinite(position)) and np.all(np.isfinite(velocity))):
+        x, y, z = message.x, message.y, message.z
+        vx, vy, vz = message.vx, message.vy, message.vz
+        if not all(map(math.isfinite, (x, y, z, vx, vy, vz))):  # scalar: every vehicle, 50 Hz
             return self._refuse("not finite")
         previous = self.sample
         if previous is not None:
             elapsed = max(arrived - previous.arrived, self.step_s)
-            jump = float(np.linalg.norm(position - previous.position_ned_m))
+            px, py, pz = previous.position_ned_m.tolist()
+            jump = math.sqrt((x - px) ** 2 + (y - py) ** 2 + (z - pz) ** 2)
             limit = self.max_speed_m_s * elapsed + PLAUSIBLE_SLACK_M
-            if jump > limit or float(np.linalg.norm(velocity)) > self.max_speed_m_s:
+            if jump > limit or math.sqrt(vx * vx + vy * vy + vz * vz) > self.max_speed_m_s:
                 return self._refuse(f"jump of {jump:.2f} m in {elapsed:.3f} s")
+        position = np.array((x, y, z), dtype=float)
+        velocity = np.array((vx, vy, vz), dtype=float)
         self._seq += 1
         self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
         period = None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0

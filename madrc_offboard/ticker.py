@@ -13,7 +13,10 @@ When a vehicle ticks (``service.clock: realtime``):
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
   free-running 50 Hz deadline, each sample carried to the tick by its velocity.
 
-Every vehicle due on one turn of the loop is ticked in one batch: each vehicle's
+The vehicles whose samples are due together are ticked in one batch: the first
+sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
+(a fleet behind one emulator or router arrives as a burst; a lone vehicle waits for
+nothing), and every vehicle due then is in the batch. Each vehicle's
 ``tick_steps`` runs up to its core step; the steps of vehicles sharing parameters
 are stacked into one ``core.step`` (the core is vectorised: 100 vehicles cost about
 as much as 2 alone) and each vehicle's rows go back to finish its tick. Each batch's
@@ -30,9 +33,11 @@ from dataclasses import dataclass, field
 import structlog
 
 from .control import core
+from .flight_report import Recent
 
 log = structlog.get_logger("madrc_offboard")
 
+GATHER_S = 0.002  # a sample waits at most this long for the others due with it
 MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last tick
 GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
@@ -48,6 +53,7 @@ class Slot:
     last_s: float
     deadline_s: float
     answer: bool = False
+    expected_s: float = -math.inf  # when its next sample should arrive
 
 
 @dataclass
@@ -58,7 +64,10 @@ class BatchStats:
     ticks: int = 0
     largest: int = 0
     busy_s: float = 0.0  # wall time inside batches
-    recent: list = field(default_factory=list)  # (ended monotonic s, vehicles, seconds)
+    # each batch's duration, and how long its most delayed vehicle waited for it (from its
+    # sample's arrival or its deadline): the worker's own view of its timing
+    batch_ms: Recent = field(default_factory=lambda: Recent(3000))
+    lag_ms: Recent = field(default_factory=lambda: Recent(3000))
 
 
 class Ticker:
@@ -72,6 +81,8 @@ class Ticker:
         self._timer: asyncio.TimerHandle | None = None
         self._timer_at = math.inf
         self._soon = False
+        self._gathering: set[int] | None = None  # this round's samples still awaited
+        self._gather_timer: asyncio.TimerHandle | None = None
 
     # --- membership -------------------------------------------------------------------
 
@@ -105,6 +116,29 @@ class Ticker:
             self._schedule(now)
             return
         slot.answer = True
+        slot.expected_s = now + self.step_s
+        if self._soon:
+            return
+        if self._gathering is not None:
+            self._gathering.discard(id(agent))
+            if self._gathering:
+                return  # more of this round's samples are on their way
+            self._gather_timer.cancel()
+        else:
+            # the other vehicles whose samples are due about now (a fleet behind one
+            # emulator or router sends them in a burst): one batch, at most GATHER_S later
+            self._gathering = {
+                key
+                for key, other in self.slots.items()
+                if not other.answer and abs(other.expected_s - now) <= GATHER_S
+            }
+            if self._gathering:
+                self._gather_timer = self._loop.call_at(now + GATHER_S, self._run_soon)
+                return
+        self._run_soon()
+
+    def _run_soon(self) -> None:
+        self._gathering = None
         if not self._soon:
             self._soon = True
             self._loop.call_soon(self._run)
@@ -130,6 +164,9 @@ class Ticker:
 
     def _run(self) -> None:
         self._soon = False
+        if self._gathering is not None:  # a deadline came first: the round is this batch
+            self._gathering = None
+            self._gather_timer.cancel()
         if self._timer is not None:  # run early (a sample): its timer is replaced below
             self._timer.cancel()
         self._timer, self._timer_at = None, math.inf
@@ -149,9 +186,11 @@ class Ticker:
         started = time.perf_counter()
         waiting = []  # (slot, its steps, its core.step arguments)
         late = 0
+        lag = 0.0
         for slot in due:
             sample = slot.agent.telemetry.sample
             since = sample.arrived if slot.answer and sample is not None else slot.deadline_s
+            lag = max(lag, now - since)
             late += now - since > self.late_s
             self._advance(slot, now)
             steps = slot.agent.tick_steps(True, True)
@@ -180,6 +219,8 @@ class Ticker:
         stats.ticks += len(due)
         stats.largest = max(stats.largest, len(due))
         stats.busy_s += seconds
+        stats.batch_ms.append(1000.0 * seconds)
+        stats.lag_ms.append(1000.0 * lag)
         if self.on_batch is not None:
             self.on_batch(len(due), len(waiting), late)
 
@@ -223,7 +264,7 @@ def _step_together(group: list) -> list:
     except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
         return _step_together_alone(calls)
     return [
-        (core.take(state, i), core.take(command, i), core.take(telemetry, i))
+        (core.take(state, i), core.Row(command, i), core.Row(telemetry, i))
         for i in range(len(calls))
     ]
 

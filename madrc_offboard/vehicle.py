@@ -41,7 +41,7 @@ from .commands import Commander, FlightRefused
 from .config import Config, VehicleLinkConfig, controller_params
 from .control import core
 from .errors import ConfigError
-from .flight_report import percentiles
+from .flight_report import Recent, percentiles
 from .flightlog import FlightLog, flight_directory
 from .identify import excitation as exc
 from .link import VehicleLink
@@ -63,6 +63,12 @@ STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the stre
 STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
 STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
+# control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
+POSITION_FORMAT = "%.5f,%.5f,%.5f"
+ESTIMATES_FORMAT = ",".join(["%.5f"] * 24)
+NO_ESTIMATES = "," * 23
+COMMAND_FORMAT = ",".join(["%.5f"] * 7)
+OFFSETS_FORMAT = "%.5f,%.5f,%.5f,%s"
 
 
 @dataclass
@@ -84,6 +90,30 @@ class Identification:
     largest_excursion_m: float = 0.0
 
 
+def daemon_params(config: Config) -> core.ControllerParams:
+    """The controller parameters the daemon flies: the configuration's, without the
+    Kalman filter's telemetry beside another estimator (control.csv does not log it)."""
+    return replace(controller_params(config), kalman_alongside=False)
+
+
+class SharedParams:
+    """The controller parameters of a fleet: one object for each distinct set, so that the
+    ``Ticker`` steps together every vehicle whose parameters are equal (it groups by
+    identity — numpy arrays make equality costly). A variant (one vehicle's autopilot
+    hover thrust, the guard's conservative gains) is made once per base and change."""
+
+    def __init__(self, base: core.ControllerParams) -> None:
+        self.base = base
+        self._variants: dict[tuple, tuple] = {}
+
+    def variant(self, params: core.ControllerParams, change: tuple, make):
+        key = (id(params), change)
+        hit = self._variants.get(key)
+        if hit is None or hit[0] is not params:  # the base is held: its id is not reused
+            hit = self._variants[key] = (params, make(params))
+        return hit[1]
+
+
 class VehicleAgent:
     def __init__(
         self,
@@ -91,12 +121,16 @@ class VehicleAgent:
         config: Config,
         log_root: Path | None,
         ticker: Ticker | None = None,
+        shared: SharedParams | None = None,
     ) -> None:
+        """``ticker``, ``shared``: a fleet's — the ticker steps together the vehicles whose
+        parameters are the same object."""
         self.name = link_config.name
         self.config = config
         self.link_config = link_config
         self.log_root = log_root
-        self.params = controller_params(config)
+        self.shared = shared if shared is not None else SharedParams(daemon_params(config))
+        self.params = self.shared.base
         self._params_before_guard: core.ControllerParams | None = None  # the guard's swap
         # the oscillation detector's largest figures this flight: its margin, in meta.json
         self.oscillation_peak = {"reversals": 0, "tilt_rms_deg": 0.0}
@@ -159,8 +193,8 @@ class VehicleAgent:
         self.touchdown_at_s = 0.0
         self.touchdown_thrust = 0.0
         self.phase_before_stale = Phase.FLYING
-        self.latencies_ms: deque = deque(maxlen=TIMING_WINDOW)
-        self.periods_ms: deque = deque(maxlen=TIMING_WINDOW)
+        self.latencies_ms = Recent(TIMING_WINDOW)
+        self.periods_ms = Recent(TIMING_WINDOW)
         self.last_tick = None
         self._tasks: list[asyncio.Task] = []
         self._sequence: asyncio.Task | None = None
@@ -664,42 +698,46 @@ class VehicleAgent:
         )
 
     def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency) -> None:
-        def three(values) -> list[str]:
-            return [f"{v:.5f}" for v in values]
-
-        empty = [""] * 3
-        row = [
-            f"{now - self.flight_started:.4f}",
-            f"{sample.boot_ms / 1000.0:.3f}" if sample else "",
-            str(self.phase),
-            int(fresh),
-        ]
-        row += three(sample.position_ned_m) if sample else empty
+        """control.csv's row for this tick (``flightlog.CONTROL_FIELDS``), formatted in
+        a few calls: it is written for every vehicle every tick."""
+        phase = self.phase
+        head = (
+            f"{now - self.flight_started:.4f},{sample.boot_ms / 1000.0:.3f},{phase},{int(fresh)},"
+            + POSITION_FORMAT % tuple(sample.position_ned_m.tolist())
+            if sample
+            else f"{now - self.flight_started:.4f},,{phase},{int(fresh)},,,"
+        )
         if telemetry is not None and self.shaper is not None:
-            row += three(self.shaper.raw_target)
-            row += three(telemetry.td_position_m[0]) + three(telemetry.td_velocity_m_s[0])
-            row += three(telemetry.eso_position_m[0]) + three(telemetry.eso_velocity_m_s[0])
-            row += three(telemetry.predicted_position_m[0])
-            row += three(telemetry.predicted_velocity_m_s[0])
-            row += three(telemetry.disturbance_m_s2[0])
+            estimates = np.concatenate(
+                (
+                    self.shaper.raw_target,
+                    telemetry.td_position_m[0],
+                    telemetry.td_velocity_m_s[0],
+                    telemetry.eso_position_m[0],
+                    telemetry.eso_velocity_m_s[0],
+                    telemetry.predicted_position_m[0],
+                    telemetry.predicted_velocity_m_s[0],
+                    telemetry.disturbance_m_s2[0],
+                )
+            )
+            middle = ESTIMATES_FORMAT % tuple(estimates.tolist())
         else:
-            row += [""] * 24
-        row += [f"{roll:.5f}", f"{pitch:.5f}", f"{yaw:.5f}", f"{thrust:.5f}"]
-        row += three(self.attitude)
-        row += [
-            f"{latency:.3f}" if latency is not None else "",
-            f"{self.periods_ms[-1]:.3f}" if self.periods_ms else "",
-        ]
-        offsets = self.offsets if self.phase == Phase.FLYING else exc.NO_OFFSETS
+            middle = NO_ESTIMATES
+        offsets = self.offsets if phase == Phase.FLYING else exc.NO_OFFSETS
         identification = self.identification
         segment = offsets.segment or (identification.segment if identification else "")
-        row += [
-            f"{offsets.roll_rad:.5f}",
-            f"{offsets.pitch_rad:.5f}",
-            f"{offsets.specific_thrust_m_s2:.5f}",
-            segment if self.phase == Phase.FLYING else "",
-        ]
-        self.flight.row(row)
+        tail = COMMAND_FORMAT % (roll, pitch, yaw, thrust, *self.attitude.tolist())
+        timing = (
+            f"{latency:.3f}," if latency is not None else ",",
+            f"{self.periods_ms.last:.3f}," if self.periods_ms.last is not None else ",",
+        )
+        excitation = OFFSETS_FORMAT % (
+            offsets.roll_rad,
+            offsets.pitch_rad,
+            offsets.specific_thrust_m_s2,
+            segment if phase == Phase.FLYING else "",
+        )
+        self.flight.line(f"{head},{middle},{tail},{timing[0]}{timing[1]}{excitation}")
 
     # --- the identification flight (issue 8) ---------------------------------------------------
 
@@ -877,7 +915,7 @@ class VehicleAgent:
         self.shaper.stop()
         if self._params_before_guard is None:
             self._params_before_guard = self.params
-        self.params = core.conservative(self.params)
+        self.params = self.shared.variant(self.params, ("conservative",), core.conservative)
         self._event(
             "oscillation",
             level="warning",
@@ -1131,7 +1169,11 @@ class VehicleAgent:
         self._still_ours(generation)
         if autopilots is not None and self.params.linear_hover_thrust is not None:
             # the linear map is the autopilot's normalisation: it hovers where it says
-            self.params = replace(self.params, linear_hover_thrust=autopilots)
+            self.params = self.shared.variant(
+                self.params,
+                ("linear_hover_thrust", autopilots),
+                lambda params: replace(params, linear_hover_thrust=autopilots),
+            )
         if self.learned_hover_thrust is not None:
             self.hover_thrust, self.hover_source = self.learned_hover_thrust, "last flight"
         elif autopilots is not None:

@@ -110,6 +110,9 @@ class ControllerParams:
     linear_hover_thrust: float | None = None
     # a known linear drag, per unit mass (1/s): a = … − d·v; 0 in the paper's model (Eq. 2)
     drag_per_s: float = 0.0
+    # the Kalman filter runs beside another estimator, for its telemetry (the study's
+    # comparison of estimates); the daemon does not log it: off there, ~10 % of a tick
+    kalman_alongside: bool = True
 
     def __post_init__(self) -> None:
         if self.law not in LAWS:
@@ -532,14 +535,17 @@ def step(
         z1, z2, z3, accels[1:], params.effective_horizon_steps, h
     )
 
-    kalman = kalman_step(
-        state.kalman,
-        measurement.position_ned_m,
-        measurement.fresh,
-        state.actuator_accel_m_s2,
-        params.kalman,
-        h,
-    )
+    if params.estimator == "kalman" or params.kalman_alongside:
+        kalman = kalman_step(
+            state.kalman,
+            measurement.position_ned_m,
+            measurement.fresh,
+            state.actuator_accel_m_s2,
+            params.kalman,
+            h,
+        )
+    else:
+        kalman = state.kalman
     if params.estimator == "kalman":
         position_estimate = np.where(HORIZONTAL, kalman.position_m, predicted_position)
         velocity_estimate = np.where(HORIZONTAL, kalman.velocity_m_s, predicted_velocity)
@@ -707,31 +713,64 @@ def stack(items: list):
     a field that is None in every item stays None."""
     first = items[0]
     values = {}
-    for name in first.__dataclass_fields__:
-        parts = [getattr(item, name) for item in items]
-        head = parts[0]
+    for name in _field_names(type(first)):
+        head = getattr(first, name)
         if head is None:
             values[name] = None
-        elif isinstance(head, np.ndarray):
-            values[name] = np.concatenate(parts)
+        elif type(head) is np.ndarray:
+            values[name] = np.concatenate([getattr(item, name) for item in items])
         else:
-            values[name] = stack(parts)
-    return type(first)(**values)
+            values[name] = stack([getattr(item, name) for item in items])
+    return _made(type(first), values)
 
 
 def take(batch, index: int):
     """Vehicle ``index`` of a stacked dataclass, as an N = 1 one (views, not copies:
     ``step`` never writes into its arrays)."""
     values = {}
-    for name in batch.__dataclass_fields__:
+    for name in _field_names(type(batch)):
         value = getattr(batch, name)
         if value is None:
             values[name] = None
-        elif isinstance(value, np.ndarray):
+        elif type(value) is np.ndarray:
             values[name] = value[index : index + 1]
         else:
             values[name] = take(value, index)
-    return type(batch)(**values)
+    return _made(type(batch), values)
+
+
+class Row:
+    """Vehicle ``index`` of a stacked dataclass, read as an N = 1 one field by field —
+    ``row.thrust`` is ``batch.thrust[index:index + 1]`` — for what is only read (a
+    command, telemetry): only the fields used are sliced."""
+
+    __slots__ = ("_batch", "_index")
+
+    def __init__(self, batch, index: int) -> None:
+        self._batch = batch
+        self._index = index
+
+    def __getattr__(self, name: str):
+        value = getattr(self._batch, name)
+        return value if value is None else value[self._index : self._index + 1]
+
+
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(cls.__dataclass_fields__)
+    return names
+
+
+def _made(cls: type, values: dict):
+    """``cls(**values)`` without its frozen __init__'s per-field setattr: ``stack`` and
+    ``take`` make a dozen of these per vehicle per tick, from fields it already has."""
+    made = object.__new__(cls)
+    made.__dict__.update(values)
+    return made
 
 
 def no_excitation(vehicles: int) -> Excitation:

@@ -1,0 +1,315 @@
+"""One daemon flying a fleet in real time: M = 1, 10, 50, 100 vehicles (issue 9).
+
+For each M: ``emulator --vehicles M`` (one process, consecutive UDP ports, system ids
+1..M) and ``serve`` (its default workers: one per core) on this machine. Every vehicle
+takes off through the control socket, flies the packaged unit ramp and lands, all
+together. Printed per M:
+- the daemon's CPU (its process and its workers, from /proc) per vehicle, over the
+  flight, in % of a core;
+- the outside view, from the emulator (kernel receive stamps): position sent →
+  setpoint received, p50 over all vehicles' samples and the worst vehicle's p99;
+  the setpoint period's worst p99; the longest gap and the gaps over 40 ms;
+- how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
+  5 cm, from each vehicle's ground truth) and the worst of each figure.
+``--overload M`` asks the daemon for M vehicles' take-offs one by one and reports how
+many it accepted, the reason it gave for the first refusal, and the accepted ones'
+figures. Prints figures; asserts nothing.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [1 10 50 100] [--overload 150]
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from madrc_offboard import control_socket
+from madrc_offboard.flight_report import score_move
+from madrc_offboard.mission import load_mission, mission_to_json
+
+MISSION = Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
+LIMITS = {"sse_cm": 1.0, "settle_after_moving_s": 2.5, "overshoot_cm": 5.0}
+TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+
+
+def _free_ports(count: int) -> int:
+    """A base port with ``count`` free UDP ports above it."""
+    for base in range(20000, 60000, 997):
+        sockets = []
+        try:
+            for k in range(count):
+                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                s.bind(("127.0.0.1", base + k))
+                sockets.append(s)
+            return base
+        except OSError:
+            continue
+        finally:
+            for s in sockets:
+                s.close()
+    raise RuntimeError("no free port range")
+
+
+def _cpu_s(pids: list[int]) -> float:
+    total = 0.0
+    for pid in pids:
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / TICKS_PER_S
+    return total
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+class Run:
+    def __init__(self, vehicles: int, directory: Path, service: str = "") -> None:
+        self.vehicles = vehicles
+        self.directory = directory
+        self.names = [f"v{k + 1}" for k in range(vehicles)]
+        base = _free_ports(vehicles)
+        self.socket = directory / "control.sock"
+        lines = [
+            f"service: {{control_socket: {self.socket}, log_dir: {directory / 'flights'}"
+            f"{', ' + service if service else ''}}}",
+            "vehicles:",
+        ]
+        for k, name in enumerate(self.names):
+            lines.append(
+                f'  - {{name: {name}, connect: "udpin:127.0.0.1:{base + k}", system_id: {k + 1}}}'
+            )
+        config = directory / "fleet.yaml"
+        config.write_text("\n".join(lines) + "\n")
+        self.timing_path = directory / "timing.json"
+        self.emulator = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "madrc_offboard",
+                "emulator",
+                "--vehicles",
+                str(vehicles),
+                "--connect",
+                f"udpout:127.0.0.1:{base}",
+                "--truth",
+                str(directory / "truth.csv"),
+                "--timing-out",
+                str(self.timing_path),
+            ],
+            stderr=subprocess.DEVNULL,
+        )
+        self.daemon = subprocess.Popen(
+            [sys.executable, "-m", "madrc_offboard", "serve", "--config", str(config)],
+            stderr=(directory / "daemon.log").open("w"),
+        )
+
+    def ask(self, request: dict) -> dict:
+        return control_socket.request(self.socket, request, timeout_s=30.0)
+
+    def status(self) -> list[dict]:
+        return self.ask({"command": "status"})["vehicles"]
+
+    def wait(self, predicate, timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if predicate():
+                    return
+            except (OSError, KeyError, ValueError):
+                pass
+            time.sleep(0.5)
+        raise RuntimeError(f"timed out: {what}")
+
+    def stop(self) -> list[dict]:
+        for process in (self.daemon, self.emulator):
+            if process.poll() is None:
+                process.send_signal(signal.SIGINT if process is self.emulator else signal.SIGTERM)
+        self.daemon.wait(180)
+        self.emulator.wait(60)
+        timing = json.loads(self.timing_path.read_text())
+        return timing if isinstance(timing, list) else [timing]
+
+    def truth(self, k: int) -> list[dict]:
+        path = self.directory / (f"truth-{k + 1}.csv" if self.vehicles > 1 else "truth.csv")
+        with path.open() as f:
+            return list(csv.DictReader(f))
+
+    def control(self, name: str) -> list[dict]:
+        directory = sorted((self.directory / "flights").glob(f"{name}-*"))[-1]
+        with (directory / "control.csv").open() as f:
+            return list(csv.DictReader(f))
+
+
+def _score(run: Run, k: int, name: str) -> dict | None:
+    """The unit ramp's figures from vehicle ``k``'s truth, the move's start and end from
+    its control log (vehicle time), as tests/flights.py scores a flight."""
+    try:
+        control = run.control(name)
+        truth = run.truth(k)
+    except (OSError, IndexError):
+        return None
+    flying = [r for r in control if r["phase"] == "flying" and r["raw_n"]]
+    if not flying:
+        return None
+    first = np.array([float(flying[0]["raw_n"]), float(flying[0]["raw_e"])])
+    moved = [
+        float(r["vehicle_time_s"])
+        for r in flying
+        if np.linalg.norm(np.array([float(r["raw_n"]), float(r["raw_e"])]) - first) > 1e-4
+    ]
+    landing = [float(r["vehicle_time_s"]) for r in control if r["phase"] == "landing"]
+    if not moved or not landing:
+        return None
+    t = np.array([float(r["time_s"]) for r in truth])
+    p = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in truth])
+    t0, t1 = moved[0], landing[0]
+    window = (t >= t0) & (t < t1)
+    start = p[np.searchsorted(t, t0)]
+    goal = start + np.array([1.0, 0.0, 0.0])  # the unit ramp: 1 m north at 1 m/s
+    return score_move(t[window], p[window], start, goal)
+
+
+def _meets(figures: dict | None) -> bool:
+    return figures is not None and all(
+        figures[key] is not None and figures[key] <= limit for key, limit in LIMITS.items()
+    )
+
+
+def fly(vehicles: int, overload: bool = False) -> dict:
+    keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
+    with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
+        if keep:
+            tmp = Path(keep) / f"M{vehicles}"
+            tmp.mkdir(parents=True, exist_ok=True)
+        run = Run(vehicles, Path(tmp))
+        refused: list[str] = []
+        workers: list[dict] = []
+        try:
+            run.wait(
+                lambda: run.socket.exists() and run.ask({"command": "status"})["ok"], 90, "serve"
+            )
+            run.wait(
+                lambda: all(v["link"] == "up" and v["position_ned_m"] for v in run.status()),
+                120,
+                "links",
+            )
+            pids = [run.daemon.pid, *_children(run.daemon.pid)]
+            if overload:
+                accepted = []
+                for name in run.names:
+                    answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
+                    if answer["ok"]:
+                        accepted.append(name)
+                    else:
+                        refused.append(answer["error"])
+            else:
+                answer = run.ask({"command": "takeoff", "altitude_m": 1.0})
+                if not answer["ok"]:
+                    raise RuntimeError(answer["error"])
+                accepted = list(run.names)
+            flying = set(accepted)
+            run.wait(
+                lambda: all(v["phase"] == "flying" for v in run.status() if v["name"] in flying),
+                180,
+                "hovering",
+            )
+            time.sleep(3.0)
+            cpu_before, wall_before = _cpu_s(pids), time.monotonic()
+            for name in accepted:
+                answer = run.ask(
+                    {"command": "mission_start", "vehicle": name, "mission": _mission_json()}
+                )
+                if not answer["ok"]:
+                    workers = run.ask({"command": "status"})["service"]["workers"]
+                    raise RuntimeError(f"{answer['error']}: {workers}")
+            time.sleep(2.0)  # mid-ramp: the workers' own view of their ticks
+            workers = run.ask({"command": "status"})["service"]["workers"]
+            run.wait(
+                lambda: all(v["phase"] == "idle" for v in run.status() if v["name"] in flying),
+                240,
+                "landed",
+            )
+            cpu = (_cpu_s(pids) - cpu_before) / (time.monotonic() - wall_before)
+        finally:
+            timing = run.stop()
+        scores = {name: _score(run, k, name) for k, name in enumerate(run.names) if name in flying}
+        return {
+            "vehicles": vehicles,
+            "accepted": len(accepted),
+            "refused": refused[:1],
+            "cpu_per_vehicle": cpu / len(accepted),
+            "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
+            "scores": scores,
+            "workers": workers,
+        }
+
+
+def _mission_json() -> dict:
+    return mission_to_json(load_mission(MISSION))
+
+
+def report(result: dict) -> None:
+    timing = result["timing"]
+    latency_p50 = np.median([t["latency_ms"]["p50"] for t in timing if t["latency_ms"]["p50"]])
+    latency_p99 = max(t["latency_ms"]["p99"] or 0.0 for t in timing)
+    period_p99 = max(t["setpoint_period_ms"]["p99"] or 0.0 for t in timing)
+    gap = max(t["max_gap_ms"] or 0.0 for t in timing)
+    gaps = sum(t["gaps_over_40ms"] for t in timing)
+    scores = result["scores"].values()
+    held = sum(_meets(s) for s in scores)
+
+    def worst(key: str) -> float:
+        values = [s[key] for s in scores if s is not None and s[key] is not None]
+        return max(values) if values else float("nan")
+
+    print(
+        f"M={result['vehicles']:>3}  flown {result['accepted']:>3}  "
+        f"CPU/vehicle {100 * result['cpu_per_vehicle']:5.2f} % of a core  "
+        f"latency p50 {latency_p50:5.2f} ms, worst p99 {latency_p99:5.2f} ms  "
+        f"period worst p99 {period_p99:5.2f} ms  longest gap {gap:5.1f} ms ({gaps} > 40 ms)  "
+        f"ramp limits held {held}/{len(result['scores'])} "
+        f"(worst SSE {worst('sse_cm'):.2f} cm, settle {worst('settle_after_moving_s'):.2f} s, "
+        f"overshoot {worst('overshoot_cm'):.2f} cm)",
+        flush=True,
+    )
+    for w in result["workers"]:
+        print(
+            f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%}, "
+            f"batch p50/p99 {w['batch_ms']['p50']}/{w['batch_ms']['p99']} ms, "
+            f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "
+            f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}"
+        )
+    if result["refused"]:
+        print(f"       refused {result['vehicles'] - result['accepted']}: {result['refused'][0]}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("fleets", nargs="*", type=int, default=[1, 10, 50, 100])
+    parser.add_argument("--overload", type=int, metavar="M", help="ask for M take-offs")
+    args = parser.parse_args()
+    for vehicles in args.fleets:
+        report(fly(vehicles))
+    if args.overload:
+        report(fly(args.overload, overload=True))
+
+
+if __name__ == "__main__":
+    main()
