@@ -181,9 +181,8 @@ def _score(run: Run, k: int, name: str) -> dict | None:
     p = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in truth])
     t0, t1 = moved[0], landing[0]
     window = (t >= t0) & (t < t1)
-    start = p[np.searchsorted(t, t0)]
-    goal = start + np.array([1.0, 0.0, 0.0])  # the unit ramp: 1 m north at 1 m/s
-    return score_move(t[window], p[window], start, goal)
+    goal = np.array([float(flying[-1][f"raw_{axis}"]) for axis in "ned"])  # the ramp's end
+    return score_move(t[window], p[window], p[np.searchsorted(t, t0)], goal)
 
 
 def _meets(figures: dict | None) -> bool:

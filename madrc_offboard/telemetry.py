@@ -114,6 +114,8 @@ class Telemetry:
         period = None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
         if period is not None and 0.0 < period < 1.0:
             mean = self.mean_stream_period_s
+            if mean is not None and period > 1.5 * mean:  # samples lost between: k periods
+                period /= round(period / mean)
             self.mean_stream_period_s = (
                 period if mean is None else mean + RATE_SMOOTHING * (period - mean)
             )

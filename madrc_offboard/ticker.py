@@ -11,7 +11,9 @@ When a vehicle ticks (``service.clock: realtime``):
 - **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
   ticks predict-only GRACE_S after a period without one, then every period until
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
-  free-running 50 Hz deadline, each sample carried to the tick by its velocity.
+  free-running 50 Hz deadline, each sample carried to the tick by its velocity;
+- **a vehicle we send nothing to** (idle, foreign, released) is supervised at 10 Hz
+  (IDLE_PERIOD_S); a take-off's first phase brings it back to 50 Hz within 0.1 s.
 
 The vehicles whose samples are due together are ticked in one batch: the first
 sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
@@ -34,6 +36,7 @@ import structlog
 
 from .control import core
 from .flight_report import Recent
+from .supervisor import NOT_OURS
 
 log = structlog.get_logger("madrc_offboard")
 
@@ -42,6 +45,9 @@ MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last t
 GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
+# a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
+# idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing
+IDLE_PERIOD_S = 0.1
 
 
 @dataclass
@@ -106,8 +112,8 @@ class Ticker:
         slot = self.slots.get(id(agent))
         if slot is None:
             return
-        if not agent.clock.locked(agent.telemetry):
-            return  # the free-running deadline's tick takes it
+        if agent.phase in NOT_OURS or not agent.clock.locked(agent.telemetry):
+            return  # the deadline's tick takes it (idle: IDLE_PERIOD_S's)
         now = self._loop.time()
         if now - slot.last_s < MIN_GAP * self.step_s:
             # this period's sample, late after its deadline's tick: the next is due a
@@ -230,6 +236,8 @@ class Ticker:
         not at our rate), from now if that deadline is STALLED_PERIODS behind."""
         if slot.answer:
             slot.deadline_s = now + self.step_s + GRACE_S
+        elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
+            slot.deadline_s = now + IDLE_PERIOD_S
         else:
             slot.deadline_s += self.step_s
             if now - slot.deadline_s > STALLED_PERIODS * self.step_s:

@@ -1,0 +1,229 @@
+"""Real time (issue 9): each sample answered at once, the 50 Hz kept when samples are
+lost, a fleet behind one `emulator --vehicles M` flown by one daemon's workers, and the
+tick budget refusing and shedding what it cannot serve. Real processes, real UDP, the
+emulator's truth and its outside-view timing (kernel receive stamps)."""
+
+import json
+import subprocess
+import time
+
+import numpy as np
+from flights import EXECUTABLE, read_csv
+from services import Daemon
+
+from madrc_offboard.demo import free_udp_port
+from madrc_offboard.flight_report import score_move
+from madrc_offboard.mission import load_mission, mission_to_json
+
+UNIT_RAMP = load_mission(EXECUTABLE.parents[2] / "madrc_offboard" / "missions" / "unit-ramp.yaml")
+
+
+def _ports(count: int) -> int:
+    """A base port with ``count`` free ports above it (the emulator's vehicles)."""
+    while True:
+        base = free_udp_port()
+        if base + count < 65535 and all(_free(base + k) for k in range(count)):
+            return base
+
+
+def _free(port: int) -> bool:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        try:
+            probe.bind(("127.0.0.1", port))
+        except OSError:
+            return False
+    return True
+
+
+class Fleet:
+    """`emulator --vehicles M` in real time, and a daemon with a link to each vehicle."""
+
+    def __init__(self, tmp_path, vehicles: int, *flags: str, service: str = "", config=""):
+        self.tmp_path = tmp_path
+        self.base = _ports(vehicles)
+        self.timing = tmp_path / "timing.json"
+        self.names = [f"v{k + 1}" for k in range(vehicles)]
+        self.emulator = subprocess.Popen(
+            [
+                str(EXECUTABLE),
+                "emulator",
+                "--vehicles",
+                str(vehicles),
+                "--connect",
+                f"udpout:127.0.0.1:{self.base}",
+                "--truth",
+                str(tmp_path / "truth.csv"),
+                "--timing-out",
+                str(self.timing),
+                *flags,
+            ],
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        ports = {name: self.base + k for k, name in enumerate(self.names)}
+        self.daemon = Daemon(tmp_path, ports, config, clock="realtime", service=service)
+
+    def start(self) -> "Fleet":
+        self.daemon.start(timeout_s=60)
+        self.daemon.wait(
+            lambda: all(v["link"] == "up" and v["position_ned_m"] for v in self.status()),
+            60,
+            "every link",
+        )
+        return self
+
+    def status(self) -> list[dict]:
+        return self.daemon.status()["vehicles"]
+
+    def ask(self, request: dict) -> dict:
+        from madrc_offboard import control_socket
+
+        return control_socket.request(self.daemon.socket, request, timeout_s=20.0)
+
+    def stop(self) -> list[dict]:
+        """Both stopped; each vehicle's outside-view timing, in system-id order."""
+        code = self.daemon.stop() if self.daemon.process else 0
+        if self.emulator.poll() is None:
+            self.emulator.terminate()
+        self.emulator.communicate(timeout=60)
+        assert code == 0, self.daemon.stderr[-2000:]
+        timing = json.loads(self.timing.read_text())
+        return timing if isinstance(timing, list) else [timing]
+
+    def truth(self, k: int) -> list[dict]:
+        return read_csv(self.tmp_path / f"truth-{k + 1}.csv")
+
+    def control(self, name: str) -> list[dict]:
+        directory = sorted((self.tmp_path / "flights").glob(f"{name}-*"))[-1]
+        return read_csv(directory / "control.csv")
+
+
+def _ramp_figures(fleet: Fleet, k: int) -> dict:
+    """The unit ramp's figures on vehicle k's truth, from the move's start to the
+    landing's (vehicle time, from its control log), as tests/flights.py scores one."""
+    control = fleet.control(fleet.names[k])
+    flying = [r for r in control if r["phase"] == "flying" and r["raw_n"]]
+    first = float(flying[0]["raw_n"])
+    t0 = next(float(r["vehicle_time_s"]) for r in flying if abs(float(r["raw_n"]) - first) > 1e-4)
+    t1 = next(float(r["vehicle_time_s"]) for r in control if r["phase"] == "landing")
+    truth = fleet.truth(k)
+    t = np.array([float(r["time_s"]) for r in truth])
+    p = np.array([[float(r["north_m"]), float(r["east_m"]), float(r["down_m"])] for r in truth])
+    window = (t >= t0) & (t < t1)
+    goal = np.array([float(flying[-1][f"raw_{axis}"]) for axis in "ned"])  # the ramp's end
+    return score_move(t[window], p[window], p[np.searchsorted(t, t0)], goal)
+
+
+def test_a_fleet_flies_the_ramp_together(tmp_path):
+    """Six vehicles behind one emulator, two workers, one socket: all take off, fly the
+    unit ramp and land together; each holds the ramp limits on its own truth, the
+    setpoints keep their period, and each worker steps several vehicles' cores at once."""
+    fleet = Fleet(tmp_path, 6, service="workers: 2").start()
+    try:
+        workers = fleet.daemon.status()["service"]["workers"]
+        assert [len(w["vehicles"]) for w in workers] == [3, 3]
+        assert fleet.ask({"command": "takeoff", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: all(v["phase"] == "flying" for v in fleet.status()), 90)
+        time.sleep(2.0)
+        started = fleet.ask({"command": "mission_start", "mission": mission_to_json(UNIT_RAMP)})
+        assert started["ok"] and sorted(started["vehicles"]) == sorted(fleet.names), started
+        fleet.daemon.wait(lambda: all(v["phase"] == "idle" for v in fleet.status()), 120)
+        workers = fleet.daemon.status()["service"]["workers"]
+    finally:
+        timing = fleet.stop()
+    assert all(w["largest_batch"] >= 2 and w["overruns"] == 0 for w in workers), [
+        {k: w[k] for k in ("largest_batch", "overruns", "late_ticks", "load", "lag_ms", "batch_ms")}
+        for w in workers
+    ]
+    for k in range(6):
+        figures = _ramp_figures(fleet, k)
+        assert figures["sse_cm"] <= 1.0 and figures["overshoot_cm"] <= 5.0, (k, figures)
+        assert figures["settle_after_moving_s"] is not None
+        assert figures["settle_after_moving_s"] <= 2.5, (k, figures)
+        assert fleet.truth(k)[-1]["armed"] == "0"
+    # on a 2-core machine shared by the emulator and two workers, the scheduler may hold a
+    # worker past a period now and then (a gap of 36-42 ms, seen in CI-like runs): rare,
+    # never two periods in a row — bench_fleet.py measures the gaps on a quiet machine
+    for t in timing:
+        periods = t["setpoint_period_ms"]
+        assert periods["count"] > 500 and periods["p99"] < 30.0, timing
+        assert t["max_gap_ms"] < 60.0 and t["gaps_over_40ms"] <= 0.01 * periods["count"], timing
+
+
+def test_lost_samples_keep_the_period_and_the_rest_are_answered_at_once(tmp_path):
+    """One vehicle, 20 % of its datagrams lost: each sample that comes is answered within
+    a few ms of its arrival (the daemon's own stamps), a lost one is replaced by a tick
+    at the deadline — the vehicle sees no setpoint gap of two periods."""
+    fleet = Fleet(tmp_path, 1, "--loss", "0.2", service="workers: 1")
+    fleet.truth = lambda k: read_csv(tmp_path / "truth.csv")
+    fleet.start()
+    hold = "takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: 6.0}\nland: true\n"
+    try:
+        assert fleet.ask({"command": "takeoff", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "flying", 90)
+        from madrc_offboard.mission import parse_mission
+
+        mission = mission_to_json(parse_mission(hold))
+        assert fleet.ask({"command": "mission_start", "mission": mission})["ok"]
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "idle", 90)
+    finally:
+        timing = fleet.stop()
+    rows = [r for r in fleet.control("v1") if r["phase"] == "flying" and r["period_ms"]]
+    fresh = [float(r["latency_ms"]) for r in rows if r["fresh"] == "1" and r["latency_ms"]]
+    stale = [r for r in rows if r["fresh"] == "0"]
+    assert len(stale) > 0.05 * len(rows)  # the loss was there …
+    assert np.percentile(fresh, 50) < 2.5  # … and each sample that came was answered
+    periods = np.array([float(r["period_ms"]) for r in rows])
+    assert 18.0 < np.percentile(periods, 50) < 22.0
+    assert np.percentile(periods, 99) < 26.0  # a lost sample's deadline: 23 ms, not 40
+    # as the vehicle saw it: setpoint losses (20 % of them) make the only long gaps
+    assert timing[0]["setpoint_period_ms"]["p50"] < 22.0
+
+
+def test_takeoffs_past_the_budget_are_refused(tmp_path):
+    """A budget of 5 % of a core: six take-offs at once are refused, all of them, with
+    the figures (even at the prior cost of a tick, six need more)."""
+    fleet = Fleet(tmp_path, 6, service="workers: 1, tick_budget: 0.05").start()
+    try:
+        refused = fleet.daemon.cli("takeoff", "--alt", "1.0")
+        status = fleet.status()
+    finally:
+        fleet.stop()
+    assert refused.returncode == 3 and "cannot serve 6 vehicles at 50 Hz" in refused.stderr
+    assert "service.tick_budget 5%" in refused.stderr
+    assert all(v["phase"] == "idle" for v in status)
+    assert all(r["armed"] == "0" for k in range(6) for r in fleet.truth(k))
+
+
+def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
+    """One vehicle costs more than a 5 % budget once it flies: each second over it is
+    said and counted (status, STATUS line); after three in a row it is landed by our
+    controller, and no take-off is taken until the worker has recovered."""
+    fleet = Fleet(tmp_path, 2, service="workers: 1, tick_budget: 0.05")
+    fleet.start()
+    try:
+        assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: fleet.daemon.vehicle("v1")["phase"] == "flying", 90)
+        fleet.daemon.wait(
+            lambda: fleet.daemon.vehicle("v1")["phase"] in ("landing", "touchdown", "idle"),
+            30,
+            "the overrun's landing",
+        )
+        service = fleet.daemon.status()["service"]
+        again = fleet.ask({"command": "takeoff", "vehicle": "v2", "altitude_m": 1.0})
+        fleet.daemon.wait(lambda: fleet.daemon.vehicle("v1")["phase"] == "idle", 60)
+        ending = fleet.daemon.vehicle("v1")["ending"]
+    finally:
+        fleet.stop()
+    assert service["workers"][0]["overruns"] >= 3 and service["workers"][0]["shed"] >= 1
+    assert "tick overruns" in service["status"]
+    assert not again["ok"] and "overrun" in again["error"], again
+    events = fleet.daemon.events()
+    assert any(e["event"] == "tick_overrun" for e in events)
+    shed = next(e for e in events if e["event"] == "tick_overrun_landing")
+    assert shed["vehicle"] == "v1" and shed["budget"] == 0.05 and shed["load"] > 0.05
+    assert ending == "LANDED", ending
+    assert fleet.truth(0)[-1]["armed"] == "0" and float(fleet.truth(0)[-1]["down_m"]) == 0.0
+    assert all(r["armed"] == "0" for r in fleet.truth(1))
