@@ -11,7 +11,7 @@ Pure decisions over two measurements the worker takes:
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
 idle load, shared among the ticks that stepped a core — starting from PRIOR_TICK_S. A take-off is
 refused when the load it would bring passes ``service.tick_budget``, or while the
-worker is overrun. A second with late ticks past LATE_SHARE, or a load past the budget,
+worker is overrun. A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budget,
 is an overrun: said (a transient one) and counted; SUSTAINED_S of them in a row stop
 new missions until it is over, and each further second sheds one vehicle — the
 caller lands the newest take-off.
@@ -26,7 +26,11 @@ from .commands import FlightRefused
 PRIOR_TICK_S = 0.0004  # CPU per flying vehicle-tick before any is measured: decode, tick, log
 LEARNED_AFTER_S = 3  # seconds with vehicles flying before their measured cost counts
 SMOOTHING = 0.3  # of each second's figures into the running ones
-LATE_SHARE = 0.01  # late ticks past this share of a second's ticks: an overrun
+# late ticks past this share of a second's ticks, and at least LATE_MIN of them: an
+# overrun — one scheduler hiccup that makes a batch late is not (seen: 2-13 a second in a
+# 6-vehicle fleet on a busy 2-core machine, every vehicle on its ramp limits)
+LATE_SHARE = 0.05
+LATE_MIN = 10
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
 
@@ -78,7 +82,7 @@ class TickBudget:
             if self.flying_for > LEARNED_AFTER_S and self.idle_load is not None and core_ticks:
                 measured = max(load - self.idle_load, 0.0) / core_ticks
                 self.tick_s += SMOOTHING * (measured - self.tick_s)
-        overrun = (ticks > 0 and late > LATE_SHARE * ticks) or load > self.budget
+        overrun = late > max(LATE_SHARE * ticks, LATE_MIN) or load > self.budget
         if not overrun:
             self.in_a_row = 0
             self.calm += 1

@@ -263,6 +263,18 @@ def _format_status(answer: dict) -> list[str]:
         f"service: {answer['service']['status']} (up {answer['service']['uptime_s']} s, "
         f"logs in {answer['service']['log_dir']})"
     ]
+    for w in answer["service"].get("workers", []):
+        if not w.get("alive", True):
+            lines.append(f"worker {w['worker']}: down ({', '.join(w['vehicles'])})")
+            continue
+        batch, lag = w.get("batch_ms") or {}, w.get("lag_ms") or {}
+        lines.append(
+            f"worker {w['worker']} (pid {w['pid']}): {len(w['vehicles'])} vehicles, load "
+            f"{w.get('load', 0):.0%} of a core, batch p50/p99 {batch.get('p50')}/"
+            f"{batch.get('p99')} ms, wait p99 {lag.get('p99')} ms, overruns "
+            f"{w.get('overruns', 0)} s"
+            + (f", restarts {w['restarts']}" if w.get("restarts") else "")
+        )
     for v in answer["vehicles"]:
         where = (
             "no position"

@@ -11,6 +11,7 @@ of several workers is first tried on all of them, so that it is all or none.
 from __future__ import annotations
 
 import asyncio
+import gc
 import time
 from pathlib import Path
 
@@ -62,6 +63,11 @@ class Fleet:
     # --- lifecycle ------------------------------------------------------------------------
 
     async def start(self) -> None:
+        # what start-up made (modules, pymavlink's classes, the agents) lives as long as
+        # the process: out of the collector's sight, a full collection no longer walks it
+        # in the middle of a batch of ticks — frozen before the first tick
+        gc.collect()
+        gc.freeze()
         for name, agent in self.agents.items():  # in config.vehicles' order
             await agent.start(f"vehicles[{self.indices[name]}].connect")
         if self.config.service.clock == "realtime":  # lockstep runs as fast as it can

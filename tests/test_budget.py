@@ -42,8 +42,9 @@ def test_the_cost_is_learnt_from_the_load_above_idle():
 def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
     budget = _budget(0.5)
     _seconds(budget, 3, 0.1, 0)
+    assert not _seconds(budget, 1, 0.2, 5, late=9)[0].transient  # a hiccup: 9 of 250 late
     assert _seconds(budget, 1, 0.2, 5, late=40)[0].transient  # 40 of 250 ticks late
-    assert budget.figures()["overruns"] == 1 and budget.figures()["late_ticks"] == 40
+    assert budget.figures()["overruns"] == 1 and budget.figures()["late_ticks"] == 49
     calm = _seconds(budget, 1, 0.2, 5)[0]
     assert not calm.transient and not calm.shed
     with pytest.raises(FlightRefused, match="overrun"):  # not long over: no new take-off
