@@ -286,6 +286,7 @@ class Autopilot:
         self.custom_mode = (
             px4_custom_mode(PX4_MAIN_POSCTL) if self.flavour == "px4" else ARDUPILOT_STABILIZE
         )
+        self._named_mode: tuple[int | None, str | None] = (None, None)
         status = 1.0 / a.default_status_hz
         self.intervals_s: dict[int, float | None] = {
             mavlink.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
@@ -309,7 +310,10 @@ class Autopilot:
 
     @property
     def mode_name(self) -> str:
-        return mode_name(self.flavour, self.custom_mode)
+        # asked several times a step by each of a fleet's vehicles: named once per mode
+        if self._named_mode[0] != self.custom_mode:
+            self._named_mode = (self.custom_mode, mode_name(self.flavour, self.custom_mode))
+        return self._named_mode[1]
 
     def landed_state(self, now_s: float, view: VehicleView) -> int:
         if self.landed:
@@ -836,9 +840,14 @@ class Autopilot:
         self, message_id: int, now_s: float, view: VehicleView, rates=None, stamp_s=None
     ):
         boot_ms = round((now_s if stamp_s is None else stamp_s) * 1000) & 0xFFFFFFFF
+        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:  # the most frequent: first
+            rates = self._rates(view.attitude_rad) if rates is None else rates
+            return mavlink.MAVLink_attitude_message(boot_ms, *view.attitude_rad.tolist(), *rates)
         p, v, att = view.position_ned_m, view.velocity_ned_m_s, view.attitude_rad
         if self.height_bias_m:  # what its baro/EKF believes, not the truth
             p = p + np.array([0.0, 0.0, self.height_bias_m])
+        if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            return mavlink.MAVLink_local_position_ned_message(boot_ms, *p.tolist(), *v.tolist())
         rates = self._rates(att) if rates is None else rates
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
@@ -864,10 +873,6 @@ class Autopilot:
         if message_id == mavlink.MAVLINK_MSG_ID_EKF_STATUS_REPORT:
             flags = EKF_HEALTHY if self.ready else EKF_WARMING_UP
             return mavlink.MAVLink_ekf_status_report_message(flags, 0.1, 0.1, 0.1, 0.05, 0.0)
-        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
-            return mavlink.MAVLink_attitude_message(boot_ms, *att, *rates)
-        if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mavlink.MAVLink_local_position_ned_message(boot_ms, *p, *v)
         q = _quaternion(att)
         if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
             return mavlink.MAVLink_attitude_quaternion_message(boot_ms, *q, *rates)
@@ -892,11 +897,11 @@ class Autopilot:
     def _rates(self, attitude: np.ndarray) -> tuple[float, float, float]:
         if self.previous_attitude is None:
             return 0.0, 0.0, 0.0
-        change = [
-            math.remainder(float(a - b), math.tau)
-            for a, b in zip(attitude, self.previous_attitude, strict=True)
-        ]
-        return tuple(c / self.plant_params.step_s for c in change)
+        step_s = self.plant_params.step_s
+        return tuple(
+            math.remainder(a - b, math.tau) / step_s
+            for a, b in zip(attitude.tolist(), self.previous_attitude.tolist(), strict=True)
+        )
 
     def _in_dropout(self, windows, now_s: float) -> bool:
         if self.settings.dropouts_from == "arming":
@@ -926,34 +931,50 @@ class Autopilot:
     def telemetry(self, now_s: float, view: VehicleView) -> list:
         """The stream messages due at ``now_s``."""
         due = []
-        rates = self._rates(view.attitude_rad)
+        rates = None  # only when a message is due (mostly not: the streams run at 5–100 Hz)
         a = self.settings
-        position_dropped = self.positions_dropped = self._in_dropout(a.position_dropouts, now_s)
-        attitude_dropped = self._in_dropout(a.attitude_dropouts, now_s)
+        # (the loop below runs for every vehicle of a fleet every step: what does not
+        # depend on the stream is worked out once)
+        position_dropped = self.positions_dropped = bool(a.position_dropouts) and (
+            self._in_dropout(a.position_dropouts, now_s)
+        )
+        attitude_dropped = bool(a.attitude_dropouts) and (
+            self._in_dropout(a.attitude_dropouts, now_s)
+        )
+        # ArduPilot has no local position at all before its EKF uses GPS
+        no_position = position_dropped or (self.flavour == "ardupilot" and not self.ready)
+        now_late = now_s + 1e-9
+        step_ago = now_s - self.plant_params.step_s + 1e-6
+        next_due_s = self.next_due_s
         for message_id, interval in self.intervals_s.items():
-            if interval is None or now_s + 1e-9 < self.next_due_s[message_id]:
+            if interval is None:
                 continue
-            # ArduPilot has no local position at all before its EKF uses GPS
-            no_position = position_dropped or (self.flavour == "ardupilot" and not self.ready)
+            due_s = next_due_s[message_id]
+            if now_late < due_s:
+                continue
             dropped = (no_position and message_id in POSITION_MESSAGES) or (
                 attitude_dropped and message_id in ATTITUDE_MESSAGES
             )
             if dropped:  # its local position (or its attitude stream) is not there
-                self.next_due_s[message_id] = now_s + interval
+                next_due_s[message_id] = now_s + interval
                 continue
             # a stream faster than the plant's step sends the step's state once for each
             # due time within it, stamped back from now; after a rate change or a gap
             # there is no catch-up burst
-            due_s = self.next_due_s[message_id]
-            if due_s <= now_s - self.plant_params.step_s + 1e-6:
+            if due_s <= step_ago:
                 due_s = now_s
             count = 0
-            while due_s <= now_s + 1e-9 and count < MAX_PER_STEP:
+            while due_s <= now_late and count < MAX_PER_STEP:
                 count, due_s = count + 1, due_s + interval
-            for k in range(count):
-                stamp = now_s - (count - 1 - k) * interval if count > 1 else None
-                due.append(self._stream_message(message_id, now_s, view, rates, stamp))
-            self.next_due_s[message_id] = max(due_s, now_s + 1e-6)
+            if rates is None:
+                rates = self._rates(view.attitude_rad)
+            if count == 1:
+                due.append(self._stream_message(message_id, now_s, view, rates, None))
+            else:
+                for k in range(count):
+                    stamp = now_s - (count - 1 - k) * interval
+                    due.append(self._stream_message(message_id, now_s, view, rates, stamp))
+            next_due_s[message_id] = max(due_s, now_s + 1e-6)
         self.previous_attitude = view.attitude_rad.copy()
         return due
 

@@ -63,7 +63,6 @@ from madrc_offboard.mavlink import (
     mavlink,
     mavutil,
     open_connection,
-    pack,
     parse_datagram,
 )
 
@@ -73,6 +72,7 @@ from .defaults import DEFAULT_CONNECT
 from .faults import FaultyChannel
 from .scenario import Scenario, plant_params
 from .timing import LinkTiming
+from .wire import lone_setpoint, pack
 
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -171,6 +171,17 @@ def truth_paths(path: Path, system_ids: list[int]) -> list[Path]:
     if len(system_ids) == 1:
         return [path]
     return [path.with_name(f"{path.stem}-{sid}{path.suffix}") for sid in system_ids]
+
+
+def datagram_message_ids(data: bytes) -> list[int]:
+    """``frame_message_ids``, at once for a datagram that is one MAVLink 2 frame."""
+    if (
+        len(data) >= 12
+        and data[0] == 0xFD
+        and len(data) == 12 + data[1] + (13 if data[2] & 0x01 else 0)
+    ):
+        return [data[7] | data[8] << 8 | data[9] << 16]
+    return frame_message_ids(data)
 
 
 def _batches(frames: list[bytes]) -> list[bytes]:
@@ -295,10 +306,10 @@ class Vehicle:
         frames = self.downlink.pop_due(sim_s)
         if not frames:
             return False
-        datagrams = _batches(frames) if self.datagrams else frames
+        datagrams = _batches(frames) if self.datagrams and len(frames) > 1 else frames
         state_sent = False
         for data in datagrams:
-            ids = frame_message_ids(data)
+            ids = datagram_message_ids(data)
             departure_ns = time.time_ns()
             try:
                 self.connection.write(data)
@@ -359,7 +370,7 @@ class Vehicle:
             data, arrival_ns = received
             data = bytes(data) if not isinstance(data, bytes) else data
             self.counters["datagrams_in"] += 1
-            if SETPOINT_ID in frame_message_ids(data):
+            if SETPOINT_ID in datagram_message_ids(data):
                 self.timing.setpoint_arrived(arrival_ns)
                 self.last_setpoint_datagram_s = sim_s
                 self.answered = True
@@ -373,7 +384,14 @@ class Vehicle:
 
     def deliver(self, sim_s: float) -> None:
         for data in self.uplink.pop_due(sim_s):
-            messages = parse_datagram(self.connection.mav, data, self.datagrams)
+            # a setpoint alone in its datagram (the stream a controller sends) skips
+            # pymavlink's byte-by-byte parser; anything else is judged by it
+            setpoint = lone_setpoint(data) if self.datagrams else None
+            messages = (
+                [setpoint]
+                if setpoint is not None
+                else parse_datagram(self.connection.mav, data, self.datagrams)
+            )
             if messages is None:  # a hostile frame must not take the vehicle down
                 self._count_malformed()
                 continue
@@ -506,6 +524,9 @@ class Emulator:
                     "--timing-out", str(options.timing_path), f"cannot be written: {error.strerror}"
                 ) from None
         self.by_fd = {v.fd: v for v in self.vehicles}
+        # the vehicles whose uplink can hold a datagram back (latency, reordering): each
+        # wake-up delivers what has fallen due (a fault-free link never holds one)
+        self.delaying = [v for v in self.vehicles if not v.uplink.transparent]
         self.rows = np.arange(count)
         self.position_noise = np.empty((NOISE_BLOCK, count, 3))
         self.attitude_noise = np.empty((NOISE_BLOCK, count, 2))
@@ -576,8 +597,10 @@ class Emulator:
         """Read the vehicles whose sockets are ready; deliver what their uplinks held back."""
         for fd in ready_fds:
             self.by_fd[fd].read(self.sim_s)
+        if not self.delaying:
+            return
         ready = set(ready_fds)
-        for vehicle in self.vehicles:
+        for vehicle in self.delaying:
             if vehicle.fd not in ready and vehicle.uplink.holds_back:
                 vehicle.deliver(self.sim_s)
 
@@ -594,6 +617,7 @@ class Emulator:
 
     def run(self) -> dict:
         started = time.perf_counter()
+        cpu_started = time.process_time()
         period = self.step_s / (self.options.speed or 1.0)
         ceiling = self.options.speed is not None  # in lockstep too: no faster than --speed
         next_step = started + period
@@ -645,7 +669,7 @@ class Emulator:
             for vehicle in self.vehicles:
                 vehicle.close()
         wall_s = time.perf_counter() - started
-        return self.summary(wall_s)
+        return self.summary(wall_s, time.process_time() - cpu_started)
 
     def timing(self) -> dict | list[dict]:
         """The outside view of each vehicle's controller (``sim_bridge.timing``): one dict
@@ -653,7 +677,7 @@ class Emulator:
         timings = [v.timing.summary() for v in self.vehicles]
         return timings[0] if len(timings) == 1 else timings
 
-    def summary(self, wall_s: float) -> dict:
+    def summary(self, wall_s: float, cpu_s: float) -> dict:
         """The summary printed at exit. One vehicle: its counters and link statistics; a
         fleet: their sums, and each vehicle's under ``per_vehicle``."""
         stats = [v.stats() for v in self.vehicles]
@@ -680,6 +704,8 @@ class Emulator:
             "busy_speed_x": round(self.sim_s / (wall_s - self.idle_s), 2)
             if wall_s > self.idle_s
             else None,
+            # the CPU it used (busy_speed_x's busy time also counts being descheduled)
+            "cpu_s": round(cpu_s, 3),
             **totals,
         }
         if fleet:

@@ -57,6 +57,11 @@ class FaultyChannel:
         )
 
     @property
+    def transparent(self) -> bool:
+        """No faults: every datagram passes at once."""
+        return self._transparent
+
+    @property
     def holds_back(self) -> bool:
         """Datagrams are queued for later (latency, reordering): ``pop_due`` may release some."""
         return bool(self._queue)

@@ -1,7 +1,8 @@
 """``emulator --vehicles M``: M vehicles from one process on consecutive ports, system ids
 1..M, each its own autopilot and truth file; and the outside-view timing each vehicle
 measures of its controller. Real UDP, real pymavlink framing, a real subprocess; the
-timing's bookkeeping also on synthetic time stamps (``sim_bridge.timing`` is pure)."""
+timing's bookkeeping also on synthetic time stamps (``sim_bridge.timing`` is pure), and
+the fast framing of the emulator's hot path (``sim_bridge.wire``) against pymavlink's."""
 
 from __future__ import annotations
 
@@ -10,10 +11,13 @@ import random
 import subprocess
 import time
 
+import numpy as np
 import pytest
 from mavclient import EXECUTABLE, ScriptedClient, altitude_hold, emulator, read_truth
 
-from madrc_offboard.mavlink import mavlink
+from madrc_offboard.mavlink import mavlink, parse_datagram
+from madrc_offboard.mavlink import pack as pymavlink_pack
+from sim_bridge import wire
 from sim_bridge.timing import LinkTiming, SampleRing
 
 POSITION = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -181,3 +185,57 @@ def test_the_sample_ring_keeps_memory_bounded():
     assert len(ring.values) == 100 and ring.count == 10_000
     assert ring.max == 9999.0
     assert ring.summary()["p50"] == pytest.approx(9949.5)  # of the last 100 only
+
+
+def _random_messages(rng: np.random.Generator) -> list:
+    f = lambda: float(rng.normal(0.0, 3.0))  # noqa: E731
+    ms = int(rng.integers(0, 2**32))
+    return [
+        mavlink.MAVLink_local_position_ned_message(ms, f(), f(), f(), f(), f(), f()),
+        mavlink.MAVLink_local_position_ned_message(ms, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        mavlink.MAVLink_attitude_message(ms, f(), f(), f(), 0.0, 0.0, 0.0),
+        mavlink.MAVLink_heartbeat_message(2, 12, int(rng.integers(0, 256)), ms, 4, 3),
+        mavlink.MAVLink_command_ack_message(176, 0, 0, 0, 255, 190),
+        mavlink.MAVLink_extended_sys_state_message(0, 0),  # all zero: one byte stays
+        mavlink.MAVLink_statustext_message(6, b"through pymavlink: a string"),
+        mavlink.MAVLink_attitude_quaternion_message(ms, f(), f(), f(), f(), f(), f(), f()),
+    ]
+
+
+def test_the_fast_framing_writes_what_pymavlink_writes():
+    rng = np.random.default_rng(4)
+    ours = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    theirs = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    ours.seq = theirs.seq = 250  # the sequence wraps in both
+    for _ in range(50):
+        for message in _random_messages(rng):
+            expected = pymavlink_pack(theirs, message)
+            assert wire.pack(ours, message) == expected, message.get_type()
+            assert ours.seq == theirs.seq
+
+
+def test_a_lone_setpoint_decodes_as_pymavlink_decodes_it_and_nothing_else_does():
+    rng = np.random.default_rng(5)
+    sender = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+    reader = mavlink.MAVLink(None)
+    for k in range(50):
+        q = [float(c) for c in rng.normal(size=4)]
+        thrust = 0.0 if k % 5 == 0 else float(rng.uniform())  # trailing zeros stripped
+        data = pymavlink_pack(
+            sender,
+            mavlink.MAVLink_set_attitude_target_message(
+                k, 1 + k % 3, 1, int(rng.integers(0, 256)), q, 0.0, 0.0, 0.0, thrust
+            ),
+        )
+        fast = wire.lone_setpoint(data)
+        (slow,) = parse_datagram(reader, data, True)
+        assert fast.to_dict() == slow.to_dict()
+        assert (fast.get_srcSystem(), fast.get_srcComponent()) == (255, 190)
+        assert fast.get_seq() == slow.get_seq()
+        corrupted = bytearray(data)
+        corrupted[12] ^= 0x10
+        assert wire.lone_setpoint(bytes(corrupted)) is None  # pymavlink judges it
+        assert wire.lone_setpoint(data + data) is None  # two frames: pymavlink's
+        assert wire.lone_setpoint(data[:-1]) is None
+    heartbeat = pymavlink_pack(sender, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+    assert wire.lone_setpoint(heartbeat) is None

@@ -1,0 +1,111 @@
+"""MAVLink 2 framing on the emulator's hot path: byte for byte what pymavlink writes and reads.
+
+A fleet of 100 emulated vehicles sends ~300 telemetry frames and reads ~100
+setpoints every 20 ms; pymavlink's generic ``_pack`` (≈ 8 µs a frame) and its
+byte-by-byte parser (≈ 30 µs a setpoint) were most of the emulator's time. Here:
+
+- ``pack``: a message without arrays (LOCAL_POSITION_NED, ATTITUDE, HEARTBEAT,
+  SYS_STATUS, COMMAND_ACK …) is framed with one ``struct`` call and fastcrc's
+  CRC-16/MCRF4XX (X.25, the one pymavlink uses): the v2 header, the payload with
+  its trailing zeros stripped (as pymavlink strips them), the CRC over header,
+  payload and CRC_EXTRA. Anything else — arrays, strings, signing, no fastcrc —
+  goes through pymavlink (``madrc_offboard.mavlink.pack``). Either way the
+  sequence number advances.
+- ``lone_setpoint``: a datagram that is exactly one unsigned MAVLink 2
+  SET_ATTITUDE_TARGET frame with a good CRC decodes to the message pymavlink
+  would give (fields, source system and component). Anything else returns None:
+  the caller hands the datagram to pymavlink, so hostile or unusual input is
+  judged exactly as before.
+
+tests/test_emulator_fleet.py checks both against pymavlink on random messages.
+"""
+
+from __future__ import annotations
+
+import operator
+import struct
+
+from madrc_offboard.mavlink import mavlink
+from madrc_offboard.mavlink import pack as pymavlink_pack
+
+try:
+    from fastcrc.crc16 import mcrf4xx
+except ImportError:  # pymavlink works without it; so does this module, slower
+    mcrf4xx = None
+
+HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+CRC = struct.Struct("<H")
+MAGIC_V2 = 0xFD
+SETPOINT = mavlink.MAVLink_set_attitude_target_message
+_SETPOINT_EXTRA = bytes((SETPOINT.crc_extra,))
+_SETPOINT_SIZE = SETPOINT.unpacker.size
+
+_plans: dict[type, tuple | None] = {}
+
+
+def _plan(kind: type) -> tuple | None:
+    """(id, CRC_EXTRA byte, payload struct, field getter) of a message class without
+    arrays, or None."""
+    if kind not in _plans:
+        plain = not any(kind.array_lengths) and len(kind.ordered_fieldnames) > 1
+        _plans[kind] = (
+            (
+                kind.id,
+                bytes((kind.crc_extra,)),
+                kind.unpacker,
+                operator.attrgetter(*kind.ordered_fieldnames),
+            )
+            if plain
+            else None
+        )
+    return _plans[kind]
+
+
+def pack(mav, message) -> bytes:
+    """``message`` framed with ``mav``'s ids and sequence number; the sequence advances."""
+    plan = _plan(type(message))
+    if plan is None or mcrf4xx is None or mav.signing.sign_outgoing:
+        return pymavlink_pack(mav, message)
+    message_id, crc_extra, payload_struct, fields = plan
+    payload = payload_struct.pack(*fields(message))
+    payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: at least one byte stays
+    header = HEADER.pack(
+        MAGIC_V2,
+        len(payload),
+        0,
+        0,
+        mav.seq,
+        mav.srcSystem,
+        mav.srcComponent,
+        message_id & 0xFFFF,
+        message_id >> 16,
+    )
+    mav.seq = (mav.seq + 1) % 256
+    crc = mcrf4xx(header[1:] + payload + crc_extra, 0xFFFF)
+    return header + payload + CRC.pack(crc)
+
+
+def lone_setpoint(data: bytes) -> SETPOINT | None:
+    """The SET_ATTITUDE_TARGET that ``data`` is, alone and intact, or None."""
+    size = len(data)
+    if mcrf4xx is None or size < 12 or data[0] != MAGIC_V2 or data[2] != 0:
+        return None
+    length = data[1]
+    if size != 12 + length or (data[7] | data[8] << 8 | data[9] << 16) != SETPOINT.id:
+        return None
+    crc = data[10 + length] | data[11 + length] << 8
+    if mcrf4xx(data[1 : 10 + length] + _SETPOINT_EXTRA, 0xFFFF) != crc:
+        return None
+    payload = data[10 : 10 + length].ljust(_SETPOINT_SIZE, b"\0")[:_SETPOINT_SIZE]
+    boot_ms, q0, q1, q2, q3, roll_rate, pitch_rate, yaw_rate, thrust, system, component, mask = (
+        SETPOINT.unpacker.unpack(payload)
+    )
+    message = SETPOINT(
+        boot_ms, system, component, mask, [q0, q1, q2, q3], roll_rate, pitch_rate, yaw_rate, thrust
+    )
+    message._header = mavlink.MAVLink_header(
+        SETPOINT.id, 0, data[3], length, data[4], data[5], data[6]
+    )
+    message._msgbuf = bytearray(data)
+    message._crc = crc
+    return message
