@@ -41,6 +41,7 @@ sitl-test: install
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
 	$(BIN)/python benchmarks/bench_lockstep.py
+	$(BIN)/python benchmarks/bench_emulator_fleet.py
 	$(BIN)/python benchmarks/bench_link.py
 	$(BIN)/python benchmarks/bench_identify_flight.py
 

@@ -66,7 +66,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     link.add_argument(
         "--lockstep",
         action="store_true",
-        help="step only when the controller has answered the last state",
+        help="step only when the controller has answered the last state (a fleet: every "
+        "engaged vehicle's controller)",
     )
     link.add_argument(
         "--lockstep-timeout",
