@@ -28,18 +28,19 @@ MAX_PENDING = 256  # states remembered while waiting for an answer (0.5 s at 500
 
 
 class SampleRing:
-    """The last ``capacity`` samples (float, ms), grown by doubling up to it."""
+    """The last ``capacity`` samples (ms, float32: a microsecond's resolution up to 8 s;
+    150 vehicles' two rings of 30 000 take 36 MB), grown by doubling up to it."""
 
     def __init__(self, capacity: int = RING_SAMPLES) -> None:
         self.capacity = capacity
-        self.values = np.empty(0)
+        self.values = np.empty(0, dtype=np.float32)
         self.count = 0  # every sample ever added
         self.max = -np.inf
 
     def add(self, value: float) -> None:
         size = len(self.values)
         if self.count >= size and size < self.capacity:
-            grown = np.empty(min(self.capacity, max(64, 2 * size)))
+            grown = np.empty(min(self.capacity, max(64, 2 * size)), dtype=np.float32)
             grown[:size] = self.values
             self.values = grown
         self.values[self.count % len(self.values)] = value
