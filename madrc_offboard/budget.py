@@ -9,12 +9,13 @@ Pure decisions over two measurements the worker takes:
   many vehicles it flies or has agreed to fly (``committed``).
 
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
-idle load, shared among the ticks that stepped a core — starting from PRIOR_TICK_S. A take-off is
-refused when the load it would bring passes ``service.tick_budget``, or while the
-worker is overrun. A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budget,
-is an overrun: said (a transient one) and counted; SUSTAINED_S of them in a row stop
-new missions until it is over, and each further second sheds one vehicle — the
-caller lands the newest take-off.
+idle load, shared among the ticks that stepped a core — starting from PRIOR_TICK_S.
+A take-off is refused when the load it would bring passes ``service.tick_budget``, or
+while the worker is overrun. A second with late ticks past LATE_SHARE (and LATE_MIN),
+or a load past the budget, is an overrun: said (a transient one) and counted;
+SUSTAINED_S of them in a row stop new missions until RECOVERED_S calm seconds have
+passed, and each further second sheds one vehicle — the caller lands the newest
+take-off.
 """
 
 from __future__ import annotations

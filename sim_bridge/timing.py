@@ -8,8 +8,9 @@ over the whole run, so a 30-minute fleet flight does not grow memory.
 
 - latency: from the moment a datagram carrying LOCAL_POSITION_NED was written to
   the socket to the arrival of the first SET_ATTITUDE_TARGET datagram after it
-  (one sample per state datagram; a state not answered within ``ENGAGED_NS`` is
-  counted as ``unanswered``, not as a latency: nobody was flying the vehicle).
+  (one sample per state datagram; a state not answered within ``ENGAGED_NS``, or
+  answered only by the first setpoint of an engagement, is counted as
+  ``unanswered``, not as a latency: nobody was flying the vehicle).
 - setpoint period: between consecutive SET_ATTITUDE_TARGET arrivals while the
   controller is engaged. The gap before the first setpoint and after the last is
   not a period; a gap over ``ENGAGED_NS`` ends an engagement and is not counted
@@ -87,6 +88,13 @@ class LinkTiming:
         self.pending_ns.append(departure_ns)
 
     def setpoint_arrived(self, arrival_ns: int) -> None:
+        last = self.last_setpoint_ns
+        if last is None or arrival_ns - last > ENGAGED_NS:
+            # the first setpoint of an engagement answers no state: the controller was not
+            # streaming while they went out (a take-off's first setpoint came up to 0.5 s
+            # after states it never saw as questions: 100-480 ms "latencies")
+            self.unanswered += len(self.pending_ns)
+            self.pending_ns.clear()
         for departure_ns in self.pending_ns:
             waited_ns = arrival_ns - departure_ns
             if waited_ns > ENGAGED_NS:
@@ -94,7 +102,7 @@ class LinkTiming:
             else:  # a kernel stamp may precede our own clock read by a hair: never < 0
                 self.latency.add(max(waited_ns, 0) / 1e6)
         self.pending_ns.clear()
-        last, self.last_setpoint_ns = self.last_setpoint_ns, arrival_ns
+        self.last_setpoint_ns = arrival_ns
         if last is None:
             return
         gap_ns = arrival_ns - last

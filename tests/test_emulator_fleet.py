@@ -155,16 +155,18 @@ def test_a_fleet_that_cannot_be_addressed_is_refused(flags, message):
 def test_latency_is_from_each_state_to_the_first_setpoint_after_it():
     timing = LinkTiming(7, kernel_stamps=True)
     timing.state_sent(0)
-    timing.state_sent(5 * MS)
-    timing.setpoint_arrived(6 * MS)  # answers both: 6 ms and 1 ms
-    timing.setpoint_arrived(26 * MS)  # no state before it: a period, no latency
-    timing.state_sent(27 * MS)
-    timing.setpoint_arrived(1000 * MS)  # 973 ms later: not an answer, and not a period
+    timing.setpoint_arrived(2 * MS)  # an engagement's first: it answers nothing
+    timing.state_sent(20 * MS)
+    timing.state_sent(25 * MS)
+    timing.setpoint_arrived(26 * MS)  # answers both: 6 ms and 1 ms
+    timing.setpoint_arrived(46 * MS)  # no state before it: a period, no latency
+    timing.state_sent(47 * MS)
+    timing.setpoint_arrived(1000 * MS)  # 953 ms later: not an answer, and not a period
     summary = timing.summary()
     assert summary["latency_ms"]["count"] == 2 and summary["latency_ms"]["max"] == 6.0
-    assert summary["setpoint_period_ms"]["count"] == 1
-    assert summary["max_gap_ms"] == 20.0 and summary["gaps_over_40ms"] == 0
-    assert summary["states_sent"] == 3 and summary["unanswered"] == 1
+    assert summary["setpoint_period_ms"]["count"] == 2
+    assert summary["max_gap_ms"] == 24.0 and summary["gaps_over_40ms"] == 0
+    assert summary["states_sent"] == 4 and summary["unanswered"] == 2
 
 
 def test_gaps_over_40_ms_are_counted_and_half_a_second_ends_an_engagement():
