@@ -182,7 +182,11 @@ class Fleet:
         try:
             targets = self._targets(request)
             if command == "status":
-                return {"ok": True, "vehicles": [a.status() for a in targets]}
+                statuses = []
+                for agent in targets:  # the ticks due meanwhile run between two vehicles'
+                    statuses.append(agent.status())
+                    await asyncio.sleep(0)
+                return {"ok": True, "vehicles": statuses}
             if command == "kill":
                 if not dry_run:
                     for agent in targets:

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import math
+import socket
 import struct
 import time
 from collections import Counter
@@ -60,6 +61,25 @@ RESULT_NAMES = {
     for name, value in vars(mavlink).items()
     if name.startswith("MAV_RESULT_") and isinstance(value, int) and not name.endswith("ENUM_END")
 }
+
+
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; SCM_TIMESTAMPNS the same
+STAMP_BUFFER = socket.CMSG_SPACE(16)  # one struct timespec
+TIMESPEC = struct.Struct("@qq")
+
+
+def _arrival(ancillary) -> float:
+    """When a datagram arrived, on the monotonic clock: the kernel's receive stamp
+    (SO_TIMESTAMPNS, CLOCK_REALTIME) where there is one, so that a sample that waited in
+    the socket while this process was not running — another worker had the core — is
+    seen as late as it is: the tick's latency and the tick budget's lateness count it."""
+    now = time.monotonic()
+    for level, kind, payload in ancillary:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(payload) >= 16:
+            seconds, nanoseconds = TIMESPEC.unpack_from(payload)
+            waited = time.time() - (seconds + nanoseconds * 1e-9)
+            return now - min(max(waited, 0.0), 1.0)  # a stepped wall clock: at most 1 s
+    return now
 
 
 class LinkError(RuntimeError):
@@ -130,6 +150,11 @@ class VehicleLink:
         self.connection, self._datagrams = open_connection(
             self.url, self.source_system, self.source_component
         )
+        if self._datagrams:  # each datagram's arrival: the kernel's stamp (``_arrival``)
+            try:
+                self.connection.port.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            except OSError:
+                pass
         self._loop = asyncio.get_running_loop()
         self._loop.add_reader(self.connection.fd, self._readable)
 
@@ -148,9 +173,11 @@ class VehicleLink:
         while self.connection is not None:
             try:
                 if self._datagrams:  # where it came from, too (pymavlink's recv drops it)
-                    data, address = self.connection.port.recvfrom(65535)
+                    data, ancillary, _, address = self.connection.port.recvmsg(65535, STAMP_BUFFER)
+                    arrived = _arrival(ancillary)
                 else:
                     data, address = self.connection.recv(65535), None
+                    arrived = time.monotonic()
             except BlockingIOError:
                 return
             except OSError:
@@ -158,7 +185,6 @@ class VehicleLink:
                 return
             if not data:
                 return
-            arrived = time.monotonic()
             messages = parse_datagram(self.connection.mav, data, self._datagrams)
             if messages is None:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1

@@ -63,6 +63,7 @@ STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the stre
 STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
 STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
+LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
 POSITION_FORMAT = "%.5f,%.5f,%.5f"
 ESTIMATES_FORMAT = ",".join(["%.5f"] * 24)
@@ -196,6 +197,8 @@ class VehicleAgent:
         self.latencies_ms = Recent(TIMING_WINDOW)
         self.periods_ms = Recent(TIMING_WINDOW)
         self.last_tick = None
+        self._sent_last_tick = False
+        self._loop_cache: tuple[float, dict] = (-math.inf, {})
         self._tasks: list[asyncio.Task] = []
         self._sequence: asyncio.Task | None = None
         self._side_tasks: set[asyncio.Task] = set()
@@ -493,9 +496,12 @@ class VehicleAgent:
         self.counters["ticks"] += 1
         self.clock_s += self.step_s
         if send:
-            if self.last_tick is not None:
+            # the period between setpoints: from the last tick that sent one (a vehicle on
+            # the ground is ticked at 10 Hz with nothing sent — not a 100 ms period)
+            if self.last_tick is not None and self._sent_last_tick:
                 self.periods_ms.append(1000.0 * (now - self.last_tick))
             self.last_tick = now
+            self._sent_last_tick = False
         sample = self.sample
         fresh = use_sample and sample is not None and sample.seq != self._used_seq
         if fresh:
@@ -526,6 +532,7 @@ class VehicleAgent:
             quaternion = core.quaternion_from_euler(np.array(roll), np.array(pitch), np.array(yaw))
         boot_ms = sample.boot_ms if sample is not None else 0
         self.link.attitude_target(boot_ms, quaternion, thrust)
+        self._sent_last_tick = True
         self.counters["setpoints_sent"] += 1
         sent = time.monotonic()
         latency = 1000.0 * (sent - sample.arrived) if fresh else None
@@ -1448,13 +1455,23 @@ class VehicleAgent:
             else self.mission.source,
             "ending": str(self.ending) if self.ending else None,
             "reason": self.ending_reason or None,
-            "loop": {
-                "latency_ms": percentiles(self.latencies_ms),
-                "period_ms": percentiles(self.periods_ms),
-            },
+            "loop": self._loop_figures(now),
             "counters": {**self.counters, **self.link.counters},
             "flight_log": None if self.flight is None else str(self.flight.directory),
         }
+
+    def _loop_figures(self, now: float) -> dict:
+        """The loop's latency and period percentiles, taken at most once a second: a
+        status asked often of a worker with many vehicles (a ground station's display)
+        must not hold up their ticks (25 vehicles' figures took ~5 ms a request)."""
+        cached_at, figures = self._loop_cache
+        if now - cached_at >= LOOP_FIGURES_EVERY_S:
+            figures = {
+                "latency_ms": percentiles(self.latencies_ms),
+                "period_ms": percentiles(self.periods_ms),
+            }
+            self._loop_cache = (now, figures)
+        return figures
 
 
 def replace_connect(link_config: VehicleLinkConfig, connect: str | None) -> VehicleLinkConfig:
