@@ -11,11 +11,10 @@ together. Printed per M:
   the setpoint period's worst p99; the longest gap and the gaps over 40 ms;
 - how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
   5 cm, from each vehicle's ground truth) and the worst of each figure.
-``--overload M`` asks the daemon for M vehicles' take-offs one by one and reports how
-many it accepted, the reason it gave for the first refusal, and the accepted ones'
-figures. Prints figures; asserts nothing.
+The take-offs are asked one by one: what the tick budget refuses is counted, with the
+first refusal's reason (150 asked: the overload). Prints figures; asserts nothing.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [1 10 50 100] [--overload 150]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [1 10 50 100 150]
 """
 
 from __future__ import annotations
@@ -191,7 +190,7 @@ def _meets(figures: dict | None) -> bool:
     )
 
 
-def fly(vehicles: int, overload: bool = False) -> dict:
+def fly(vehicles: int) -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
@@ -200,6 +199,8 @@ def fly(vehicles: int, overload: bool = False) -> dict:
         run = Run(vehicles, Path(tmp))
         refused: list[str] = []
         workers: list[dict] = []
+        hovering: set[str] = set()
+        missions_refused: list[str] = []
         try:
             run.wait(
                 lambda: run.socket.exists() and run.ask({"command": "status"})["ok"], 90, "serve"
@@ -210,34 +211,38 @@ def fly(vehicles: int, overload: bool = False) -> dict:
                 "links",
             )
             pids = [run.daemon.pid, *_children(run.daemon.pid)]
-            if overload:
-                accepted = []
-                for name in run.names:
-                    answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
-                    if answer["ok"]:
-                        accepted.append(name)
-                    else:
-                        refused.append(answer["error"])
-            else:
-                answer = run.ask({"command": "takeoff", "altitude_m": 1.0})
-                if not answer["ok"]:
-                    raise RuntimeError(answer["error"])
-                accepted = list(run.names)
+            accepted = []  # asked one by one: what the budget cannot serve is refused
+            for name in run.names:
+                answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
+                if answer["ok"]:
+                    accepted.append(name)
+                else:
+                    refused.append(answer["error"])
             flying = set(accepted)
+            time.sleep(3.0)  # every accepted take-off under way
             run.wait(
-                lambda: all(v["phase"] == "flying" for v in run.status() if v["name"] in flying),
+                lambda: (
+                    not any(
+                        v["phase"] in ("prestream", "spool_up")
+                        for v in run.status()
+                        if v["name"] in flying
+                    )
+                ),
                 180,
                 "hovering",
             )
             time.sleep(3.0)
             cpu_before, wall_before = _cpu_s(pids), time.monotonic()
+            hovering = {v["name"] for v in run.status() if v["phase"] == "flying"}
+            missions_refused = []
             for name in accepted:
+                if name not in hovering:
+                    continue  # landed by the budget meanwhile (shed): counted below
                 answer = run.ask(
                     {"command": "mission_start", "vehicle": name, "mission": _mission_json()}
                 )
                 if not answer["ok"]:
-                    workers = run.ask({"command": "status"})["service"]["workers"]
-                    raise RuntimeError(f"{answer['error']}: {workers}")
+                    missions_refused.append(answer["error"])
             time.sleep(2.0)  # mid-ramp: the workers' own view of their ticks
             workers = run.ask({"command": "status"})["service"]["workers"]
             run.wait(
@@ -257,6 +262,8 @@ def fly(vehicles: int, overload: bool = False) -> dict:
             "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
             "scores": scores,
             "workers": workers,
+            "hovering": len(hovering),
+            "missions_refused": missions_refused,
         }
 
 
@@ -295,6 +302,12 @@ def report(result: dict) -> None:
             f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "
             f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}"
         )
+    if result["hovering"] < result["accepted"] or result["missions_refused"]:
+        print(
+            f"       hovering before the ramp {result['hovering']}/{result['accepted']}, "
+            f"missions refused {len(result['missions_refused'])}"
+            + (f": {result['missions_refused'][0]}" if result["missions_refused"] else "")
+        )
     if result["refused"]:
         print(f"       refused {result['vehicles'] - result['accepted']}: {result['refused'][0]}")
 
@@ -302,12 +315,8 @@ def report(result: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("fleets", nargs="*", type=int, default=[1, 10, 50, 100])
-    parser.add_argument("--overload", type=int, metavar="M", help="ask for M take-offs")
-    args = parser.parse_args()
-    for vehicles in args.fleets:
+    for vehicles in parser.parse_args().fleets:
         report(fly(vehicles))
-    if args.overload:
-        report(fly(args.overload, overload=True))
 
 
 if __name__ == "__main__":

@@ -9,7 +9,7 @@ Pure decisions over two measurements the worker takes:
   many vehicles it flies or has agreed to fly (``committed``).
 
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
-idle load, shared among the ticks that stepped a core — starting from PRIOR_TICK_S.
+idle load, shared among the ticks of the vehicles it flies — starting from PRIOR_TICK_S.
 A take-off is refused when the load it would bring passes ``service.tick_budget``, or
 while the worker is overrun. A second with late ticks past LATE_SHARE (and LATE_MIN),
 or a load past the budget, is an overrun: said (a transient one) and counted;
@@ -48,7 +48,7 @@ class TickBudget:
         self.budget = service.tick_budget  # share of one core
         self.rate_hz = rate_hz
         self.ticks = 0  # this second's
-        self.core_ticks = 0  # … of them, ticks that stepped a core (a vehicle in the air)
+        self.core_ticks = 0  # … of them, the ticks of vehicles we fly (all but the idle ones)
         self.late = 0
         self.overruns = 0  # seconds
         self.late_ticks = 0  # all time
@@ -58,7 +58,9 @@ class TickBudget:
         self.idle_load: float | None = None
         self.tick_s = PRIOR_TICK_S
         self.flying_for = 0
-        self.shed = 0
+        self.shed = 0  # vehicles landed for it (counted by the caller)
+        self.sustained = False  # a sustained overrun, not yet recovered from
+        self.learned = False
 
     def batch(self, ticks: int, core_ticks: int, late: int) -> None:
         self.ticks += ticks
@@ -83,10 +85,13 @@ class TickBudget:
             if self.flying_for > LEARNED_AFTER_S and self.idle_load is not None and core_ticks:
                 measured = max(load - self.idle_load, 0.0) / core_ticks
                 self.tick_s += SMOOTHING * (measured - self.tick_s)
+                self.learned = True
         overrun = late > max(LATE_SHARE * ticks, LATE_MIN) or load > self.budget
         if not overrun:
             self.in_a_row = 0
             self.calm += 1
+            if self.calm >= RECOVERED_S:
+                self.sustained = False
             return Verdict()
         self.overruns += 1
         self.in_a_row += 1
@@ -100,13 +105,14 @@ class TickBudget:
             "vehicles": committed,
         }
         shed = self.in_a_row >= SUSTAINED_S
-        self.shed += shed
+        self.sustained = self.sustained or shed
         return Verdict(transient=True, shed=shed, fields=fields)
 
     @property
     def overrun(self) -> bool:
-        """Sustained, or not long over: no new take-off or mission."""
-        return self.in_a_row >= SUSTAINED_S or (self.overruns > 0 and self.calm < RECOVERED_S)
+        """A sustained overrun, or RECOVERED_S calm seconds not yet past one: no new
+        take-off or mission (a transient one is said and counted, nothing more)."""
+        return self.in_a_row >= SUSTAINED_S or (self.sustained and self.calm < RECOVERED_S)
 
     def projected_load(self, vehicles: int) -> float:
         return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz
@@ -119,7 +125,8 @@ class TickBudget:
             raise FlightRefused(
                 f"this worker cannot serve {committed + more} vehicles at "
                 f"{self.rate_hz:g} Hz: they would need {load:.0%} of a core "
-                f"({1000 * self.tick_s:.2f} ms of CPU a tick each, measured; idle "
+                f"({1000 * self.tick_s:.2f} ms of CPU a tick each, "
+                f"{'measured' if self.learned else 'before any is measured'}; idle "
                 f"{self.idle_load or 0.0:.0%}) against service.tick_budget {self.budget:.0%} "
                 f"(it flies {committed}); add workers or cores"
             )

@@ -149,11 +149,12 @@ class Fleet:
                 log.warning("tick_overrun", **verdict.fields)
             if verdict.shed:
                 newest = max(
-                    (a for a in flying if a.phase == Phase.FLYING),
+                    (a for a in flying if a.phase == Phase.FLYING and not a.guard_holding),
                     key=lambda a: self._taken_off.get(a.name, 0.0),
                     default=None,
                 )
                 if newest is not None:
+                    self.budget.shed += 1
                     log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
                     if newest.mission_active:
                         newest.stop_mission()

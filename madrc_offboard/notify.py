@@ -50,6 +50,10 @@ class Notifier:
         self._last_status = status  # the next tick's line, the same, is not sent again
         self.send("STOPPING=1", f"STATUS={status}")
 
+    def forget(self, loop_name: str) -> None:
+        """A loop that is gone for good or for now (a dead worker): not waited for."""
+        self._ticks.pop(loop_name, None)
+
     def tick(self, loop_name: str, expected: int) -> None:
         """Called by every control loop each tick: ping when all ``expected`` loops tick."""
         if self.watchdog_s is None:

@@ -73,10 +73,19 @@ class Service:
 
     def _on_report(self, worker: Worker) -> None:
         ticks = worker.report.get("ticks", 0)
-        if ticks != getattr(worker, "_ticks_heard", None):  # its vehicles tick: it is alive
-            worker._ticks_heard = ticks
-            self.notifier.tick(f"worker{worker.index}", len(self.workers))
+        if ticks != worker.ticks_heard:  # its vehicles tick: it is alive
+            worker.ticks_heard = ticks
+            self._watchdog_tick(worker)
         self._notify_status()
+
+    def _watchdog_tick(self, worker: Worker) -> None:
+        """WATCHDOG=1 while every live worker's vehicles tick: a dead worker (restarting,
+        or given up) is said in STATUS=, and must not take the others down with it."""
+        for other in self.workers:
+            if not other.alive:
+                self.notifier.forget(f"worker{other.index}")
+        live = sum(w.alive for w in self.workers)
+        self.notifier.tick(f"worker{worker.index}", live)
 
     def _notify_status(self) -> None:
         now = time.monotonic()
@@ -234,34 +243,41 @@ class Service:
         return answer
 
     async def _handle_everywhere(self, command: str, request: dict) -> dict:
-        """A request for every vehicle, over the workers: tried first on each (all or
-        none), then carried out; the answers' vehicle lists merged in config order."""
-        workers = self.workers
-        if command != "status":
+        """A request for every vehicle, over the live workers, the answers' vehicle lists
+        merged in config order. A take-off or a mission is tried first on each (all or
+        none); kill, land and stop go straight to every live worker — a dead one's
+        vehicles are its orphans, listed as ``unavailable``."""
+        workers = [w for w in self.workers if w.alive]
+        down = [n for w in self.workers if not w.alive for n in w.names]
+        if not workers:
+            return {"ok": False, "error": "no worker is running (restarting)"}
+        if command in ("takeoff", "mission_start"):
             tried = await asyncio.gather(
                 *(w.request({**request, "dry_run": True}) for w in workers)
             )
             errors = [a["error"] for a in tried if not a.get("ok")]
-            real = [e for e in errors if e not in NOTHING_TO_DO]
-            if real or len(errors) == len(workers):
-                return {"ok": False, "error": (real or errors)[0]}
-            workers = [w for w, a in zip(workers, tried, strict=True) if a.get("ok")]
+            if errors:
+                return {"ok": False, "error": errors[0]}
+            if down:
+                return {"ok": False, "error": f"{', '.join(down)}: worker down (restarting)"}
         answers = await asyncio.gather(*(w.request(request) for w in workers))
-        failed = [a for a in answers if not a.get("ok")]
         if command == "status":
             vehicles = [v for a in answers if a.get("ok") for v in a["vehicles"]]
             order = {n: i for i, n in enumerate(self.names)}
             vehicles.sort(key=lambda v: order.get(v["name"], 0))
-            down = [n for w in self.workers if not w.alive for n in w.names]
             return {"ok": True, "vehicles": vehicles, "unavailable": down}
-        if failed and len(failed) == len(answers):
-            return failed[0]
+        failed = [a["error"] for a in answers if not a.get("ok")]
+        real = [e for e in failed if e not in NOTHING_TO_DO]  # none in the air there: fine
+        if len(failed) == len(answers):
+            return {"ok": False, "error": (real or failed)[0]}
         key = LISTED[command]
         merged = {"ok": True, key: [n for a in answers if a.get("ok") for n in a.get(key, [])]}
         if command == "mission_start":
             merged["mission"] = next(a["mission"] for a in answers if a.get("ok"))
-        if failed:
-            merged["errors"] = [a["error"] for a in failed]
+        if real:
+            merged["errors"] = real
+        if down:
+            merged["unavailable"] = down
         return merged
 
     def _service_status(self) -> dict:

@@ -6,8 +6,10 @@ When a vehicle ticks (``service.clock: realtime``):
   setpoint leaves within the tick's own cost of the datagram (an issue-9 user
   measured 3.5 ms p50 with the phase-locked deadline before, 0.49 ms with a
   naive pymavlink script that answers each sample). Only to a stream at our own
-  rate (``TickClock.locked``), and never sooner than MIN_GAP of a period after
-  the last tick — a late sample followed by a punctual one is one period, not two;
+  rate (``TickClock.locked``); a sample that arrives sooner than MIN_GAP of a period
+  after the last one answered, or LATE_GAP after a deadline's tick (this period's,
+  late), is left to the next tick — a late sample followed by a punctual one is
+  one period, not two;
 - **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
   ticks predict-only GRACE_S after a period without one, then every period until
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
@@ -41,7 +43,8 @@ from .supervisor import NOT_OURS
 log = structlog.get_logger("madrc_offboard")
 
 GATHER_S = 0.002  # a sample waits at most this long for the others due with it
-MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last tick
+LATE_GAP = 0.5  # × the period: after a deadline's tick, a sample sooner is the late one
+MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last answered one
 GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
@@ -60,6 +63,8 @@ class Slot:
     deadline_s: float
     answer: bool = False
     expected_s: float = -math.inf  # when its next sample should arrive
+    answered_arrival_s: float = -math.inf  # the arrival of the last sample answered
+    kept_deadline: bool = False  # the last tick was its deadline's (no sample answered)
 
 
 @dataclass
@@ -81,7 +86,7 @@ class Ticker:
         self.step_s = step_s
         self.slots: dict[int, Slot] = {}  # by id(agent), in the order they were added
         self.stats = BatchStats()
-        self.on_batch = None  # the daemon's hook after each batch: (ticks, core steps, late)
+        self.on_batch = None  # the daemon's hook after each batch: (ticks, flown, late)
         self.late_s = math.inf  # a tick later than this after its sample or deadline is late
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
@@ -107,15 +112,26 @@ class Ticker:
     def sample_arrived(self, agent) -> None:
         """A fresh position for ``agent``: answered on the loop's next turn, with every
         other vehicle whose sample came in on this one — unless its stream is not at our
-        rate, or it came sooner than MIN_GAP of a period after the last tick (a late
-        sample just after a deadline's tick: the next one, a period on, is answered)."""
+        rate, or it is this period's sample come late, after its deadline's tick (within
+        MIN_GAP of a period of it: the next one, a period on, is answered).
+
+        After a tick that answered a sample, the spacing counts between the samples'
+        arrivals, not from the tick: a tick that ran 6 ms after its sample (a batch, a
+        busy core) must not make the next punctual sample look early — it skipped a
+        period (periods 20, 26, 34 ms seen on a simulated clock)."""
         slot = self.slots.get(id(agent))
         if slot is None:
             return
         if agent.phase in NOT_OURS or not agent.clock.locked(agent.telemetry):
             return  # the deadline's tick takes it (idle: IDLE_PERIOD_S's)
         now = self._loop.time()
-        if now - slot.last_s < MIN_GAP * self.step_s:
+        if slot.kept_deadline:  # the next period's sample comes ~17 ms after that tick
+            too_soon = agent.telemetry.sample.arrived - slot.last_s < LATE_GAP * self.step_s
+        else:
+            too_soon = agent.telemetry.sample.arrived - slot.answered_arrival_s < (
+                MIN_GAP * self.step_s
+            )
+        if too_soon:
             # this period's sample, late after its deadline's tick: the next is due a
             # period after it — the deadline moves there, so the next one is answered
             slot.deadline_s = max(slot.deadline_s, now + self.step_s + GRACE_S)
@@ -193,7 +209,9 @@ class Ticker:
         waiting = []  # (slot, its steps, its core.step arguments)
         late = 0
         lag = 0.0
+        flown = 0  # ticks of vehicles we send to: a take-off's cost too, core or not
         for slot in due:
+            flown += slot.agent.phase not in NOT_OURS
             sample = slot.agent.telemetry.sample
             since = sample.arrived if slot.answer and sample is not None else slot.deadline_s
             lag = max(lag, now - since)
@@ -228,13 +246,16 @@ class Ticker:
         stats.batch_ms.append(1000.0 * seconds)
         stats.lag_ms.append(1000.0 * lag)
         if self.on_batch is not None:
-            self.on_batch(len(due), len(waiting), late)
+            self.on_batch(len(due), flown, late)
 
     def _advance(self, slot: Slot, now: float) -> None:
         """The slot's next deadline, from this tick: a period and GRACE_S after a sample
         it answered; a period after the deadline it kept (samples missing, or a stream
         not at our rate), from now if that deadline is STALLED_PERIODS behind."""
+        slot.kept_deadline = not slot.answer
         if slot.answer:
+            sample = slot.agent.telemetry.sample
+            slot.answered_arrival_s = sample.arrived if sample is not None else now
             slot.deadline_s = now + self.step_s + GRACE_S
         elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
             slot.deadline_s = now + IDLE_PERIOD_S

@@ -38,6 +38,7 @@ log = structlog.get_logger("madrc_offboard")
 REPORT_EVERY_S = 0.25
 RESTART_AFTER_S = 0.5
 RESTARTS_PER_MINUTE = 5
+REQUEST_TIMEOUT_S = 10.0
 START_TIMEOUT_S = 60.0  # a worker that is not ready by then (its imports, its links) failed
 
 
@@ -164,6 +165,7 @@ class Worker:
         self.reported_at = 0.0
         self.on_report = None  # the daemon's hook, each report
         self.stopping = False  # the daemon is stopping: an exit is expected, not restarted
+        self.ticks_heard = None  # its vehicles' tick count in the last report
 
     @property
     def alive(self) -> bool:
@@ -264,12 +266,20 @@ class Worker:
         self.next_id += 1
         future = asyncio.get_running_loop().create_future()
         self.pending[self.next_id] = future
+        request_id = self.next_id
         try:
-            self.pipe.send(("request", self.next_id, request))
+            self.pipe.send(("request", request_id, request))
         except OSError as error:
-            self.pending.pop(self.next_id, None)
+            self.pending.pop(request_id, None)
             return {"ok": False, "error": f"worker {self.index}: {error}"}
-        return await future
+        try:  # a live worker that does not answer (its loop stuck) must not hang the socket
+            return await asyncio.wait_for(future, REQUEST_TIMEOUT_S)
+        except TimeoutError:
+            self.pending.pop(request_id, None)
+            return {
+                "ok": False,
+                "error": f"worker {self.index}: no answer in {REQUEST_TIMEOUT_S} s",
+            }
 
     async def shutdown(self, bound_s: float) -> None:
         """Land its vehicles within ``bound_s`` and exit; killed if it has not by then."""

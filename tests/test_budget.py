@@ -25,7 +25,7 @@ def test_a_takeoff_is_refused_past_the_budget_with_the_figures():
     budget.check_takeoff(0, 1)
     fits = int((0.5 - 0.1) / (PRIOR_TICK_S * 50))  # the prior cost, before any is learnt
     budget.check_takeoff(fits - 1, 1)
-    with pytest.raises(FlightRefused, match=r"cannot serve \d+ vehicles at 50 Hz.*tick_budget 50%"):
+    with pytest.raises(FlightRefused, match=r"cannot serve \d+ vehicles at 50 Hz.*before any"):
         budget.check_takeoff(fits, 1)
 
 
@@ -47,13 +47,14 @@ def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
     assert budget.figures()["overruns"] == 1 and budget.figures()["late_ticks"] == 49
     calm = _seconds(budget, 1, 0.2, 5)[0]
     assert not calm.transient and not calm.shed
-    with pytest.raises(FlightRefused, match="overrun"):  # not long over: no new take-off
-        budget.check_takeoff(5, 1)
+    budget.check_takeoff(5, 1)  # a transient overrun is said and counted, nothing more
     verdicts = _seconds(budget, SUSTAINED_S + 2, 0.7, 5)  # past the budget, second after second
     assert [v.shed for v in verdicts] == [False] * (SUSTAINED_S - 1) + [True] * 3
     with pytest.raises(FlightRefused, match="no new take-off or mission"):
         budget.check_mission()
+    _seconds(budget, 2, 0.2, 3)  # calm, but not long enough after a sustained overrun
+    with pytest.raises(FlightRefused, match="overrun"):
+        budget.check_takeoff(3, 1)
     _seconds(budget, 10, 0.2, 3)  # recovered
     budget.check_mission()
     budget.check_takeoff(3, 1)
-    assert budget.figures()["shed"] == 3
