@@ -9,7 +9,8 @@ When a vehicle ticks (``service.clock: realtime``):
   rate (``TickClock.locked``); a sample that arrives sooner than MIN_GAP of a period
   after the last one answered, or LATE_GAP after a deadline's tick (this period's,
   late), is left to the next tick — a late sample followed by a punctual one is
-  one period, not two;
+  one period, not two — and a stream faster than ours is answered at our rate on
+  average (a bucket of ticks refilled one a period);
 - **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
   ticks predict-only GRACE_S after a period without one, then every period until
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
@@ -44,6 +45,8 @@ log = structlog.get_logger("madrc_offboard")
 
 GATHER_S = 0.002  # a sample waits at most this long for the others due with it
 LATE_GAP = 0.5  # × the period: after a deadline's tick, a sample sooner is the late one
+BURST = 1.25  # ticks in hand at most: a sample's jitter (PX4 stamps: 16-24 ms) is answered
+ANSWER_TOKENS = 0.75  # … and a sample is answered only with this many in hand
 MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last answered one
 GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
@@ -64,6 +67,8 @@ class Slot:
     answer: bool = False
     expected_s: float = -math.inf  # when its next sample should arrive
     answered_arrival_s: float = -math.inf  # the arrival of the last sample answered
+    tokens: float = 1.0  # ticks in hand (``_refilled``)
+    tokens_at: float = 0.0
     kept_deadline: bool = False  # the last tick was its deadline's (no sample answered)
 
 
@@ -100,7 +105,7 @@ class Ticker:
     def add(self, agent) -> None:
         self._loop = asyncio.get_running_loop()
         now = self._loop.time()
-        self.slots[id(agent)] = Slot(agent, -math.inf, now + self.step_s)
+        self.slots[id(agent)] = Slot(agent, -math.inf, now + self.step_s, tokens_at=now)
         self._schedule(now)
 
     def remove(self, agent) -> None:
@@ -131,6 +136,12 @@ class Ticker:
             too_soon = agent.telemetry.sample.arrived - slot.answered_arrival_s < (
                 MIN_GAP * self.step_s
             )
+        tokens = self._refilled(slot, now)
+        if not too_soon and tokens < ANSWER_TOKENS:  # a stream faster than ours: this one
+            # is ticked as soon as the period allows, not at the deadline (47 Hz, not 50)
+            slot.deadline_s = min(slot.deadline_s, now + (ANSWER_TOKENS - tokens) * self.step_s)
+            self._schedule(now)
+            return
         if too_soon:
             # this period's sample, late after its deadline's tick: the next is due a
             # period after it — the deadline moves there, so the next one is answered
@@ -248,11 +259,21 @@ class Ticker:
         if self.on_batch is not None:
             self.on_batch(len(due), flown, late)
 
+    def _refilled(self, slot: Slot, now: float) -> float:
+        """The slot's ticks in hand: one a period, at most BURST — answered samples keep
+        to 50 Hz on average however fast the stream (ArduCopter, asked for 50 Hz, sends
+        ~57: answered each, the core's h = 20 ms ran 13 % fast)."""
+        slot.tokens = min(slot.tokens + (now - slot.tokens_at) / self.step_s, BURST)
+        slot.tokens_at = now
+        return slot.tokens
+
     def _advance(self, slot: Slot, now: float) -> None:
         """The slot's next deadline, from this tick: a period and GRACE_S after a sample
         it answered; a period after the deadline it kept (samples missing, or a stream
         not at our rate), from now if that deadline is STALLED_PERIODS behind."""
         slot.kept_deadline = not slot.answer
+        self._refilled(slot, now)
+        slot.tokens -= 1.0
         if slot.answer:
             sample = slot.agent.telemetry.sample
             slot.answered_arrival_s = sample.arrived if sample is not None else now
