@@ -261,8 +261,10 @@ class Ticker:
 
     def _refilled(self, slot: Slot, now: float) -> float:
         """The slot's ticks in hand: one a period, at most BURST — answered samples keep
-        to 50 Hz on average however fast the stream (ArduCopter, asked for 50 Hz, sends
-        ~57: answered each, the core's h = 20 ms ran 13 % fast)."""
+        to 50 Hz on average however fast a stream that passes for ours comes (57 Hz is
+        within ``locked``'s 10 %: answered each, the core's h = 20 ms would run 13 %
+        fast). ArduCopter SITL's arrivals alternate 17.7 and 23.4 ms around a 20.0 ms
+        mean: answered each, 50.06 ticks a second."""
         slot.tokens = min(slot.tokens + (now - slot.tokens_at) / self.step_s, BURST)
         slot.tokens_at = now
         return slot.tokens

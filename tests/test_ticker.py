@@ -106,7 +106,7 @@ def test_each_sample_of_a_stream_at_our_rate_is_answered_at_once():
 
 
 def test_a_faster_stream_is_answered_at_our_rate():
-    """57 Hz, as ArduCopter sends when asked for 50: still 50 ticks a second."""
+    """57 Hz, within the 10 % that passes for our rate: still 50 ticks a second."""
     ticks, arrivals = _fly(1 / 57.0, duration_s=2.0)
     flying = _flying(ticks, arrivals)
     rate = (len(flying) - 1) / (flying[-1][0] - flying[0][0])
