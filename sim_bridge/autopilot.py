@@ -388,7 +388,10 @@ class Autopilot:
             return [*self._acks(message, mavlink.MAVLINK_MSG_ID_SET_MODE, result, now_s), *replies]
         if kind == "TIMESYNC":
             if message.tc1 == 0:
-                return [mavlink.MAVLink_timesync_message(round(now_s * 1e9), message.ts1)]
+                # tc1 = 0 is what a request carries: a reply at boot (simulated time 0,
+                # before the first step — the flake of test_protocol_details) says 1 ns
+                tc1 = max(round(now_s * 1e9), 1)
+                return [mavlink.MAVLink_timesync_message(tc1, message.ts1)]
             return []
         if kind == "PARAM_REQUEST_READ":
             return self._param_read(message)

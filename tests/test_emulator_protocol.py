@@ -93,10 +93,14 @@ def test_protocol_details(client):
         c.wait(lambda: "AUTOPILOT_VERSION" in c.latest, 5)
         assert c.latest["AUTOPILOT_VERSION"].capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
         c.conn.mav.timesync_send(0, 123456789)
-        # the answer, not any TIMESYNC: once in CI (under load) the latest one seen had
-        # tc1 = 0 — a request, not the reply — and failed the check (cause not found)
-        c.wait(lambda: "TIMESYNC" in c.latest and c.latest["TIMESYNC"].tc1 > 0, 5)
-        assert c.latest["TIMESYNC"].ts1 == 123456789
+
+        def replies():
+            return [m for m in c.received if m.get_type() == "TIMESYNC" and m.ts1 == 123456789]
+
+        # the reply: tc1 > 0 even at simulated time 0 (before the emulator's first step the
+        # reply said tc1 = 0, which reads as a request — twice a CI failure)
+        c.wait(lambda: replies(), 5)
+        assert replies()[0].tc1 > 0, [(m.tc1, m.ts1) for m in replies()]
         odometry = mavlink.MAVLINK_MSG_ID_ODOMETRY
         assert c.set_rate(odometry, 50) == ACCEPTED
         c.wait(lambda: "ODOMETRY" in c.latest, 5)
