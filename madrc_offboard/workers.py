@@ -32,6 +32,7 @@ from pathlib import Path
 import structlog
 
 from .config import Config
+from .errors import ConfigError
 
 log = structlog.get_logger("madrc_offboard")
 
@@ -118,6 +119,10 @@ async def _worker(index: int, config: Config, vehicle_indices: list[int], log_ro
     loop.add_signal_handler(signal.SIGTERM, stop.set)
     try:
         await fleet.start()
+    except ConfigError as error:  # a connection string that cannot be opened: said as such
+        send(("failed", (error.path, str(error.value), error.reason)))
+        await fleet.stop()
+        return
     except Exception as error:
         send(("failed", repr(error)))
         await fleet.stop()
@@ -207,8 +212,14 @@ class Worker:
                 future.set_result(message[2])
             return
         if kind == "failed":
+            why = message[1]
+            error = (
+                ConfigError(*why)
+                if isinstance(why, tuple)
+                else WorkerGone(f"worker {self.index}: {why}")
+            )
             if not self.ready.done():
-                self.ready.set_exception(WorkerGone(f"worker {self.index}: {message[1]}"))
+                self.ready.set_exception(error)
             return
         self.report = message[1]
         self.reported_at = time.monotonic()
