@@ -205,10 +205,14 @@ def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
     fleet.start()
     try:
         assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
-        fleet.daemon.wait(lambda: fleet.daemon.vehicle("v1")["phase"] == "flying", 90)
+        # the overrun is sustained before the climb ends: v1 may be shed within a poll of
+        # reaching its hover, so the wait is for its landing (or its end), not its hover
         fleet.daemon.wait(
-            lambda: fleet.daemon.vehicle("v1")["phase"] in ("landing", "touchdown", "idle"),
-            30,
+            lambda: (
+                fleet.daemon.vehicle("v1")["phase"] in ("landing", "touchdown")
+                or fleet.daemon.vehicle("v1")["ending"] is not None
+            ),
+            120,
             "the overrun's landing",
         )
         service = fleet.daemon.status()["service"]
