@@ -119,8 +119,9 @@ class Ticker:
         other vehicle whose sample came in on this one — unless its stream is not at our
         rate, or it is this period's sample come late, after its deadline's tick (within
         LATE_GAP of a period of it: the next one, a period on, is answered), or it came
-        sooner than MIN_GAP of a period after the last one answered, or with fewer than
-        ANSWER_TOKENS ticks in hand (then it is ticked as soon as the period allows).
+        sooner than MIN_GAP of a period after the last one answered (both: left to the
+        deadline, moved a period and GRACE_S after it) — and with fewer than
+        ANSWER_TOKENS ticks in hand it is ticked as soon as the bucket allows.
 
         After a tick that answered a sample, the spacing counts between the samples'
         arrivals, not from the tick: a tick that ran 6 ms after its sample (a batch, a
