@@ -32,6 +32,19 @@ NOTHING_TO_DO = ("no mission is running", "no vehicle is in the air")  # for all
 BUDGET_EVERY_S = 1.0
 
 
+def refusal(command, stopping: bool) -> dict | None:
+    """The answer to a request that is refused whatever its vehicles: an unknown command,
+    or anything but status and kill (the emergency, always) while the service stops."""
+    if command not in COMMANDS:
+        return {
+            "ok": False,
+            "error": f"unknown command {command!r} (one of {', '.join(COMMANDS)})",
+        }
+    if stopping and command not in ("status", "kill"):
+        return {"ok": False, "error": "the service is stopping (landing first)"}
+    return None
+
+
 class Fleet:
     def __init__(
         self,
@@ -172,13 +185,9 @@ class Fleet:
 
     async def handle(self, request: dict) -> dict:
         command = request.get("command")
-        if command not in COMMANDS:
-            return {
-                "ok": False,
-                "error": f"unknown command {command!r} (one of {', '.join(COMMANDS)})",
-            }
-        if self.stopping and command not in ("status", "kill"):  # kill: the emergency, always
-            return {"ok": False, "error": "the service is stopping (landing first)"}
+        refused = refusal(command, self.stopping)
+        if refused is not None:
+            return refused
         dry_run = bool(request.get("dry_run"))
         try:
             targets = self._targets(request)

@@ -24,7 +24,7 @@ import structlog
 from .config import Config
 from .control_socket import MAX_REQUEST_BYTES, socket_path
 from .errors import ConfigError
-from .fleet import COMMANDS, NOTHING_TO_DO, Fleet
+from .fleet import NOTHING_TO_DO, Fleet, refusal
 from .fly import default_log_root
 from .notify import Notifier
 from .signals import ignore_stop_signals, stop_on_signals
@@ -219,13 +219,9 @@ class Service:
 
     async def handle(self, request: dict) -> dict:
         command = request.get("command")
-        if command not in COMMANDS:
-            return {
-                "ok": False,
-                "error": f"unknown command {command!r} (one of {', '.join(COMMANDS)})",
-            }
-        if self.stopping and command not in ("status", "kill"):  # kill: the emergency, always
-            return {"ok": False, "error": "the service is stopping (landing first)"}
+        refused = refusal(command, self.stopping)
+        if refused is not None:
+            return refused
         name = request.get("vehicle")
         if name is not None and name not in self.names:
             return {

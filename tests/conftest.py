@@ -35,3 +35,21 @@ def client():
     c = ScriptedClient()
     yield c
     c.close()
+
+
+@pytest.fixture
+def vehicles(tmp_path):
+    """Start emulators for a daemon's vehicles (``Emulator``'s arguments); all stopped
+    at the end of the test."""
+    from services import Emulator
+
+    started = []
+
+    def start(name, *flags, **options):
+        emulator = Emulator(tmp_path, name, *flags, **options)
+        started.append(emulator)
+        return emulator
+
+    yield start
+    for emulator in started:
+        emulator.stop()

@@ -7,9 +7,8 @@ import signal
 import stat
 import time
 
-import pytest
 from flights import EXECUTABLE, fly_command
-from services import Daemon, Emulator
+from services import Daemon
 
 # slow enough that a stop sent once it is moving always lands mid-ramp: 15 s simulated,
 # 5 s of wall time at the emulator's speed ceiling of 3, however slowly the CLI starts
@@ -20,20 +19,6 @@ segments:
   - hold: {duration: 60.0}
 land: false
 """
-
-
-@pytest.fixture
-def vehicles(tmp_path):
-    started = []
-
-    def start(name, *flags, lockstep=True):
-        emulator = Emulator(tmp_path, name, *flags, lockstep=lockstep)
-        started.append(emulator)
-        return emulator
-
-    yield start
-    for emulator in started:
-        emulator.stop()
 
 
 def _on_ground_disarmed(truth):

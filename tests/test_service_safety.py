@@ -9,21 +9,7 @@ import threading
 import time
 
 import pytest
-from services import Daemon, Emulator
-
-
-@pytest.fixture
-def vehicles(tmp_path):
-    started = []
-
-    def start(name, *flags, **options):
-        emulator = Emulator(tmp_path, name, *flags, **options)
-        started.append(emulator)
-        return emulator
-
-    yield start
-    for emulator in started:
-        emulator.stop()
+from services import Daemon
 
 
 def _phases(daemon: Daemon, vehicle: str = "alpha") -> list[str]:

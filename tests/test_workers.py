@@ -7,22 +7,7 @@ import os
 import signal
 import time
 
-import pytest
-from services import Daemon, Emulator
-
-
-@pytest.fixture
-def vehicles(tmp_path):
-    started = []
-
-    def start(name, *flags, lockstep=True):
-        emulator = Emulator(tmp_path, name, *flags, lockstep=lockstep)
-        started.append(emulator)
-        return emulator
-
-    yield start
-    for emulator in started:
-        emulator.stop()
+from services import Daemon
 
 
 def _hovering(vehicle: dict, altitude_m: float) -> bool:
