@@ -108,6 +108,7 @@ service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   clock: realtime  # tick on a monotonic 50 Hz deadline, or on each fresh LOCAL_POSITION_NED (lockstep) [-] realtime | vehicle; -
   stream_hz: 50.0  # LOCAL_POSITION_NED and ATTITUDE rate asked of the vehicle [Hz] [1.0, 200.0]; DESIGN.md
   control_socket: ""  # control socket path; empty: $RUNTIME_DIRECTORY/control.sock, else /run/madrc-offboard/control.sock [-] ; -
+  control_group: ""  # group (name or number) whose members may command the vehicles over the control socket, besides root and the daemon's user (status: anyone who can open it); empty: the daemon's own primary group (the unit's Group=) [-] ; -
   log_dir: ""  # flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights [-] ; -
   workers: 0  # worker processes the vehicles are shared among; 0: one per core (never more than vehicles; one: all in the daemon's own process) [-] [0, 64]; -
   tick_budget: 0.7  # share of one core a worker may spend on its vehicles; a take-off past it is refused [-] [0.05, 1.0]; -

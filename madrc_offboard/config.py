@@ -388,6 +388,14 @@ class ServiceConfig:
         "/run/madrc-offboard/control.sock",
         "-",
     )
+    control_group: str = param(
+        "",
+        "-",
+        "group (name or number) whose members may command the vehicles over the control "
+        "socket, besides root and the daemon's user (status: anyone who can open it); "
+        "empty: the daemon's own primary group (the unit's Group=)",
+        "-",
+    )
     log_dir: str = param(
         "", "-", "flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights", "-"
     )

@@ -14,6 +14,7 @@ estimate. ``report.json`` keeps the figures.
 from __future__ import annotations
 
 import csv
+import io
 import json
 from pathlib import Path
 
@@ -27,11 +28,23 @@ BAND_M = 0.02  # settling band, as in the study
 TEXT_FIELDS = ("phase", "ident_segment")
 
 
+def read_control(path: Path) -> list[dict[str, str]]:
+    """control.csv's rows, to its last whole one. A file cut short (a process killed in
+    a write, a full disk, a log of an older version that wrote through a buffer) may
+    end in a torn row: the text after the last line end, or a last line with fewer
+    fields than the header, is not a row. OSError if the file cannot be read."""
+    text = path.read_bytes().decode("utf-8", errors="replace")
+    end = text.rfind("\n")
+    rows = list(csv.DictReader(io.StringIO(text[: end + 1], newline="")))
+    if rows and (None in rows[-1].values() or None in rows[-1]):
+        rows.pop()  # torn at a line end inside the row: short, or a stray tail
+    return rows
+
+
 def _load(directory: Path) -> dict[str, np.ndarray]:
     path = directory / "control.csv"
     try:
-        with path.open(newline="") as handle:
-            rows = list(csv.DictReader(handle))
+        rows = read_control(path)
     except OSError as error:
         raise ConfigError(
             "LOG_DIR", str(directory), f"no readable control.csv: {error.strerror}"

@@ -27,9 +27,9 @@ import struct
 import time
 from collections import Counter
 from collections.abc import Callable
-from pathlib import Path
 
 from .mavlink import mavlink, open_connection, pack, parse_datagram
+from .records import RecordFile
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED,)
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS  # not an answer yet: the final ACK follows
@@ -99,23 +99,13 @@ class CommandTimeout(LinkError, TimeoutError):
         super().__init__(f"{command}: no answer after {attempts} attempts")
 
 
-class Tlog:
+class Tlog(RecordFile):
     """Every message in and out, pymavlink's tlog format (8-byte big-endian µs, then the
-    frame), readable by mavlogdump.py; flushed at least once a second."""
-
-    def __init__(self, path: Path) -> None:
-        self.file = path.open("wb")
-        self.last_flush = time.monotonic()
+    frame), readable by mavlogdump.py. Whole frames only reach the file
+    (``records.RecordFile``); its ``FlightLog`` flushes it with control.csv."""
 
     def write(self, frame: bytes) -> None:
-        self.file.write(struct.pack(">Q", int(time.time() * 1e6)) + frame)
-        now = time.monotonic()
-        if now - self.last_flush >= 1.0:
-            self.file.flush()
-            self.last_flush = now
-
-    def close(self) -> None:
-        self.file.close()
+        self.pending.append(struct.pack(">Q", int(time.time() * 1e6)) + frame)
 
 
 class VehicleLink:

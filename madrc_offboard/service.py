@@ -22,7 +22,14 @@ from pathlib import Path
 import structlog
 
 from .config import Config
-from .control_socket import MAX_REQUEST_BYTES, socket_path
+from .control_socket import (
+    MAX_REQUEST_BYTES,
+    ControlPolicy,
+    Peer,
+    control_policy,
+    peer_of,
+    socket_path,
+)
 from .errors import ConfigError
 from .fleet import NOTHING_TO_DO, Fleet, refusal
 from .fly import default_log_root
@@ -40,12 +47,31 @@ LISTED = {
     "mission_stop": "holding",
     "land": "landing",
 }
+# a local user outside the control group may only read status: what its connections
+# may hold of the daemon (file descriptors, memory) is bounded, so that it cannot crowd
+# out the operators
+UNPRIVILEGED_CONNECTIONS = 16
+UNPRIVILEGED_IDLE_S = 10.0
+
+
+def _loggable(value: object) -> object:
+    """A request's field as the log shows it: short, whatever a client put there."""
+    if value is None or (isinstance(value, str) and len(value) <= 64):
+        return value
+    return repr(value)[:64]
 
 
 class Service:
     def __init__(self, config: Config, socket: Path | None = None, level: str = "info") -> None:
         self.config = config
         self.socket = socket or socket_path(config.service.control_socket)
+        try:
+            self.policy: ControlPolicy = control_policy(config.service.control_group)
+        except ValueError as error:
+            raise ConfigError(
+                "service.control_group", config.service.control_group, str(error)
+            ) from None
+        self._unprivileged = 0  # connections open from outside the control group
         self.log_root = default_log_root(config, None)
         self.notifier = Notifier()
         self.names = [v.name for v in config.vehicles]
@@ -153,14 +179,16 @@ class Service:
                     "service.control_socket", str(self.socket), "exists and is not a socket"
                 )
             self.socket.unlink()  # a stale socket from a killed run
-        previous = os.umask(0o117)
+        # anyone who can reach it may connect (its directory decides who can): status
+        # for all, commands by the peer's credentials (``control_socket``)
+        previous = os.umask(0o111)
         try:
             server = await asyncio.start_unix_server(
                 self._client, path=str(self.socket), limit=MAX_REQUEST_BYTES
             )
         finally:
             os.umask(previous)
-        os.chmod(self.socket, 0o660)
+        os.chmod(self.socket, 0o666)
         return server
 
     async def _shutdown(self, server: asyncio.AbstractServer) -> None:
@@ -190,28 +218,75 @@ class Service:
 
     async def _client(self, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
         try:
-            while not reader.at_eof():
-                try:
-                    line = await reader.readline()
-                except (asyncio.LimitOverrunError, ValueError):
-                    await self._answer(writer, {"ok": False, "error": "request too long"})
-                    break
-                if not line:
-                    break
-                try:
-                    request = json.loads(line)
-                    if not isinstance(request, dict):
-                        raise ValueError
-                except ValueError:
-                    await self._answer(
-                        writer, {"ok": False, "error": "a request is one JSON object"}
-                    )
-                    continue
-                await self._answer(writer, await self.handle(request))
-        except (ConnectionError, asyncio.IncompleteReadError):
+            peer = peer_of(writer.get_extra_info("socket"))
+        except OSError as error:  # no credentials: nothing is answered
+            log.warning("control_peer_unknown", error=str(error))
+            writer.close()
+            return
+        privileged = self.policy.may_command(peer)
+        if not privileged:
+            if self._unprivileged >= UNPRIVILEGED_CONNECTIONS:
+                log.warning("control_connections_refused", uid=peer.uid, pid=peer.pid)
+                writer.close()
+                return
+            self._unprivileged += 1
+        try:
+            await self._serve_peer(reader, writer, peer, privileged)
+        except (ConnectionError, asyncio.IncompleteReadError, TimeoutError):
             pass
         finally:
+            if not privileged:
+                self._unprivileged -= 1
             writer.close()
+
+    async def _serve_peer(
+        self,
+        reader: asyncio.StreamReader,
+        writer: asyncio.StreamWriter,
+        peer: Peer,
+        privileged: bool,
+    ) -> None:
+        while not reader.at_eof():
+            try:
+                if privileged:
+                    line = await reader.readline()
+                else:  # a status is one line at once; an idle connection is let go
+                    line = await asyncio.wait_for(reader.readline(), UNPRIVILEGED_IDLE_S)
+            except (asyncio.LimitOverrunError, ValueError):
+                await self._answer(writer, {"ok": False, "error": "request too long"})
+                break
+            if not line:
+                break
+            try:
+                request = json.loads(line)
+                if not isinstance(request, dict):
+                    raise ValueError
+            except ValueError:
+                await self._answer(writer, {"ok": False, "error": "a request is one JSON object"})
+                continue
+            await self._answer(writer, await self._authorised(request, peer))
+
+    async def _authorised(self, request: dict, peer: Peer) -> dict:
+        """The request's answer if its peer may ask it, else the refusal naming its uid;
+        either way the command is logged with who asked (status, polled, at debug)."""
+        command = request.get("command")
+        refused = self.policy.refusal(command, peer)
+        fields = {
+            "command": _loggable(command),
+            "vehicle": _loggable(request.get("vehicle")),
+            "uid": peer.uid,
+            "gid": peer.gid,
+            "pid": peer.pid,
+            "allowed": refused is None,
+        }
+        if refused is not None:
+            log.warning("control_command", **fields)
+            return {"ok": False, "error": refused}
+        if command == "status":
+            log.debug("control_command", **fields)
+        else:
+            log.info("control_command", **fields)
+        return await self.handle(request)
 
     async def _answer(self, writer: asyncio.StreamWriter, answer: dict) -> None:
         writer.write((json.dumps(answer) + "\n").encode())

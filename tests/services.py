@@ -8,12 +8,43 @@ import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 
 from flights import EXECUTABLE, emulator_command, free_udp_port, read_csv
 
 from madrc_offboard import control_socket
+
+ROOT = Path(__file__).resolve().parents[1]
+_INTERPRETERS: dict[str, str] = {}
+
+
+def python_for(user: str) -> str:
+    """A Python that ``user`` may run, of this one's version: this one, else the system's
+    (a virtual environment under /root is closed to other users). The CLI's socket
+    commands need nothing but the standard library and this checkout."""
+    if user in _INTERPRETERS:
+        return _INTERPRETERS[user]
+    version = f"python{sys.version_info.major}.{sys.version_info.minor}"
+    candidates = [sys.executable, os.path.realpath(sys.executable)]
+    candidates += [f"{d}/{version}" for d in ("/usr/local/bin", "/usr/bin")]
+    for candidate in candidates:
+        try:
+            probe = subprocess.run(
+                [candidate, "-c", "import sys; print(sys.version_info[:2])"],
+                capture_output=True,
+                text=True,
+                user=user,
+                cwd="/",
+                timeout=30,
+            )
+        except OSError:
+            continue
+        if probe.returncode == 0 and probe.stdout.strip() == str(sys.version_info[:2]):
+            _INTERPRETERS[user] = candidate
+            return candidate
+    raise AssertionError(f"no {version} that {user} may run (tried {', '.join(candidates)})")
 
 
 async def wait_until(condition, timeout_s: float, what: str) -> None:
@@ -73,10 +104,12 @@ class Daemon:
         clock: str = "vehicle",
         env: dict | None = None,
         service: str = "",
+        socket: Path | None = None,
     ) -> None:
-        """``service``: more keys of the service section (``workers: 2``)."""
+        """``service``: more keys of the service section (``workers: 2``); ``socket``:
+        where the control socket goes (default: in ``tmp_path``)."""
         self.tmp_path = tmp_path
-        self.socket = tmp_path / "control.sock"
+        self.socket = socket or tmp_path / "control.sock"
         lines = [
             f"service: {{clock: {clock}, control_socket: {self.socket}, "
             f"log_dir: {tmp_path / 'flights'}{', ' + service if service else ''}}}",
@@ -120,6 +153,27 @@ class Daemon:
             text=True,
             timeout=timeout_s,
         )
+
+    def cli_as(
+        self, user: str, group: str, extra_groups: list, *args: str, timeout_s: float = 30.0
+    ) -> tuple[subprocess.CompletedProcess, int]:
+        """The CLI run as another user (its primary and supplementary groups given): what
+        it printed, with the pid it ran as. The socket must be reachable by that user."""
+        interpreter = python_for(user)
+        process = subprocess.Popen(
+            [interpreter, "-m", "madrc_offboard", *args, "--socket", str(self.socket)],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            user=user,
+            group=group,
+            extra_groups=extra_groups,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            cwd="/",
+        )
+        stdout, stderr = process.communicate(timeout=timeout_s)
+        done = subprocess.CompletedProcess(process.args, process.returncode, stdout, stderr)
+        return done, process.pid
 
     def status(self, vehicle: str | None = None) -> dict:
         """The daemon's status, asked over its control socket as the CLI asks it. Polls go

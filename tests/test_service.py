@@ -29,7 +29,7 @@ def test_a_flight_through_the_socket(tmp_path, vehicles):
     alpha = vehicles("alpha")
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
     try:
-        assert stat.S_IMODE(os.stat(daemon.socket).st_mode) == 0o660
+        assert stat.S_IMODE(os.stat(daemon.socket).st_mode) == 0o666  # status for anyone
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
         mission = tmp_path / "long.yaml"
         mission.write_text(LONG)

@@ -25,7 +25,6 @@ Residuals of neighbouring samples are correlated, so these are lower bounds.
 
 from __future__ import annotations
 
-import csv
 import json
 import math
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ import numpy as np
 from scipy import optimize
 
 from ..control.thrust_map import ThrustModel
+from ..flight_report import read_control
 from ..mavlink import mavutil  # MAVLink 2 before pymavlink parses anything
 
 FLYING_PHASE = "flying"
@@ -87,10 +87,9 @@ def load_flight(directory: Path, our_system_id: int = 255) -> FlightRecord:
     for path in (control_path, tlog_path):
         if not path.is_file():
             raise IdentifyError(f"{directory}: no {path.name} (not a flight log directory)")
-    with control_path.open(newline="") as handle:
-        rows = [
-            r for r in csv.DictReader(handle) if r.get("vehicle_time_s") and r.get("cmd_thrust")
-        ]
+    rows = [
+        r for r in read_control(control_path) if r.get("vehicle_time_s") and r.get("cmd_thrust")
+    ]
     if not rows:
         raise IdentifyError(
             f"{control_path}: no tick with a command and a vehicle time{_ending(directory)}"
