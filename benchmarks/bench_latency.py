@@ -18,8 +18,10 @@ emulator's clock: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received) i
 from __future__ import annotations
 
 import asyncio
+import shutil
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -83,7 +85,8 @@ def _stamping():
 
 async def _fly(port: int) -> None:
     config = parse_config(f'vehicles: [{{name: bench, connect: "udpin:127.0.0.1:{port}"}}]\n')
-    agent = VehicleAgent(config.vehicles[0], config, None)
+    logs = Path(tempfile.mkdtemp(prefix="bench-latency-"))  # as the daemon: with its logs
+    agent = VehicleAgent(config.vehicles[0], config, logs)
     await agent.start()
     for _ in range(500):
         if agent.heartbeat is not None and agent.sample is not None:
@@ -95,6 +98,7 @@ async def _fly(port: int) -> None:
         await agent.land()
     finally:
         await agent.stop()
+        shutil.rmtree(logs, ignore_errors=True)
 
 
 def main() -> None:

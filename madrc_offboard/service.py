@@ -55,8 +55,9 @@ UNPRIVILEGED_IDLE_S = 10.0
 
 
 def _loggable(value: object) -> object:
-    """A request's field as the log shows it: short, whatever a client put there."""
-    if value is None or (isinstance(value, str) and len(value) <= 64):
+    """A request's field as the log shows it: short and on one line, whatever a client
+    (anyone, for a refused command) put there."""
+    if value is None or (isinstance(value, str) and len(value) <= 64 and value.isprintable()):
         return value
     return repr(value)[:64]
 

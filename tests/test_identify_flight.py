@@ -147,6 +147,7 @@ def test_identify_connect_flies_then_fits_and_the_tlog_has_the_fits_messages(tmp
     counts = {"ATTITUDE": 0, "LOCAL_POSITION_NED": 0, "SET_ATTITUDE_TARGET": 0}
     while (message := log.recv_match(type=list(counts))) is not None:
         counts[message.get_type()] += 1
+    log.close()  # else its file is closed by the collector: a ResourceWarning, an error here
     assert min(counts.values()) > 1000, counts  # 50 Hz over the flight, in and out
     # `report` reads the identification flight's log too (ident_segment is text)
     report = subprocess.run(
