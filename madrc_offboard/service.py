@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import math
 import os
 import stat
 import time
@@ -47,11 +48,14 @@ LISTED = {
     "mission_stop": "holding",
     "land": "landing",
 }
-# a local user outside the control group may only read status: what its connections
-# may hold of the daemon (file descriptors, memory) is bounded, so that it cannot crowd
-# out the operators
+# a local user outside the control group may only read status, and what it may take
+# of the daemon is bounded so that it cannot crowd out the operators or the control
+# loops: connections (file descriptors, memory), the time one may sit idle or leave an
+# answer unread, and the rate of the requests of all of them together (a status walks
+# every vehicle, on every worker)
 UNPRIVILEGED_CONNECTIONS = 16
 UNPRIVILEGED_IDLE_S = 10.0
+UNPRIVILEGED_EVERY_S = 0.05
 
 
 def _loggable(value: object) -> object:
@@ -73,6 +77,8 @@ class Service:
                 "service.control_group", config.service.control_group, str(error)
             ) from None
         self._unprivileged = 0  # connections open from outside the control group
+        self._unprivileged_turn = asyncio.Lock()  # their requests, one at a time …
+        self._unprivileged_last = -math.inf  # … UNPRIVILEGED_EVERY_S apart
         self.log_root = default_log_root(config, None)
         self.notifier = Notifier()
         self.names = [v.name for v in config.vehicles]
@@ -247,12 +253,10 @@ class Service:
         peer: Peer,
         privileged: bool,
     ) -> None:
+        bound = None if privileged else UNPRIVILEGED_IDLE_S
         while not reader.at_eof():
-            try:
-                if privileged:
-                    line = await reader.readline()
-                else:  # a status is one line at once; an idle connection is let go
-                    line = await asyncio.wait_for(reader.readline(), UNPRIVILEGED_IDLE_S)
+            try:  # an outsider's status is one line at once; an idle one is let go
+                line = await asyncio.wait_for(reader.readline(), bound)
             except (asyncio.LimitOverrunError, ValueError):
                 await self._answer(writer, {"ok": False, "error": "request too long"})
                 break
@@ -263,9 +267,23 @@ class Service:
                 if not isinstance(request, dict):
                     raise ValueError
             except ValueError:
-                await self._answer(writer, {"ok": False, "error": "a request is one JSON object"})
-                continue
-            await self._answer(writer, await self._authorised(request, peer))
+                answer = {"ok": False, "error": "a request is one JSON object"}
+            else:
+                if privileged:
+                    answer = await self._authorised(request, peer)
+                else:
+                    answer = await self._paced(request, peer)
+            await asyncio.wait_for(self._answer(writer, answer), bound)
+
+    async def _paced(self, request: dict, peer: Peer) -> dict:
+        """An outsider's request: after every other outsider's, UNPRIVILEGED_EVERY_S
+        after the last one."""
+        async with self._unprivileged_turn:
+            wait_s = self._unprivileged_last + UNPRIVILEGED_EVERY_S - time.monotonic()
+            if wait_s > 0:
+                await asyncio.sleep(wait_s)
+            self._unprivileged_last = time.monotonic()
+            return await self._authorised(request, peer)
 
     async def _authorised(self, request: dict, peer: Peer) -> dict:
         """The request's answer if its peer may ask it, else the refusal naming its uid;

@@ -7,19 +7,29 @@ root), an emulator as the vehicle."""
 from __future__ import annotations
 
 import grp
+import json
 import os
 import pwd
 import shutil
 import socket
 import stat
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
 from services import Daemon
 
-from madrc_offboard.control_socket import OVERFLOW_ID, ControlPolicy, Peer, control_policy
+from madrc_offboard.control_socket import (
+    OVERFLOW_ID,
+    READ_ONLY,
+    ControlPolicy,
+    Peer,
+    control_policy,
+)
 from madrc_offboard.errors import ConfigError
+from madrc_offboard.fleet import COMMANDS
+from madrc_offboard.service import UNPRIVILEGED_CONNECTIONS, UNPRIVILEGED_EVERY_S
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="runs the CLI as other users")
 
@@ -110,36 +120,68 @@ def test_a_non_member_may_read_status_but_not_move_the_vehicle(
         assert event["level"] == ("info" if allowed else "warning")
 
 
+def _as_nobody_holding_connections(path: Path, report, proceed) -> None:
+    """In a forked child: drop to nobody, open 40 connections, ask status on each, ask
+    10 at once on one that answered; report what came back, hold them all until told."""
+    os.setgroups([])
+    os.setgid(OVERFLOW_ID)
+    os.setuid(OVERFLOW_ID)
+    held, answered = [], []
+    for _ in range(40):
+        client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
+        client.settimeout(10.0)
+        client.connect(str(path))
+        held.append(client)
+    for client in held:
+        try:
+            client.sendall(b'{"command": "status"}\n')
+            reply = client.makefile("rb").readline()
+            if reply.startswith(b'{"ok": true'):
+                answered.append(client)
+        except OSError:  # closed by the daemon: one too many
+            pass
+    started = time.monotonic()
+    answered[0].sendall(b'{"command": "status"}\n' * 10)
+    replies = answered[0].makefile("rb")
+    assert all(replies.readline().startswith(b'{"ok": true') for _ in range(10))
+    report.write(json.dumps({"answered": len(answered), "ten_s": time.monotonic() - started}))
+    report.close()
+    proceed.read()
+
+
 def test_outsiders_cannot_crowd_out_the_operators(tmp_path, vehicles, reachable_socket):
-    """A user outside the group may hold only a few idle connections; root still gets in."""
+    """A user outside the group may hold only a few connections, and its requests are
+    paced; root is not counted among them and gets in meanwhile."""
     alpha = vehicles("alpha")
     daemon = Daemon(tmp_path, {"alpha": alpha.port}, socket=reachable_socket).start()
-    held = []
     try:
+        child_out, parent_in = os.pipe()
+        parent_out, child_in = os.pipe()
         pid = os.fork()
-        if pid == 0:  # a child that drops to nobody and opens many connections
+        if pid == 0:
+            code = 0
             try:
-                os.setgroups([])
-                os.setgid(OVERFLOW_ID)
-                os.setuid(OVERFLOW_ID)
-                answered = 0
-                for _ in range(40):
-                    client = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-                    client.settimeout(5.0)
-                    client.connect(str(reachable_socket))
-                    held.append(client)
-                for client in held:
-                    try:
-                        client.sendall(b'{"command": "status"}\n')
-                        answered += client.recv(65536).startswith(b'{"ok": true')
-                    except OSError:  # closed by the daemon: one too many
-                        pass
-                os._exit(answered)
+                os.close(child_out)
+                os.close(child_in)
+                _as_nobody_holding_connections(
+                    reachable_socket, os.fdopen(parent_in, "w"), os.fdopen(parent_out)
+                )
             except BaseException:
-                os._exit(255)
+                code = 1
+            os._exit(code)
+        os.close(parent_in)
+        os.close(parent_out)
+        with os.fdopen(child_out) as report, os.fdopen(child_in, "w") as proceed:
+            seen = json.loads(report.read() or "{}")
+            assert seen.get("answered") == UNPRIVILEGED_CONNECTIONS, seen
+            assert seen["ten_s"] >= 9 * UNPRIVILEGED_EVERY_S, seen  # paced
+            status = daemon.cli("status")  # while the outsider holds all it may
+            assert status.returncode == 0, status.stderr
+            landing = daemon.cli("land")
+            assert landing.returncode == 3 and "no vehicle is in the air" in landing.stderr
+            proceed.write("done")
         _, code = os.waitpid(pid, 0)
-        assert os.WEXITSTATUS(code) == 16  # service.UNPRIVILEGED_CONNECTIONS answered
-        assert daemon.cli("status").returncode == 0  # root is not counted among them
+        assert os.WEXITSTATUS(code) == 0
     finally:
         assert daemon.stop() == 0
     assert any(e.get("event") == "control_connections_refused" for e in daemon.events())
@@ -149,6 +191,7 @@ def test_the_policy():
     policy = ControlPolicy(daemon_uid=990, gid=991, group="madrc-offboard")
     outsider = Peer(pid=7, uid=1000, gid=1000, groups=(100, 27))
     assert policy.refusal("status", outsider) is None
+    assert READ_ONLY == {"status"} and READ_ONLY <= set(COMMANDS)  # a new one is a decision
     for command in ("takeoff", "land", "kill", "mission_start", "mission_stop", "reboot", None):
         assert "uid 1000 (pid 7)" in policy.refusal(command, outsider)
     assert policy.refusal(["status"], outsider)  # not a string: not read-only
