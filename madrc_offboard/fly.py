@@ -33,6 +33,7 @@ EXIT_CODES = {
     Ending.NOT_DISARMED: 11,
     Ending.FAILED: 12,
     Ending.OSCILLATION: 13,
+    Ending.SPOOFED: 15,  # 14 is identify's: its flight incomplete
 }
 DISCOVERY_S = 30.0
 

@@ -11,6 +11,8 @@ The rules, in the order they are checked:
 1. someone else's flight (IDLE, FOREIGN, RELEASED) is over once the vehicle is
    heard disarmed;
 2. no HEARTBEAT for safety.link_lost_s: the flight ends LINK_LOST;
+   a second sender proven behind the vehicle's address (``impostor``): no position
+   of that link is flown; the autopilot lands it on its own estimate (SPOOFED);
 3. disarmed under us: a landing if it was on the ground, else DISARMED;
 4. out of our mode: PILOT_TOOK_OVER, not fought (in the air: on the ground after
    touchdown, the touchdown may have handed it to the autopilot's landing itself);
@@ -75,6 +77,7 @@ class Ending(StrEnum):
     DISARMED = "DISARMED"
     KILLED = "KILLED"
     SIGTERM = "SIGTERM"
+    SPOOFED = "SPOOFED"  # a second sender behind the vehicle's address: the autopilot lands it
     OSCILLATION = "OSCILLATION"  # a sustained oscillation: held on conservative gains, landed
     NOT_DISARMED = "NOT_DISARMED"  # down, but the autopilot would not disarm: its landing has it
     FAILED = "FAILED"  # an error in this service: the autopilot's landing has it, the reason says
@@ -120,6 +123,7 @@ class Situation:
     reference_position_ned_m: np.ndarray | None  # where the reference is going
     reference_idle: bool
     ground_down_m: float  # the take-off point's down coordinate
+    impostor: str | None = None  # why the link is held to carry a second sender
     # (roll, pitch) in rad of the last setpoint the core flew, None when it flies none
     command_tilt_rad: tuple[float, float] | None = None
 
@@ -165,6 +169,14 @@ def supervise(
     if not s.link_up:
         reason = f"no HEARTBEAT for {safety.link_lost_s:g} s"
         return watch, (Action(Do.FINISH, Ending.LINK_LOST, reason, release=True),)
+    if s.impostor is not None and s.phase != Phase.TOUCHDOWN:
+        if s.phase == Phase.PRESTREAM:  # not armed: nothing to land
+            return watch, (Action(Do.FINISH, Ending.SPOOFED, s.impostor),)
+        reason = f"{s.impostor}: the autopilot lands it"
+        return watch, (
+            Action(Do.HAND_OVER),
+            Action(Do.FINISH, Ending.SPOOFED, reason, release=True),
+        )
     if s.phase == Phase.PRESTREAM:
         return watch, ()
     if not s.armed and s.our_mode is not None:

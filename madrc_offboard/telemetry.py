@@ -7,7 +7,11 @@ is not finite, or further than the safety's speed bound allows from the last
 one, is refused and counted), the ATTITUDE, the landed state, the health
 (SYS_STATUS, ArduPilot's EKF_STATUS_REPORT), PARAM_VALUEs asked for, and the
 rate the position stream really comes at (vehicles give what they give: PX4
-streams LOCAL_POSITION_NED at ~30 Hz on its offboard link).
+streams LOCAL_POSITION_NED at ~30 Hz on its offboard link). It watches for a second
+sender behind the vehicle's address (``impostor``): a frame out of its sender's
+sequence series is not used; a position off the stream's own track is held back
+until the next one shows what it was; once a mixture is proven, no position is used
+until CLEAR_S without evidence has passed.
 
 It knows nothing of flights: ``on_message`` returns what happened (``News``) and
 the agent decides what it means.
@@ -21,6 +25,7 @@ from enum import Enum
 
 import numpy as np
 
+from . import impostor
 from .mavlink import mavlink
 
 PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
@@ -33,6 +38,7 @@ class News(Enum):
     POSITION_REFUSED = "position_refused"
     ATTITUDE = "attitude"
     TEXT = "text"
+    IMPOSTOR = "impostor"  # a second sender is proven: ``Telemetry.impostor`` says why
 
 
 @dataclass(frozen=True)
@@ -62,10 +68,36 @@ class Telemetry:
         self.samples_refused = 0
         self.last_refusal = ""
         self._seq = 0
+        self._series: dict[tuple[int, int], impostor.SeriesWatch] = {}
+        self._track = impostor.TrackWatch()
+        self._evidence = impostor.Evidence()
+        self.out_of_series = 0  # frames that fit no sequence series of their sender
+        self.reused_seq = 0  # frames whose number was used already, with other contents
+        self.position_outliers = 0  # held-back positions the next sample showed to be foreign
+
+    @property
+    def impostor(self) -> str | None:
+        """Why the link is held to carry a second sender, or None."""
+        return self._evidence.proven
 
     # --- in ------------------------------------------------------------------------------
 
     def on_message(self, message, arrived: float) -> News | None:
+        key = (message.get_srcSystem(), message.get_srcComponent())
+        series = self._series.get(key)
+        if series is None:
+            series = self._series[key] = impostor.SeriesWatch()
+        seen, evident = series.observe(message.get_seq(), message.get_crc(), arrived)
+        if self._evidence.proven is not None:
+            self._evidence.clear_if_quiet(arrived)
+        if seen is not impostor.Seen.IN_SERIES:
+            if seen is impostor.Seen.FOREIGN:
+                self.out_of_series += 1
+            else:
+                self.reused_seq += 1
+            if evident and self._evidence.add("series", arrived):
+                return News.IMPOSTOR
+            return None  # not the vehicle's, as far as anyone can tell: not used
         kind = message.get_type()
         if kind == "HEARTBEAT":
             first = self.heartbeat is None
@@ -107,6 +139,22 @@ class Telemetry:
             limit = self.max_speed_m_s * elapsed + PLAUSIBLE_SLACK_M
             if jump > limit or math.sqrt(vx * vx + vy * vy + vz * vz) > self.max_speed_m_s:
                 return self._refuse(f"jump of {jump:.2f} m in {elapsed:.3f} s")
+        accept, evident = self._track.observe(
+            impostor.TrackPoint((x, y, z), (vx, vy, vz), message.time_boot_ms, arrived)
+        )
+        if evident:
+            self.position_outliers += 1
+            if self._evidence.add("track", arrived):
+                self._refuse(self._evidence.proven)
+                return News.IMPOSTOR
+        if self._evidence.proven is not None:
+            return self._refuse(self._evidence.proven)
+        if self._evidence.suspect(arrived):
+            window_s = impostor.EVIDENCE_WINDOW_S
+            return self._refuse(f"a sign of a second sender within the last {window_s:g} s")
+        if not accept:
+            off_m = self._track.threshold_m()
+            return self._refuse(f"held back: more than {off_m:.2f} m off the stream's track")
         position = np.array((x, y, z), dtype=float)
         velocity = np.array((vx, vy, vz), dtype=float)
         self._seq += 1

@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 import structlog
 
-from . import procedures
+from . import impostor, procedures
 from .autopilots import Dialect, detect, dialect_for
 from .clock import VEHICLE_SILENT_S, TickClock
 from .commands import Commander, FlightRefused
@@ -357,6 +357,14 @@ class VehicleAgent:
                     why=self.telemetry.last_refusal,
                     refused=refused,
                 )
+        elif news is News.IMPOSTOR:
+            self.counters["samples_refused"] = self.telemetry.samples_refused
+            self._event(
+                "second_sender",
+                level="error",
+                why=self.telemetry.impostor,
+                **self._impostor_counters(),
+            )
         elif news is News.TEXT:
             self._event("vehicle_says", text=message.text.rstrip("\t"))  # PX4 ends them with a tab
         elif news is News.FIRST_HEARTBEAT:
@@ -861,6 +869,7 @@ class VehicleAgent:
             reference_position_ned_m=None if shaper is None else shaper.position,
             reference_idle=shaper is None or shaper.idle,
             ground_down_m=self.ground_down_m,
+            impostor=self.telemetry.impostor,
             command_tilt_rad=(self.last_command[0], self.last_command[1])
             if self.phase == Phase.FLYING and self.state is not None
             else None,
@@ -996,6 +1005,7 @@ class VehicleAgent:
             Ending.LINK_LOST,
             Ending.PILOT_TOOK_OVER,
             Ending.POSITION_LOST,
+            Ending.SPOOFED,
             Ending.DISARMED,
             Ending.FAILED,
             Ending.NOT_DISARMED,  # still armed outweighs why it landed (exit 11, not 13 or 5)
@@ -1109,6 +1119,11 @@ class VehicleAgent:
                 f"(0, {self.config.safety.ceiling_m}] (safety.ceiling_m)"
             )
         self._require_link()
+        if self.telemetry.impostor is not None:
+            raise FlightRefused(
+                f"{self.name}: {self.telemetry.impostor}; no take-off until "
+                f"{impostor.CLEAR_S:g} s without a sign of it (or sign the link: README, Signing)"
+            )
         if self.armed:
             raise FlightRefused(f"{self.name}: already armed by someone else")
         if self.sample is not None:
@@ -1456,8 +1471,17 @@ class VehicleAgent:
             "ending": str(self.ending) if self.ending else None,
             "reason": self.ending_reason or None,
             "loop": self._loop_figures(now),
-            "counters": {**self.counters, **self.link.counters},
+            "impostor": self.telemetry.impostor,
+            "counters": {**self.counters, **self.link.counters, **self._impostor_counters()},
             "flight_log": None if self.flight is None else str(self.flight.directory),
+        }
+
+    def _impostor_counters(self) -> dict:
+        telemetry = self.telemetry
+        return {
+            "out_of_series": telemetry.out_of_series,
+            "reused_seq": telemetry.reused_seq,
+            "position_outliers": telemetry.position_outliers,
         }
 
     def _loop_figures(self, now: float) -> dict:

@@ -3,10 +3,13 @@ daemon killed and restarted in flight, and sd_notify against a real NOTIFY_SOCKE
 
 import itertools
 import math
+import os
 import signal
 import socket
+import struct
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from services import Daemon
@@ -338,3 +341,101 @@ def test_hostile_datagrams_to_the_daemon(tmp_path, vehicles):
         assert daemon.stop() == 0
     hover = [r for r in alpha.truth if float(r["down_m"]) < -0.95]
     assert max(abs(float(r["north_m"])) for r in hover) < 0.05
+
+
+def _udp_port_of(pid: int) -> int:
+    """The local port of the (one) UDP socket process ``pid`` holds."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        target = os.readlink(fd)
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            return int(fields[1].split(":")[1], 16)
+    raise AssertionError(f"process {pid} holds no UDP socket")
+
+
+def _forged_udp(source: tuple[str, int], target: tuple[str, int], payload: bytes) -> bytes:
+    """An IPv4 datagram from ``source`` (forged) to ``target``: the kernel fills the IP
+    checksum and length; a UDP checksum of 0 means none (RFC 768)."""
+    header = struct.pack(
+        "!BBHHHBBH4s4s",
+        0x45,
+        0,
+        20 + 8 + len(payload),
+        0,
+        0,
+        64,
+        socket.IPPROTO_UDP,
+        0,
+        socket.inet_aton(source[0]),
+        socket.inet_aton(target[0]),
+    )
+    udp = struct.pack("!HHHH", source[1], target[1], 8 + len(payload), 0)
+    return header + udp + payload
+
+
+def test_forged_positions_from_the_vehicles_own_address(tmp_path, vehicles):
+    """The issue's attack (issue 10): a second program forges the vehicle's own source
+    address and port and sends plausible, unsigned LOCAL_POSITION_NED 30 cm off the
+    truth. It is not flown: the two sequence series prove a second sender, and the
+    vehicle is handed to the autopilot's landing (SPOOFED) with the reason; a take-off
+    is refused while the link carries it."""
+    from madrc_offboard.mavlink import mavlink as dialect
+
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    raw = socket.socket(socket.AF_INET, socket.SOCK_RAW, socket.IPPROTO_RAW)
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        _hover(daemon, 1.0)
+        vehicle_address = ("127.0.0.1", _udp_port_of(alpha.process.pid))
+        daemon_address = ("127.0.0.1", alpha.port)
+        forger = dialect.MAVLink(None, srcSystem=1, srcComponent=1)
+        forger.WIRE_PROTOCOL_VERSION = "2.0"
+        forger.seq = 128
+        stop = threading.Event()
+
+        def attack() -> None:
+            boot_ms, position = 0, [0.0, 0.0, -1.0]
+            while not stop.is_set():
+                seen = daemon.vehicle("alpha")["position_ned_m"]
+                position = seen or position
+                for _ in range(5):  # 50 Hz, 30 cm north of where the vehicle says it is
+                    boot_ms += 20
+                    forged = dialect.MAVLink_local_position_ned_message(
+                        boot_ms, position[0] + 0.3, position[1], position[2], 0.0, 0.0, 0.0
+                    ).pack(forger)
+                    raw.sendto(_forged_udp(vehicle_address, daemon_address, forged), daemon_address)
+                    time.sleep(0.02)
+
+        attacker = threading.Thread(target=attack, daemon=True)
+        attacker.start()
+        try:
+            daemon.wait(lambda: daemon.vehicle("alpha")["phase"] != "flying", 10, "the hand-over")
+            status = daemon.vehicle("alpha")
+            assert status["ending"] == "SPOOFED", status
+            assert "second sender" in status["reason"]
+            assert status["impostor"] is not None
+            counters = status["counters"]
+            assert counters["out_of_series"] + counters["reused_seq"] >= 3
+            assert counters["samples_refused"] > 0
+            daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
+            refused = daemon.cli("takeoff", "--alt", "1.0")
+            assert refused.returncode == 3 and "second sender" in refused.stderr
+        finally:
+            stop.set()
+            attacker.join()
+    finally:
+        raw.close()
+        assert daemon.stop() == 0
+    events = [e for e in daemon.events() if e.get("event") == "second_sender"]
+    assert len(events) == 1 and "sequence series" in events[0]["why"], daemon.stderr[-3000:]
+    truth = alpha.truth
+    airborne = [r for r in truth if float(r["down_m"]) < -0.5]
+    # never thrown: the issue measured 4.3 m before; the autopilot's landing holds it
+    assert max(abs(float(r["north_m"])) for r in airborne) < 0.1
+    assert abs(float(truth[-1]["down_m"])) < 0.05  # down on the ground
