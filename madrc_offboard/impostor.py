@@ -31,7 +31,9 @@ from dataclasses import dataclass
 from enum import Enum
 
 WINDOW = 64  # sequence numbers behind the newest that may still arrive (late, or twice)
-RESYNC_GAP_S = 0.5  # after this silence a series may start anywhere (blackout, reboot)
+RESYNC_GAP_S = 0.5  # after this silence a series may start anywhere (blackout, reboot) …
+RESYNC_SHARE = 0.5  # … or after a silence of half the time the numbers skipped take
+INTERVAL_SMOOTHING = 0.05  # share of each new frame interval in the mean
 ADOPT_S = 0.5  # a new series whose predecessor has been silent this long replaces it
 EVIDENCE_WINDOW_S = 2.0
 SERIES_EVIDENCE = 3  # out-of-series frames while the main series goes on, or reused numbers
@@ -62,32 +64,38 @@ class SeriesWatch:
         self.other_head: int | None = None  # a second series, if one has shown up
         self.other_since = -math.inf
         self.other_at = -math.inf
+        self.mean_interval_s: float | None = None  # between the series' frames
 
     def observe(self, seq: int, crc: int | None, now: float) -> tuple[Seen, bool]:
         """What frame ``seq`` (with checksum ``crc``) is; and whether it is evidence of a
         second sender (an out-of-series frame while the main series also goes on, or a
         reused number)."""
         head = self.head
-        if head is None or (now - self.head_at > RESYNC_GAP_S and self.other_head is None):
+        if head is None:
             self._restart(seq, crc, now)
             return Seen.IN_SERIES, False
         ahead = (seq - head) & 0xFF
         if 1 <= ahead <= WINDOW:
             self._advance(seq, crc, ahead, now)
             return Seen.IN_SERIES, False
+        behind = (head - seq) & 0xFF
+        recent = behind < WINDOW
+        if self._silent_for(ahead or 256, now):  # lost on the way, or restarted
+            self._restart(seq, crc, now)
+            return Seen.IN_SERIES, False
+        if recent and seq in self.holes:  # late: reordered on the way
+            self.holes.discard(seq)
+            self.contents[seq] = crc
+            return Seen.IN_SERIES, False
+        if recent and seq in self.contents and self.contents[seq] == crc:  # twice
+            return Seen.IN_SERIES, False
+        if self.other_head is not None and now - self.other_at > RESYNC_GAP_S:
+            self.other_head = None  # an old stray: forgotten
         other = self.other_head
         if other is not None and 1 <= (seq - other) & 0xFF <= WINDOW:
-            return self._other(seq, crc, now)  # before the old numbers: it may replace them
-        behind = (head - seq) & 0xFF
-        if behind < WINDOW:
-            if seq in self.holes:
-                self.holes.discard(seq)
-                self.contents[seq] = crc
-                return Seen.IN_SERIES, False
-            if seq in self.contents:
-                if self.contents[seq] == crc:
-                    return Seen.IN_SERIES, False
-                return Seen.REUSED, True
+            return self._other(seq, crc, now)  # before the used numbers: it may replace them
+        if recent and seq in self.contents:
+            return Seen.REUSED, True
         return self._other(seq, crc, now)
 
     def _other(self, seq: int, crc: int | None, now: float) -> tuple[Seen, bool]:
@@ -99,11 +107,21 @@ class SeriesWatch:
                 return Seen.IN_SERIES, False
             # evidence only while the main series lives on beside it
             return Seen.FOREIGN, self.head_at > self.other_since
-        if now - self.head_at > RESYNC_GAP_S:
-            self._restart(seq, crc, now)
-            return Seen.IN_SERIES, False
+        # a stray (a frame reordered from before we first heard this sender) or the
+        # first of a second series: evidence only once it goes on
         self.other_head, self.other_since, self.other_at = seq, now, now
-        return Seen.FOREIGN, other is not None and now - self.other_at < EVIDENCE_WINDOW_S
+        return Seen.FOREIGN, False
+
+    def _silent_for(self, skipped: int, now: float) -> bool:
+        """The series has been silent long enough for ``skipped`` numbers to have been
+        lost (a blackout, a stall: silence goes with a gap in the numbers), or for a
+        restart. A second sender speaks between the vehicle's frames, not after a
+        silence. In lockstep a simulated second passes in less than one of the wall's."""
+        silence_s = now - self.head_at
+        if silence_s > RESYNC_GAP_S:
+            return True
+        interval = self.mean_interval_s
+        return interval is not None and silence_s >= RESYNC_SHARE * skipped * interval
 
     def _restart(self, seq: int, crc: int | None, now: float) -> None:
         self.head, self.head_at = seq, now
@@ -113,6 +131,11 @@ class SeriesWatch:
 
     def _advance(self, seq: int, crc: int | None, ahead: int, now: float) -> None:
         head = self.head
+        interval = (now - self.head_at) / ahead
+        mean = self.mean_interval_s
+        self.mean_interval_s = (
+            interval if mean is None else mean + INTERVAL_SMOOTHING * (interval - mean)
+        )
         for step in range(1, ahead):
             self.holes.add((head + step) & 0xFF)
         self.head, self.head_at = seq, now

@@ -62,6 +62,18 @@ def test_one_sender_over_a_bad_link_is_one_series():
     assert evidence.proven is None
 
 
+def test_a_blackout_in_lockstep_is_a_gap_not_a_second_sender():
+    """In lockstep a simulated second of blackout passes in a fraction of a wall second:
+    the silence goes with the numbers skipped, at the series' own pace."""
+    interval_s = 0.002
+    before = [(k & 0xFF, k, k * interval_s) for k in range(300)]
+    resumed_at = before[-1][2] + 150 * interval_s  # 150 frames lost in 0.3 s
+    after = [((300 + 150 + k) & 0xFF, k, resumed_at + k * interval_s) for k in range(300)]
+    seen, evidence = _judge(before + after)
+    assert seen.count(Seen.IN_SERIES) == len(seen)
+    assert evidence.proven is None
+
+
 def test_a_restarted_sender_is_adopted_not_accused():
     before = _frames(300)  # numbers 0..43 of the last round are in use
     # a reboot: a second's silence, then the counter starts again at 0
