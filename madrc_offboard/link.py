@@ -29,7 +29,7 @@ from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 
-from .mavlink import mavlink, open_connection, pack, parse_datagram
+from .mavlink import decode_frames, mavlink, open_connection, pack, parse_datagram
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED,)
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS  # not an answer yet: the final ACK follows
@@ -185,7 +185,12 @@ class VehicleLink:
                 return
             if not data:
                 return
-            messages = parse_datagram(self.connection.mav, data, self._datagrams)
+            mav = self.connection.mav
+            messages = None
+            if self._datagrams and mav.signing.secret_key is None:  # a whole-frame fast path
+                messages = decode_frames(data)
+            if messages is None:  # anything unusual: pymavlink judges it
+                messages = parse_datagram(mav, data, self._datagrams)
             if messages is None:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1
                 continue

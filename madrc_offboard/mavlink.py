@@ -15,6 +15,11 @@ os.environ.setdefault("MAVLINK20", "1")
 
 from pymavlink import mavutil
 
+try:
+    from fastcrc.crc16 import mcrf4xx  # what pymavlink computes its CRC with, if present
+except ImportError:  # pragma: no cover - pymavlink requires fastcrc; without it, slower
+    mcrf4xx = None
+
 mavlink = mavutil.mavlink
 if mavlink.WIRE_PROTOCOL_VERSION != "2.0":  # pragma: no cover - depends on import order
     raise ImportError(
@@ -173,6 +178,89 @@ def reset_parser(mav) -> None:
     mav.buf_index = 0
     mav.expected_length = mavlink.HEADER_LEN_V1 + 2
     mav.have_prefix_error = False
+
+
+_decoders: dict[int, tuple | None] = {}
+
+
+def _decoder(message_id: int) -> tuple | None:
+    """(class, CRC_EXTRA byte, payload size, fields) of a message id, pymavlink's own
+    layout: each field's (start, length) in the unpacked payload, in the order the
+    class's constructor takes them (a length of 1 or a string: one value)."""
+    if message_id not in _decoders:
+        kind = mavlink.mavlink_map.get(message_id)
+        if kind is None:
+            _decoders[message_id] = None
+        else:
+            lengths, starts = kind.lengths, []
+            for order in kind.orders:
+                starts.append((sum(lengths[:order]), lengths[order]))
+            _decoders[message_id] = (
+                kind,
+                bytes((kind.crc_extra,)),
+                kind.unpacker.size,
+                tuple(starts),
+            )
+    return _decoders[message_id]
+
+
+def decode_frames(data: bytes) -> list | None:
+    """The messages of a datagram of whole, unsigned MAVLink 2 frames of known kinds with
+    good CRCs, decoded to what pymavlink's parser gives (fields, header, buffer, CRC);
+    None for anything else — a signed, truncated, corrupted or unknown frame, MAVLink 1,
+    a stray byte — which the caller hands to pymavlink, so that what is odd is judged
+    exactly as before. pymavlink's byte-by-byte parser costs ≈ 25 µs a frame; this, one
+    ``struct`` call and fastcrc's CRC-16/MCRF4XX (X.25, the one pymavlink uses).
+    tests/test_mavlink.py checks it against pymavlink on every message kind."""
+    if mcrf4xx is None:
+        return None
+    messages = []
+    start, size = 0, len(data)
+    while start < size:
+        if size - start < 12 or data[start] != 0xFD or data[start + 2] != 0:
+            return None
+        length = data[start + 1]
+        end = start + 12 + length
+        if end > size:
+            return None
+        message_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+        decoder = _decoder(message_id)
+        if decoder is None:
+            return None
+        kind, crc_extra, payload_size, fields = decoder
+        crc = data[end - 2] | data[end - 1] << 8
+        if mcrf4xx(data[start + 1 : end - 2] + crc_extra, 0xFFFF) != crc:
+            return None
+        payload = data[start + 10 : end - 2]
+        if length < payload_size:  # MAVLink 2 drops trailing zeros
+            payload += bytes(payload_size - length)
+        values = kind.unpacker.unpack(payload[:payload_size])
+        arguments = []
+        for first, count in fields:
+            value = values[first]
+            if isinstance(value, bytes):
+                value = value.rstrip(b"\0")
+            elif count > 1:
+                value = list(values[first : first + count])
+            arguments.append(value)
+        message = kind(*arguments)
+        frame = data[start:end]
+        message._signed = False
+        message._msgbuf = bytearray(frame)
+        message._payload = frame[6:-2]
+        message._crc = crc
+        message._header = mavlink.MAVLink_header(
+            message_id,
+            0,
+            data[start + 3],
+            length,
+            data[start + 4],
+            data[start + 5],
+            data[start + 6],
+        )
+        messages.append(message)
+        start = end
+    return messages
 
 
 def parse_datagram(mav, data: bytes, datagrams: bool) -> list | None:

@@ -12,10 +12,10 @@ byte-by-byte parser (≈ 30 µs a setpoint) were most of the emulator's time. He
   goes through pymavlink (``madrc_offboard.mavlink.pack``). Either way the
   sequence number advances.
 - ``lone_setpoint``: a datagram that is exactly one unsigned MAVLink 2
-  SET_ATTITUDE_TARGET frame with a good CRC decodes to the message pymavlink
-  would give (fields, source system and component). Anything else returns None:
-  the caller hands the datagram to pymavlink, so hostile or unusual input is
-  judged exactly as before.
+  SET_ATTITUDE_TARGET frame with a good CRC decodes (``madrc_offboard.mavlink.
+  decode_frames``, the daemon's fast path too) to the message pymavlink would give.
+  Anything else returns None: the caller hands the datagram to pymavlink, so hostile
+  or unusual input is judged exactly as before.
 
 tests/test_emulator_fleet.py checks both against pymavlink on random messages.
 """
@@ -25,7 +25,7 @@ from __future__ import annotations
 import operator
 import struct
 
-from madrc_offboard.mavlink import mavlink
+from madrc_offboard.mavlink import decode_frames, mavlink
 from madrc_offboard.mavlink import pack as pymavlink_pack
 
 try:
@@ -37,8 +37,6 @@ HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, 
 CRC = struct.Struct("<H")
 MAGIC_V2 = 0xFD
 SETPOINT = mavlink.MAVLink_set_attitude_target_message
-_SETPOINT_EXTRA = bytes((SETPOINT.crc_extra,))
-_SETPOINT_SIZE = SETPOINT.unpacker.size
 
 _plans: dict[type, tuple | None] = {}
 
@@ -87,25 +85,7 @@ def pack(mav, message) -> bytes:
 
 def lone_setpoint(data: bytes) -> SETPOINT | None:
     """The SET_ATTITUDE_TARGET that ``data`` is, alone and intact, or None."""
-    size = len(data)
-    if mcrf4xx is None or size < 12 or data[0] != MAGIC_V2 or data[2] != 0:
+    messages = decode_frames(data)
+    if messages is None or len(messages) != 1 or type(messages[0]) is not SETPOINT:
         return None
-    length = data[1]
-    if size != 12 + length or (data[7] | data[8] << 8 | data[9] << 16) != SETPOINT.id:
-        return None
-    crc = data[10 + length] | data[11 + length] << 8
-    if mcrf4xx(data[1 : 10 + length] + _SETPOINT_EXTRA, 0xFFFF) != crc:
-        return None
-    payload = data[10 : 10 + length].ljust(_SETPOINT_SIZE, b"\0")[:_SETPOINT_SIZE]
-    boot_ms, q0, q1, q2, q3, roll_rate, pitch_rate, yaw_rate, thrust, system, component, mask = (
-        SETPOINT.unpacker.unpack(payload)
-    )
-    message = SETPOINT(
-        boot_ms, system, component, mask, [q0, q1, q2, q3], roll_rate, pitch_rate, yaw_rate, thrust
-    )
-    message._header = mavlink.MAVLink_header(
-        SETPOINT.id, 0, data[3], length, data[4], data[5], data[6]
-    )
-    message._msgbuf = bytearray(data)
-    message._crc = crc
-    return message
+    return messages[0]

@@ -9,8 +9,10 @@ from pymavlink.quaternion import QuaternionBase
 from madrc_offboard.mavlink import (
     MODE_NAMES_ARDUPILOT,
     MODE_NAMES_PX4,
+    decode_frames,
     euler_from_mavlink_quaternion,
     limit_tilt,
+    mavlink,
     mode_name,
     px4_custom_mode,
 )
@@ -84,3 +86,115 @@ def test_limit_tilt_cuts_at_the_cone_and_keeps_the_azimuth(rng, tilt_max_deg):
         assert math.atan2(turned[1], turned[0]) == pytest.approx(
             math.atan2(wanted[1], wanted[0]), abs=1e-12
         )
+
+
+INT_RANGES = {
+    "int8_t": (-128, 127),
+    "uint8_t": (0, 255),
+    "int16_t": (-(2**15), 2**15 - 1),
+    "uint16_t": (0, 2**16 - 1),
+    "int32_t": (-(2**31), 2**31 - 1),
+    "uint32_t": (0, 2**32 - 1),
+    "int64_t": (-(2**63), 2**63 - 1),
+    "uint64_t": (0, 2**64 - 1),
+}
+
+
+def _random_value(kind: str, length: int, rng, text_as_bytes: bool):
+    if kind == "char":
+        count = int(rng.integers(0, length + 1)) if length else 1
+        text = bytes(int(c) for c in rng.integers(33, 127, count))
+        return text if text_as_bytes or not length else text.decode()
+    if kind in ("float", "double"):
+        values = [float(v) for v in rng.uniform(-1e4, 1e4, max(length, 1))]
+    else:
+        low, high = INT_RANGES[kind]
+        values = [int(low + rng.random() * (high - low)) for _ in range(max(length, 1))]
+    return values if length else values[0]
+
+
+def _random_frame(kind, rng, sender) -> bytes:
+    """A random ``kind`` framed by ``sender``; strings as bytes or as str, whichever the
+    class's constructor takes."""
+    ordered = kind.ordered_fieldnames
+    for text_as_bytes in (True, False):
+        arguments = [
+            _random_value(
+                kind.fieldtypes[i], kind.array_lengths[ordered.index(name)], rng, text_as_bytes
+            )
+            for i, name in enumerate(kind.fieldnames)
+        ]
+        try:
+            data = bytes(kind(*arguments).pack(sender))
+        except (TypeError, AttributeError):
+            continue
+        sender.seq = (sender.seq + 1) % 256
+        return data
+    raise AssertionError(f"cannot build a {kind.msgname}")
+
+
+def _same(fast, slow) -> None:
+    assert type(fast) is type(slow)
+    assert fast.to_dict() == slow.to_dict()
+    assert fast.get_header().__dict__ == slow.get_header().__dict__
+    assert fast.get_msgbuf() == slow.get_msgbuf()
+    assert (fast.get_crc(), fast.get_payload(), fast.get_signed()) == (
+        slow.get_crc(),
+        slow.get_payload(),
+        slow.get_signed(),
+    )
+
+
+def test_the_fast_decoder_gives_what_pymavlink_gives_for_every_message_kind(rng):
+    """``decode_frames`` (the daemon's and the emulator's fast path) against pymavlink's
+    parser, on random messages of every kind of the dialect, alone and several to a
+    datagram (a vehicle packs its streams so)."""
+    sender = mavlink.MAVLink(None, srcSystem=7, srcComponent=1)
+    frames = []
+    for kind in mavlink.mavlink_map.values():
+        for _ in range(3):
+            data = _random_frame(kind, rng, sender)
+            fast = decode_frames(data)
+            slow = mavlink.MAVLink(None).parse_buffer(data)
+            assert fast is not None and len(fast) == len(slow) == 1, kind.msgname
+            _same(fast[0], slow[0])
+            frames.append(data)
+    assert len(frames) == 3 * len(mavlink.mavlink_map) > 900
+    for start in range(0, len(frames) - 4, 4):
+        datagram = b"".join(frames[start : start + 4])
+        fast = decode_frames(datagram)
+        slow = mavlink.MAVLink(None).parse_buffer(datagram)
+        assert fast is not None and len(fast) == len(slow) == 4
+        for a, b in zip(fast, slow, strict=True):
+            _same(a, b)
+
+
+def test_the_fast_decoder_leaves_whatever_is_odd_to_pymavlink():
+    position = mavlink.MAVLink_local_position_ned_message(1, 2.0, 3.0, -1.0, 0.1, 0.2, 0.3)
+    sender = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    good = bytes(position.pack(sender))
+    signer = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    signer.signing.secret_key = bytes(32)
+    signer.signing.sign_outgoing = True
+    signer.signing.link_id = 1
+    signer.signing.timestamp = 1
+    signed = bytes(position.pack(signer))
+    corrupted = bytearray(good)
+    corrupted[12] ^= 0x01
+    v1 = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    v1.WIRE_PROTOCOL_VERSION = "1.0"
+    unknown = bytearray(good)
+    unknown[7:10] = (0xFF, 0xFF, 0x7F)
+    assert decode_frames(good) is not None
+    for odd in (
+        signed,  # signing is checked by pymavlink's parser (or ours on it)
+        bytes(corrupted),
+        good[:-1],  # truncated
+        good + b"\x00",  # a stray byte after a frame
+        b"\x00" + good,
+        bytes(unknown),
+        b"",
+        good + signed,
+    ):
+        assert decode_frames(odd) is None or odd == b"", odd
+    assert decode_frames(b"") == []
