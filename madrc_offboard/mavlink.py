@@ -243,7 +243,10 @@ def decode_frames(data: bytes) -> list | None:
             elif count > 1:
                 value = list(values[first : first + count])
             arguments.append(value)
-        message = kind(*arguments)
+        try:
+            message = kind(*arguments)
+        except Exception:  # a constructor that chokes on hostile contents: pymavlink's call
+            return None
         frame = data[start:end]
         message._signed = False
         message._msgbuf = bytearray(frame)
