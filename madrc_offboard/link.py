@@ -28,7 +28,7 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from .mavlink import mavlink, open_connection, pack, parse_datagram
+from .mavlink import decode_frames, mavlink, open_connection, pack, parse_datagram
 from .records import RecordFile
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED,)
@@ -175,7 +175,12 @@ class VehicleLink:
                 return
             if not data:
                 return
-            messages = parse_datagram(self.connection.mav, data, self._datagrams)
+            mav = self.connection.mav
+            messages = None
+            if self._datagrams and mav.signing.secret_key is None:  # a whole-frame fast path
+                messages = decode_frames(data)
+            if messages is None:  # anything unusual: pymavlink judges it
+                messages = parse_datagram(mav, data, self._datagrams)
             if messages is None:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1
                 continue
