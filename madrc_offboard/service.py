@@ -234,7 +234,12 @@ class Service:
         if not privileged:
             if self._unprivileged >= UNPRIVILEGED_CONNECTIONS:
                 log.warning("control_connections_refused", uid=peer.uid, pid=peer.pid)
-                writer.close()
+                refused = (
+                    f"refused for uid {peer.uid} (pid {peer.pid}): {UNPRIVILEGED_CONNECTIONS} "
+                    "connections from outside the control group are open already"
+                )
+                writer.write((json.dumps({"ok": False, "error": refused}) + "\n").encode())
+                writer.close()  # the answer is in the socket's buffer: no wait for it
                 return
             self._unprivileged += 1
         try:

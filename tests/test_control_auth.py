@@ -138,7 +138,9 @@ def _as_nobody_holding_connections(path: Path, report, proceed) -> None:
             reply = client.makefile("rb").readline()
             if reply.startswith(b'{"ok": true'):
                 answered.append(client)
-        except OSError:  # closed by the daemon: one too many
+            else:  # one too many: told so, in one line
+                assert b"connections from outside the control group" in reply, reply
+        except OSError:  # closed by the daemon before our request was read
             pass
     started = time.monotonic()
     answered[0].sendall(b'{"command": "status"}\n' * 10)
