@@ -108,6 +108,9 @@ vehicles:  # a list; One vehicle the service flies.
     autopilot: auto  # px4, ardupilot, or auto: from the HEARTBEAT's autopilot field [-] auto | px4 | ardupilot; DESIGN.md
     system_id: 0  # the vehicle's system id; 0: the first autopilot heard on the link [-] [0, 255]; -
     component_id: 0  # the autopilot's component id; 0: the one that sent the first autopilot HEARTBEAT [-] [0, 255]; MAVLink
+    signing_key: ""  # MAVLink 2 signing key file (64 hex characters, mode 0600; madrc-offboard keys new makes one); empty: no key, nothing signed [-] ; MAVLink signing
+security:  # Who may talk to the vehicle (issue 10).
+  signing: optional  # MAVLink 2 signing with a vehicle's signing_key: required = every message out signed, unsigned or badly signed ones in refused and counted; optional = signed out, unsigned in accepted and counted, badly signed refused; off = the key is not used [-] off | optional | required; MAVLink signing
 flight:  # How a flight is begun and ended.
   prestream_s: 1.5  # setpoints streamed before OFFBOARD (PX4 wants more than 1 s) [s] [0.0, 10.0]; DESIGN.md
   command_timeout_s: 1.0  # wait for a COMMAND_ACK (or the heartbeat showing the change) [s] [0.05, 30.0]; -

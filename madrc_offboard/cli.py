@@ -340,6 +340,23 @@ def _mission(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _keys(args: argparse.Namespace) -> int:
+    from . import keys
+    from .config import load_config
+
+    config = load_config(args.config, check_keys=False)  # new makes the file it names
+    if args.action == "new":
+        outcome = keys.new(config, args.vehicle, args.force)
+    elif args.action == "show":
+        outcome = keys.show(config, args.vehicle)
+    else:
+        outcome = keys.install(config, args.vehicle, args.connect, args.timeout)
+    stream = sys.stdout if outcome.code == EXIT_OK else sys.stderr
+    for line in outcome.lines:
+        print(line, file=stream)
+    return outcome.code
+
+
 def _emulator(args: argparse.Namespace) -> int:
     from sim_bridge.cli import main
 
@@ -494,6 +511,27 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--out", default="demo-out", help="output directory (default: demo-out)")
     demo.set_defaults(handler=_demo)
+    keys = commands.add_parser(
+        "keys",
+        help="a vehicle's MAVLink 2 signing key: new, show, install (SETUP_SIGNING)",
+        description="new: a random 32-byte key, 64 hex characters, mode 0600, at the "
+        "vehicle's signing_key (default $STATE_DIRECTORY/keys/NAME.key, else "
+        "./keys/NAME.key). show: the file, the key and its fingerprint. install: "
+        "SETUP_SIGNING over the vehicle's link (or --connect: a link you trust), then "
+        "wait for a HEARTBEAT signed with the key.",
+    )
+    keys.add_argument("action", choices=("new", "show", "install"))
+    keys.add_argument("--vehicle", required=True, help="the vehicle's name (vehicles[i].name)")
+    keys.add_argument("--config", help="configuration file (default: the packaged default.yaml)")
+    keys.add_argument("--connect", help="install: this link instead of the vehicle's")
+    keys.add_argument("--force", action="store_true", help="new: replace an existing key")
+    keys.add_argument(
+        "--timeout",
+        type=float,
+        default=10.0,
+        help="install: seconds to wait for the vehicle, then for its signed HEARTBEAT",
+    )
+    keys.set_defaults(handler=_keys)
     emulator = commands.add_parser(
         "emulator",
         help="the bundled MAVLink vehicle: the delayed quadrotor behind a PX4 or ArduPilot",

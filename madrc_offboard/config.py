@@ -442,6 +442,28 @@ class VehicleLinkConfig:
         0,
         255,
     )
+    signing_key: str = param(
+        "",
+        "-",
+        "MAVLink 2 signing key file (64 hex characters, mode 0600; madrc-offboard keys new "
+        "makes one); empty: no key, nothing signed",
+        "MAVLink signing",
+    )
+
+
+@dataclass(frozen=True)
+class SecurityConfig:
+    """Who may talk to the vehicle (issue 10)."""
+
+    signing: str = param(
+        "optional",
+        "-",
+        "MAVLink 2 signing with a vehicle's signing_key: required = every message out signed, "
+        "unsigned or badly signed ones in refused and counted; optional = signed out, "
+        "unsigned in accepted and counted, badly signed refused; off = the key is not used",
+        "MAVLink signing",
+        choices=("off", "optional", "required"),
+    )
 
 
 @dataclass(frozen=True)
@@ -600,6 +622,7 @@ class Config:
     uncertainty: UncertaintyConfig = field(default_factory=UncertaintyConfig)
     service: ServiceConfig = field(default_factory=ServiceConfig)
     vehicles: tuple[VehicleLinkConfig, ...] = (VehicleLinkConfig(),)
+    security: SecurityConfig = field(default_factory=SecurityConfig)
     flight: FlightConfig = field(default_factory=FlightConfig)
     safety: SafetyConfig = field(default_factory=SafetyConfig)
 
@@ -686,8 +709,38 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
         )
 
 
-def load_config(path: str | Path | None = None) -> Config:
-    """Load and validate a configuration; ``None`` loads the packaged default."""
+def _check_signing_keys(config: Config, source: str, lines: dict[str, int]) -> None:
+    """Each vehicle's signing key file is readable, private and 64 hex characters; and
+    ``required`` has a key for every vehicle."""
+    from .signing import KeyFileError, read_key
+
+    for i, vehicle in enumerate(config.vehicles):
+        path = f"vehicles[{i}].signing_key"
+        where = f"{source}:{lines.get(path, lines.get(f'vehicles[{i}]', 1))}"
+        if not vehicle.signing_key:
+            if config.security.signing == "required":
+                raise ConfigError(
+                    path,
+                    "",
+                    "security.signing is required but this vehicle has no key "
+                    "(madrc-offboard keys new --vehicle NAME makes one)",
+                    where,
+                )
+            continue
+        try:
+            read_key(vehicle.signing_key)
+        except KeyFileError as error:
+            raise ConfigError(path, vehicle.signing_key, error.reason, where) from None
+
+
+def signing_key_path(vehicle: VehicleLinkConfig) -> Path | None:
+    """The vehicle's key file, or None (no key)."""
+    return Path(vehicle.signing_key).expanduser() if vehicle.signing_key else None
+
+
+def load_config(path: str | Path | None = None, check_keys: bool = True) -> Config:
+    """Load and validate a configuration; ``None`` loads the packaged default.
+    ``check_keys=False``: the signing key files are not read (``keys new`` makes them)."""
     if path is None:
         source = f"(packaged) {DEFAULT_CONFIG_NAME}"
         text = resources.files(PACKAGED_CONFIGS).joinpath(DEFAULT_CONFIG_NAME).read_text()
@@ -697,13 +750,15 @@ def load_config(path: str | Path | None = None) -> Config:
             text = Path(path).read_text()
         except OSError as error:
             raise ConfigError("(file)", str(path), f"cannot be read: {error.strerror}") from None
-    return parse_config(text, source)
+    return parse_config(text, source, check_keys)
 
 
-def parse_config(text: str, source: str = "<config>") -> Config:
+def parse_config(text: str, source: str = "<config>", check_keys: bool = True) -> Config:
     data, lines = load_yaml_with_lines(text, source)
     config = build(Config(), data, source, lines)
     _cross_checks(config, source, lines)
+    if check_keys:
+        _check_signing_keys(config, source, lines)
     return config
 
 

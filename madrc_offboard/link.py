@@ -16,6 +16,12 @@ Python codec, well under 0.1 % of a 20 ms period at 50 Hz.
 
 Commands are retried a bounded number of times; a mode or arming change counts
 as done when the vehicle's HEARTBEAT shows it, even if every ACK was lost.
+
+Signing (``madrc_offboard.signing``): with a key every frame out is signed and every
+frame in is checked by pymavlink's parser with our check put on it; what
+``security.signing`` refuses comes back as BAD_DATA "Invalid signature" and is counted
+by reason and kind in ``signing.status()``, not as malformed. Without a key the receive
+path is what it was: no check, no count, one ``is None`` test per message.
 """
 
 from __future__ import annotations
@@ -30,6 +36,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from .mavlink import mavlink, open_connection, pack, parse_datagram
+from .signing import INVALID_SIGNATURE, Signing, strip_signature
 
 ACCEPTED = (mavlink.MAV_RESULT_ACCEPTED,)
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS  # not an answer yet: the final ACK follows
@@ -129,7 +136,9 @@ class VehicleLink:
         target_system: int,
         on_message: Callable[[object, float], None],
         target_component: int = 0,
+        signing: Signing | None = None,
     ) -> None:
+        """``signing``: sign and check with this key and mode (None: no signing)."""
         self.url = url
         self.source_system = source_system
         self.source_component = source_component
@@ -144,12 +153,18 @@ class VehicleLink:
         self._loop: asyncio.AbstractEventLoop | None = None
         self.peer = None  # UDP: the vehicle's address, from its HEARTBEAT
         self.peer_heard = -math.inf
+        self.signing = signing
+        # required: what reaches _dispatch unsigned is refused there as well (pymavlink
+        # hands an unknown message id over before any signature check)
+        self._signed_only = signing is not None and signing.mode == "required"
 
     def open(self) -> None:
         """Open the connection (OSError if pymavlink cannot) and start reading it."""
         self.connection, self._datagrams = open_connection(
             self.url, self.source_system, self.source_component
         )
+        if self.signing is not None:
+            self.signing.attach(self.connection.mav)
         if self._datagrams:  # each datagram's arrival: the kernel's stamp (``_arrival``)
             try:
                 self.connection.port.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
@@ -159,6 +174,8 @@ class VehicleLink:
         self._loop.add_reader(self.connection.fd, self._readable)
 
     def close(self) -> None:
+        if self.signing is not None:
+            self.signing.maybe_save(force=True)
         if self.connection is not None and self._loop is not None:
             self._loop.remove_reader(self.connection.fd)
             self.connection.close()
@@ -234,7 +251,11 @@ class VehicleLink:
         they send is counted and dropped — their STATUSTEXTs excepted, for the log."""
         kind = message.get_type()
         if kind == "BAD_DATA":
-            self.counters["malformed"] += 1
+            if self.signing is None or message.reason != INVALID_SIGNATURE:
+                self.counters["malformed"] += 1  # else counted by the signing already
+            return
+        if self._signed_only and not message.get_signed():
+            self.signing.refuse_unsigned(message)
             return
         source = message.get_srcSystem()
         if self.target_system == 0 or self.target_component == 0:
@@ -250,7 +271,8 @@ class VehicleLink:
             self.counters["other_components"] += 1
             return
         if self.tlog is not None:
-            self.tlog.write(bytes(message.get_msgbuf()))
+            frame = bytes(message.get_msgbuf())
+            self.tlog.write(frame if self.signing is None else strip_signature(frame))
         self.counters["messages_in"] += 1
         if kind == "COMMAND_ACK" and self._ours(message):
             future = self._acks.get(message.command)
@@ -276,6 +298,8 @@ class VehicleLink:
     def send(self, message) -> None:
         if self.connection is None:
             return
+        if self.signing is not None:
+            self.signing.stamp()
         data = pack(self.connection.mav, message)
         try:
             self.connection.write(data)
@@ -283,9 +307,12 @@ class VehicleLink:
             self.counters["write_errors"] += 1
             return
         if self.tlog is not None:
-            self.tlog.write(data)
+            self.tlog.write(data if self.signing is None else strip_signature(data))
 
     def heartbeat(self) -> None:
+        """The GCS HEARTBEAT (1 Hz); the signing timestamp is persisted from here."""
+        if self.signing is not None:
+            self.signing.maybe_save()
         self.send(
             mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_GCS,

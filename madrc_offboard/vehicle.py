@@ -38,7 +38,7 @@ from . import procedures
 from .autopilots import Dialect, detect, dialect_for
 from .clock import VEHICLE_SILENT_S, TickClock
 from .commands import Commander, FlightRefused
-from .config import Config, VehicleLinkConfig, controller_params
+from .config import Config, VehicleLinkConfig, controller_params, signing_key_path
 from .control import core
 from .errors import ConfigError
 from .flight_report import Recent, percentiles
@@ -47,6 +47,7 @@ from .identify import excitation as exc
 from .link import VehicleLink
 from .mission import Mission, check_mission
 from .reference import Shaper
+from .signing import KeyFileError, Signing, TimestampStore, read_key, timestamp_path
 from .supervisor import AIRBORNE, NOT_OURS, Action, Do, Ending, Phase, Situation, Watch, supervise
 from .telemetry import News, Sample, Telemetry
 from .ticker import Ticker
@@ -115,6 +116,27 @@ class SharedParams:
         return hit[1]
 
 
+def link_signing(config: Config, link_config: VehicleLinkConfig) -> Signing | None:
+    """The vehicle's signing (``security.signing``, ``vehicles[i].signing_key``), or None.
+
+    Our link id on it is the vehicle's index in ``vehicles`` (the specification's "one
+    link id per channel": a stream is (link id, system, component), and each vehicle is
+    one channel of ours). The key was checked at load; one gone since is bad input.
+    """
+    path = signing_key_path(link_config)
+    if path is None or config.security.signing == "off":
+        return None
+    names = [v.name for v in config.vehicles]
+    index = names.index(link_config.name) if link_config.name in names else 0
+    try:
+        key = read_key(path)
+    except KeyFileError as error:
+        raise ConfigError(
+            f"vehicles[{index}].signing_key", link_config.signing_key, error.reason
+        ) from None
+    return Signing(key, config.security.signing, index, TimestampStore(timestamp_path(path)))
+
+
 class VehicleAgent:
     def __init__(
         self,
@@ -144,7 +166,9 @@ class VehicleAgent:
             link_config.system_id,
             self._on_message,
             link_config.component_id,
+            link_signing(config, link_config),
         )
+        self._signing_refused_said = 0  # refusals already told in an event
         self.commander = Commander(self.name, self.link, self.telemetry, config.flight, self.step_s)
         self.log = log.bind(vehicle=self.name)
         self.dialect: Dialect | None = (
@@ -403,6 +427,7 @@ class VehicleAgent:
     async def _heartbeat_loop(self) -> None:
         while self._running:
             self.link.heartbeat()
+            self._tell_signing_refusals()
             now = time.monotonic()
             sample = self.sample
             silent = sample is None or now - sample.arrived > STREAMS_SILENT_S
@@ -421,6 +446,15 @@ class VehicleAgent:
                 self._streams_asked_again = False
             self._check_stream_rate()
             await asyncio.sleep(1.0)
+
+    def _tell_signing_refusals(self) -> None:
+        """An event (the log, status's events) for each second with refused frames: the
+        counts so far by reason and kind — once a second, however many arrive."""
+        signing = self.link.signing
+        if signing is None or signing.refused_total() == self._signing_refused_said:
+            return
+        self._signing_refused_said = signing.refused_total()
+        self._event("signing_refused", level="warning", refused=signing.status()["refused"])
 
     def _check_stream_rate(self) -> None:
         rate = self.telemetry.stream_hz
@@ -1080,6 +1114,7 @@ class VehicleAgent:
                 ending=str(self.ending) if self.ending else None,
                 reason=self.ending_reason,
                 counters=dict(self.counters),
+                signing=None if self.link.signing is None else self.link.signing.status(),
                 latency_ms=percentiles(self.latencies_ms),
                 period_ms=percentiles(self.periods_ms),
                 oscillation_peak={
@@ -1457,6 +1492,7 @@ class VehicleAgent:
             "reason": self.ending_reason or None,
             "loop": self._loop_figures(now),
             "counters": {**self.counters, **self.link.counters},
+            "signing": None if self.link.signing is None else self.link.signing.status(),
             "flight_log": None if self.flight is None else str(self.flight.directory),
         }
 

@@ -100,6 +100,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="at exit, write each vehicle's outside-view timing (position sent -> setpoint "
         'received latency, setpoint period; the summary\'s "timing") to this JSON file',
     )
+    link.add_argument(
+        "--signing-key",
+        type=Path,
+        metavar="FILE",
+        help="MAVLink 2 signing key (64 hex characters, mode 0600; one for every vehicle): "
+        "sign what is sent, ignore (and count) unsigned, badly signed or replayed messages",
+    )
     scenario = parser.add_argument_group("the scenario (flags override --scenario)")
     scenario.add_argument("--scenario", type=Path, metavar="FILE.yaml", help="scenario file")
     scenario.add_argument(
@@ -203,6 +210,7 @@ def main(args: argparse.Namespace) -> int:
             truth_path=args.truth,
             vehicles=args.vehicles,
             timing_path=args.timing_out,
+            signing_key=args.signing_key,
         )
     except ValueError as error:
         raise ConfigError("command line", None, str(error)) from None

@@ -28,6 +28,16 @@ messages, NaN setpoints — is dropped and counted; the counts are in the
 summary printed (JSON, on stderr) when the emulator stops (SIGINT, SIGTERM or
 ``--duration``).
 
+Signing. ``--signing-key FILE`` (one key for every vehicle of a fleet) makes each
+vehicle sign what it sends and ignore — count, by reason and kind, in the summary's
+``signing`` — every unsigned, badly signed or replayed message, as a signing autopilot
+does (ArduPilot on a link other than its USB port, PX4 ≥ v1.17 with a key). SETUP_SIGNING
+(msg 256) over the link installs a key as ArduPilot does: refused while armed (a
+STATUSTEXT says so), taken unsigned while the vehicle has no key, only signed with the
+current key once it has one; an all-zero key and timestamp switch signing off. The key
+lives as long as the process. The setpoint fast path (``wire.lone_setpoint``) is for
+unsigned vehicles only; a signed vehicle hands every datagram to pymavlink's checks.
+
 Timing. Each vehicle measures its controller from outside (``sim_bridge.timing``):
 position sent → setpoint received, and the setpoint period. A state datagram is
 stamped with CLOCK_REALTIME just before it is written; a setpoint's arrival is the
@@ -64,6 +74,13 @@ from madrc_offboard.mavlink import (
     mavutil,
     open_connection,
     parse_datagram,
+)
+from madrc_offboard.signing import (
+    INVALID_SIGNATURE,
+    KeyFileError,
+    Signing,
+    read_key,
+    verify_frame,
 )
 
 from . import plant
@@ -116,6 +133,7 @@ class EmulatorOptions:
     truth_path: Path | None = None
     vehicles: int = 1  # vehicle k: port + k, system id system_id + k
     timing_path: Path | None = None
+    signing_key: Path | None = None  # sign, and ignore what is not signed with it
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
@@ -262,6 +280,13 @@ class Vehicle:
         self.fd = self.connection.fd
         self.stamped_socket = _kernel_stamps(self.connection)
         self.timing = LinkTiming(system_id, self.stamped_socket is not None)
+        self.signing: Signing | None = None
+        if options.signing_key is not None:
+            try:
+                self._sign_with(read_key(options.signing_key))
+            except KeyFileError as error:
+                self.connection.close()
+                raise ConfigError("--signing-key", str(options.signing_key), error.reason) from None
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
         try:
@@ -284,9 +309,46 @@ class Vehicle:
 
     # --- the link -------------------------------------------------------------------------
 
+    # --- signing --------------------------------------------------------------------------
+
+    def _sign_with(self, key: bytes | None, initial_timestamp: int = 0) -> None:
+        """Sign with ``key`` from now on (None: not at all), as an autopilot does once it has
+        one: its outgoing timestamp starts at max(SETUP_SIGNING's, now)."""
+        if self.signing is not None:
+            self.signing.detach()
+            self.signing = None
+        if key is None:
+            return
+        self.signing = Signing(key, "required")
+        self.signing.attach(self.connection.mav)
+        mav_signing = self.connection.mav.signing
+        mav_signing.timestamp = max(mav_signing.timestamp, initial_timestamp)
+
+    def _setup_signing(self, message, sim_s: float) -> None:
+        """SETUP_SIGNING, as ArduPilot's GCS_MAVLINK::handle_setup_signing: not when armed;
+        an all-zero key and timestamp switch signing off. (Unsigned while we have a key, it
+        never got here: the parser refused it.)"""
+        if message.target_system not in (0, self.system_id):
+            return
+        if self.autopilot.armed:
+            self.counters["setup_signing_refused"] += 1
+            self.send(
+                mavlink.MAVLink_statustext_message(
+                    mavlink.MAV_SEVERITY_WARNING, b"ERROR: Won't setup signing when armed"
+                ),
+                sim_s,
+            )
+            return
+        key = bytes(message.secret_key)
+        self.counters["setup_signing"] += 1
+        off = not any(key) and message.initial_timestamp == 0
+        self._sign_with(None if off else key, message.initial_timestamp)
+
     def send(self, message, sim_s: float, component_id: int | None = None) -> None:
         """Into the downlink, from the autopilot — or from another component of its system."""
         mav = self.connection.mav
+        if self.signing is not None:
+            self.signing.stamp()
         if component_id is None:
             self.downlink.push(pack(mav, message), sim_s)
             return
@@ -370,7 +432,9 @@ class Vehicle:
             data, arrival_ns = received
             data = bytes(data) if not isinstance(data, bytes) else data
             self.counters["datagrams_in"] += 1
-            if SETPOINT_ID in datagram_message_ids(data):
+            if SETPOINT_ID in datagram_message_ids(data) and (
+                self.signing is None or verify_frame(self.signing.key, data)
+            ):  # a forged setpoint neither steps lockstep nor counts in the timing
                 self.timing.setpoint_arrived(arrival_ns)
                 self.last_setpoint_datagram_s = sim_s
                 self.answered = True
@@ -385,8 +449,9 @@ class Vehicle:
     def deliver(self, sim_s: float) -> None:
         for data in self.uplink.pop_due(sim_s):
             # a setpoint alone in its datagram (the stream a controller sends) skips
-            # pymavlink's byte-by-byte parser; anything else is judged by it
-            setpoint = lone_setpoint(data) if self.datagrams else None
+            # pymavlink's byte-by-byte parser; anything else is judged by it — and
+            # everything, when the vehicle signs: the fast path checks no signature
+            setpoint = lone_setpoint(data) if self.datagrams and self.signing is None else None
             messages = (
                 [setpoint]
                 if setpoint is not None
@@ -397,9 +462,16 @@ class Vehicle:
                 continue
             for message in messages:
                 if message.get_type() == "BAD_DATA":
-                    self._count_malformed()
+                    if self.signing is None or message.reason != INVALID_SIGNATURE:
+                        self._count_malformed()  # else the signing counted it
+                    continue
+                if self.signing is not None and not message.get_signed():
+                    self.signing.refuse_unsigned(message)  # an unknown id, unchecked
                     continue
                 self.counters["messages_in"] += 1
+                if message.get_type() == "SETUP_SIGNING":
+                    self._setup_signing(message, sim_s)
+                    continue
                 try:
                     replies = self.autopilot.handle(message, sim_s, self.view)
                 except (ValueError, TypeError, OverflowError, AttributeError):
@@ -458,6 +530,7 @@ class Vehicle:
             "autopilot": dict(self.autopilot.counters),
             "uplink": asdict(self.uplink.stats),
             "downlink": asdict(self.downlink.stats),
+            "signing": None if self.signing is None else self.signing.status(),
         }
 
 
