@@ -1113,7 +1113,7 @@ class VehicleAgent:
             self.flight.close(
                 ending=str(self.ending) if self.ending else None,
                 reason=self.ending_reason,
-                counters=dict(self.counters),
+                counters={**self.counters, **self.link.counters},
                 signing=None if self.link.signing is None else self.link.signing.status(),
                 latency_ms=percentiles(self.latencies_ms),
                 period_ms=percentiles(self.periods_ms),

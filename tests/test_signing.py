@@ -1,0 +1,638 @@
+"""MAVLink 2 signing (issue 10): keys, the configuration, and flights under attack.
+
+The flights are real: ``madrc-offboard emulator --signing-key`` and ``madrc-offboard fly``
+with ``security.signing: required`` as processes on loopback UDP, pymavlink framing on
+both ends; the attackers are sockets of this test. What happened is judged from the
+emulator's truth (the vehicle's true position) and from both ends' signing counters.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import select
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from madrc_offboard.config import parse_config
+from madrc_offboard.demo import free_udp_port
+from madrc_offboard.errors import ConfigError
+from madrc_offboard.mavlink import mavlink, pack, parse_datagram
+from madrc_offboard.signing import (
+    NEW_STREAM_WINDOW,
+    RESTART_MARGIN_S,
+    UNITS_PER_S,
+    Signing,
+    TimestampStore,
+    fingerprint,
+    read_key,
+    strip_signature,
+    timestamp_now,
+    timestamp_path,
+    write_new_key,
+)
+
+PYTHON = [sys.executable, "-m", "madrc_offboard"]
+HOVER_MISSION = "takeoff_altitude: 1.0\nsegments:\n  - hold: {duration: %s}\nland: true\n"
+FORCE_DISARM = 21196
+
+
+def run_cli(*args: str, cwd: Path | None = None, env: dict | None = None, umask: int | None = None):
+    return subprocess.run(
+        [*PYTHON, *args],
+        capture_output=True,
+        text=True,
+        cwd=cwd,
+        env={**os.environ, **(env or {})},
+        preexec_fn=None if umask is None else (lambda: os.umask(umask)),
+        timeout=120,
+    )
+
+
+def signed_config(tmp_path: Path, key: Path, mode: str = "required", extra: str = "") -> Path:
+    path = tmp_path / "config.yaml"
+    path.write_text(
+        "service: {clock: vehicle}\n"
+        f"vehicles:\n  - name: alpha\n    signing_key: {key}\n"
+        f"security: {{signing: {mode}}}\n{extra}"
+    )
+    return path
+
+
+def summary_of(stderr: str) -> dict:
+    return next(json.loads(line) for line in stderr.splitlines() if '"emulator_stopped"' in line)
+
+
+class Emulator:
+    """``madrc-offboard emulator`` listening on a free port (``udpin``) with ``flags``."""
+
+    def __init__(self, tmp_path: Path, *flags: str, name: str = "truth") -> None:
+        self.port = free_udp_port()
+        self.truth_path = tmp_path / f"{name}.csv"
+        self.process = subprocess.Popen(
+            [
+                *PYTHON,
+                "emulator",
+                "--connect",
+                f"udpin:127.0.0.1:{self.port}",
+                "--truth",
+                str(self.truth_path),
+                *flags,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.summary: dict = {}
+
+    def stop(self) -> dict:
+        if self.process.poll() is None:
+            self.process.terminate()
+        _, stderr = self.process.communicate(timeout=30)
+        self.summary = summary_of(stderr)
+        return self.summary
+
+    def truth(self) -> np.ndarray:
+        """time, north, east, down and armed, a row per step."""
+        rows = np.genfromtxt(self.truth_path, delimiter=",", names=True, dtype=None, encoding=None)
+        return np.column_stack(
+            [rows["time_s"], rows["north_m"], rows["east_m"], rows["down_m"], rows["armed"]]
+        )
+
+
+class Fly:
+    """``madrc-offboard fly`` towards ``connect``; its structured log is read as it comes,
+    so that a test can act when an event (e.g. ``mission_started``) is logged."""
+
+    def __init__(self, tmp_path: Path, config: Path, connect: str, hold_s: float) -> None:
+        tmp_path.mkdir(parents=True, exist_ok=True)
+        mission = tmp_path / "mission.yaml"
+        mission.write_text(HOVER_MISSION % hold_s)
+        self.logs = tmp_path / "logs"
+        self.process = subprocess.Popen(
+            [
+                *PYTHON,
+                "fly",
+                "--mission",
+                str(mission),
+                "--config",
+                str(config),
+                "--connect",
+                connect,
+                "--log-dir",
+                str(self.logs),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        self.events: list[dict] = []
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stderr:
+            self.lines.append(line)
+            if line.startswith("{"):
+                try:
+                    self.events.append(json.loads(line))
+                except ValueError:
+                    pass
+
+    def wait_event(self, name: str, timeout_s: float = 60.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if any(e.get("event") == name for e in self.events):
+                return
+            if self.process.poll() is not None:
+                break
+            time.sleep(0.01)
+        raise AssertionError(f"no {name} event: {''.join(self.lines)[-2000:]}")
+
+    def finish(self, timeout_s: float = 120.0) -> tuple[int, str]:
+        stdout, _ = self.process.communicate(timeout=timeout_s)
+        self._reader.join(5)
+        return self.process.returncode, stdout
+
+    def meta(self) -> dict:
+        (directory,) = sorted(self.logs.glob("*"))
+        return json.loads((directory / "meta.json").read_text())
+
+
+def udp_ports_of(pid: int) -> set[int]:
+    """The local ports of a process's UDP sockets (Linux: its fds' inodes in /proc/net/udp)."""
+    inodes = set()
+    for fd in Path(f"/proc/{pid}/fd").iterdir():
+        try:
+            target = os.readlink(fd)
+        except OSError:
+            continue
+        if target.startswith("socket:["):
+            inodes.add(target[8:-1])
+    ports = set()
+    for line in Path("/proc/net/udp").read_text().splitlines()[1:]:
+        fields = line.split()
+        if fields[9] in inodes:
+            ports.add(int(fields[1].split(":")[1], 16))
+    return ports
+
+
+def hold_deviation_m(truth: np.ndarray, start_s: float, end_s: float) -> float:
+    """The largest distance of the true position from (0, 0, −1) m between two times."""
+    window = (truth[:, 0] >= start_s) & (truth[:, 0] <= end_s)
+    assert window.sum() > 50, "the hold was not in the truth"
+    error = truth[window, 1:4] - np.array([0.0, 0.0, -1.0])
+    return float(np.linalg.norm(error, axis=1).max())
+
+
+def forger(system: int, component: int, key: bytes | None = None) -> mavlink.MAVLink:
+    mav = mavlink.MAVLink(None, system, component)
+    if key is not None:
+        Signing(key, "required", 7).attach(mav)
+    return mav
+
+
+def frame_timestamp(frame: bytes) -> int:
+    return int.from_bytes(frame[-12:-6], "little")
+
+
+class Relay(threading.Thread):
+    """A man in the middle that passes everything on unchanged (daemon ↔ vehicle) and keeps
+    a copy of the signed frames it saw, by message id: what an eavesdropper captures."""
+
+    def __init__(self, vehicle_port: int) -> None:
+        super().__init__(daemon=True)
+        self.to_daemon = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_daemon.bind(("127.0.0.1", 0))
+        self.port = self.to_daemon.getsockname()[1]
+        self.to_vehicle = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.to_vehicle.bind(("127.0.0.1", 0))
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.daemon_address = None
+        self.captured: dict[str, dict[int, bytes]] = {"daemon": {}, "vehicle": {}}
+        self.running = True
+
+    def run(self) -> None:
+        while self.running:
+            ready, _, _ = select.select([self.to_daemon, self.to_vehicle], [], [], 0.1)
+            for sock in ready:
+                data, address = sock.recvfrom(65535)
+                if sock is self.to_daemon:
+                    self.daemon_address = address
+                    self.to_vehicle.sendto(data, self.vehicle)
+                    self._keep("daemon", data)
+                elif self.daemon_address is not None:
+                    self.to_daemon.sendto(data, self.daemon_address)
+                    self._keep("vehicle", data)
+
+    def _keep(self, side: str, data: bytes) -> None:
+        """The first signed frame of each message id (a datagram may hold several)."""
+        at = 0
+        while at + 12 <= len(data) and data[at] == 0xFD:
+            size = 12 + data[at + 1] + (13 if data[at + 2] & 1 else 0)
+            frame = data[at : at + size]
+            if frame[2] & 1 and len(frame) == size:
+                message_id = frame[7] | frame[8] << 8 | frame[9] << 16
+                if message_id == 76 and len(frame) >= 40 + 13:  # one COMMAND_LONG of each
+                    message_id = (76, frame[38] | frame[39] << 8)  # command (arm, mode...)
+                self.captured[side].setdefault(message_id, frame)
+            at += size
+
+    def close(self) -> None:
+        self.running = False
+        self.join(2)
+        self.to_daemon.close()
+        self.to_vehicle.close()
+
+
+def send_paced(sock: socket.socket, datagrams: list[bytes], target, batch: int = 40) -> None:
+    """``datagrams`` to ``target`` in batches with a pause between: fast, but not so fast
+    that loopback's socket buffer drops the genuine stream along with them."""
+    for start in range(0, len(datagrams), batch):
+        for data in datagrams[start : start + batch]:
+            sock.sendto(data, target)
+        time.sleep(0.004)
+
+
+# --- keys ----------------------------------------------------------------------------------
+
+
+def test_keys_new_show_refuse_overwrite(tmp_path):
+    """keys new: 64 hex characters and a newline, mode 0600 even under umask 000, in
+    $STATE_DIRECTORY/keys/NAME.key by default; a second new is refused (exit 3) and the
+    key kept; --force replaces it; show prints the file, the key and its fingerprint."""
+    state = tmp_path / "state"
+    env = {"STATE_DIRECTORY": str(state)}
+    made = run_cli("keys", "new", "--vehicle", "vehicle1", env=env, umask=0, cwd=tmp_path)
+    assert made.returncode == 0, made.stderr
+    path = state / "keys" / "vehicle1.key"
+    assert stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert stat.S_IMODE(path.parent.stat().st_mode) & 0o077 == 0
+    text = path.read_text()
+    assert len(text) == 65 and text.endswith("\n") and bytes.fromhex(text.strip())
+    assert "signing_key" in made.stdout  # the configuration does not name it yet: say so
+    again = run_cli("keys", "new", "--vehicle", "vehicle1", env=env, cwd=tmp_path)
+    assert again.returncode == 3 and "exists" in again.stderr
+    assert path.read_text() == text
+    forced = run_cli("keys", "new", "--vehicle", "vehicle1", "--force", env=env, umask=0)
+    assert forced.returncode == 0, forced.stderr
+    assert path.read_text() != text and stat.S_IMODE(path.stat().st_mode) == 0o600
+    assert [p.name for p in path.parent.iterdir()] == ["vehicle1.key"]  # no leftovers
+    shown = run_cli("keys", "show", "--vehicle", "vehicle1", env=env)
+    key = bytes.fromhex(path.read_text().strip())
+    assert shown.returncode == 0
+    assert f"key: {key.hex()}" in shown.stdout and fingerprint(key) in shown.stdout
+    assert str(path) in shown.stdout
+    # the vehicle's configured path wins; an unknown vehicle is bad input
+    config = tmp_path / "site.yaml"
+    config.write_text(f"vehicles:\n  - name: alpha\n    signing_key: {tmp_path / 'a.key'}\n")
+    assert run_cli("keys", "new", "--vehicle", "alpha", "--config", str(config)).returncode == 0
+    assert read_key(tmp_path / "a.key")
+    unknown = run_cli("keys", "show", "--vehicle", "nope", "--config", str(config))
+    assert unknown.returncode == 2 and "no such vehicle" in unknown.stderr
+
+
+def test_key_and_signing_configuration_errors(tmp_path):
+    """A key file that is missing, readable by others, or not 64 hex characters, and
+    ``required`` without a key, are refused at load naming the field and the reason."""
+    good = tmp_path / "good.key"
+    write_new_key(good)
+
+    def refused(key_line: str, mode: str = "optional") -> ConfigError:
+        text = f"vehicles:\n  - name: alpha\n{key_line}security: {{signing: {mode}}}\n"
+        with pytest.raises(ConfigError) as caught:
+            parse_config(text, "site.yaml")
+        return caught.value
+
+    missing = refused(f"    signing_key: {tmp_path / 'none.key'}\n")
+    assert missing.path == "vehicles[0].signing_key" and "does not exist" in missing.reason
+    loose = tmp_path / "loose.key"
+    loose.write_text(good.read_text())
+    loose.chmod(0o644)
+    error = refused(f"    signing_key: {loose}\n")
+    assert error.path == "vehicles[0].signing_key" and "0644" in error.reason
+    short = tmp_path / "short.key"
+    short.write_text("ab" * 31 + "\n")
+    short.chmod(0o600)
+    assert "64 hex characters" in refused(f"    signing_key: {short}\n").reason
+    (tmp_path / "dir.key").mkdir()
+    assert refused(f"    signing_key: {tmp_path / 'dir.key'}\n").path.endswith("signing_key")
+    without = refused("", mode="required")
+    assert without.path == "vehicles[0].signing_key" and "required" in without.reason
+    with pytest.raises(ConfigError) as caught:
+        parse_config("security: {signing: sometimes}\n")
+    assert caught.value.path == "security.signing"
+    assert parse_config(f"vehicles:\n  - {{name: a, signing_key: {good}}}\n").vehicles[0]
+    # fly refuses it before anything else, exit 2 and one line naming the field
+    config = tmp_path / "bad.yaml"
+    config.write_text(f"vehicles:\n  - name: alpha\n    signing_key: {loose}\n")
+    (tmp_path / "m.yaml").write_text(HOVER_MISSION % 1)
+    flown = run_cli("fly", "--mission", str(tmp_path / "m.yaml"), "--config", str(config))
+    assert flown.returncode == 2 and "vehicles[0].signing_key" in flown.stderr
+
+
+# --- the checks, on pymavlink's own framing ---------------------------------------------------
+
+
+def test_a_forged_future_timestamp_does_not_lock_out_the_vehicle():
+    """pymavlink's check records a stream's timestamp before comparing the signature: a
+    frame with a wrong signature and the largest timestamp would make every genuine frame
+    after it a "replay". Ours compares the signature first. Replays, frames of an unknown
+    key, unsigned frames and a new stream more than a minute old are refused and counted."""
+    key, other = os.urandom(32), os.urandom(32)
+    vehicle = forger(1, 1, key)
+    receiver = mavlink.MAVLink(None, 255, 190)
+    receiver.robust_parsing = True
+    signing = Signing(key, "required")
+    signing.attach(receiver)
+
+    def position(mav) -> bytes:
+        return pack(mav, mavlink.MAVLink_local_position_ned_message(1, 0, 0, -1, 0, 0, 0))
+
+    def kinds(data: bytes) -> list[str]:
+        return [m.get_type() for m in parse_datagram(receiver, data, True)]
+
+    genuine = position(vehicle)
+    assert kinds(genuine) == ["LOCAL_POSITION_NED"]
+    forged = bytearray(position(vehicle))  # same stream, timestamp pushed to the end
+    forged[-12:-6] = (2**48 - 1).to_bytes(6, "little")
+    assert kinds(bytes(forged)) == ["BAD_DATA"]
+    vehicle.signing.timestamp += 1
+    assert kinds(position(vehicle)) == ["LOCAL_POSITION_NED"]  # not locked out
+    assert kinds(genuine) == ["BAD_DATA"]  # a replay
+    assert kinds(position(forger(1, 1, other))) == ["BAD_DATA"]
+    assert kinds(position(forger(1, 1))) == ["BAD_DATA"]
+    stale = forger(1, 2, key)
+    stale.signing.timestamp = timestamp_now() - NEW_STREAM_WINDOW - UNITS_PER_S
+    assert kinds(position(stale)) == ["BAD_DATA"]
+    assert signing.status()["refused"] == {
+        "bad_signature": {"LOCAL_POSITION_NED": 2},
+        "old_timestamp": {"LOCAL_POSITION_NED": 1},
+        "replayed": {"LOCAL_POSITION_NED": 1},
+        "unsigned": {"LOCAL_POSITION_NED": 1},
+    }
+    # optional: unsigned let in and counted, a bad signature still refused
+    lenient = mavlink.MAVLink(None, 255, 190)
+    lenient.robust_parsing = True
+    optional = Signing(key, "optional")
+    optional.attach(lenient)
+    assert [m.get_type() for m in parse_datagram(lenient, position(forger(1, 1)), True)] == [
+        "LOCAL_POSITION_NED"
+    ]
+    assert parse_datagram(lenient, position(forger(1, 1, other)), True)[0].get_type() == "BAD_DATA"
+    assert optional.status()["accepted_unsigned"] == {"LOCAL_POSITION_NED": 1}
+    # the flight log keeps the frame, without its signature (the specification asks it)
+    plain = strip_signature(genuine)
+    assert len(plain) == len(genuine) - 13 and not plain[2] & 1
+    reader = mavlink.MAVLink(None)
+    assert parse_datagram(reader, plain, True)[0].get_type() == "LOCAL_POSITION_NED"
+
+
+def test_timestamp_never_goes_back_across_a_restart(tmp_path, monkeypatch):
+    """A link's signing timestamp is persisted next to the key; the next process starts
+    past it by the margin even when its wall clock is an hour behind the first's."""
+    from madrc_offboard import signing as signing_module
+
+    key_path = tmp_path / "alpha.key"
+    key = write_new_key(key_path)
+    first = Signing(key, "required", 0, TimestampStore(timestamp_path(key_path)))
+    first.attach(mavlink.MAVLink(None, 255, 190))
+    sent = []
+    for _ in range(50):
+        first.stamp()
+        sent.append(
+            frame_timestamp(pack(first.mav, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3)))
+        )
+    first.maybe_save(force=True)
+    assert sent == sorted(set(sent))
+    assert stat.S_IMODE(timestamp_path(key_path).stat().st_mode) == 0o600
+    real_time = time.time
+    monkeypatch.setattr(signing_module.time, "time", lambda: real_time() - 3600.0)
+    second = Signing(key, "required", 0, TimestampStore(timestamp_path(key_path)))
+    second.attach(mavlink.MAVLink(None, 255, 190))
+    second.stamp()
+    restarted = frame_timestamp(
+        pack(second.mav, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))
+    )
+    assert restarted >= sent[-1] + RESTART_MARGIN_S * UNITS_PER_S
+
+
+# --- flights --------------------------------------------------------------------------------
+
+
+def control_phases(fly: Fly) -> dict[str, float]:
+    """Vehicle time at which each phase began (from the flight's control.csv)."""
+    import csv
+
+    (directory,) = sorted(fly.logs.glob("*"))
+    starts: dict[str, float] = {}
+    with (directory / "control.csv").open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            if row["vehicle_time_s"]:
+                starts.setdefault(row["phase"], float(row["vehicle_time_s"]))
+    return starts
+
+
+def test_forged_and_replayed_commands_change_nothing(tmp_path):
+    """Signing required on both ends. While the vehicle holds 1 m, 10⁴ unsigned and
+    wrongly signed SET_ATTITUDE_TARGET (30° roll, thrust 0.9) and COMMAND_LONG (forced
+    disarm, a mode change) reach the emulator, and a man in the middle replays the signed
+    frames it captured: our own arming and setpoints to the vehicle, the vehicle's
+    positions (on the ground, before take-off) to us. Both ends refuse and count every
+    one; the vehicle holds within a few cm, stays armed, and lands."""
+    key_path = tmp_path / "alpha.key"
+    write_new_key(key_path)
+    emulator = Emulator(tmp_path, "--lockstep", "--speed", "3", "--signing-key", str(key_path))
+    relay = Relay(emulator.port)
+    relay.start()
+    fly = Fly(tmp_path, signed_config(tmp_path, key_path), f"udpout:127.0.0.1:{relay.port}", 12)
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    per_kind = 2500
+    replays = 100
+    try:
+        fly.wait_event("mission_started")
+        assert relay.captured["vehicle"].get(32) and relay.captured["daemon"].get(82)
+        forged = []
+        for mav in (forger(255, 190), forger(255, 190, os.urandom(32))):
+            for i in range(per_kind):
+                forged.append(
+                    pack(
+                        mav,
+                        mavlink.MAVLink_set_attitude_target_message(
+                            i, 1, 1, 0b111, [0.966, 0.259, 0.0, 0.0], 0, 0, 0, 0.9
+                        ),
+                    )
+                )
+                command = (
+                    (400, 0.0, FORCE_DISARM) if i % 2 else (176, 1.0, 4.0)  # disarm; AUTO
+                )
+                forged.append(
+                    pack(
+                        mav,
+                        mavlink.MAVLink_command_long_message(
+                            1, 1, command[0], 0, command[1], command[2], 0, 0, 0, 0, 0
+                        ),
+                    )
+                )
+        send_paced(attacker, forged, ("127.0.0.1", emulator.port))
+        captured = relay.captured["daemon"]
+        assert (76, 400) in captured  # our arming, signed: replayed below
+        to_vehicle = [f for k, f in captured.items() if k == 82 or isinstance(k, tuple)]
+        to_daemon = [relay.captured["vehicle"][i] for i in (32, 30, 0)]
+        for _ in range(replays):
+            for frame in to_vehicle:
+                relay.to_vehicle.sendto(frame, relay.vehicle)
+            for frame in to_daemon:
+                relay.to_daemon.sendto(frame, relay.daemon_address)
+            time.sleep(0.002)
+        assert not any(e.get("event") == "mission_done" for e in fly.events), (
+            "the attack outlasted the hold: lengthen it"
+        )
+        code, stdout = fly.finish()
+    finally:
+        attacker.close()
+        if fly.process.poll() is None:
+            fly.process.kill()
+        summary = emulator.stop()
+        relay.close()
+    assert code == 0 and "LANDED" in stdout, "".join(fly.lines)[-3000:]
+    refused = summary["signing"]["refused"]
+    print("emulator refused:", refused, "daemon:", fly.meta()["signing"]["refused"])
+    for reason in ("unsigned", "bad_signature"):
+        for kind in ("SET_ATTITUDE_TARGET", "COMMAND_LONG"):
+            assert refused[reason][kind] >= 0.97 * per_kind, (reason, kind, refused)
+    assert refused["replayed"]["SET_ATTITUDE_TARGET"] >= 0.97 * replays
+    assert refused["replayed"]["COMMAND_LONG"] >= 0.97 * replays
+    assert summary["counters"].get("malformed", 0) == 0  # counted as refused, not malformed
+    meta = fly.meta()
+    assert meta["ending"] == "LANDED"
+    ours = meta["signing"]["refused"]["replayed"]
+    assert ours["LOCAL_POSITION_NED"] >= 0.97 * replays and ours["ATTITUDE"] >= 0.97 * replays
+    assert ours["HEARTBEAT"] >= 0.97 * replays
+    # no forged or replayed setpoint was flown: the autopilot took what we sent, no more
+    assert summary["autopilot"]["setpoints"] <= meta["counters"]["setpoints_sent"]
+    phases = control_phases(fly)
+    truth = emulator.truth()
+    deviation = hold_deviation_m(truth, phases["flying"] + 3.0, phases["landing"])
+    print(f"hold under attack: largest distance from the set-point {100 * deviation:.2f} cm")
+    assert deviation < 0.05
+    held = (truth[:, 0] >= phases["flying"]) & (truth[:, 0] <= phases["landing"])
+    assert truth[held, 4].min() == 1  # never disarmed
+
+
+def test_forged_positions_from_the_vehicles_own_address(tmp_path):
+    """The issue's attack: a second program binds the vehicle's own address and port
+    (SO_REUSEADDR, as the emulator's ``udpin`` socket allows; connected elsewhere, so that
+    the vehicle still gets our setpoints) and sends plausible positions 30 cm off the
+    truth, unsigned and wrongly signed, and an unsigned HEARTBEAT to re-pin the link. With
+    signing required every one passes the address lock and is refused by the signature
+    check; the vehicle keeps flying on the true stream."""
+    key_path = tmp_path / "alpha.key"
+    write_new_key(key_path)
+    emulator = Emulator(tmp_path, "--lockstep", "--speed", "3", "--signing-key", str(key_path))
+    fly = Fly(tmp_path, signed_config(tmp_path, key_path), f"udpout:127.0.0.1:{emulator.port}", 10)
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    attacker.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    forged_count = 2000
+    try:
+        fly.wait_event("mission_started")
+        (daemon_port,) = udp_ports_of(fly.process.pid)
+        attacker.bind(("127.0.0.1", emulator.port))  # the vehicle's own address
+        attacker.connect(("127.0.0.1", 9))  # receive nothing meant for the vehicle
+        datagrams = []
+        for mav in (forger(1, 1), forger(1, 1, os.urandom(32))):
+            for i in range(forged_count // 2):
+                datagrams.append(
+                    pack(mav, mavlink.MAVLink_local_position_ned_message(i, 0.3, 0, -1.0, 0, 0, 0))
+                )
+            datagrams.append(
+                pack(mav, mavlink.MAVLink_heartbeat_message(2, 12, 0x81, 6 << 16, 4, 3))
+            )
+        send_paced(attacker, datagrams, ("127.0.0.1", daemon_port))
+        assert not any(e.get("event") == "mission_done" for e in fly.events)
+        code, stdout = fly.finish()
+    finally:
+        attacker.close()
+        if fly.process.poll() is None:
+            fly.process.kill()
+        emulator.stop()
+    assert code == 0 and "LANDED" in stdout, "".join(fly.lines)[-3000:]
+    meta = fly.meta()
+    refused = meta["signing"]["refused"]
+    print(
+        "daemon refused:", refused, "foreign datagrams:", meta["counters"].get("foreign_datagrams")
+    )
+    assert refused["unsigned"]["LOCAL_POSITION_NED"] >= 0.97 * forged_count / 2
+    assert refused["bad_signature"]["LOCAL_POSITION_NED"] >= 0.97 * forged_count / 2
+    assert refused["unsigned"]["HEARTBEAT"] == 1
+    # they came from the vehicle's own address: the address lock let them through (a few
+    # dozen foreign ones are the vehicle's stream before its first HEARTBEAT pinned it)
+    assert meta["counters"].get("foreign_datagrams", 0) < 0.05 * forged_count
+    assert meta["counters"]["samples_refused"] == 0  # never reached the estimator
+    phases = control_phases(fly)
+    deviation = hold_deviation_m(emulator.truth(), phases["flying"] + 3.0, phases["landing"])
+    print(f"hold under forged positions: largest distance {100 * deviation:.2f} cm")
+    assert deviation < 0.05
+
+
+def test_keys_install_then_two_signed_flights(tmp_path):
+    """keys install puts the key on the emulator (SETUP_SIGNING) and confirms it by a
+    signed HEARTBEAT; two flights follow on the same vehicle, the second starting its
+    timestamps past the persisted one (set an hour ahead here: a clock that went back),
+    so the vehicle, which remembers our stream, refuses none as a replay. Installing
+    another key unsigned is then refused by the vehicle, and said so (exit 3)."""
+    key_path = tmp_path / "alpha.key"
+    write_new_key(key_path)
+    config = signed_config(tmp_path, key_path)
+    emulator = Emulator(tmp_path, "--lockstep")
+    try:
+        url = f"udpout:127.0.0.1:{emulator.port}"
+        installed = run_cli(
+            "keys", "install", "--vehicle", "alpha", "--config", str(config), "--connect", url
+        )
+        assert installed.returncode == 0, installed.stdout + installed.stderr
+        assert "signed HEARTBEAT" in installed.stdout
+        first = Fly(tmp_path / "one", config, url, 1)
+        assert first.finish()[0] == 0, "".join(first.lines)[-2000:]
+        stamp_file = timestamp_path(key_path)
+        after_first = int(stamp_file.read_text())
+        ahead = timestamp_now() + 3600 * UNITS_PER_S
+        stamp_file.write_text(f"{ahead}\n")
+        second = Fly(tmp_path / "two", config, url, 1)
+        assert second.finish()[0] == 0, "".join(second.lines)[-2000:]
+        assert int(stamp_file.read_text()) >= ahead + RESTART_MARGIN_S * UNITS_PER_S
+        assert after_first < ahead
+        other = tmp_path / "other.key"
+        write_new_key(other)
+        config.write_text(config.read_text().replace(str(key_path), str(other)))
+        again = run_cli(
+            "keys",
+            "install",
+            "--vehicle",
+            "alpha",
+            "--config",
+            str(config),
+            "--connect",
+            url,
+            "--timeout",
+            "3",
+        )
+    finally:
+        summary = emulator.stop()
+    assert again.returncode == 3 and "could not confirm" in again.stderr, again.stderr
+    signing = summary["signing"]
+    assert summary["counters"]["setup_signing"] >= 1
+    assert "replayed" not in signing["refused"] and "old_timestamp" not in signing["refused"]
+    assert signing["refused"]["unsigned"]["SETUP_SIGNING"] >= 1
+    assert signing["key_fingerprint"] == fingerprint(read_key(key_path))
+    ours = signing["streams"]["0/255/190"]
+    assert ours["last"] >= ahead + RESTART_MARGIN_S * UNITS_PER_S
