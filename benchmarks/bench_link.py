@@ -7,6 +7,11 @@ send with CLOCK_MONOTONIC (system-wide on Linux, so comparable across processes)
 and numbering it in ``time_boot_ms``; the receiver notes when the message reaches
 the code that would use it. Meanwhile the loop runs a 50 Hz controller tick, as
 the daemon does. Prints figures; asserts nothing. `make bench` runs it.
+
+Then the receive path's own cost (issue 10: signing), in-process: datagrams are queued on
+the link's socket in bursts of 200 and ``VehicleLink._readable`` drains them; the time
+it takes, per datagram, for a link without a key (``off``), with a key and every frame
+signed, and with a key refusing unsigned frames (an attacker's flood).
 """
 
 from __future__ import annotations
@@ -24,7 +29,11 @@ from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.control import core
 from madrc_offboard.demo import free_udp_port
 from madrc_offboard.link import VehicleLink
-from madrc_offboard.mavlink import mavlink, mavutil, parse_datagram
+from madrc_offboard.mavlink import mavlink, mavutil, pack, parse_datagram
+from madrc_offboard.signing import Signing
+
+COST_BURST = 200
+COST_BURSTS = 50
 
 MESSAGES = 1000
 RATE_HZ = 200.0
@@ -119,7 +128,58 @@ async def _measure(mode: str) -> np.ndarray:
     return np.array([1e6 * (arrivals[i] - sent[i]) for i in range(MESSAGES) if i in arrivals])
 
 
+async def _receive_cost(case: str) -> float:
+    """µs of ``_readable`` per LOCAL_POSITION_NED datagram: ``off``, ``signed``, ``refused``."""
+    import socket
+
+    key = bytes(range(32))
+    port = free_udp_port()
+    signing = None if case == "off" else Signing(key, "required")
+    received = []
+    link = VehicleLink(
+        f"udpin:127.0.0.1:{port}", 255, 190, 1, lambda m, _t: received.append(1), 1, signing
+    )
+    link.open()
+    asyncio.get_running_loop().remove_reader(link.connection.fd)  # drained by hand below
+    sender = mavlink.MAVLink(None, 1, 1)
+    if case == "signed":
+        Signing(key, "required", 3).attach(sender)
+    out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    heartbeat = mavlink.MAVLink_heartbeat_message(
+        mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_PX4, 0, 0, 0, 3
+    )
+    pinning = mavlink.MAVLink(None, 1, 1)
+    if case != "off":
+        Signing(key, "required", 4).attach(pinning)
+    out.sendto(pack(pinning, heartbeat), ("127.0.0.1", port))
+    await asyncio.sleep(0.05)
+    link._readable()
+    bursts = []
+    for _ in range(COST_BURSTS):
+        frames = [
+            pack(sender, mavlink.MAVLink_local_position_ned_message(i, 0, 0, -1, 0, 0, 0))
+            for i in range(COST_BURST)
+        ]
+        for frame in frames:
+            out.sendto(frame, ("127.0.0.1", port))
+        await asyncio.sleep(0.005)
+        started = time.perf_counter()
+        link._readable()
+        bursts.append(time.perf_counter() - started)
+    out.close()
+    link.close()
+    # every datagram was drained (refused: none let through); the HEARTBEAT is the + 1
+    assert len(received) == 1 + (0 if case == "refused" else COST_BURST * COST_BURSTS)
+    return 1e6 * float(np.median(bursts)) / COST_BURST  # the median burst: load-robust
+
+
 def main() -> None:
+    print(
+        "receive path, µs of VehicleLink._readable per LOCAL_POSITION_NED datagram "
+        f"(median of {COST_BURSTS} bursts of {COST_BURST})"
+    )
+    for case in ("off", "signed", "refused"):
+        print(f"{case:>24} {asyncio.run(_receive_cost(case)):8.1f}")
     print(f"datagram → callback latency, {MESSAGES} LOCAL_POSITION_NED at {RATE_HZ:g} Hz, µs")
     print(f"{'receiver':>24} {'p50':>8} {'p99':>8} {'max':>8} {'received':>9}")
     for mode in ("add_reader", "reader thread"):

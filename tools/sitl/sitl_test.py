@@ -19,6 +19,13 @@ exit code, its one-line reason, and its tlog for setpoints sent after a take-ove
     python tools/sitl/sitl_test.py [--firmware px4|ardupilot]... [--scenario NAME]...
                                    [--out DIR] [--json] [--config F] [--bring-up]
 
+``--signing`` (issue 10): before the scenario, a fresh key (``keys new``) is installed with
+``keys install`` over a link of its own (ArduPilot: TCP 5763, SERIAL2; ArduPilot takes an
+unsigned SETUP_SIGNING on any link while it has no key), confirmed by a HEARTBEAT
+signed with it; then `fly` flies with that key and ``security.signing: required``. The
+harness's own link (TCP 5760, SERIAL0: ArduPilot's "USB", where it always accepts
+unsigned frames) keeps recording and commanding unsigned.
+
 ``--bring-up`` is issue 8's bring-up, per firmware: ``identify --connect`` (from
 ``--config``), ``tune`` of the vehicle.yaml it wrote, then the ramp and diagonal flights
 on the tuned.yaml — the commands a user would run, nothing edited by hand.
@@ -98,6 +105,7 @@ class Firmware:
     scorer_url: str  # the harness's link
     fly_url: str  # the link `fly` uses
     relay_vehicle: str  # the relay's side towards the vehicle
+    install_url: str  # the link `keys install` uses (--signing)
     hold_mode: tuple[int, int]  # DO_SET_MODE custom main (and sub) of the take-over
     hold_custom_mode: int  # … as HEARTBEAT.custom_mode shows it
     setup: dict = field(default_factory=dict)  # parameters the site sets once
@@ -154,6 +162,7 @@ FIRMWARES = {
         "udpin:127.0.0.1:14550",
         "udpin:127.0.0.1:14540",
         "udpin:127.0.0.1:14540",
+        "udpin:127.0.0.1:14540",
         (4, 3),  # AUTO.LOITER
         (4 << 16) | (3 << 24),
     ),
@@ -164,6 +173,7 @@ FIRMWARES = {
         "tcp:127.0.0.1:5760",  # first: the SITL waits for this connection
         "tcp:127.0.0.1:5762",
         "tcp:127.0.0.1:5762",
+        "tcp:127.0.0.1:5763",  # SERIAL2: a link of its own for SETUP_SIGNING
         (5, 0),  # LOITER
         5,
         {"GUID_OPTIONS": 8},  # `fly` refuses without it (DESIGN.md)
@@ -275,6 +285,8 @@ class Run:
             for name, value in self.firmware.setup.items():
                 ok = self.recorder.set_param(name, value)
                 self.observed[f"set {name}"] = value if ok else "not confirmed"
+            if os.environ.get("SITL_SIGNING"):
+                self.install_signing()
             getattr(self, f"scenario_{self.scenario}")()
         except Exception as error:  # reported as the run's error
             self.observed["error"] = f"harness: {error!r}"
@@ -294,6 +306,41 @@ class Run:
             except (ProcessLookupError, subprocess.TimeoutExpired):
                 os.killpg(sitl.pid, signal.SIGKILL)
         return self.observed
+
+    def install_signing(self) -> None:
+        """--signing: a site configuration with a fresh key and ``required`` (the run's
+        own: SITL_CONFIG is this process's), ``keys new``, ``keys install``."""
+        import yaml
+
+        base = os.environ.get("SITL_CONFIG")
+        data = yaml.safe_load(Path(base).read_text()) if base else {}
+        data = data or {}
+        vehicles = data.get("vehicles") or [{"name": "vehicle1"}]
+        key = self.dir / "keys" / f"{vehicles[0].get('name', 'vehicle1')}.key"
+        vehicles[0] = {**vehicles[0], "signing_key": str(key)}
+        data["vehicles"] = vehicles
+        data["security"] = {**(data.get("security") or {}), "signing": "required"}
+        config = self.dir / "signed.yaml"
+        config.write_text(yaml.safe_dump(data, sort_keys=False))
+        os.environ["SITL_CONFIG"] = str(config)
+        name = vehicles[0].get("name", "vehicle1")
+        for action in ("new", "install"):
+            extra = ["--connect", self.firmware.install_url, "--timeout", "30"]
+            process = self.cli(
+                "keys",
+                action,
+                "--vehicle",
+                name,
+                "--config",
+                str(config),
+                *(extra if action == "install" else []),
+                name="keys",
+            )
+            code = process.wait(timeout=120)
+            self.observed[f"keys_{action}_exit"] = code
+            if code != 0:
+                break
+        self.observed["keys_output"] = (self.dir / "keys.stdout").read_text().strip()
 
     # ---- the scenarios --------------------------------------------------------------
 
@@ -432,6 +479,26 @@ def within(value, name: str) -> bool:
 
 
 def judge(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> dict:
+    """Figures and pass/fail from the recorder's CSVs and what the run observed; with
+    --signing, the key's installation and fly's signing counters too."""
+    judged = judge_flight(scenario, observed, run_dir, firmware)
+    if "keys_new_exit" not in observed:
+        return judged
+    checks = judged["checks"]
+    installed = observed.get("keys_install_exit")
+    check(checks, "keys install (signed HEARTBEAT)", installed, installed == 0, "exit 0")
+    metas = sorted((run_dir / "logs").glob("*/meta.json"))
+    signing = json.loads(metas[-1].read_text()).get("signing") if metas else None
+    judged["figures"]["signing"] = signing
+    mode = None if signing is None else signing["mode"]
+    check(checks, "fly signing", mode, mode == "required", "required")
+    if signing is not None:
+        info(checks, "signed frames in", signing["signed_in"])
+        info(checks, "refused in", signing["refused"])
+    return judged
+
+
+def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> dict:
     """Figures and pass/fail from the recorder's CSVs and what the run observed."""
     load = {n: scorer.load_csv(run_dir / f"{n}.csv") for n in scorer.RECORDINGS}
     position, heartbeat = load["position"], load["heartbeat"]
@@ -600,12 +667,19 @@ def main(argv: list[str] | None = None) -> int:
         metavar="F",
         help="a site configuration for every flight (default: the packaged default)",
     )
+    parser.add_argument(
+        "--signing",
+        action="store_true",
+        help="install a fresh key (keys new, keys install) and fly with security.signing: required",
+    )
     parser.add_argument("--run-one", nargs=2, metavar=("FIRMWARE", "SCENARIO"), help="internal")
     args = parser.parse_args(argv)
     out = Path(args.out).resolve()
     os.environ["SITL_FLY_AFTER_S"] = str(args.fly_after)  # for the runs, re-executed
     if args.config:
         os.environ["SITL_CONFIG"] = str(Path(args.config).resolve())
+    if args.signing:
+        os.environ["SITL_SIGNING"] = "1"
     if args.run_one:
         # a SIGTERM (the harness's own timeout) ends the run through its clean-up
         signal.signal(signal.SIGTERM, lambda *_: sys.exit(143))
