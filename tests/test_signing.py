@@ -636,3 +636,57 @@ def test_keys_install_then_two_signed_flights(tmp_path):
     assert signing["key_fingerprint"] == fingerprint(read_key(key_path))
     ours = signing["streams"]["0/255/190"]
     assert ours["last"] >= ahead + RESTART_MARGIN_S * UNITS_PER_S
+
+
+def test_daemon_status_shows_each_vehicles_signing(tmp_path, vehicles):
+    """`serve` with two workers and signing required: `status --json` shows, per vehicle,
+    the mode, the key's fingerprint, the signed frames taken in and the refused ones by
+    reason and kind — here an unsigned HEARTBEAT and positions at alpha's port."""
+    from services import Daemon
+
+    key_path = tmp_path / "fleet.key"
+    key = write_new_key(key_path)
+    alpha = vehicles("alpha", "--signing-key", str(key_path))
+    bravo = vehicles("bravo", "--signing-key", str(key_path), "--sysid", "2")
+    daemon = Daemon(
+        tmp_path,
+        {"alpha": alpha.port, "bravo": bravo.port},
+        config="security: {signing: required}\n",
+        service="workers: 2",
+    )
+    daemon.config.write_text(
+        daemon.config.read_text().replace('"}', f'", signing_key: {key_path}}}')
+    )
+    daemon.start()
+    attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        daemon.wait(
+            lambda: all(v["link"] == "up" for v in daemon.status()["vehicles"]), 30, "links"
+        )
+        mav = forger(1, 1)
+        for i in range(20):
+            attacker.sendto(
+                pack(mav, mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)),
+                ("127.0.0.1", alpha.port),
+            )
+            attacker.sendto(
+                pack(mav, mavlink.MAVLink_local_position_ned_message(i, 3, 0, -1, 0, 0, 0)),
+                ("127.0.0.1", alpha.port),
+            )
+        daemon.wait(
+            lambda: daemon.vehicle("alpha")["signing"]["refused_total"] >= 40, 10, "refusals"
+        )
+        shown = json.loads(daemon.cli("status", "--json").stdout)
+        time.sleep(1.2)  # the refusals are told once a second (the heartbeat loop)
+    finally:
+        attacker.close()
+        assert daemon.stop() == 0
+    by_name = {v["name"]: v["signing"] for v in shown["vehicles"]}
+    for name, link_id in (("alpha", 0), ("bravo", 1)):
+        signing = by_name[name]
+        assert signing["mode"] == "required" and signing["link_id"] == link_id
+        assert signing["key_fingerprint"] == fingerprint(key)
+        assert signing["signed_in"] > 10
+    assert by_name["alpha"]["refused"]["unsigned"] == {"HEARTBEAT": 20, "LOCAL_POSITION_NED": 20}
+    assert by_name["bravo"]["refused_total"] == 0
+    assert any(e.get("event") == "signing_refused" for e in daemon.events())
