@@ -206,6 +206,8 @@ class VehicleLink:
             if messages is None:  # a hostile frame must not stop the link
                 self.counters["malformed"] += 1
                 continue
+            if self.signing is not None:  # who sent what it refused, from any address
+                self.signing.note_refused(messages)
             if address is not None and not self._from_vehicle(address, messages, arrived):
                 self.counters["foreign_datagrams"] += 1
                 continue

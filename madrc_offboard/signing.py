@@ -34,7 +34,8 @@ stream more than a minute behind our clock).
 The timestamp is persisted next to the key (``NAME.key.timestamp``), written
 atomically every ``SAVE_EVERY_S`` and at close; a restart begins at
 max(now, persisted + ``RESTART_MARGIN_S``) — the margin covers what was sent after
-the last save (ArduPilot does the same: saves every 30 s, restarts 60 s ahead).
+the last save (ArduPilot does the same: saves every 30 s, restarts 60 s ahead). The
+streams heard are persisted with it, so that a replay after our restart is refused too.
 """
 
 from __future__ import annotations
@@ -153,38 +154,62 @@ def timestamp_path(key_path: str | Path) -> Path:
 
 
 class TimestampStore:
-    """The last outgoing signing timestamp of a key, next to it (``NAME.key.timestamp``),
-    replaced atomically (write beside, rename over), so that a kill at any moment leaves
-    the previous or the new value, never a torn one."""
+    """What a key's signing must remember across restarts, next to it
+    (``NAME.key.timestamp``): our last outgoing timestamp (the first line), then the last
+    timestamp of each stream heard with the key (``stream LINK/SYSTEM/COMPONENT T``), so
+    that a frame captured before a restart is still a replay after it — the
+    specification's rule alone would take, from a stream it has not seen, anything less
+    than a minute old. Replaced atomically (written beside, renamed over): a kill at any
+    moment leaves the previous or the new file, never a torn one. Links sharing a key
+    (one file) merge: each save keeps the larger value of everything."""
 
     def __init__(self, path: Path) -> None:
         self.path = path
-        self.saved = self.load()
+        self.saved, self.streams = self.load()
 
-    def load(self) -> int:
+    def load(self) -> tuple[int, dict[tuple[int, int, int], int]]:
         try:
-            return max(0, int(self.path.read_text().split()[0]))
-        except (OSError, ValueError, IndexError):
-            return 0
+            lines = self.path.read_text().splitlines()
+        except OSError:
+            return 0, {}
+        timestamp, streams = 0, {}
+        for number, line in enumerate(lines):
+            parts = line.split()
+            try:
+                if number == 0:
+                    timestamp = max(0, int(parts[0]))
+                elif len(parts) == 3 and parts[0] == "stream":
+                    link, system, component = (int(x) for x in parts[1].split("/"))
+                    streams[link, system, component] = int(parts[2])
+            except (ValueError, IndexError):
+                continue  # a line we cannot read is forgotten, not fatal
+        return timestamp, streams
 
-    def save(self, timestamp: int) -> None:
-        if timestamp <= self.saved:
-            return
+    def save(self, timestamp: int, streams: dict[tuple[int, int, int], int]) -> None:
+        on_file, known = self.load()  # another link with this key may have written
+        timestamp = max(timestamp, on_file)
+        for stream, last in streams.items():
+            if last > known.get(stream, -1):
+                known[stream] = last
+        text = f"{timestamp}\n" + "".join(
+            f"stream {link}/{system}/{component} {last}\n"
+            for (link, system, component), last in sorted(known.items())
+        )
         temporary = self.path.with_name(f".{self.path.name}.{os.getpid()}.new")
         try:
             fd = os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
             try:
-                os.write(fd, f"{timestamp}\n".encode())
+                os.write(fd, text.encode())
             finally:
                 os.close(fd)
             os.replace(temporary, self.path)
         except OSError:
             return  # the margin at the next start covers a save that could not be made
-        self.saved = timestamp
+        self.saved, self.streams = timestamp, known
 
     def start(self, wall_s: float | None = None) -> int:
         """Where a restart begins: max(now, persisted + RESTART_MARGIN_S)."""
-        persisted = self.load()
+        persisted, self.streams = self.load()
         margin = int(RESTART_MARGIN_S * UNITS_PER_S) if persisted else 0
         return max(timestamp_now(wall_s), persisted + margin)
 
@@ -216,6 +241,7 @@ class Signing:
         self.first_in: dict[tuple[int, int, int], int] = {}  # and its first
         self.refused: Counter[tuple[str, str]] = Counter()  # (reason, kind)
         self.accepted_unsigned: Counter[str] = Counter()
+        self.refused_from: Counter[str] = Counter()  # "system/component" of refused frames
         self.signed_in = 0
         self.newest_in = 0  # the newest timestamp of a genuine frame
         self._failure: str | None = None  # the reason of the check that just failed
@@ -228,6 +254,8 @@ class Signing:
         signing.sign_outgoing = True
         signing.link_id = self.link_id
         signing.timestamp = self.store.start() if self.store is not None else timestamp_now()
+        if self.store is not None:  # the streams heard before a restart stay known
+            self.streams.update(self.store.streams)
         signing.allow_unsigned_callback = self._unsigned
         mav.check_signature = self._check  # the instance's, over pymavlink's method
         self.mav = mav
@@ -286,10 +314,23 @@ class Signing:
         self.refused[reason, kind] += 1
         return False
 
+    def note_refused(self, messages: list) -> None:
+        """Who sent what was refused (the BAD_DATA "Invalid signature" among ``messages``,
+        a datagram's): its system and component, by the frame's header."""
+        for message in messages:
+            if message.get_type() != "BAD_DATA" or message.reason != INVALID_SIGNATURE:
+                continue
+            frame = message.data
+            if len(frame) >= 10 and frame[0] == 0xFD:
+                self.refused_from[f"{frame[5]}/{frame[6]}"] += 1
+            elif len(frame) >= 6 and frame[0] == 0xFE:
+                self.refused_from[f"{frame[3]}/{frame[4]}"] += 1
+
     def refuse_unsigned(self, message) -> None:
         """Count a message that reached us unsigned under ``required`` without passing the
         callback (pymavlink lets an unknown message id through before any check)."""
         self.refused["unsigned", message.get_type()] += 1
+        self.refused_from[f"{message.get_srcSystem()}/{message.get_srcComponent()}"] += 1
 
     def maybe_save(self, force: bool = False) -> None:
         """Persist the timestamp every SAVE_EVERY_S (and on ``force``: at close)."""
@@ -298,7 +339,7 @@ class Signing:
         now = time.monotonic()
         if force or now - self._saved_at >= SAVE_EVERY_S:
             self._saved_at = now
-            self.store.save(self.mav.signing.timestamp)
+            self.store.save(self.mav.signing.timestamp, self.streams)
 
     def refused_total(self) -> int:
         return sum(self.refused.values())
@@ -317,11 +358,12 @@ class Signing:
             "signed_in": self.signed_in,
             "refused": refused,
             "refused_total": self.refused_total(),
+            "refused_from": dict(sorted(self.refused_from.items())),
             "accepted_unsigned": dict(sorted(self.accepted_unsigned.items())),
             "streams": {
                 f"{link}/{system}/{component}": {
-                    "first": self.first_in[link, system, component],
-                    "last": last,
+                    "first": self.first_in.get((link, system, component)),  # None: before
+                    "last": last,  # a restart (persisted)
                 }
                 for (link, system, component), last in sorted(self.streams.items())
             },

@@ -460,6 +460,8 @@ class Vehicle:
             if messages is None:  # a hostile frame must not take the vehicle down
                 self._count_malformed()
                 continue
+            if self.signing is not None:
+                self.signing.note_refused(messages)
             for message in messages:
                 if message.get_type() == "BAD_DATA":
                     if self.signing is None or message.reason != INVALID_SIGNATURE:

@@ -426,6 +426,36 @@ def test_timestamp_never_goes_back_across_a_restart(tmp_path, monkeypatch):
     assert restarted >= sent[-1] + RESTART_MARGIN_S * UNITS_PER_S
 
 
+def test_a_frame_captured_before_a_restart_is_a_replay_after_it(tmp_path):
+    """The streams heard are persisted with our timestamp: a vehicle's frame captured
+    before we restarted is refused after it (the specification's rule alone takes a new
+    stream's frame up to a minute old), and the vehicle's next frame is taken."""
+    key_path = tmp_path / "alpha.key"
+    key = write_new_key(key_path)
+    vehicle = forger(1, 1, key)
+
+    def position() -> bytes:
+        return pack(vehicle, mavlink.MAVLink_local_position_ned_message(1, 0, 0, -1, 0, 0, 0))
+
+    def receiver(store: TimestampStore | None) -> tuple[mavlink.MAVLink, Signing]:
+        mav = mavlink.MAVLink(None, 255, 190)
+        mav.robust_parsing = True
+        signing = Signing(key, "required", 0, store)
+        signing.attach(mav)
+        return mav, signing
+
+    mav, signing = receiver(TimestampStore(timestamp_path(key_path)))
+    captured = position()
+    assert parse_datagram(mav, captured, True)[0].get_type() == "LOCAL_POSITION_NED"
+    signing.maybe_save(force=True)
+    mav, signing = receiver(TimestampStore(timestamp_path(key_path)))  # restarted
+    assert parse_datagram(mav, captured, True)[0].get_type() == "BAD_DATA"
+    assert signing.status()["refused"] == {"replayed": {"LOCAL_POSITION_NED": 1}}
+    assert parse_datagram(mav, position(), True)[0].get_type() == "LOCAL_POSITION_NED"
+    unpersisted, _ = receiver(None)  # what the specification's rule alone would do
+    assert parse_datagram(unpersisted, captured, True)[0].get_type() == "LOCAL_POSITION_NED"
+
+
 # --- flights --------------------------------------------------------------------------------
 
 
@@ -604,12 +634,14 @@ def test_keys_install_then_two_signed_flights(tmp_path):
         first = Fly(tmp_path / "one", config, url, 1)
         assert first.finish()[0] == 0, "".join(first.lines)[-2000:]
         stamp_file = timestamp_path(key_path)
-        after_first = int(stamp_file.read_text())
+        after_first = TimestampStore(stamp_file).load()[0]
         ahead = timestamp_now() + 3600 * UNITS_PER_S
         stamp_file.write_text(f"{ahead}\n")
         second = Fly(tmp_path / "two", config, url, 1)
         assert second.finish()[0] == 0, "".join(second.lines)[-2000:]
-        assert int(stamp_file.read_text()) >= ahead + RESTART_MARGIN_S * UNITS_PER_S
+        saved, streams = TimestampStore(stamp_file).load()
+        assert saved >= ahead + RESTART_MARGIN_S * UNITS_PER_S
+        assert (0, 1, 1) in streams  # the vehicle's stream, remembered for the next start
         assert after_first < ahead
         other = tmp_path / "other.key"
         write_new_key(other)
@@ -688,5 +720,6 @@ def test_daemon_status_shows_each_vehicles_signing(tmp_path, vehicles):
         assert signing["key_fingerprint"] == fingerprint(key)
         assert signing["signed_in"] > 10
     assert by_name["alpha"]["refused"]["unsigned"] == {"HEARTBEAT": 20, "LOCAL_POSITION_NED": 20}
+    assert by_name["alpha"]["refused_from"] == {"1/1": 40}  # who: the vehicle's own ids
     assert by_name["bravo"]["refused_total"] == 0
     assert any(e.get("event") == "signing_refused" for e in daemon.events())
