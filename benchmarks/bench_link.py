@@ -163,9 +163,9 @@ async def _receive_cost(case: str) -> float:
         for frame in frames:
             out.sendto(frame, ("127.0.0.1", port))
         await asyncio.sleep(0.005)
-        started = time.perf_counter()
+        started = time.thread_time()  # CPU time: what other processes do not count
         link._readable()
-        bursts.append(time.perf_counter() - started)
+        bursts.append(time.thread_time() - started)
     out.close()
     link.close()
     # every datagram was drained (refused: none let through); the HEARTBEAT is the + 1
@@ -175,7 +175,7 @@ async def _receive_cost(case: str) -> float:
 
 def main() -> None:
     print(
-        "receive path, µs of VehicleLink._readable per LOCAL_POSITION_NED datagram "
+        "receive path, CPU µs of VehicleLink._readable per LOCAL_POSITION_NED datagram "
         f"(median of {COST_BURSTS} bursts of {COST_BURST})"
     )
     for case in ("off", "signed", "refused"):

@@ -380,6 +380,18 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_vehicle():
         "replayed": {"LOCAL_POSITION_NED": 1},
         "unsigned": {"LOCAL_POSITION_NED": 1},
     }
+    # pymavlink hands an unknown message id over before any signature check: the link
+    # refuses it when it dispatches (a real link, fed the parsed frame)
+    from madrc_offboard.link import VehicleLink
+
+    link = VehicleLink("udpin:127.0.0.1:0", 255, 190, 1, lambda *_: None, 1, signing)
+    unknown = bytearray(position(forger(1, 1)))
+    unknown[7:10] = (16000000).to_bytes(3, "little")  # no such message: no CRC check
+    (parsed,) = parse_datagram(receiver, bytes(unknown), True)
+    assert parsed.get_type().startswith("UNKNOWN")
+    link._dispatch(parsed, time.monotonic())
+    assert signing.status()["refused"]["unsigned"][parsed.get_type()] == 1
+    assert link.counters["messages_in"] == 0
     # optional: unsigned let in and counted, a bad signature still refused
     lenient = mavlink.MAVLink(None, 255, 190)
     lenient.robust_parsing = True
