@@ -307,8 +307,6 @@ class Vehicle:
     def engaged(self, sim_s: float) -> bool:
         return sim_s - self.last_setpoint_datagram_s <= ENGAGED_S
 
-    # --- the link -------------------------------------------------------------------------
-
     # --- signing --------------------------------------------------------------------------
 
     def _sign_with(self, key: bytes | None, initial_timestamp: int = 0) -> None:
@@ -343,6 +341,8 @@ class Vehicle:
         self.counters["setup_signing"] += 1
         off = not any(key) and message.initial_timestamp == 0
         self._sign_with(None if off else key, message.initial_timestamp)
+
+    # --- the link -------------------------------------------------------------------------
 
     def send(self, message, sim_s: float, component_id: int | None = None) -> None:
         """Into the downlink, from the autopilot — or from another component of its system."""

@@ -409,6 +409,29 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_vehicle():
     assert parse_datagram(reader, plain, True)[0].get_type() == "LOCAL_POSITION_NED"
 
 
+def test_the_emulators_fast_framing_steps_aside_when_it_signs():
+    """sim_bridge.wire: ``pack`` hands a signing vehicle's frames to pymavlink (signed, and
+    taken by a receiver with the key), ``lone_setpoint`` never decodes a signed frame —
+    the emulator then parses it with the signature check."""
+    from sim_bridge.wire import lone_setpoint
+    from sim_bridge.wire import pack as wire_pack
+
+    key = os.urandom(32)
+    vehicle = forger(1, 1, key)
+    frame = wire_pack(vehicle, mavlink.MAVLink_local_position_ned_message(5, 1, 2, -1, 0, 0, 0))
+    assert frame[2] & 1 and len(frame) == 12 + frame[1] + 13
+    receiver = mavlink.MAVLink(None, 255, 190)
+    receiver.robust_parsing = True
+    Signing(key, "required").attach(receiver)
+    (message,) = parse_datagram(receiver, frame, True)
+    assert message.get_type() == "LOCAL_POSITION_NED" and message.get_signed()
+    assert (message.x, message.y) == (1, 2)
+    controller = forger(255, 190, key)
+    setpoint = mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5)
+    assert lone_setpoint(pack(controller, setpoint)) is None
+    assert lone_setpoint(pack(forger(255, 190), setpoint)) is not None  # unsigned: fast
+
+
 def test_timestamp_never_goes_back_across_a_restart(tmp_path, monkeypatch):
     """A link's signing timestamp is persisted next to the key; the next process starts
     past it by the margin even when its wall clock is an hour behind the first's."""
