@@ -758,3 +758,37 @@ def test_daemon_status_shows_each_vehicles_signing(tmp_path, vehicles):
     assert by_name["alpha"]["refused_from"] == {"1/1": 40}  # who: the vehicle's own ids
     assert by_name["bravo"]["refused_total"] == 0
     assert any(e.get("event") == "signing_refused" for e in daemon.events())
+
+
+def test_only_a_signed_heartbeat_may_move_the_vehicles_address():
+    """The peer-address lock under ``required``: after the vehicle's address has been
+    silent long enough to be replaced, an unsigned (or wrongly signed) HEARTBEAT from
+    elsewhere does not take its place; one signed with the key does."""
+    import asyncio
+
+    from madrc_offboard.link import PEER_SILENT_S, VehicleLink
+
+    key = os.urandom(32)
+
+    async def check() -> None:
+        signing = Signing(key, "required")
+        link = VehicleLink("udpin:127.0.0.1:0", 255, 190, 1, lambda *_: None, 1, signing)
+        link.open()
+        try:
+            heartbeat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+
+            def parsed(mav) -> list:
+                return parse_datagram(link.connection.mav, pack(mav, heartbeat), True)
+
+            vehicle, elsewhere = ("127.0.0.1", 40001), ("127.0.0.1", 40002)
+            assert link._from_vehicle(vehicle, parsed(forger(1, 1, key)), 0.0)
+            later = PEER_SILENT_S + 1.0
+            assert not link._from_vehicle(elsewhere, parsed(forger(1, 1)), later)
+            assert not link._from_vehicle(elsewhere, parsed(forger(1, 1, os.urandom(32))), later)
+            assert link.peer == vehicle
+            assert link._from_vehicle(elsewhere, parsed(forger(1, 1, key)), later)
+            assert link.peer == elsewhere
+        finally:
+            link.close()
+
+    asyncio.run(check())
