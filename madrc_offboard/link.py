@@ -272,7 +272,7 @@ class VehicleLink:
         if message.get_srcComponent() != self.target_component and kind != "STATUSTEXT":
             self.counters["other_components"] += 1
             return
-        if self.tlog is not None:
+        if self.tlog is not None and kind != "SETUP_SIGNING":  # a key stays out of logs
             frame = bytes(message.get_msgbuf())
             self.tlog.write(frame if self.signing is None else strip_signature(frame))
         self.counters["messages_in"] += 1
