@@ -292,6 +292,23 @@ def _format_status(answer: dict) -> list[str]:
             f"  loop latency p50/p99/max {lat['p50']}/{lat['p99']}/{lat['max']} ms, "
             f"period p50/p99/max {per['p50']}/{per['p99']}/{per['max']} ms"
         )
+        signing = v.get("signing")
+        if signing:
+            refused = ", ".join(
+                f"{reason} {kind} {count}"
+                for reason, kinds in signing["refused"].items()
+                for kind, count in kinds.items()
+            )
+            lines.append(
+                f"  signing {signing['mode']} (key {signing['key_fingerprint']}): "
+                f"{signing['signed_in']} signed in, {signing['refused_total']} refused"
+                + (f" ({refused})" if refused else "")
+                + (
+                    f", {sum(signing['accepted_unsigned'].values())} unsigned accepted"
+                    if signing["accepted_unsigned"]
+                    else ""
+                )
+            )
     return lines
 
 

@@ -744,6 +744,8 @@ def test_daemon_status_shows_each_vehicles_signing(tmp_path, vehicles):
             lambda: daemon.vehicle("alpha")["signing"]["refused_total"] >= 40, 10, "refusals"
         )
         shown = json.loads(daemon.cli("status", "--json").stdout)
+        text = daemon.cli("status", "--vehicle", "alpha").stdout
+        assert "signing required" in text and "unsigned HEARTBEAT 20" in text, text
         time.sleep(1.2)  # the refusals are told once a second (the heartbeat loop)
     finally:
         attacker.close()
