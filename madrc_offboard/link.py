@@ -154,9 +154,6 @@ class VehicleLink:
         self.peer = None  # UDP: the vehicle's address, from its HEARTBEAT
         self.peer_heard = -math.inf
         self.signing = signing
-        # required: what reaches _dispatch unsigned is refused there as well (pymavlink
-        # hands an unknown message id over before any signature check)
-        self._signed_only = signing is not None and signing.mode == "required"
 
     def open(self) -> None:
         """Open the connection (OSError if pymavlink cannot) and start reading it."""
@@ -227,7 +224,10 @@ class VehicleLink:
             return True
         if self.peer is not None and arrived - self.peer_heard < PEER_SILENT_S:
             return False
-        if not any(self._is_vehicle_heartbeat(m) for m in messages):
+        if not any(
+            self._is_vehicle_heartbeat(m) and (self.signing is None or self.signing.may_pin(m))
+            for m in messages
+        ):
             return False
         self.peer, self.peer_heard = address, arrived
         if self.connection.udp_server:
@@ -256,8 +256,11 @@ class VehicleLink:
             if self.signing is None or message.reason != INVALID_SIGNATURE:
                 self.counters["malformed"] += 1  # else counted by the signing already
             return
-        if self._signed_only and not message.get_signed():
-            self.signing.refuse_unsigned(message)
+        if (
+            self.signing is not None
+            and not message.get_signed()
+            and not self.signing.admit_unsigned(message)
+        ):
             return
         source = message.get_srcSystem()
         if self.target_system == 0 or self.target_component == 0:

@@ -22,9 +22,10 @@ pymavlink signs and checks, with two faults that matter here:
   max(next, now) before each frame.
 
 Which incoming frames are let in (``security.signing``): ``required`` refuses unsigned
-and badly signed ones; ``optional`` accepts unsigned ones and counts them, and refuses
-badly signed ones (a frame that claims a signature and fails it is forged or under the
-wrong key — never better than an unsigned one). Refused frames come back from the
+and badly signed ones; ``optional`` accepts unsigned ones and counts them — except in
+the name of a sender already heard signed — and refuses badly signed ones (a frame that
+claims a signature and fails it is forged or under the wrong key — never better than
+an unsigned one). Refused frames come back from the
 parser as BAD_DATA "Invalid signature" (DESIGN.md, pitfalls) and are counted here, by
 reason and by message kind: ``unsigned``, ``bad_signature`` (the signature does not
 match our key), ``replayed`` (a good signature whose timestamp does not go forward on
@@ -244,6 +245,7 @@ class Signing:
         self.refused_from: Counter[str] = Counter()  # "system/component" of refused frames
         self.signed_in = 0
         self.newest_in = 0  # the newest timestamp of a genuine frame
+        self.signed_sources: set[tuple[int, int]] = set()  # (system, component) heard signed
         self._failure: str | None = None  # the reason of the check that just failed
         self._saved_at = time.monotonic()
         self.mav = None
@@ -296,6 +298,7 @@ class Signing:
         if last is None:
             self.first_in[stream] = timestamp
         self.streams[stream] = timestamp
+        self.signed_sources.add((source_system, source_component))
         self.signed_in += 1
         if timestamp > self.newest_in:
             self.newest_in = timestamp
@@ -305,13 +308,13 @@ class Signing:
 
     def _unsigned(self, _mav, message_id: int) -> bool:
         """pymavlink's ``allow_unsigned_callback``: asked for every unsigned frame and for
-        every signed one whose check failed (``_failure`` says which)."""
+        every signed one whose check failed (``_failure`` says which). Under ``optional``
+        an unsigned frame is decoded, and judged by ``admit_unsigned`` once its sender is
+        known (the callback is not told it)."""
         reason, self._failure = self._failure or "unsigned", None
-        kind = message_name(message_id)
         if reason == "unsigned" and self.mode == "optional":
-            self.accepted_unsigned[kind] += 1
             return True
-        self.refused[reason, kind] += 1
+        self.refused[reason, message_name(message_id)] += 1
         return False
 
     def note_refused(self, messages: list) -> None:
@@ -326,11 +329,28 @@ class Signing:
             elif len(frame) >= 6 and frame[0] == 0xFE:
                 self.refused_from[f"{frame[3]}/{frame[4]}"] += 1
 
-    def refuse_unsigned(self, message) -> None:
-        """Count a message that reached us unsigned under ``required`` without passing the
-        callback (pymavlink lets an unknown message id through before any check)."""
-        self.refused["unsigned", message.get_type()] += 1
-        self.refused_from[f"{message.get_srcSystem()}/{message.get_srcComponent()}"] += 1
+    def admit_unsigned(self, message) -> bool:
+        """Whether an unsigned message that the parser let through is taken, counted
+        either way. ``required``: never (pymavlink hands an unknown message id over before
+        any check). ``optional``: unless its sender (system, component) has been heard
+        signed — a vehicle that signs sends nothing unsigned, so an unsigned frame in its
+        name is forged (the issue's forged positions from the vehicle's own address)."""
+        kind = message.get_type()
+        source = (message.get_srcSystem(), message.get_srcComponent())
+        if self.mode == "optional" and source not in self.signed_sources:
+            self.accepted_unsigned[kind] += 1
+            return True
+        self.refused["unsigned", kind] += 1
+        self.refused_from[f"{source[0]}/{source[1]}"] += 1
+        return False
+
+    def may_pin(self, heartbeat) -> bool:
+        """Whether a HEARTBEAT may pin (or move) the vehicle's address: a signed one, or
+        under ``optional`` an unsigned one of a sender never heard signed."""
+        return heartbeat.get_signed() or (
+            self.mode == "optional"
+            and (heartbeat.get_srcSystem(), heartbeat.get_srcComponent()) not in self.signed_sources
+        )
 
     def maybe_save(self, force: bool = False) -> None:
         """Persist the timestamp every SAVE_EVERY_S (and on ``force``: at close)."""

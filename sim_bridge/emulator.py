@@ -467,8 +467,11 @@ class Vehicle:
                     if self.signing is None or message.reason != INVALID_SIGNATURE:
                         self._count_malformed()  # else the signing counted it
                     continue
-                if self.signing is not None and not message.get_signed():
-                    self.signing.refuse_unsigned(message)  # an unknown id, unchecked
+                if (
+                    self.signing is not None
+                    and not message.get_signed()
+                    and not self.signing.admit_unsigned(message)  # an unknown id, unchecked
+                ):
                     continue
                 self.counters["messages_in"] += 1
                 if message.get_type() == "SETUP_SIGNING":

@@ -392,16 +392,37 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_vehicle():
     link._dispatch(parsed, time.monotonic())
     assert signing.status()["refused"]["unsigned"][parsed.get_type()] == 1
     assert link.counters["messages_in"] == 0
-    # optional: unsigned let in and counted, a bad signature still refused
-    lenient = mavlink.MAVLink(None, 255, 190)
-    lenient.robust_parsing = True
-    optional = Signing(key, "optional")
-    optional.attach(lenient)
-    assert [m.get_type() for m in parse_datagram(lenient, position(forger(1, 1)), True)] == [
-        "LOCAL_POSITION_NED"
-    ]
-    assert parse_datagram(lenient, position(forger(1, 1, other)), True)[0].get_type() == "BAD_DATA"
-    assert optional.status()["accepted_unsigned"] == {"LOCAL_POSITION_NED": 1}
+    # optional: unsigned let in and counted — but not in the name of a sender heard
+    # signed (the issue's forged positions); a bad signature still refused
+    lenient = Signing(key, "optional")
+    relaxed = VehicleLink("udpin:127.0.0.1:0", 255, 190, 0, lambda *_: None, 0, lenient)
+    lenient.attach(receiver := mavlink.MAVLink(None, 255, 190))
+    receiver.robust_parsing = True
+
+    def dispatched(data: bytes) -> int:
+        """How many of the messages in ``data`` the link took (its own or another system's)."""
+
+        def taken() -> int:
+            return relaxed.counters["messages_in"] + relaxed.counters["other_systems"]
+
+        before = taken()
+        for message in parse_datagram(receiver, data, True):
+            relaxed._dispatch(message, time.monotonic())
+        return taken() - before
+
+    heartbeat = mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3)
+    assert dispatched(pack(forger(2, 1), heartbeat)) == 1  # never heard signed: taken
+    assert dispatched(position(forger(2, 1))) == 1
+    assert dispatched(pack(vehicle, heartbeat)) == 1  # 1/1 signs
+    assert dispatched(position(forger(1, 1))) == 0  # so an unsigned 1/1 is forged
+    assert dispatched(position(forger(1, 1, other))) == 0
+    status = lenient.status()
+    assert status["accepted_unsigned"] == {"HEARTBEAT": 1, "LOCAL_POSITION_NED": 1}
+    assert status["refused"] == {
+        "bad_signature": {"LOCAL_POSITION_NED": 1},
+        "unsigned": {"LOCAL_POSITION_NED": 1},
+    }
+    assert status["refused_from"] == {"1/1": 1}
     # the flight log keeps the frame, without its signature (the specification asks it)
     plain = strip_signature(genuine)
     assert len(plain) == len(genuine) - 13 and not plain[2] & 1
@@ -594,13 +615,15 @@ def test_forged_and_replayed_commands_change_nothing(tmp_path):
     assert truth[held, 4].min() == 1  # never disarmed
 
 
-def test_forged_positions_from_the_vehicles_own_address(tmp_path):
+@pytest.mark.parametrize("mode", ["required", "optional"])
+def test_forged_positions_from_the_vehicles_own_address(tmp_path, mode):
     """The issue's attack: a second program binds the vehicle's own address and port
     (SO_REUSEADDR, as the emulator's ``udpin`` socket allows; connected elsewhere, so that
     the vehicle still gets our setpoints) and sends plausible positions 30 cm off the
     truth, unsigned and wrongly signed, and an unsigned HEARTBEAT to re-pin the link. With
     signing required every one passes the address lock and is refused by the signature
-    check; the vehicle keeps flying on the true stream."""
+    check; the vehicle keeps flying on the true stream. Under optional too: the vehicle
+    has been heard signed, so nothing unsigned in its name is taken."""
     key_path = tmp_path / "alpha.key"
     write_new_key(key_path)
     emulator = Emulator(tmp_path, "--lockstep", "--speed", "3", "--signing-key", str(key_path))
