@@ -17,20 +17,20 @@ pymavlink signs and checks, with two faults that matter here:
   signature first. ``Signing.attach`` puts our own check, in the C library's order, on
   the ``MAVLink`` object.
 - Its outgoing timestamp only counts messages (+1 each), so after an hour it is an
-  hour behind the wall clock, and the vehicle's one-minute rule for a new stream
-  refuses everything after our restart. ``Signing.stamp`` keeps it at
-  max(next, now) before each frame.
+  hour behind the wall clock, and a vehicle that restarts (its streams forgotten, its
+  own timestamp from GPS time) refuses our stream as more than a minute old.
+  ``Signing.stamp`` keeps it at max(next, now) before each frame.
 
 Which incoming frames are let in (``security.signing``): ``required`` refuses unsigned
 and badly signed ones; ``optional`` accepts unsigned ones and counts them — except in
 the name of a sender already heard signed — and refuses badly signed ones (a frame that
-claims a signature and fails it is forged or under the wrong key — never better than
-an unsigned one). Refused frames come back from the
-parser as BAD_DATA "Invalid signature" (DESIGN.md, pitfalls) and are counted here, by
-reason and by message kind: ``unsigned``, ``bad_signature`` (the signature does not
-match our key), ``replayed`` (a good signature whose timestamp does not go forward on
-its stream: a captured frame sent again), ``old_timestamp`` (a good signature on a new
-stream more than a minute behind our clock).
+claims a signature and fails it is forged or under the wrong key — never better than an
+unsigned one). Refused frames come back from the parser as BAD_DATA "Invalid signature"
+(DESIGN.md, pitfalls) and are counted here, by reason and by message kind: ``unsigned``,
+``bad_signature`` (the signature does not match our key), ``replayed`` (a good signature
+whose timestamp does not go forward on its stream: a captured frame sent again),
+``old_timestamp`` (a good signature on a new stream more than a minute behind our
+clock).
 
 The timestamp is persisted next to the key (``NAME.key.timestamp``), written
 atomically every ``SAVE_EVERY_S`` and at close; a restart begins at
