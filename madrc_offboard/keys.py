@@ -11,7 +11,10 @@
   over a link the user trusts (USB, a cable; ArduPilot accepts it unsigned on its USB
   port, SERIAL0, only, once it has a key) — then waits for a HEARTBEAT signed with the
   key: the vehicle signs now. Without one it says that it could not confirm, and why
-  it may be (armed, another key already set, an autopilot without signing).
+  it may be (armed, another key already set, an autopilot without signing). A vehicle
+  that holds the previous key (``NAME.key.old``, from ``keys new --force``) is sent a
+  SETUP_SIGNING signed with it as well — how a key is changed over a link that already
+  signs; once the new key is confirmed the old file is removed.
 
 Exit codes as the CLI's others: 0 done, 2 bad input (an unknown vehicle, a bad key file,
 a link that cannot be opened), 3 refused or not confirmed.
@@ -31,6 +34,7 @@ from .signing import (
     KeyFileError,
     Signing,
     fingerprint,
+    previous_path,
     read_key,
     timestamp_now,
     write_new_key,
@@ -87,6 +91,11 @@ def new(config: Config, name: str, force: bool) -> Outcome:
             f"vehicles[{index}].signing_key", str(path), f"cannot be written: {error.strerror}"
         ) from None
     lines = [f"keys new: {path} (mode 0600), fingerprint {fingerprint(key)}"]
+    if force and previous_path(path).is_file():
+        lines.append(
+            f"  the key it replaced: {previous_path(path)} (keys install signs the new one "
+            "over with it)"
+        )
     if not configured:
         lines.append(
             f"  set vehicles[{index}].signing_key: {path.resolve()} in the configuration, "
@@ -105,9 +114,10 @@ def _read(index: int, path: Path) -> bytes:
 def show(config: Config, name: str) -> Outcome:
     index, path, _ = key_path(config, name)
     key = _read(index, path)
-    return Outcome(
-        EXIT_OK, (f"file: {path}", f"key: {key.hex()}", f"fingerprint: {fingerprint(key)}")
-    )
+    lines = [f"file: {path}", f"key: {key.hex()}", f"fingerprint: {fingerprint(key)}"]
+    if previous_path(path).is_file():
+        lines.append(f"previous key, not installed yet: {previous_path(path)}")
+    return Outcome(EXIT_OK, tuple(lines))
 
 
 def _is_autopilot_heartbeat(message, vehicle: VehicleLinkConfig) -> bool:
@@ -185,13 +195,16 @@ def install(config: Config, name: str, connect: str | None, timeout_s: float, sa
                 EXIT_REFUSED,
                 (f"keys install: vehicle {target[0]} is armed; a key is installed on the ground",),
             )
-        for _ in range(SETUP_REPEATS):
-            send(
-                mavlink.MAVLink_setup_signing_message(
-                    target[0], target[1], list(key), timestamp_now()
-                )
-            )
+        setup = mavlink.MAVLink_setup_signing_message  # its timestamp: ours, now
+        for _ in range(SETUP_REPEATS):  # unsigned: a vehicle without a key takes it
+            send(setup(target[0], target[1], list(key), timestamp_now()))
             time.sleep(0.1)
+        old = _previous_key(index, path)
+        if old is not None:  # signed with the key it holds: a signing vehicle takes it
+            Signing(old, "required", INSTALL_LINK_ID).attach(connection.mav)
+            for _ in range(SETUP_REPEATS):
+                send(setup(target[0], target[1], list(key), timestamp_now()))
+                time.sleep(0.1)
         # from now on the vehicle's frames are checked with the key: only a genuine signed
         # HEARTBEAT of it confirms (an unsigned one comes back as BAD_DATA)
         Signing(key, "required", INSTALL_LINK_ID).attach(connection.mav)
@@ -217,10 +230,19 @@ def install(config: Config, name: str, connect: str | None, timeout_s: float, sa
                 "another key, or not sign at all (PX4 before v1.17).",
             ),
         )
-    return Outcome(
-        EXIT_OK,
-        (
-            f"keys install: vehicle {target[0]}/{target[1]} signs with key "
-            f"{fingerprint(key)} (a signed HEARTBEAT confirmed it){told}",
-        ),
-    )
+    done = [
+        f"keys install: vehicle {target[0]}/{target[1]} signs with key "
+        f"{fingerprint(key)} (a signed HEARTBEAT confirmed it){told}"
+    ]
+    if previous_path(path).is_file():
+        previous_path(path).unlink()
+        done.append(f"  the previous key {previous_path(path)} is no longer needed: removed")
+    return Outcome(EXIT_OK, tuple(done))
+
+
+def _previous_key(index: int, path: Path) -> bytes | None:
+    """The key ``keys new --force`` replaced, if it is still there."""
+    previous = previous_path(path)
+    if not previous.is_file():
+        return None
+    return _read(index, previous)

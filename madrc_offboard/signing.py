@@ -131,7 +131,9 @@ def write_new_key(path: str | Path, force: bool = False) -> bytes:
     newline, mode 0600 from its creation (O_EXCL, never world-readable, not even
     briefly). An existing file is refused (FileExistsError) unless ``force``: then the
     new key is written beside it and renamed over it, so that no half-written key is
-    ever read."""
+    ever read, and the key it replaces is kept as ``NAME.key.old`` (``previous_path``):
+    a vehicle that holds it takes a SETUP_SIGNING signed with it, on any link, which is
+    how ``keys install`` hands it the new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
     key = secrets.token_bytes(KEY_BYTES)
@@ -145,8 +147,18 @@ def write_new_key(path: str | Path, force: bool = False) -> bytes:
     finally:
         os.close(fd)
     if force:
+        if path.is_file():
+            previous = previous_path(path)
+            previous.unlink(missing_ok=True)
+            os.link(path, previous)  # the key file is there throughout, old then new
         os.replace(target, path)
     return key
+
+
+def previous_path(key_path: str | Path) -> Path:
+    """Where ``keys new --force`` keeps the key it replaced, until ``keys install``."""
+    key_path = Path(key_path)
+    return key_path.with_name(key_path.name + ".old")
 
 
 def timestamp_path(key_path: str | Path) -> Path:

@@ -312,13 +312,18 @@ class Vehicle:
     def _sign_with(self, key: bytes | None, initial_timestamp: int = 0) -> None:
         """Sign with ``key`` from now on (None: not at all), as an autopilot does once it has
         one: its outgoing timestamp starts at max(SETUP_SIGNING's, now)."""
-        if self.signing is not None:
-            self.signing.detach()
+        before = self.signing
+        if before is not None:
+            before.detach()
             self.signing = None
         if key is None:
             return
         self.signing = Signing(key, "required")
         self.signing.attach(self.connection.mav)
+        if before is not None:  # the summary counts over every key this run had
+            self.signing.refused.update(before.refused)
+            self.signing.refused_from.update(before.refused_from)
+            self.signing.signed_in += before.signed_in
         mav_signing = self.connection.mav.signing
         mav_signing.timestamp = max(mav_signing.timestamp, initial_timestamp)
 
