@@ -254,13 +254,19 @@ class Relay(threading.Thread):
         self.to_vehicle.close()
 
 
-def send_paced(sock: socket.socket, datagrams: list[bytes], target, batch: int = 40) -> None:
-    """``datagrams`` to ``target`` in batches with a pause between: fast, but not so fast
-    that loopback's socket buffer drops the genuine stream along with them."""
+def send_paced(sock: socket.socket, datagrams: list[bytes], target, batch: int = 20) -> None:
+    """``datagrams`` to ``target``, 20 every 4 ms (5000 a second): fast, but not so fast
+    that loopback's socket buffer drops much of them — or the genuine stream — on a
+    loaded 2-core machine."""
     for start in range(0, len(datagrams), batch):
         for data in datagrams[start : start + batch]:
             sock.sendto(data, target)
         time.sleep(0.004)
+
+
+def interleaved(*kinds: list[bytes]) -> list[bytes]:
+    """One of each kind in turn: if some are dropped, every kind loses alike."""
+    return [data for group in zip(*kinds, strict=True) for data in group]
 
 
 # --- keys ----------------------------------------------------------------------------------
@@ -544,17 +550,18 @@ def test_forged_and_replayed_commands_change_nothing(tmp_path):
     emulator = Emulator(tmp_path, "--lockstep", "--speed", "3", "--signing-key", str(key_path))
     relay = Relay(emulator.port)
     relay.start()
-    fly = Fly(tmp_path, signed_config(tmp_path, key_path), f"udpout:127.0.0.1:{relay.port}", 12)
+    fly = Fly(tmp_path, signed_config(tmp_path, key_path), f"udpout:127.0.0.1:{relay.port}", 15)
     attacker = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     per_kind = 2500
     replays = 100
     try:
         fly.wait_event("mission_started")
         assert relay.captured["vehicle"].get(32) and relay.captured["daemon"].get(82)
-        forged = []
+        kinds = []
         for mav in (forger(255, 190), forger(255, 190, os.urandom(32))):
+            setpoints, commands = [], []
             for i in range(per_kind):
-                forged.append(
+                setpoints.append(
                     pack(
                         mav,
                         mavlink.MAVLink_set_attitude_target_message(
@@ -565,7 +572,7 @@ def test_forged_and_replayed_commands_change_nothing(tmp_path):
                 command = (
                     (400, 0.0, FORCE_DISARM) if i % 2 else (176, 1.0, 4.0)  # disarm; AUTO
                 )
-                forged.append(
+                commands.append(
                     pack(
                         mav,
                         mavlink.MAVLink_command_long_message(
@@ -573,6 +580,8 @@ def test_forged_and_replayed_commands_change_nothing(tmp_path):
                         ),
                     )
                 )
+            kinds += [setpoints, commands]
+        forged = interleaved(*kinds)
         send_paced(attacker, forged, ("127.0.0.1", emulator.port))
         captured = relay.captured["daemon"]
         assert (76, 400) in captured  # our arming, signed: replayed below
@@ -646,15 +655,17 @@ def test_forged_positions_from_the_vehicles_own_address(tmp_path, mode):
         (daemon_port,) = udp_ports_of(fly.process.pid)
         attacker.bind(("127.0.0.1", emulator.port))  # the vehicle's own address
         attacker.connect(("127.0.0.1", 9))  # receive nothing meant for the vehicle
-        datagrams = []
-        for mav in (forger(1, 1), forger(1, 1, os.urandom(32))):
-            for i in range(forged_count // 2):
-                datagrams.append(
-                    pack(mav, mavlink.MAVLink_local_position_ned_message(i, 0.3, 0, -1.0, 0, 0, 0))
-                )
-            datagrams.append(
-                pack(mav, mavlink.MAVLink_heartbeat_message(2, 12, 0x81, 6 << 16, 4, 3))
-            )
+        positions = [
+            [
+                pack(mav, mavlink.MAVLink_local_position_ned_message(i, 0.3, 0, -1.0, 0, 0, 0))
+                for i in range(forged_count // 2)
+            ]
+            for mav in (forger(1, 1), forger(1, 1, os.urandom(32)))
+        ]
+        heartbeat = pack(
+            forger(1, 1), mavlink.MAVLink_heartbeat_message(2, 12, 0x81, 6 << 16, 4, 3)
+        )
+        datagrams = [heartbeat, *interleaved(*positions)]
         send_paced(attacker, datagrams, ("127.0.0.1", daemon_port))
         assert not any(e.get("event") == "mission_done" for e in fly.events)
         code, stdout = fly.finish()
