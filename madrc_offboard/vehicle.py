@@ -1123,7 +1123,7 @@ class VehicleAgent:
             self.flight.close(
                 ending=str(self.ending) if self.ending else None,
                 reason=self.ending_reason,
-                counters={**self.counters, **self.link.counters},
+                counters={**self.counters, **self.link.counters, **self._impostor_counters()},
                 signing=None if self.link.signing is None else self.link.signing.status(),
                 latency_ms=percentiles(self.latencies_ms),
                 period_ms=percentiles(self.periods_ms),
