@@ -434,8 +434,12 @@ def test_forged_positions_from_the_vehicles_own_address(tmp_path, vehicles):
         assert daemon.stop() == 0
     events = [e for e in daemon.events() if e.get("event") == "second_sender"]
     assert len(events) == 1 and "sequence series" in events[0]["why"], daemon.stderr[-3000:]
+    proof = {k: events[0][k] for k in ("out_of_series", "reused_seq", "position_outliers")}
+    print(f"second sender proven with {proof}")
     truth = alpha.truth
     airborne = [r for r in truth if float(r["down_m"]) < -0.5]
     # never thrown: the issue measured 4.3 m before; the autopilot's landing holds it
-    assert max(abs(float(r["north_m"])) for r in airborne) < 0.1
+    excursion_m = max(abs(float(r["north_m"])) for r in airborne)
+    print(f"forged positions 30 cm off: largest north excursion {100 * excursion_m:.2f} cm")
+    assert excursion_m < 0.1
     assert abs(float(truth[-1]["down_m"])) < 0.05  # down on the ground
