@@ -18,7 +18,10 @@ from __future__ import annotations
 from .telemetry import Telemetry
 
 VEHICLE_SILENT_S = 0.2  # clock: vehicle — supervision alone after this much wall-time silence
-MAX_CATCH_UP_TICKS = 10  # clock: vehicle — a longer gap restarts the count instead
+# clock: vehicle — a gap in the vehicle's time stamps is caught up with predict-only ticks,
+# so that the supervisor sees it as the real-time clock would have (a stale hold, then the
+# autopilot's landing); beyond this many the outcome is the same, and they are not run
+MAX_CATCH_UP_TICKS = 250  # 5 s of vehicle time: past safety.stale_land_s (2 s by default)
 
 
 class TickClock:
@@ -41,8 +44,12 @@ class TickClock:
         flagged whether it may use the fresh position.
 
         One per fresh LOCAL_POSITION_NED; where its time stamp skipped periods (a lost
-        packet), predict-only ticks for them first, so that the control period stays
-        20 ms of vehicle time. With no position, ATTITUDE's time stamp keeps the clock
+        packet, a link blackout), predict-only ticks for them first, so that the control
+        period stays 20 ms of vehicle time and the supervisor sees the gap: a lockstep
+        vehicle steps through a blackout at once, and a gap that restarted the count
+        instead (as before issue 10) flew on as if the link had never gone — no stale
+        hold, no hand-over, the controller closing seconds of drift at full tilt.
+        At most MAX_CATCH_UP_TICKS of them. With no position, ATTITUDE's time stamp keeps the clock
         (predict-only ticks: the stale-position hold runs on vehicle time). The wall
         clock never adds ticks — under load, or in lockstep, a late sample is late,
         not a missed period; None when the vehicle has been silent VEHICLE_SILENT_S
@@ -58,9 +65,9 @@ class TickClock:
                 1 if self.tick_boot_ms is None else round((stamp - self.tick_boot_ms) / period_ms)
             )
             self.tick_boot_ms = stamp
-            if behind < 1 or behind > MAX_CATCH_UP_TICKS:  # a reboot, or a long gap: restart
+            if behind < 1:  # the vehicle rebooted: count again from its time
                 return [True]
-            return [False] * (behind - 1) + [True]
+            return [False] * min(behind - 1, MAX_CATCH_UP_TICKS) + [True]
         if attitude_boot_ms is not None and self.tick_boot_ms is not None:
             behind = int((attitude_boot_ms - self.tick_boot_ms) // period_ms)
             if behind >= 2:  # positions missing beyond a period: keep vehicle time

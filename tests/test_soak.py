@@ -1,0 +1,141 @@
+"""The fault soak (issue 10, benchmarks/soak.py): its checks on made-up records (each
+must catch what it is for), then a short soak — two simulated minutes of four vehicles
+in lockstep under faults, hostile datagrams, a pilot and a daemon SIGKILLed and
+restarted — that must end with no unsafe outcome and no failed check."""
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
+
+import soak
+
+
+def _truth(down_m, vd_m_s=None, north_m=None, tilt_deg=0.0, armed=None, mode="OFFBOARD"):
+    down = np.asarray(down_m, dtype=float)
+    n = down.size
+    p = np.zeros((n, 3))
+    p[:, 2] = down
+    if north_m is not None:
+        p[:, 0] = north_m
+    v = np.zeros((n, 3))
+    if vd_m_s is not None:
+        v[:, 2] = vd_m_s
+    return soak.Truth(
+        t=np.arange(n) * soak.STEP_S,
+        p=p,
+        v=v,
+        tilt_rad=np.full(n, np.radians(tilt_deg)),
+        armed=np.ones(n, dtype=bool) if armed is None else np.asarray(armed),
+        mode=np.full(n, mode),
+    )
+
+
+def _record(tmp_path, **fields):
+    plan = soak.make_plan(1, 60.0)
+    slots = [soak.VehicleSlot("v1", 1, "px4", 0)]
+    record = soak.Record(plan, tmp_path, slots)
+    for key, value in fields.items():
+        setattr(record, key, value)
+    return record
+
+
+def _findings(**truths):
+    return soak.Findings(truths, {}, {})
+
+
+def test_a_landing_passes_and_a_fall_is_a_crash(tmp_path):
+    record = _record(tmp_path)
+    landing = _truth([-0.02, -0.01, 0.0, 0.0], vd_m_s=[0.5, 0.5, 0.0, 0.0])
+    assert soak.check_touchdowns(record, _findings(v1=landing)) == []
+    fall = _truth([-0.2, -0.1, 0.0, 0.0], vd_m_s=[2.0, 2.2, 0.0, 0.0])
+    (crash,) = soak.check_touchdowns(record, _findings(v1=fall))
+    assert "hit the ground at 2.20 m/s" in crash
+
+
+def test_the_fence_the_tilt_and_a_fly_away_are_caught(tmp_path):
+    record = _record(tmp_path)
+    inside = _truth([-1.0, -1.0], north_m=[4.9, 4.9], tilt_deg=30.0)
+    for check in (soak.check_fence, soak.check_tilt, soak.check_flyaway):
+        assert check(record, _findings(v1=inside)) == []
+    outside = _truth([-1.0, -1.0], north_m=[4.9, 5.1])
+    assert "outside the fence" in soak.check_fence(record, _findings(v1=outside))[0]
+    assert "ceiling" in soak.check_fence(record, _findings(v1=_truth([-1.0, -3.6])))[0]
+    flipped = _truth([-1.0, -1.0], tilt_deg=70.0)
+    assert "tilted 70°" in soak.check_tilt(record, _findings(v1=flipped))[0]
+    fast = _truth([-1.0, -1.0])
+    fast.v[1, 0] = 6.0
+    assert "6.0 m/s" in soak.check_flyaway(record, _findings(v1=fast))[0]
+
+
+def test_setpoints_to_a_released_vehicle_are_fighting_the_pilot(tmp_path):
+    def look(t, phase, sent):
+        return (t, 0, {"name": "v1", "phase": phase, "setpoints_sent": sent})
+
+    calm = [look(1.0, "flying", 10), look(2.0, "released", 60), look(3.0, "released", 60)]
+    record = _record(tmp_path, statuses=calm)
+    assert soak.check_not_fought(record, _findings()) == []
+    record.statuses = [*calm, look(4.0, "released", 75)]
+    assert "15 setpoints sent while released" in soak.check_not_fought(record, _findings())[0]
+    # a PX4 vehicle taken over and handed back: OFFBOARD must not come back
+    held = _truth([-1.0] * 6, mode="AUTO.LOITER")
+    record.statuses = calm
+    record.pilot = [{"vehicle": "v1", "manoeuvre": "hand_back", "mode": "ours", "t": 0.05}]
+    assert soak.check_not_fought(record, _findings(v1=held)) == []
+    held.mode[3:] = "OFFBOARD"
+    assert "OFFBOARD again" in soak.check_not_fought(record, _findings(v1=held))[0]
+
+
+def test_memory_growth_and_descriptor_leaks_are_caught(tmp_path):
+    class Process:
+        pid = 100
+
+    def life(rss_mb, fds):
+        samples = [
+            {"t": float(t), "pids": {100: {"rss_kb": r * 1024, "fds": f, "log_fds": 0}}}
+            for t, (r, f) in enumerate(zip(rss_mb, fds, strict=True))
+        ]
+        return soak.Lifetime(0, Process(), tmp_path / "d.log", 0.0, samples=samples)
+
+    warm = round(soak.warm_up_s(_record(tmp_path))) + 1
+    flat = life([50.0] * (warm + 20), [14] * (warm + 20))
+    record = _record(tmp_path, lifetimes=[flat])
+    assert soak.check_memory(record, _findings()) == []
+    assert soak.check_descriptors(record, _findings()) == []
+    growing = life(
+        [50.0] * warm + list(np.linspace(50, 60, 20)), [14] * warm + [14] * 10 + [16] * 10
+    )
+    record.lifetimes = [growing]
+    assert "RSS grew" in soak.check_memory(record, _findings())[0]
+    assert "14..16" in soak.check_descriptors(record, _findings())[0]
+
+
+def test_the_plan_is_the_seed_s(tmp_path):
+    first, again = soak.make_plan(7, 600.0), soak.make_plan(7, 600.0)
+    assert first.events == again.events and first.scenarios == again.scenarios
+    assert first.events != soak.make_plan(8, 600.0).events
+    kinds = {name for _, name in first.events}
+    assert {"pilot", "hostile_burst", "daemon_sigkill"} <= kinds
+    # each fault kind lands in the scenario the emulator validates
+    import yaml
+
+    from sim_bridge.scenario import parse_scenario
+
+    for data in first.scenarios.values():
+        parse_scenario(yaml.safe_dump(data))
+
+
+def test_a_short_soak_has_no_unsafe_outcome(tmp_path):
+    """Two simulated minutes (about 45 s of wall time here): every check of the long
+    soak, and what it was put through."""
+    result, violations = soak.run_soak(seed=3, minutes=2.0, out=tmp_path / "soak")
+    print(soak.table(result))
+    assert all(not found for found in violations.values()), violations
+    assert result["unsafe_outcomes"] == 0
+    assert result["simulated_s"] >= 118.0
+    assert result["flights"] >= 4 and result["endings"].get("LANDED", 0) >= 1
+    assert result["daemon_sigkills"] >= 1 and result["daemon_lifetimes"] >= 2
+    assert result["hostile_total"] > 0 and result["pilot_commands"] >= 1
+    assert result["rss_growth_max_mb"] <= soak.RSS_GROWTH_MB
