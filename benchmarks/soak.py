@@ -75,10 +75,15 @@ STEP_S = 0.02  # the emulator's plant step (truth rows)
 
 # --- the limits of a safe outcome ---------------------------------------------------------
 
-# The fence the daemon flies with (its safety config); missions stay ≥ 1.5 m inside it.
-GEOFENCE_MIN_NED_M = (-5.0, -5.0, -4.0)
-GEOFENCE_MAX_NED_M = (5.0, 5.0, 1.0)
-CEILING_M = 3.5
+# The fence the daemon flies with (its safety config), sized for the autopilots' own
+# failsafes around the missions' box (|north|, |east| ≤ 2.5 m, ≤ 1 m/s): a controller that
+# dies leaves PX4 on its last setpoint for COM_OF_LOSS_T (1 s), then AUTO.LAND brakes;
+# ArduPilot on its last setpoint for GUID_TIMEOUT, then GUIDED_NOGPS only levels it and
+# holds its height, drifting unbraked until the restarted daemon hands it to LAND (a
+# RestartSec and a start-up: ≤ 5 s at 1 m/s). 5.5 m of margin covers both.
+GEOFENCE_MIN_NED_M = (-8.0, -8.0, -5.0)
+GEOFENCE_MAX_NED_M = (8.0, 8.0, 1.0)
+CEILING_M = 4.0
 MISSION_BOX_M = 2.5  # |north|, |east| of every mission point
 MISSION_ALTITUDES_M = (1.0, 2.5)
 # A landing touches down at its descent speed: ours at flight.land_speed_m_s (0.5 m/s),
@@ -113,21 +118,24 @@ LINK = {
 @dataclass(frozen=True)
 class Fault:
     """A fault of the emulator's scenario, at random times: ``per_minute`` on average
-    (simulated), each ``entry(rng, start_s)`` appended to the list at ``path``."""
+    (simulated), each ``entry(rng, start_s, flavour)`` appended to the list at ``path``."""
 
     path: str  # dotted path of a list in the scenario
     per_minute: float
-    entry: object  # (rng, start_s) -> dict
+    entry: object  # (rng, start_s, flavour) -> dict
 
 
-def _window(low_s: float, high_s: float):
-    return lambda rng, start_s: {
-        "start_s": round(start_s, 2),
-        "duration_s": round(float(rng.uniform(low_s, high_s)), 2),
-    }
+def _window(low_s: float, high_s: float, **by_flavour: tuple[float, float]):
+    """A window of ``low_s``..``high_s`` (or the flavour's own range)."""
+
+    def entry(rng, start_s: float, flavour: str) -> dict:
+        low, high = by_flavour.get(flavour, (low_s, high_s))
+        return {"start_s": round(start_s, 2), "duration_s": round(float(rng.uniform(low, high)), 2)}
+
+    return entry
 
 
-def _gust(rng, start_s: float) -> dict:
+def _gust(rng, start_s: float, flavour: str) -> dict:
     direction = rng.normal(size=3) * (1.0, 1.0, 0.3)
     accel = direction / np.linalg.norm(direction) * rng.uniform(0.5, 2.0)
     return {
@@ -138,8 +146,12 @@ def _gust(rng, start_s: float) -> dict:
 
 
 FAULTS: dict[str, Fault] = {
-    # short ones the daemon rides through, long ones (> link_lost_s 3 s) that end a flight
-    "link_blackout": Fault("link.blackouts", 0.5, _window(0.3, 4.5)),
+    # short ones the daemon rides through (a stale hold), long ones that end the flight
+    # (stale_land_s 2 s, link_lost_s 3 s) and leave the vehicle to its failsafe. ArduPilot's
+    # at most 1.5 s: nothing sent arrives, GUID_TIMEOUT flies the last attitude setpoint,
+    # then GUIDED_NOGPS levels it without braking — a longer blackout throws it metres
+    # whatever its controller does (the firmware's envelope, not this service's)
+    "link_blackout": Fault("link.blackouts", 0.5, _window(0.3, 4.5, ardupilot=(0.3, 1.5))),
     # stale_position_s 0.3 s holds level, stale_land_s 2 s hands it to the autopilot
     "position_dropout": Fault("autopilot.position_dropouts", 0.6, _window(0.2, 3.0)),
     "attitude_dropout": Fault("autopilot.attitude_dropouts", 0.4, _window(0.2, 2.0)),
@@ -157,6 +169,9 @@ def scenario(flavour: str, seed: int, duration_s: float, rng) -> tuple[dict, Cou
     }
     if flavour == "ardupilot":
         data["autopilot"]["guid_options"] = 8  # thrust is thrust (the daemon checks it)
+        # a site flying offboard shortens GUID_TIMEOUT (3 s by default) to PX4's 1 s: the
+        # last attitude setpoint of a dead controller is flown that long
+        data["autopilot"]["guid_timeout_s"] = 1.0
     counts: Counter = Counter()
     for name, fault in FAULTS.items():
         start_s = 10.0  # the first take-offs first
@@ -168,7 +183,7 @@ def scenario(flavour: str, seed: int, duration_s: float, rng) -> tuple[dict, Cou
             node = data
             for key in parents:
                 node = node.setdefault(key, {})
-            node.setdefault(leaf, []).append(fault.entry(rng, start_s))
+            node.setdefault(leaf, []).append(fault.entry(rng, start_s, flavour))
             counts[name] += 1
     return data, counts
 
@@ -536,7 +551,9 @@ class Cycle:
         if phase != self.seen_phase:  # something happened: think again after a while
             self.seen_phase = phase
             self.stop_at_s = math.inf
-            self.next_at_s = now_s + float(rng.uniform(1.0, 5.0))
+            # on the ground a vehicle idles in real time (lockstep needs one flying): briefly
+            wait = (0.3, 1.5) if phase == "idle" else (1.0, 5.0)
+            self.next_at_s = now_s + float(rng.uniform(*wait))
         if now_s < self.next_at_s:
             return None
         if phase == "idle" and not vehicle["armed"] and vehicle["link"] == "up":
@@ -1276,6 +1293,14 @@ def figures(record: Record, found: Findings, violations: dict[str, list[str]]) -
         "worker_sigkills": record.disruptions.get("worker_sigkill", 0),
         "daemon_lifetimes": len(record.lifetimes),
         "touchdown_max_m_s": round(max(touchdowns, default=0.0), 3),
+        # how much of the fence's margin around the missions' box was used
+        "farthest_m": round(
+            max(
+                (float(np.abs(t.p[:, :2]).max()) for t in found.truths.values() if t.t.size),
+                default=0.0,
+            ),
+            2,
+        ),
         "tilt_max_deg": round(
             max(
                 (math.degrees(t.tilt_rad.max()) for t in found.truths.values() if t.t.size),

@@ -135,4 +135,4 @@ safety:  # What the service does when things go wrong.
   oscillation_band_deg: 10.0  # oscillation guard: a reversal counts once the tilt swings past ±this about its mean [deg] [0.5, 90.0]; issue 8
   oscillation_reversals: 5  # oscillation guard: reversals on one axis within the window that, with the RMS, trip it [-] [2, 1000]; issue 8
   oscillation_hold_s: 3.0  # oscillation guard: after the trip, hold on the conservative gains this long, then land [s] [0.0, 60.0]; issue 8
-  orphan: land  # a vehicle found armed in our mode (our last run died): tell its autopilot to land it, or leave it (another program flies it) [-] land | leave; -
+  orphan: land  # a vehicle armed in our mode that we do not fly (our last run died; released on a lost link, its hand-over lost): tell its autopilot to land it, or leave it (another program flies it) [-] land | leave; -

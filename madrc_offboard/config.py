@@ -584,8 +584,9 @@ class SafetyConfig:
     orphan: str = param(
         "land",
         "-",
-        "a vehicle found armed in our mode (our last run died): tell its autopilot to land "
-        "it, or leave it (another program flies it)",
+        "a vehicle armed in our mode that we do not fly (our last run died; released on a "
+        "lost link, its hand-over lost): tell its autopilot to land it, or leave it "
+        "(another program flies it)",
         "-",
         choices=("land", "leave"),
     )

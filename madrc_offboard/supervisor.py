@@ -9,7 +9,10 @@ sends nothing, waits for nothing, logs nothing.
 
 The rules, in the order they are checked:
 1. someone else's flight (IDLE, FOREIGN, RELEASED) is over once the vehicle is
-   heard disarmed;
+   heard disarmed; one left armed in our mode that nobody flies (released on a lost
+   link, or after a hand-over that a blackout swallowed: ArduPilot's GUID_TIMEOUT only
+   levels it and holds, drifting) goes to its autopilot's landing (safety.orphan:
+   land), as a restarted daemon's orphan does — asked again only if that failed;
 2. no HEARTBEAT for safety.link_lost_s: the flight ends LINK_LOST;
 3. disarmed under us: a landing if it was on the ground, else DISARMED;
 4. out of our mode: PILOT_TOOK_OVER, not fought (in the air: on the ground after
@@ -84,6 +87,7 @@ class Do(StrEnum):
     BECOME_IDLE = "become_idle"  # someone else's flight is over
     FINISH = "finish"  # the flight ends: ending, reason, release
     HAND_OVER = "hand_over"  # the autopilot's own landing
+    ORPHAN_LANDING = "orphan_landing"  # not ours, armed in our mode, nobody flying it: land
     STALE_HOLD = "stale_hold"  # hold level, reference frozen
     RESUME = "resume"  # the position is back
     GEOFENCE_HOLD = "geofence_hold"  # stop the mission, hold where the reference stops
@@ -122,6 +126,7 @@ class Situation:
     ground_down_m: float  # the take-off point's down coordinate
     # (roll, pitch) in rad of the last setpoint the core flew, None when it flies none
     command_tilt_rad: tuple[float, float] | None = None
+    in_our_mode: bool = False  # the vehicle's mode is our offboard mode (OFFBOARD, GUIDED_NOGPS)
 
 
 @dataclass(frozen=True)
@@ -130,6 +135,7 @@ class Watch:
     fence_hold_since_s: float | None = None  # control time a geofence hold began
     oscillation: OscillationWatch = field(default_factory=OscillationWatch)
     oscillation_hold_since_s: float | None = None  # control time the guard's hold began
+    handed_over: bool = False  # the autopilot's landing is asked (or done) since the flight ended
 
 
 def on_ground(s: Situation) -> bool:
@@ -161,6 +167,10 @@ def supervise(
     if s.phase in NOT_OURS:
         if s.phase != Phase.IDLE and s.link_up and not s.armed:
             return watch, (Action(Do.BECOME_IDLE, reason="disarmed"),)
+        unflown = s.phase != Phase.IDLE and s.link_up and s.armed and s.in_our_mode
+        if unflown and safety.orphan == "land" and not watch.handed_over:
+            reason = f"armed in our mode (custom_mode {s.custom_mode}) and nobody flies it"
+            return replace(watch, handed_over=True), (Action(Do.ORPHAN_LANDING, reason=reason),)
         return watch, ()
     if not s.link_up:
         reason = f"no HEARTBEAT for {safety.link_lost_s:g} s"

@@ -380,6 +380,7 @@ class VehicleAgent:
                 # levels and holds — the autopilot's own landing, never our control
                 self._event("orphan_landing", level="warning", mode=self.custom_mode)
                 self._autopilot_land()
+                self.watch = replace(self.watch, handed_over=True)
 
     def _ask_for_streams(self) -> None:
         """As soon as the vehicle is heard: ArduPilot sends nothing but HEARTBEAT on a
@@ -864,6 +865,7 @@ class VehicleAgent:
             command_tilt_rad=(self.last_command[0], self.last_command[1])
             if self.phase == Phase.FLYING and self.state is not None
             else None,
+            in_our_mode=self._in_our_mode(),
         )
 
     def _supervise(self, now: float) -> None:
@@ -889,6 +891,12 @@ class VehicleAgent:
             self._finish(action.ending, action.reason, release=action.release)
         elif do == Do.HAND_OVER:
             self._autopilot_land()
+        elif do == Do.ORPHAN_LANDING:
+            if self._handover is None or self._handover.done():
+                self._event(
+                    "orphan_landing", level="warning", mode=self.custom_mode, why=action.reason
+                )
+                self._autopilot_land()
         elif do == Do.STALE_HOLD:
             self.phase_before_stale = self.phase
             self._set_phase(Phase.STALE_HOLD, level="warning", **action.fields)
@@ -984,6 +992,8 @@ class VehicleAgent:
                 await procedures.hand_over(self.commander, self.dialect, self.telemetry)
             except FlightRefused as error:
                 self._event("autopilot_land_failed", level="error", error=str(error))
+                # not landing: while it is armed in our mode, the orphan rule asks again
+                self.watch = replace(self.watch, handed_over=False)
 
         if self._handover is None or self._handover.done():
             self._handover = asyncio.create_task(hand_over(), name=f"{self.name}-hand-over")
@@ -1018,7 +1028,10 @@ class VehicleAgent:
         self._end_flight_log()
         self.our_mode = None
         self._armed_confirmed = False
-        self.watch = Watch()
+        # a landing already asked of the autopilot (a hand-over, a failure) or a kill's
+        # disarm on its way is not asked again by the orphan rule (supervisor rule 1)
+        handing_over = self._handover is not None and not self._handover.done()
+        self.watch = Watch(handed_over=handing_over or ending == Ending.KILLED)
         self.flying_since_s = None
         if self._params_before_guard is not None:  # the next flight flies the configured gains
             self.params, self._params_before_guard = self._params_before_guard, None

@@ -57,6 +57,8 @@ def test_a_long_blackout_hands_the_vehicle_to_its_landing(tmp_path):
     assert "no position for" in flight.stdout + flight.stderr
     modes = [r["mode"] for r in flight.truth]
     assert "LAND" in modes[modes.index("GUIDED_NOGPS") :]
-    # `fly` exits once it has handed the vehicle over: the landing is the autopilot's
+    # `fly` exits once it has handed the vehicle over: the landing is the autopilot's, near
+    # the hover (the last, nearly level setpoint flown through the blackout drifts ≤ 1.5 m)
     landing = [r for r in flight.truth if r["mode"] == "LAND"]
-    assert max(abs(float(r["north_m"])) + abs(float(r["east_m"])) for r in landing) < 1.0
+    drift = max(abs(float(r["north_m"])) + abs(float(r["east_m"])) for r in landing)
+    assert drift < 3.0, drift

@@ -338,3 +338,36 @@ def test_hostile_datagrams_to_the_daemon(tmp_path, vehicles):
         assert daemon.stop() == 0
     hover = [r for r in alpha.truth if float(r["down_m"]) < -0.95]
     assert max(abs(float(r["north_m"])) for r in hover) < 0.05
+
+
+def test_a_vehicle_whose_hand_over_a_blackout_swallowed_is_landed_when_it_returns(
+    tmp_path, vehicles
+):
+    """Found by the fault soak. Real time, an 8 s blackout: the position is lost (stale
+    hold, then POSITION_LOST at 2 s) and the autopilot's landing is asked, but nothing gets
+    through and the asking gives up; ArduPilot's GUID_TIMEOUT only levels it and holds in
+    GUIDED_NOGPS. Once the link is back the daemon asks again (the orphan rule) and the
+    vehicle lands — before, it hovered there, released, until its battery ran out."""
+    alpha = vehicles(
+        "alpha",
+        *("--autopilot", "ardupilot", "--guid-options", "8"),
+        *("--blackout", f"{SHORT_DROPOUT_S}:8"),
+        lockstep=False,
+    )
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}, clock="realtime").start()
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        _hover(daemon, 1.0)
+        daemon.wait(lambda: daemon.vehicle("alpha")["ending"] == "POSITION_LOST", 60, "lost")
+        daemon.wait(lambda: not daemon.vehicle("alpha")["armed"], 60, "landed, disarmed")
+        daemon.wait_phase("alpha", "idle", 10)  # ours to fly again
+    finally:
+        assert daemon.stop() == 0
+    events = [e.get("event") for e in daemon.events()]
+    assert "autopilot_land_failed" in events  # the first asking, lost in the blackout
+    assert "orphan_landing" in events[events.index("autopilot_land_failed") :]
+    truth = alpha.truth
+    modes = [r["mode"] for r in truth]
+    assert "LAND" in modes[modes.index("GUIDED_NOGPS") :]
+    assert truth[-1]["armed"] == "0" and float(truth[-1]["down_m"]) == 0.0

@@ -57,12 +57,14 @@ def test_a_landing_passes_and_a_fall_is_a_crash(tmp_path):
 
 def test_the_fence_the_tilt_and_a_fly_away_are_caught(tmp_path):
     record = _record(tmp_path)
-    inside = _truth([-1.0, -1.0], north_m=[4.9, 4.9], tilt_deg=30.0)
+    edge = soak.GEOFENCE_MAX_NED_M[0]
+    inside = _truth([-1.0, -1.0], north_m=[edge - 0.1, edge - 0.1], tilt_deg=30.0)
     for check in (soak.check_fence, soak.check_tilt, soak.check_flyaway):
         assert check(record, _findings(v1=inside)) == []
-    outside = _truth([-1.0, -1.0], north_m=[4.9, 5.1])
+    outside = _truth([-1.0, -1.0], north_m=[edge - 0.1, edge + 0.1])
     assert "outside the fence" in soak.check_fence(record, _findings(v1=outside))[0]
-    assert "ceiling" in soak.check_fence(record, _findings(v1=_truth([-1.0, -3.6])))[0]
+    high = _truth([-1.0, -soak.CEILING_M - 0.1])
+    assert "ceiling" in soak.check_fence(record, _findings(v1=high))[0]
     flipped = _truth([-1.0, -1.0], tilt_deg=70.0)
     assert "tilted 70°" in soak.check_tilt(record, _findings(v1=flipped))[0]
     fast = _truth([-1.0, -1.0])

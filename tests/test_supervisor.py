@@ -146,6 +146,21 @@ def test_someone_elses_flight_is_over_when_it_is_disarmed():
     assert _do(replace(foreign, armed=True)) == []
 
 
+def test_released_armed_in_our_mode_with_nobody_flying_it_is_landed_once():
+    """Found by the fault soak: released on a lost link, an ArduPilot vehicle stays in
+    GUIDED_NOGPS once the link is back (GUID_TIMEOUT only levels it: it drifts on)."""
+    released = _flying(phase=Phase.RELEASED, our_mode=None, in_our_mode=True)
+    watch, actions = supervise(released, Watch(), SAFETY, FLIGHT)
+    assert [a.do for a in actions] == [Do.ORPHAN_LANDING]
+    assert supervise(released, watch, SAFETY, FLIGHT)[1] == ()  # asked once
+    assert _do(replace(released, link_up=False)) == []  # nothing gets there: later
+    assert _do(replace(released, in_our_mode=False)) == []  # the pilot's mode: not fought
+    assert _do(released, Watch(handed_over=True)) == []  # our own hand-over is on its way
+    assert _do(replace(released, phase=Phase.IDLE)) == []
+    leave = replace(SAFETY, orphan="leave")  # another program may be flying it
+    assert supervise(released, Watch(), leave, FLIGHT)[1] == ()
+
+
 def _swinging(clock_s: float, amplitude_deg: float = 20.0) -> Situation:
     """Flying with the commanded tilt swinging at 1 Hz, as the bring-up issue's limit cycle."""
     tilt = math.radians(amplitude_deg) * math.sin(2.0 * math.pi * clock_s)
