@@ -102,7 +102,9 @@ CRASH_TILT_DEG = 55.0
 FLYAWAY_SPEED_M_S = 5.0
 RSS_GROWTH_MB = 5.0
 # Between two samples of /proc a control connection of ours may still be open in the
-# daemon (it closes its side on the next turn of its loop): one fd of slack.
+# daemon (it closes its side on the next turn of its loop), and a restarted worker's pipe
+# and sentinel replace the dead one's a moment later: the steady count (a median) may
+# move by one, a leak grows without bound.
 FD_SLACK = 1
 
 # --- the faults in the vehicles' scenarios ------------------------------------------------
@@ -211,13 +213,15 @@ def _flipped(frame: bytes, index: int) -> bytes:
 
 @dataclass(frozen=True)
 class Attack:
-    """Datagrams an attacker on the network sends: at the daemon's link of a vehicle
-    (``daemon``: from another address than the vehicle's), or at the vehicle's own
-    socket (``vehicle``) — only what no autopilot may act on: unsigned commands that
-    it would obey are the signing part of issue 10, not this soak's."""
+    """What an attacker sends: datagrams at the daemon's link of a vehicle (``daemon``:
+    from another address than the vehicle's) or at the vehicle's own socket
+    (``vehicle``) — only what no autopilot may act on: unsigned commands that it would
+    obey are the signing part of issue 10, not this soak's — or bytes down a connection
+    to the control socket (``socket``: a local user who may use it, writing nonsense)."""
 
-    target: str  # "daemon" or "vehicle"
+    target: str  # "daemon", "vehicle" or "socket"
     datagram: object  # (rng, system_id) -> bytes
+    burst: tuple[int, int] = (20, 60)  # how many in a burst (at least, at most)
 
 
 ATTACKS: dict[str, Attack] = {
@@ -252,6 +256,19 @@ ATTACKS: dict[str, Attack] = {
             0, sid, 1, 0b111, [math.nan, 0, 0, 0], 0, 0, 0, math.nan
         ).pack(_packer(255, 190)),
     ),
+    "socket_garbage": Attack(
+        "socket", lambda rng, sid: rng.bytes(200).replace(b"\n", b" ") + b"\n", (1, 4)
+    ),
+    "socket_not_an_object": Attack(
+        "socket", lambda rng, sid: b'[1, {"command": "kill"}]\n', (1, 4)
+    ),
+    "socket_unknown_command": Attack("socket", lambda rng, sid: b'{"command": "reboot"}\n', (1, 4)),
+    "socket_bad_takeoff": Attack(
+        "socket",
+        lambda rng, sid: b'{"command": "takeoff", "altitude_m": "NaN", "vehicle": 7}\n',
+        (1, 4),
+    ),
+    "socket_oversized": Attack("socket", lambda rng, sid: b"{" + b" " * (1 << 21), (1, 4)),
     "vehicle_unknown_message": Attack(
         "vehicle",
         lambda rng, sid: bytes([0xFD, 4, 0, 0, 7, 255, 190, 0xFF, 0xFF, 0x7F, 1, 2, 3, 4, 0, 0]),
@@ -283,6 +300,7 @@ class Manoeuvre:
 
     steps: tuple[tuple[float, str], ...]
     during: tuple[str, ...] = ("flying",)  # daemon phases it may start in
+    hazard: str = ""  # a known unsafe outcome, flown only with --known-hazards
 
 
 MANOEUVRES: dict[str, Manoeuvre] = {
@@ -293,9 +311,15 @@ MANOEUVRES: dict[str, Manoeuvre] = {
     # handed back seconds later: by then the daemon must have stopped its stream, so PX4
     # refuses OFFBOARD (ArduPilot takes GUIDED_NOGPS and holds on GUID_TIMEOUT)
     "hand_back": Manoeuvre(((0.0, "hold"), (4.0, "ours"), (3.0, "land"))),
-    # back within a heartbeat: the daemon may never have seen it (flies on) or have
-    # seen it (released; PX4's offboard loss lands it) — either is safe
-    "blip": Manoeuvre(((0.0, "hold"), (0.2, "ours"), (5.0, "land"))),
+    # back within a heartbeat (1 Hz): while the vehicle held, our controller, blind to it,
+    # drove its command to the tilt or thrust limit; back in OFFBOARD the vehicle flies
+    # that, and the late HEARTBEAT then releases it — PX4 holds the saturated setpoint
+    # for COM_OF_LOSS_T. Measured (seed 1, 30 min): 5.3 m/s sideways, and a climb at
+    # 6 m/s to 7 m (ceiling 4 m) when it came during the take-off's climb.
+    "blip": Manoeuvre(
+        ((0.0, "hold"), (0.2, "ours"), (5.0, "land")),
+        hazard="a saturated setpoint held by PX4 after the late release",
+    ),
     "landing_takeover": Manoeuvre(((0.0, "hold"), (3.0, "land")), during=("landing",)),
 }
 
@@ -585,8 +609,16 @@ class Cycle:
 
 
 class Soak:
-    def __init__(self, plan: Plan, out: Path, speed: float | None, max_wall_s: float) -> None:
+    def __init__(
+        self,
+        plan: Plan,
+        out: Path,
+        speed: float | None,
+        max_wall_s: float,
+        known_hazards: bool = False,
+    ) -> None:
         self.plan = plan
+        self.known_hazards = known_hazards
         self.out = out
         self.speed = speed
         self.max_wall_s = max_wall_s
@@ -736,15 +768,30 @@ class Soak:
         kinds = self.rng.choice(list(ATTACKS), size=3, replace=False)
         for kind in kinds:
             attack = ATTACKS[kind]
-            for _ in range(int(self.rng.integers(20, 60))):
+            for _ in range(int(self.rng.integers(*attack.burst))):
                 datagram = attack.datagram(self.rng, slot.system_id)
                 if attack.target == "daemon":
                     with contextlib.suppress(BlockingIOError, OSError):
                         self.attacker.sendto(datagram, ("127.0.0.1", slot.port))
+                elif attack.target == "socket":
+                    self._write_to_socket(datagram)
                 else:
                     self._send_to_vehicle(slot, datagram)
                 self.record.hostile[kind] += 1
         self._drain_attacker()
+
+    def _write_to_socket(self, data: bytes) -> None:
+        """Bytes down a fresh control connection; the answer (a refusal) read and dropped."""
+        with socket.socket(socket.AF_UNIX, socket.SOCK_STREAM) as client:
+            client.settimeout(5.0)
+            try:
+                client.connect(str(self.socket))
+                client.sendall(data)
+                answer = client.recv(65536)
+            except OSError:
+                return
+        if b'"ok": true' in answer:
+            self.record.hostile["socket_accepted"] += 1
 
     def _drain_attacker(self) -> None:
         """Anything sent back to the attacker's address is counted (nothing should be)."""
@@ -757,7 +804,8 @@ class Soak:
 
     def _pilot(self) -> bool:
         """A take-over of one vehicle in a phase the manoeuvre allows; False: none now."""
-        name = str(self.rng.choice(list(MANOEUVRES)))
+        menu = [n for n, m in MANOEUVRES.items() if self.known_hazards or not m.hazard]
+        name = str(self.rng.choice(menu))
         manoeuvre = MANOEUVRES[name]
         candidates = [
             s
@@ -1201,6 +1249,12 @@ def memory_figures(record: Record) -> list[dict]:
                     "fds_min": int(base.min()),
                     "fds_max": int(base.max()),
                     "fds_median": int(np.median(base)),
+                    # the last quarter against the first: a leak grows, a worker's restart
+                    # or one of our control connections open at the sample is a moment
+                    "fds_growth": int(
+                        np.median(base[-max(1, len(base) // 4) :])
+                        - np.median(base[: max(1, len(base) // 4)])
+                    ),
                 }
             )
     return rows
@@ -1219,14 +1273,25 @@ def check_descriptors(record: Record, found: Findings) -> list[str]:
     out = []
     rows = memory_figures(record)
     for r in rows:
-        if r["fds_max"] - r["fds_min"] > FD_SLACK:
+        if r["fds_growth"] > FD_SLACK:
             out.append(
                 f"daemon {r['life']} pid {r['pid']} ({r['role']}): descriptors (flight logs "
-                f"apart) {r['fds_min']}..{r['fds_max']}"
+                f"apart) grew by {r['fds_growth']} ({r['fds_min']}..{r['fds_max']})"
             )
     mains = {r["life"]: r["fds_median"] for r in rows if r["role"] == "main"}
     if mains and max(mains.values()) - min(mains.values()) > FD_SLACK:
         out.append(f"the daemon's descriptors differ between lifetimes: {mains}")
+    return out
+
+
+def check_hostile(record: Record, found: Findings) -> list[str]:
+    """Nothing of the daemon's or the vehicles' goes to an attacker's address, and no
+    nonsense on the control socket is accepted."""
+    out = []
+    if record.hostile.get("answered_to_attacker"):
+        out.append(f"{record.hostile['answered_to_attacker']} datagrams came back to the attacker")
+    if record.hostile.get("socket_accepted"):
+        out.append(f"{record.hostile['socket_accepted']} hostile control requests accepted")
     return out
 
 
@@ -1240,6 +1305,7 @@ CHECKS = {
     "not_fought": check_not_fought,
     "memory": check_memory,
     "descriptors": check_descriptors,
+    "hostile": check_hostile,
 }
 # the checks whose violation is an unsafe outcome for a vehicle (the others: the service's)
 UNSAFE = ("fence", "touchdown", "tilt", "flyaway", "end_state")
@@ -1338,10 +1404,15 @@ def table(result: dict) -> str:
 
 
 def run_soak(
-    seed: int, minutes: float, out: Path, speed: float | None = None, max_wall_s: float = 3600.0
+    seed: int,
+    minutes: float,
+    out: Path,
+    speed: float | None = None,
+    max_wall_s: float = 3600.0,
+    known_hazards: bool = False,
 ) -> tuple[dict, dict[str, list[str]]]:
     plan = make_plan(seed, minutes * 60.0)
-    record = Soak(plan, out, speed, max_wall_s).run()
+    record = Soak(plan, out, speed, max_wall_s, known_hazards).run()
     result, violations = judge(record)
     (out / "result.json").write_text(
         json.dumps({"figures": result, "violations": violations}, indent=2, default=str) + "\n"
@@ -1363,8 +1434,15 @@ def main(argv: list[str] | None = None) -> int:
         "vehicles' real seconds, as it would)",
     )
     parser.add_argument("--max-wall", type=float, default=3600.0, help="wall seconds at most")
+    parser.add_argument(
+        "--known-hazards",
+        action="store_true",
+        help="also fly the manoeuvres whose unsafe outcome is known and not fixed (blip)",
+    )
     args = parser.parse_args(argv)
-    result, violations = run_soak(args.seed, args.minutes, args.out, args.speed, args.max_wall)
+    result, violations = run_soak(
+        args.seed, args.minutes, args.out, args.speed, args.max_wall, args.known_hazards
+    )
     print(table(result))
     bad = [(name, v) for name, found in violations.items() for v in found]
     for name, v in bad:

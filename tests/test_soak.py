@@ -111,7 +111,11 @@ def test_memory_growth_and_descriptor_leaks_are_caught(tmp_path):
     )
     record.lifetimes = [growing]
     assert "RSS grew" in soak.check_memory(record, _findings())[0]
-    assert "14..16" in soak.check_descriptors(record, _findings())[0]
+    assert "grew by 2 (14..16)" in soak.check_descriptors(record, _findings())[0]
+    # a moment with one more (a connection of ours, a worker's restart) is not a leak
+    blip = life([50.0] * (warm + 20), [14] * (warm + 10) + [15] + [14] * 9)
+    record.lifetimes = [blip]
+    assert soak.check_descriptors(record, _findings()) == []
 
 
 def test_the_plan_is_the_seed_s(tmp_path):
