@@ -29,7 +29,9 @@ event log, the flight logs' meta.json and /proc:
   by the SIGKILL is taken over by the restarted daemon's orphan rules;
 - the pilot is never fought: once a take-over shows, the daemon sends no setpoint to
   that vehicle until it has disarmed, and a PX4 vehicle handed back to OFFBOARD
-  seconds later finds no stream to accept;
+  seconds later finds no stream to accept (a hand-back within a heartbeat, ``blip``,
+  is a known hazard: see ``MANOEUVRES``; ``--known-hazards`` flies it too);
+- no hostile datagram is answered, no hostile control request accepted;
 - the daemon's memory grows ≤ ``RSS_GROWTH_MB`` after its warm-up and its file
   descriptors stay flat, per process and daemon lifetime, and the same across
   restarts.
@@ -461,6 +463,18 @@ def last_time_s(path: Path) -> float:
     return 0.0
 
 
+def last_row(path: Path) -> list[str]:
+    """The last whole row of a truth file, split (empty before the first)."""
+    try:
+        with path.open("rb") as handle:
+            handle.seek(0, os.SEEK_END)
+            handle.seek(max(0, handle.tell() - 600))
+            lines = handle.read().split(b"\n")[:-1]
+    except OSError:
+        return []
+    return lines[-1].decode(errors="replace").split(",") if lines else []
+
+
 def descendants(pid: int) -> list[int]:
     """Every process below ``pid`` (workers, multiprocessing's resource tracker)."""
     parents: dict[int, list[int]] = defaultdict(list)
@@ -555,6 +569,9 @@ class Record:
     final_status: list[dict] = field(default_factory=list)
     wind_down_ok: bool = True
     notes: list[str] = field(default_factory=list)
+    # vehicle → [from, to] of its simulated time with no daemon (a SIGKILL to the
+    # restarted daemon's link to it): its autopilot's failsafe had it
+    unflown: dict[str, list[list[float]]] = field(default_factory=lambda: defaultdict(list))
 
 
 class Cycle:
@@ -725,8 +742,21 @@ class Soak:
         life.returncode = life.process.wait()
         life.ended_s, life.how = self.now(), "sigkill"
         self.life = None
+        windows = {slot.name: [self.vehicle_now(slot), math.inf] for slot in self.slots}
         time.sleep(float(self.rng.uniform(0.2, 2.0)))  # RestartSec (2 s in the unit)
         self._start_daemon()
+        deadline = time.monotonic() + 30.0
+        while time.monotonic() < deadline and any(w[1] == math.inf for w in windows.values()):
+            for vehicle in self._status() or []:
+                window = windows[vehicle["name"]]
+                if vehicle["link"] == "up" and window[1] == math.inf:
+                    window[1] = self.vehicle_now(self._slot(vehicle["name"]))
+            time.sleep(0.05)
+        for name, window in windows.items():
+            self.record.unflown[name].append(window)
+
+    def _slot(self, name: str) -> VehicleSlot:
+        return next(s for s in self.slots if s.name == name)
 
     def _kill_worker(self) -> None:
         with contextlib.suppress(control_socket.DaemonUnavailable):
@@ -840,6 +870,16 @@ class Soak:
                 self.record.pilot.append(
                     {"vehicle": slot.name, "manoeuvre": name, "mode": mode, "t": now}
                 )
+                if mode == "land":  # a pilot lands it for sure: again until it shows
+                    steps.append((now + 1.0, "land_until_down"))
+            if steps and steps[0][1] == "land_until_down" and steps[0][0] <= now:
+                row = last_row(self.out / f"truth-{slot.system_id}.csv")
+                landing = MODE_NAMES[slot.flavour]["land"]
+                if len(row) > 15 and (row[14] == "0" or row[15] == landing):
+                    steps.clear()
+                else:
+                    steps[0] = (now + 1.0, "land_until_down")
+                    self._send_to_vehicle(slot, set_mode(slot.flavour, "land", slot.system_id))
             if not steps:
                 del self.flying[slot.name]
 
@@ -1069,18 +1109,35 @@ def gather(record: Record) -> Findings:
 SERVICE_ERRORS = ("loop_crashed", "request_crashed", "task_failed", "worker_given_up")
 
 
-def check_fence(record: Record, found: Findings) -> list[str]:
-    out = []
+# An excursion that begins while no daemon runs (killed, and until the restarted one
+# hears the vehicle) or this soon after is the autopilot failsafe's, not the daemon's:
+# counted apart (``failsafe_excursions``), never hidden.
+UNFLOWN_GRACE_S = 5.0
+
+
+def excursions(record: Record, truth: Truth, name: str) -> list[tuple[float, float, bool]]:
+    """(start, farthest |north|/|east| or height, whether no daemon flew it then) of each
+    stretch outside the fence or above the ceiling."""
     low, high = np.array(GEOFENCE_MIN_NED_M), np.array(GEOFENCE_MAX_NED_M)
-    for name, truth in found.truths.items():
-        outside = np.flatnonzero(((truth.p < low) | (truth.p > high)).any(axis=1))
-        if outside.size:
-            i = outside[0]
-            out.append(f"{name}: outside the fence at {truth.t[i]:.2f} s, {truth.p[i].round(2)}")
-        above = np.flatnonzero(-truth.p[:, 2] > CEILING_M)
-        if above.size:
-            out.append(f"{name}: above the ceiling at {truth.t[above[0]]:.2f} s")
+    bad = ((truth.p < low) | (truth.p > high)).any(axis=1) | (-truth.p[:, 2] > CEILING_M)
+    starts = np.flatnonzero(bad & ~np.concatenate([[False], bad[:-1]]))
+    out = []
+    for i in starts:
+        end = i + int(np.argmax(~bad[i:])) if (~bad[i:]).any() else bad.size
+        far = float(np.abs(truth.p[i:end]).max())
+        t = float(truth.t[i])
+        unflown = any(a <= t <= b + UNFLOWN_GRACE_S for a, b in record.unflown.get(name, []))
+        out.append((t, far, unflown))
     return out
+
+
+def check_fence(record: Record, found: Findings) -> list[str]:
+    return [
+        f"{name}: outside the fence (or above the ceiling) at {t:.2f} s, {far:.2f} m at most"
+        for name, truth in found.truths.items()
+        for t, far, unflown in excursions(record, truth, name)
+        if not unflown
+    ]
 
 
 def check_touchdowns(record: Record, found: Findings) -> list[str]:
@@ -1359,6 +1416,12 @@ def figures(record: Record, found: Findings, violations: dict[str, list[str]]) -
         "worker_sigkills": record.disruptions.get("worker_sigkill", 0),
         "daemon_lifetimes": len(record.lifetimes),
         "touchdown_max_m_s": round(max(touchdowns, default=0.0), 3),
+        "failsafe_excursions": [
+            f"{name} at {t:.0f} s: {far:.1f} m"
+            for name, truth in found.truths.items()
+            for t, far, unflown in excursions(record, truth, name)
+            if unflown
+        ],
         # how much of the fence's margin around the missions' box was used
         "farthest_m": round(
             max(

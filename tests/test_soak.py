@@ -72,6 +72,17 @@ def test_the_fence_the_tilt_and_a_fly_away_are_caught(tmp_path):
     assert "6.0 m/s" in soak.check_flyaway(record, _findings(v1=fast))[0]
 
 
+def test_an_excursion_with_no_daemon_alive_is_the_failsafes_and_counted_apart(tmp_path):
+    edge = soak.GEOFENCE_MAX_NED_M[0]
+    away = _truth([-1.0] * 4, north_m=[edge - 1.0, edge + 0.5, edge + 2.0, edge + 1.0])
+    record = _record(tmp_path)
+    assert soak.check_fence(record, _findings(v1=away))  # a daemon was flying it
+    record.unflown["v1"].append([0.0, 0.01])  # killed, heard again at 0.01 s
+    assert soak.check_fence(record, _findings(v1=away)) == []
+    ((t, farthest, unflown),) = soak.excursions(record, away, "v1")
+    assert unflown and farthest == edge + 2.0 and t == soak.STEP_S
+
+
 def test_setpoints_to_a_released_vehicle_are_fighting_the_pilot(tmp_path):
     def look(t, phase, sent):
         return (t, 0, {"name": "v1", "phase": phase, "setpoints_sent": sent})
