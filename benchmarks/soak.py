@@ -862,7 +862,7 @@ class Soak:
                 continue
             name, steps = entry
             now = self.vehicle_now(slot)
-            while steps and steps[0][0] <= now:
+            while steps and steps[0][0] <= now and steps[0][1] != "land_until_down":
                 _, mode = steps.pop(0)
                 datagram = set_mode(slot.flavour, mode, slot.system_id)
                 for _ in range(2):  # a GCS resends what may be lost
