@@ -24,7 +24,6 @@ import csv
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -34,30 +33,13 @@ from pathlib import Path
 import numpy as np
 
 from madrc_offboard import control_socket
+from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
 
 MISSION = Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
 LIMITS = {"sse_cm": 1.0, "settle_after_moving_s": 2.5, "overshoot_cm": 5.0}
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
-
-
-def _free_ports(count: int) -> int:
-    """A base port with ``count`` free UDP ports above it."""
-    for base in range(20000, 60000, 997):
-        sockets = []
-        try:
-            for k in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                s.bind(("127.0.0.1", base + k))
-                sockets.append(s)
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise RuntimeError("no free port range")
 
 
 def _cpu_s(pids: list[int]) -> float:
@@ -83,7 +65,7 @@ class Run:
         self.vehicles = vehicles
         self.directory = directory
         self.names = [f"v{k + 1}" for k in range(vehicles)]
-        base = _free_ports(vehicles)
+        base = free_udp_ports(vehicles)
         self.socket = directory / "control.sock"
         lines = [
             f"service: {{control_socket: {self.socket}, log_dir: {directory / 'flights'}"

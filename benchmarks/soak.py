@@ -67,6 +67,7 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: signing-capable MAVLink 2
 
 from madrc_offboard import control_socket
+from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.mavlink import mavlink as dialect
 from madrc_offboard.mission import mission_to_json, parse_mission
 from madrc_offboard.supervisor import Ending
@@ -413,26 +414,6 @@ def random_mission(rng, altitude_m: float) -> tuple[str, bool]:
 # --- the shell: processes, the clock, /proc ----------------------------------------------
 
 
-def _free_ports(count: int) -> int:
-    """A base port with ``count`` free UDP ports above it."""
-    rng = np.random.default_rng()
-    for _ in range(200):
-        base = int(rng.integers(20000, 60000))
-        sockets = []
-        try:
-            for k in range(count):
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                sockets.append(s)
-                s.bind(("127.0.0.1", base + k))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in sockets:
-                s.close()
-    raise RuntimeError("no free range of UDP ports")
-
-
 def _environment() -> dict:
     """Subprocesses run this checkout's code (a worktree's too), MAVLink 2."""
     path = os.environ.get("PYTHONPATH", "")
@@ -640,7 +621,7 @@ class Soak:
         self.speed = speed
         self.max_wall_s = max_wall_s
         self.rng = np.random.default_rng([plan.seed, 1])
-        self.base = _free_ports(4)
+        self.base = free_udp_ports(4)
         self.slots = [
             VehicleSlot(f"v{k + 1}", k + 1, "px4" if k < 2 else "ardupilot", self.base + k)
             for k in range(4)

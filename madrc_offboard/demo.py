@@ -33,6 +33,28 @@ def free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
+def free_udp_ports(count: int) -> int:
+    """A base port with ``count`` consecutive loopback UDP ports free right now above it
+    (``emulator --vehicles M`` and the daemon's links to it)."""
+    for _ in range(200):
+        base = free_udp_port()
+        if base + count > 65535:
+            continue
+        sockets = []
+        try:
+            for k in range(count):
+                probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                sockets.append(probe)
+                probe.bind(("127.0.0.1", base + k))
+            return base
+        except OSError:
+            continue
+        finally:
+            for probe in sockets:
+                probe.close()
+    raise RuntimeError(f"no {count} consecutive free UDP ports")
+
+
 def _truth_score(truth_path: Path, log_directory: Path) -> dict:
     import csv
 

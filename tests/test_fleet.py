@@ -11,30 +11,11 @@ import numpy as np
 from flights import EXECUTABLE, read_csv
 from services import Daemon
 
-from madrc_offboard.demo import free_udp_port
+from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
 
 UNIT_RAMP = load_mission(EXECUTABLE.parents[2] / "madrc_offboard" / "missions" / "unit-ramp.yaml")
-
-
-def _ports(count: int) -> int:
-    """A base port with ``count`` free ports above it (the emulator's vehicles)."""
-    while True:
-        base = free_udp_port()
-        if base + count < 65535 and all(_free(base + k) for k in range(count)):
-            return base
-
-
-def _free(port: int) -> bool:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-        try:
-            probe.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
 
 
 class Fleet:
@@ -42,7 +23,7 @@ class Fleet:
 
     def __init__(self, tmp_path, vehicles: int, *flags: str, service: str = "", config=""):
         self.tmp_path = tmp_path
-        self.base = _ports(vehicles)
+        self.base = free_udp_ports(vehicles)
         self.timing = tmp_path / "timing.json"
         self.names = [f"v{k + 1}" for k in range(vehicles)]
         self.emulator = subprocess.Popen(
