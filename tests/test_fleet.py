@@ -158,7 +158,10 @@ def test_lost_samples_keep_the_period_and_the_rest_are_answered_at_once(tmp_path
     assert np.percentile(fresh, 50) < 2.5  # … and each sample that came was answered
     periods = np.array([float(r["period_ms"]) for r in rows])
     assert 18.0 < np.percentile(periods, 50) < 22.0
-    assert np.percentile(periods, 99) < 26.0  # a lost sample's deadline: 23 ms, not 40
+    # a lost sample's deadline: 23 ms, not 40 (a doubled period). The bound leaves room for
+    # the machine's timers: on this 2-core VM time.sleep(5 ms) has come back up to 9 ms late
+    # at p99 in bursts (0.3 ms at quiet times), and the deadlines came at 28-33 ms then
+    assert np.percentile(periods, 99) < 35.0
     # as the vehicle saw it: setpoint losses (20 % of them) make the only long gaps
     assert timing[0]["setpoint_period_ms"]["p50"] < 22.0
 
