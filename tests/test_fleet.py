@@ -112,9 +112,14 @@ def test_a_fleet_flies_the_ramp_together(tmp_path):
         assert started["ok"] and sorted(started["vehicles"]) == sorted(fleet.names), started
         fleet.daemon.wait(lambda: all(v["phase"] == "idle" for v in fleet.status()), 120)
         workers = fleet.daemon.status()["service"]["workers"]
+        endings = [v["ending"] for v in fleet.status()]
     finally:
         timing = fleet.stop()
-    assert all(w["largest_batch"] >= 2 and w["overruns"] == 0 for w in workers), [
+    # every vehicle landed of its own flight: none shed by a sustained overrun. A transient
+    # overrun second is counted by design (budget.py), and a VM's timer bursts (time.sleep
+    # up to 9 ms late at p99) can make one: how often is bench_fleet.py's figure, not a test's
+    assert endings == ["LANDED"] * 6, endings
+    assert all(w["largest_batch"] >= 2 for w in workers), [
         {k: w[k] for k in ("largest_batch", "overruns", "late_ticks", "load", "lag_ms", "batch_ms")}
         for w in workers
     ]
