@@ -1,17 +1,20 @@
-"""When the real-time clock ticks (``ticker.Ticker``, issue 9), on a real event loop with
-stand-in vehicles whose samples arrive on a schedule: each answered at once, a stream
-faster than ours kept to 50 Hz, a lost sample replaced at its deadline, a late tick not
-making the next punctual sample wait. The counts and intervals are behaviour (what
-ticked when), with margins far wider than the loop's own jitter."""
+"""When the real-time clock ticks (``ticker.Ticker``, issue 9), on an event loop with a
+simulated clock (tests/virtual_time.py) and stand-in vehicles whose samples arrive on a
+schedule: each answered at once, a stream faster than ours kept to 50 Hz, a lost sample
+replaced at its deadline, a late tick not making the next punctual sample wait. On the
+simulated clock each interval is the one the ticker chose, to the microsecond: on the
+machine's own clock a timer burst (15 ms late, seen on a 2-core CI VM) made a 23 ms
+deadline look like a doubled period. The daemon on the real clock is test_fleet.py's."""
 
 import asyncio
-import time
 from dataclasses import dataclass
 
 import numpy as np
+import pytest
+import virtual_time
 
 from madrc_offboard.supervisor import Phase
-from madrc_offboard.ticker import Ticker
+from madrc_offboard.ticker import GRACE_S, LATE_GAP, Ticker
 
 STEP_S = 0.02
 
@@ -35,22 +38,18 @@ class _Clock:
 class _Vehicle:
     """What the ticker asks of an agent: its phase, clock, telemetry and tick."""
 
-    def __init__(self, busy_tick: int | None = None) -> None:
+    def __init__(self) -> None:
         self.phase = Phase.FLYING
         self.clock = _Clock()
         self.telemetry = _Telemetry()
         self.ticks: list[tuple[float, bool]] = []  # (when, whether it took a fresh sample)
         self.used: _Sample | None = None
-        self.busy_tick = busy_tick
 
     def tick_steps(self, use_sample: bool, send: bool):
         fresh = self.telemetry.sample is not self.used
         self.used = self.telemetry.sample
-        self.ticks.append((time.monotonic(), fresh))
-        if len(self.ticks) == self.busy_tick:  # a tick held up 6 ms after its sample
-            until = time.monotonic() + 0.006
-            while time.monotonic() < until:
-                pass
+        loop = asyncio.get_running_loop()
+        self.ticks.append((loop.time(), fresh))
         return iter(())
 
     def tick_done(self) -> None:
@@ -63,11 +62,14 @@ class _Vehicle:
         raise AssertionError(reason)
 
 
-def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_tick=None):
-    """Samples every ``period_s`` (those numbered in ``lost`` never come); returns the
-    vehicle's ticks and the samples' arrival times."""
-    vehicle = _Vehicle(busy_tick)
+def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter_s=0.0):
+    """Samples every ``period_s`` (those numbered in ``lost`` never come; each up to
+    ``jitter_s`` off its time, a seeded uniform draw; the loop busy 6 ms between sample
+    ``busy_at``'s arrival and its handling); returns the vehicle's ticks and
+    the samples' arrival times."""
+    vehicle = _Vehicle()
     arrivals = []
+    offsets = np.random.default_rng(7).uniform(-jitter_s, jitter_s, 10_000)
 
     async def run() -> None:
         loop = asyncio.get_running_loop()
@@ -79,39 +81,68 @@ def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_tick=None):
         def arrive(index: int) -> None:
             vehicle.telemetry.sample = _Sample(loop.time())
             arrivals.append(loop.time())
+            if index == busy_at:  # another vehicle's work, a busy core: its tick runs late
+                loop.spend(0.006)
             ticker.sample_arrived(vehicle)
 
         for index in range(count):
             if index not in lost:
-                loop.call_at(start + index * period_s, arrive, index)
+                loop.call_at(start + index * period_s + offsets[index], arrive, index)
         await asyncio.sleep(0.1 + duration_s + 0.05)
         ticker.remove(vehicle)
 
-    asyncio.run(run())
+    virtual_time.run(run())
     return vehicle.ticks, arrivals
 
 
 def _flying(ticks, arrivals):
-    """The ticks from the first sample on."""
-    return [t for t in ticks if t[0] >= arrivals[0]]
+    """The ticks from the first sample to the last."""
+    return [t for t in ticks if arrivals[0] <= t[0] <= arrivals[-1]]
+
+
+def _delays(ticks, arrivals):
+    """For each sample, how long after its arrival the first tick that took it ran."""
+    fresh = np.array([t for t, took in ticks if took])
+    return np.array([fresh[fresh >= a].min() - a for a in arrivals])
+
+
+def _rate_hz(flying) -> float:
+    return (len(flying) - 1) / (flying[-1][0] - flying[0][0])
 
 
 def test_each_sample_of_a_stream_at_our_rate_is_answered_at_once():
     ticks, arrivals = _fly(STEP_S)
     flying = _flying(ticks, arrivals)
-    fresh = [t for t, took in flying if took]
-    assert len(fresh) >= len(arrivals) - 2  # every one (the first may lock the clock)
-    delays = [min(t - a for t in fresh if t >= a) for a in arrivals[2:]]
-    assert np.percentile(delays, 50) < 0.003  # at once, not at a deadline's phase
+    assert sum(took for _, took in flying) >= len(arrivals) - 1  # the first locks the clock
+    assert _delays(ticks, arrivals[1:]).max() < 1e-9  # on the loop's turn: no deadline phase
+    assert np.diff([t for t, _ in flying]) == pytest.approx(STEP_S, abs=1e-9)
+
+
+def test_a_jittered_stream_at_our_rate_is_answered_at_once_and_keeps_50_hz():
+    """PX4's stamps: samples 16-24 ms apart around a 20 ms grid (each ±2 ms off it).
+    A sample later than the deadline (a period and GRACE_S after the last) has had its
+    period's tick, predict-only: it is left for the next one, not answered 1 ms after."""
+    ticks, arrivals = _fly(STEP_S, duration_s=4.0, jitter_s=0.002)
+    flying = _flying(ticks, arrivals)
+    delays = _delays(ticks, arrivals[1:])
+    at_once = delays < 1e-9
+    assert np.mean(at_once) > 0.95
+    predict_only = np.array([t for t, took in flying[1:] if not took])
+    for arrival in np.array(arrivals[1:])[~at_once]:
+        before = predict_only[predict_only <= arrival]
+        assert before.size and arrival - before.max() < LATE_GAP * STEP_S, arrival
+    intervals = np.diff([t for t, _ in flying])
+    assert intervals.max() <= STEP_S + GRACE_S + 1e-9
+    assert 49.5 < _rate_hz(flying) < 50.5
 
 
 def test_a_faster_stream_is_answered_at_our_rate():
     """57 Hz, within the 10 % that passes for our rate: still 50 ticks a second."""
     ticks, arrivals = _fly(1 / 57.0, duration_s=2.0)
     flying = _flying(ticks, arrivals)
-    rate = (len(flying) - 1) / (flying[-1][0] - flying[0][0])
-    assert 47.0 < rate < 52.5, rate
+    assert 49.5 < _rate_hz(flying) < 50.5
     assert len(arrivals) > 1.1 * len(flying)
+    assert all(took for _, took in flying[1:])  # every tick a fresh sample's
 
 
 def test_a_lost_sample_is_replaced_by_the_deadline_and_no_period_doubles():
@@ -119,15 +150,22 @@ def test_a_lost_sample_is_replaced_by_the_deadline_and_no_period_doubles():
     ticks, arrivals = _fly(STEP_S, lost=lost)
     flying = _flying(ticks, arrivals)
     intervals = np.diff([t for t, _ in flying])
-    assert intervals.max() < 0.030, intervals.max()  # a deadline at 23 ms, not 40
-    assert sum(not took for _, took in flying) >= len(lost) - 1  # predict-only ticks
-    assert abs(len(flying) - 0.02**-1 * (flying[-1][0] - flying[0][0])) < 4
+    # a deadline a period and GRACE_S after the last sample, not a doubled period (40 ms),
+    # and the next sample, 17 ms after that tick, answered at once
+    assert intervals.max() == pytest.approx(STEP_S + GRACE_S, abs=1e-9)
+    assert np.sum(intervals > STEP_S + 1e-9) == len(lost)
+    assert sum(not took for _, took in flying[1:]) == len(lost)  # a predict-only tick each
+    assert _delays(ticks, arrivals[1:]).max() < 1e-9
+    assert abs(len(flying) - 1 - (flying[-1][0] - flying[0][0]) / STEP_S) < 0.5
 
 
 def test_a_late_tick_does_not_hold_back_the_next_sample():
-    """A tick held up 6 ms: the next sample, 14 ms after it, is still answered at once
-    (spaced from the last sample, not the tick) — no 34 ms period."""
-    ticks, arrivals = _fly(STEP_S, busy_tick=30)
+    """A tick run 6 ms after its sample: the next sample, 14 ms after that tick, is still
+    answered at once (spaced from the last sample, not the tick) — no 34 ms period."""
+    ticks, arrivals = _fly(STEP_S, busy_at=30)
     flying = _flying(ticks, arrivals)
+    delays = _delays(ticks, arrivals[1:])
+    assert delays[29] == pytest.approx(0.006, abs=1e-9)  # sample 30: the late tick …
+    assert np.delete(delays, 29).max() < 1e-9  # … and every other, the next too, at once
     intervals = np.diff([t for t, _ in flying])
-    assert intervals.max() < 0.028, intervals.max()
+    assert intervals.max() <= STEP_S + 0.006 + 1e-9
