@@ -7,7 +7,12 @@ import pytest
 
 from madrc_offboard.control import core
 from madrc_offboard.control.attitude import actuator_acceleration
-from madrc_offboard.control.predictor import attitude_model_coefficients, rollout
+from madrc_offboard.control.predictor import (
+    attitude_model_coefficients,
+    attitude_model_step,
+    predicted_inputs,
+    rollout,
+)
 
 H = 0.02
 
@@ -29,6 +34,26 @@ def test_rollout_horizon_one_is_the_eso():
     position, velocity = rollout(z, 2 * z, 0 * z, np.zeros((0, 2, 3)), np.ones((2, 3), int), H)
     np.testing.assert_array_equal(position, z)
     np.testing.assert_array_equal(velocity, 2 * z)
+
+
+@pytest.mark.parametrize("yaw_spread", [0.1, 3.0, 10.0])
+def test_the_unrolled_attitude_model_is_eq7_step_by_step(yaw_spread):
+    """Eq. 8's horizon in one product equals Eq. 7 applied step by step, the yaw taken
+    the short way round from the yaw reached at each step — also where a command lies
+    near half a turn from it (the spread of 10 rad puts many there)."""
+    rng = np.random.default_rng(3)
+    a1, a2, n_l = attitude_model_coefficients(0.08, 0.12, H)
+    for _ in range(300):
+        vehicles = int(rng.integers(1, 4))
+        history = rng.normal(size=(vehicles, n_l + 3, 4)) * [0.3, 0.3, yaw_spread, 9.8]
+        now = rng.normal(size=(vehicles, 3)) * [0.3, 0.3, yaw_spread]
+        attitudes, thrusts = predicted_inputs(history, now, a1, a2, n_l, 2, n_l + 1)
+        expected = [now]
+        for i in range(1, n_l + 2):
+            command = history[:, max(n_l - i, 0), :3]
+            expected.append(attitude_model_step(expected[-1], command, a1, a2))
+        np.testing.assert_allclose(attitudes, np.array(expected), rtol=0, atol=1e-12)
+        np.testing.assert_array_equal(thrusts[0], history[:, 1, 3])
 
 
 @pytest.mark.parametrize("turn_deg_s", [0.0, 60.0])

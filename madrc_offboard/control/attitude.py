@@ -32,6 +32,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from .arrays import clip, columns
+
 
 def actuator_acceleration(
     roll_rad: np.ndarray,
@@ -45,13 +47,10 @@ def actuator_acceleration(
     cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
     cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
     f = specific_thrust_m_s2
-    return np.stack(
-        (
-            -f * (cr * sp * cy + sr * sy),
-            -f * (cr * sp * sy - sr * cy),
-            gravity_m_s2 - f * cr * cp,
-        ),
-        axis=-1,
+    return columns(
+        -f * (cr * sp * cy + sr * sy),
+        -f * (cr * sp * sy - sr * cy),
+        gravity_m_s2 - f * cr * cp,
     )
 
 
@@ -73,7 +72,7 @@ def invert_acceleration(
     a_n = desired_accel_m_s2[..., 0]
     a_e = desired_accel_m_s2[..., 1]
     # Vertical first: the thrust's vertical part may not leave the thrust range.
-    a_z = np.clip(
+    a_z = clip(
         gravity_m_s2 - desired_accel_m_s2[..., 2],
         specific_thrust_min_m_s2,
         specific_thrust_max_m_s2,
@@ -93,7 +92,7 @@ def invert_acceleration(
     pitch = np.arctan2(-a_x, a_z)
     roll = np.arctan2(a_y, np.hypot(a_x, a_z))
     specific_thrust = np.sqrt(a_x * a_x + a_y * a_y + a_z * a_z)
-    commanded = np.stack((cy * a_x - sy * a_y, sy * a_x + cy * a_y, gravity_m_s2 - a_z), axis=-1)
+    commanded = columns(cy * a_x - sy * a_y, sy * a_x + cy * a_y, gravity_m_s2 - a_z)
     return roll, pitch, specific_thrust, commanded
 
 
@@ -113,14 +112,11 @@ def quaternion_from_euler(
     cr, sr = np.cos(0.5 * roll_rad), np.sin(0.5 * roll_rad)
     cp, sp = np.cos(0.5 * pitch_rad), np.sin(0.5 * pitch_rad)
     cy, sy = np.cos(0.5 * yaw_rad), np.sin(0.5 * yaw_rad)
-    return np.stack(
-        (
-            cr * cp * cy + sr * sp * sy,
-            sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy,
-            cr * cp * sy - sr * sp * cy,
-        ),
-        axis=-1,
+    return columns(
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
     )
 
 

@@ -45,6 +45,7 @@ from functools import cached_property
 
 import numpy as np
 
+from .arrays import clip, columns
 from .attitude import (
     actuator_acceleration,
     invert_acceleration,
@@ -318,7 +319,7 @@ def thrust_effectiveness(
     if not params.estimate_thrust_effectiveness:
         return np.ones(z3.shape[0])
     vertical = specific_thrust_m_s2 * np.cos(attitude_rad[:, 0]) * np.cos(attitude_rad[:, 1])
-    return np.clip(1.0 - z3[:, 2] / np.maximum(vertical, 1e-6), *EFFECTIVENESS_RANGE)
+    return clip(1.0 - z3[:, 2] / np.maximum(vertical, 1e-6), *EFFECTIVENESS_RANGE)
 
 
 def record_sent(
@@ -652,13 +653,14 @@ def step(
             effectiveness,
             commanded_accel,
         )
-    thrust = np.clip(
+    thrust = clip(
         params.thrust_model.mavlink_thrust(specific_thrust), params.thrust_min, params.thrust_max
     )
 
     # 7. Remember what was sent, with the heading it was sent at.
-    sent = np.stack((roll, pitch, yaw, specific_thrust), axis=-1)
-    new_history = np.concatenate((sent[:, None, :], history[:, :-1, :]), axis=1)
+    new_history = np.empty_like(history)
+    new_history[:, 0] = columns(roll, pitch, yaw, specific_thrust)
+    new_history[:, 1:] = history[:, :-1]
     new_state = ControllerState(
         td_position_m=td_position,
         td_velocity_m_s=td_velocity,

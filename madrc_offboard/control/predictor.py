@@ -31,6 +31,7 @@ the prediction, and with it the loop, wind up.
 from __future__ import annotations
 
 import math
+from functools import lru_cache
 
 import numpy as np
 
@@ -90,11 +91,39 @@ def predicted_inputs(
     ahead = np.arange(1, steps + 1)
     commands = history[:, np.maximum(attitude_delay_steps - ahead, 0), :3]
     thrust = history[:, np.maximum(thrust_delay_steps - 1 - np.arange(steps + 1), 0), 3]
-    attitudes = np.empty((steps + 1, *attitude_now_rad.shape))
-    attitudes[0] = attitude_now_rad
-    for i in range(steps):
-        attitudes[i + 1] = attitude_model_step(attitudes[i], commands[:, i], a1, a2)
+    # Eq. 7 unrolled: η(k+i) = a1^i·η(k) + Σ_{j<i} a1^(i−1−j)·a2·η*_j, one product for
+    # the horizon (eight steps one by one cost a fifth of a tick for one vehicle). Each
+    # yaw command is taken the short way round from the yaw now; the step-by-step rule
+    # takes it from the yaw reached at its step, which is the same branch unless a
+    # command lies near half a turn away (then the steps are taken one by one).
+    powers, weights = _attitude_rollout(a1, a2, steps)
+    yaw_now = attitude_now_rad[..., 2]
+    unwrapped = commands.copy()
+    unwrapped[..., 2] = (
+        yaw_now[:, None]
+        + np.remainder(commands[..., 2] - yaw_now[:, None] + np.pi, 2.0 * np.pi)
+        - np.pi
+    )
+    attitudes = powers * attitude_now_rad + np.matmul(weights, unwrapped).transpose(1, 0, 2)
+    offset = unwrapped[..., 2].T - attitudes[:-1, :, 2]
+    if steps and not np.all((offset >= -np.pi) & (offset < np.pi)):
+        attitudes = np.empty((steps + 1, *attitude_now_rad.shape))
+        attitudes[0] = attitude_now_rad
+        for i in range(steps):
+            attitudes[i + 1] = attitude_model_step(attitudes[i], commands[:, i], a1, a2)
     return attitudes, thrust.T
+
+
+@lru_cache(maxsize=16)
+def _attitude_rollout(a1: float, a2: float, steps: int) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 7 over ``steps``: a1^i (steps+1, 1, 1) and the weights a1^(i−1−j)·a2 of the
+    commands (steps+1, steps), zero where j ≥ i."""
+    i = np.arange(steps + 1)[:, None]
+    j = np.arange(steps)[None, :]
+    weights = np.where(j < i, a2 * a1 ** np.maximum(i - 1 - j, 0), 0.0)
+    powers = (float(a1) ** np.arange(steps + 1))[:, None, None]
+    powers.flags.writeable = weights.flags.writeable = False
+    return powers, weights
 
 
 def rollout(
@@ -119,13 +148,17 @@ def rollout(
     """
     steps = future_accel_m_s2.shape[0]
     count = np.arange(1, steps + 1).reshape(-1, *([1] * z1.ndim))
-    velocities = np.concatenate(
-        (z2[None], z2 + step_s * (count * z3 + np.cumsum(future_accel_m_s2, axis=0)))
-    )
-    positions = z1 + step_s * np.concatenate(
-        (np.zeros_like(z1)[None], np.cumsum(velocities[:-1], axis=0))
-    )
-    index = np.broadcast_to(np.asarray(horizon_steps) - 1, z1.shape)[None]
+    velocities = np.empty((steps + 1, *z2.shape))
+    velocities[0] = z2
+    velocities[1:] = z2 + step_s * (count * z3 + np.cumsum(future_accel_m_s2, axis=0))
+    positions = np.empty_like(velocities)
+    positions[0] = z1
+    positions[1:] = z1 + step_s * np.cumsum(velocities[:-1], axis=0)
+    horizon = np.asarray(horizon_steps)
+    if horizon.shape == z1.shape[-1:]:  # one horizon per axis: the daemon's, every tick
+        axes = np.arange(horizon.size)
+        return positions[horizon - 1, :, axes].T, velocities[horizon - 1, :, axes].T
+    index = np.broadcast_to(horizon - 1, z1.shape)[None]
     return (
         np.take_along_axis(positions, index, axis=0)[0],
         np.take_along_axis(velocities, index, axis=0)[0],

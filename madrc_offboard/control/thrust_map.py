@@ -19,6 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import clip
+
 ROTOR_COMMAND_MAX = 2.0  # Tc's upper end; MAVLink thrust = Tc / ROTOR_COMMAND_MAX
 
 
@@ -68,7 +70,7 @@ class ThrustModel:
         U1/m in m/s²."""
         specific = np.asarray(specific_thrust_m_s2, dtype=float)
         if self.linear_hover_thrust is not None:
-            return np.clip(specific / self.gravity_m_s2 * self.linear_hover_thrust, 0.0, 1.0)
+            return clip(specific / self.gravity_m_s2 * self.linear_hover_thrust, 0.0, 1.0)
         return mavlink_thrust_from_total(specific * self.mass_kg, self.curve)
 
     def specific_thrust(self, thrust: np.ndarray) -> np.ndarray:
@@ -103,7 +105,7 @@ def command_from_total_thrust(total_thrust_n: np.ndarray, curve: ThrustCurve) ->
     per_rotor = np.asarray(total_thrust_n, dtype=float) / curve.rotor_count
     radicand = curve.b_n * curve.b_n + 4.0 * curve.a_n * (per_rotor - curve.c_n)
     tc = (-curve.b_n + np.sqrt(np.maximum(radicand, 0.0))) / (2.0 * curve.a_n)
-    return np.clip(tc, 0.0, ROTOR_COMMAND_MAX)
+    return clip(tc, 0.0, ROTOR_COMMAND_MAX)
 
 
 def mavlink_thrust_from_total(total_thrust_n: np.ndarray, curve: ThrustCurve) -> np.ndarray:
