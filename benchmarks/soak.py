@@ -67,7 +67,7 @@ import yaml
 os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: signing-capable MAVLink 2
 
 from madrc_offboard import control_socket
-from madrc_offboard.demo import free_udp_ports
+from madrc_offboard.demo import free_udp_ports, stop_process
 from madrc_offboard.mavlink import mavlink as dialect
 from madrc_offboard.mission import mission_to_json, parse_mission
 from madrc_offboard.supervisor import Ending
@@ -989,22 +989,11 @@ class Soak:
     def _stop_all(self) -> None:
         if self.life is not None:
             life = self.life
-            life.process.send_signal(signal.SIGTERM)
-            try:
-                life.returncode = life.process.wait(timeout=120)
-            except subprocess.TimeoutExpired:
-                life.process.kill()
-                life.returncode = life.process.wait()
+            life.returncode = stop_process(life.process, 120.0)
             life.ended_s, life.how = self.now(), "sigterm"
             self.life = None
         for process in self.emulators.values():
-            if process.poll() is None:
-                process.send_signal(signal.SIGTERM)
-            try:
-                process.wait(timeout=60)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+            stop_process(process, 60.0)
         for log in self.emulator_logs:
             log.close()
         for flavour in self.emulators:

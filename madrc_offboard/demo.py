@@ -55,6 +55,18 @@ def free_udp_ports(count: int) -> int:
     raise RuntimeError(f"no {count} consecutive free UDP ports")
 
 
+def stop_process(process: subprocess.Popen, timeout_s: float) -> int:
+    """SIGTERM ``process`` (if it still runs), wait up to ``timeout_s`` for it to land and
+    exit, then SIGKILL it; its exit code."""
+    if process.poll() is None:
+        process.terminate()
+    try:
+        return process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        return process.wait()
+
+
 def _truth_score(truth_path: Path, log_directory: Path) -> dict:
     import csv
 
@@ -101,8 +113,7 @@ def run_demo(out: Path) -> int:
     try:
         result = asyncio.run(fly(config, mission, f"udpin:127.0.0.1:{port}", out / "flights"))
     finally:
-        emulator.terminate()
-        emulator.wait(timeout=30)
+        stop_process(emulator, 30.0)
     print(
         f"demo: unit ramp, default.yaml, emulated PX4 in lockstep: {result.ending} "
         f"after {result.duration_s:.1f} s wall"

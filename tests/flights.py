@@ -65,17 +65,25 @@ def emulator_command(
     ]
 
 
-def fly_command(mission: Path, config: Path, port: int, log_dir: Path) -> list[str]:
-    """`madrc-offboard fly` listening for the vehicle on 127.0.0.1:port."""
+def fly_command(
+    mission: Path,
+    config: Path,
+    port: int | str,
+    log_dir: Path,
+    program: tuple[str, ...] = (str(EXECUTABLE),),
+) -> list[str]:
+    """`madrc-offboard fly` listening for the vehicle on 127.0.0.1:port (or towards a
+    connection string), started as ``program``."""
+    connect = f"udpin:127.0.0.1:{port}" if isinstance(port, int) else port
     return [
-        str(EXECUTABLE),
+        *program,
         "fly",
         "--mission",
         str(mission),
         "--config",
         str(config),
         "--connect",
-        f"udpin:127.0.0.1:{port}",
+        connect,
         "--log-dir",
         str(log_dir),
     ]

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from flights import fly_command
 
 from madrc_offboard.config import parse_config
 from madrc_offboard.demo import free_udp_port
@@ -118,18 +119,7 @@ class Fly:
         mission.write_text(HOVER_MISSION % hold_s)
         self.logs = tmp_path / "logs"
         self.process = subprocess.Popen(
-            [
-                *PYTHON,
-                "fly",
-                "--mission",
-                str(mission),
-                "--config",
-                str(config),
-                "--connect",
-                connect,
-                "--log-dir",
-                str(self.logs),
-            ],
+            fly_command(mission, config, connect, self.logs, program=tuple(PYTHON)),
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,

@@ -54,6 +54,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import scorer  # noqa: E402
 from relay import Relay  # noqa: E402
 
+from madrc_offboard.demo import stop_process  # noqa: E402
+
 SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
 # opt-in (--scenario identify, or --bring-up): `identify --connect`'s flight and fit
 EXTRA_SCENARIOS = ("identify",)
@@ -236,12 +238,7 @@ class Run:
         try:
             code = process.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:
-            process.terminate()  # it lands, then exits; past 90 s it is killed
-            try:
-                code = process.wait(timeout=90)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                code = process.wait()
+            code = stop_process(process, 90.0)  # it lands, then exits; past 90 s, killed
             self.observed["fly_timed_out"] = True
         self.observed["fly_exit"] = code
         self.observed["fly_ended_s"] = self.now()
@@ -292,12 +289,7 @@ class Run:
             self.observed["error"] = f"harness: {error!r}"
         finally:
             for process in self.children:
-                if process.poll() is None:
-                    process.send_signal(signal.SIGTERM)
-                    try:
-                        process.wait(timeout=30)
-                    except subprocess.TimeoutExpired:
-                        process.kill()
+                stop_process(process, 30.0)
             if self.recorder is not None:
                 self.recorder.close()
             try:
