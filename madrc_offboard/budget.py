@@ -11,8 +11,15 @@ Pure decisions over two measurements the worker takes:
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
 idle load, shared among the ticks of the vehicles it flies — starting from PRIOR_TICK_S.
 A take-off is refused when the load it would bring passes ``service.tick_budget``, or
-while the worker is overrun. A second with late ticks past LATE_SHARE (and LATE_MIN),
-or a load past the budget, is an overrun: said (a transient one) and counted;
+while the worker is overrun, or when the machine has not the CPU to spare for it: the
+cores left idle by every process on it (an emulator, a GCS, the other workers), shared
+among the workers, less what the vehicles accepted since the last measurement will
+take. The budget is a share of one core; on a machine whose cores are busy elsewhere a
+worker gets less than that, and its vehicles were all degraded (150 asked on 2 cores
+beside a 100-vehicle emulator: 68 accepted, every one overran).
+
+A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budget,
+is an overrun: said (a transient one) and counted;
 SUSTAINED_S of them in a row stop new missions until RECOVERED_S calm seconds have
 passed, and each further second sheds one vehicle — the caller lands the newest
 take-off.
@@ -32,6 +39,7 @@ SMOOTHING = 0.3  # of each second's figures into the running ones
 # 6-vehicle fleet on a busy 2-core machine, every vehicle on its ramp limits)
 LATE_SHARE = 0.05
 LATE_MIN = 10
+MACHINE_SHARE = 0.8  # of the machine's idle CPU a take-off may claim: the rest is margin
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
 
@@ -44,9 +52,12 @@ class Verdict:
 
 
 class TickBudget:
-    def __init__(self, service, rate_hz: float) -> None:
+    def __init__(self, service, rate_hz: float, workers: int = 1) -> None:
         self.budget = service.tick_budget  # share of one core
         self.rate_hz = rate_hz
+        self.workers = workers  # the machine's idle CPU is shared among them
+        self.spare_cores: float | None = None  # the machine's idle CPU, smoothed (cores)
+        self.measured_committed = 0  # vehicles committed when spare_cores was measured
         self.ticks = 0  # this second's
         self.core_ticks = 0  # … of them, the ticks of vehicles we fly (all but the idle ones)
         self.late = 0
@@ -67,8 +78,16 @@ class TickBudget:
         self.core_ticks += core_ticks
         self.late += late
 
-    def second(self, load: float, committed: int) -> Verdict:
-        """The last second's figures; returns what to do about them."""
+    def second(self, load: float, committed: int, spare_cores: float | None = None) -> Verdict:
+        """The last second's figures (``spare_cores``: the machine's CPU left idle by
+        every process, in cores, when it is known); returns what to do about them."""
+        if spare_cores is not None:
+            self.spare_cores = (
+                spare_cores
+                if self.spare_cores is None
+                else self.spare_cores + SMOOTHING * (spare_cores - self.spare_cores)
+            )
+            self.measured_committed = committed
         ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
         self.ticks = self.core_ticks = self.late = 0
         self.late_ticks += late
@@ -130,6 +149,19 @@ class TickBudget:
                 f"{self.idle_load or 0.0:.0%}) against service.tick_budget {self.budget:.0%} "
                 f"(it flies {committed}); add workers or cores"
             )
+        if self.spare_cores is None:
+            return
+        # the vehicles accepted since the measurement are not in it yet: they count too
+        needed = (committed + more - self.measured_committed) * self.tick_s * self.rate_hz
+        spare = MACHINE_SHARE * self.spare_cores / self.workers
+        if needed > spare:
+            raise FlightRefused(
+                f"the machine cannot serve {more} more vehicle{'s' if more > 1 else ''} at "
+                f"{self.rate_hz:g} Hz: they would need {needed:.0%} of a core and its idle "
+                f"CPU is {self.spare_cores:.0%} of a core (other processes use the rest), "
+                f"{spare:.0%} of it for this worker (of {self.workers}); this worker flies "
+                f"{committed}; add cores or stop what else runs"
+            )
 
     def check_mission(self) -> None:
         if self.overrun:
@@ -145,6 +177,7 @@ class TickBudget:
     def figures(self) -> dict:
         return {
             "load": round(self.load, 3),
+            "machine_spare_cores": None if self.spare_cores is None else round(self.spare_cores, 3),
             "idle_load": None if self.idle_load is None else round(self.idle_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
             "overruns": self.overruns,

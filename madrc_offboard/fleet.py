@@ -32,6 +32,26 @@ NOTHING_TO_DO = ("no mission is running", "no vehicle is in the air")  # for all
 BUDGET_EVERY_S = 1.0
 
 
+def machine_cpu() -> tuple[int, int, int] | None:
+    """/proc/stat's idle and total jiffies over all CPUs, and how many CPUs; None where
+    there is no /proc."""
+    try:
+        with open("/proc/stat") as stat:
+            lines = stat.read().splitlines()
+    except OSError:
+        return None
+    fields = [int(v) for v in lines[0].split()[1:9]]  # user … steal (guest is in user)
+    cpus = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
+    return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
+
+
+def spare_cores(before, after) -> float | None:
+    """The machine's CPU left idle between two ``machine_cpu`` readings, in cores."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return (after[0] - before[0]) / (after[1] - before[1]) * after[2]
+
+
 def refusal(command, stopping: bool) -> dict | None:
     """The answer to a request that is refused whatever its vehicles: an unknown command,
     or anything but status and kill (the emergency, always) while the service stops."""
@@ -52,9 +72,11 @@ class Fleet:
         config: Config,
         log_root: Path,
         on_tick=None,
+        workers: int = 1,
     ) -> None:
         """``vehicles``: (index in config.vehicles, its configuration) — the index names
-        the field of a connection string that cannot be opened."""
+        the field of a connection string that cannot be opened; ``workers``: how many
+        fleets share the machine (its idle CPU is split among them)."""
         self.config = config
         self.indices = {v.name: index for index, v in vehicles}
         self.ticker = Ticker(1.0 / config.controller.rate_hz)
@@ -64,7 +86,7 @@ class Fleet:
         }
         for agent in self.agents.values():
             agent.on_tick = on_tick
-        self.budget = TickBudget(config.service, config.controller.rate_hz)
+        self.budget = TickBudget(config.service, config.controller.rate_hz, workers)
         self.ticker.on_batch = self.budget.batch
         self.ticker.late_s = config.service.tick_late_ms / 1000.0
         self.stopping = False
@@ -150,14 +172,18 @@ class Fleet:
         """Once a second: the budget's verdict on the last second. A sustained overrun
         lands the vehicles it cannot serve, the newest take-off first."""
         cpu_before, wall_before = time.process_time(), time.monotonic()
+        machine_before = machine_cpu()
         while True:
             await asyncio.sleep(BUDGET_EVERY_S)
             cpu, wall = time.process_time(), time.monotonic()
+            machine = machine_cpu()
             flying = self._committed()
             verdict = self.budget.second(
-                (cpu - cpu_before) / max(wall - wall_before, 1e-6), len(flying)
+                (cpu - cpu_before) / max(wall - wall_before, 1e-6),
+                len(flying),
+                spare_cores(machine_before, machine),
             )
-            cpu_before, wall_before = cpu, wall
+            cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:
                 log.warning("tick_overrun", **verdict.fields)
             if verdict.shed:

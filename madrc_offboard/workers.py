@@ -74,7 +74,12 @@ async def _worker(index: int, config: Config, vehicle_indices: list[int], log_ro
     from .fleet import Fleet
 
     loop = asyncio.get_running_loop()
-    fleet = Fleet([(i, config.vehicles[i]) for i in vehicle_indices], config, log_root)
+    fleet = Fleet(
+        [(i, config.vehicles[i]) for i in vehicle_indices],
+        config,
+        log_root,
+        workers=worker_count(config),
+    )
     stop = asyncio.Event()
     bound = {"s": config.safety.shutdown_s}
     tasks: set[asyncio.Task] = set()

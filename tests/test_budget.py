@@ -2,7 +2,7 @@
 
 import pytest
 
-from madrc_offboard.budget import PRIOR_TICK_S, SUSTAINED_S, TickBudget
+from madrc_offboard.budget import MACHINE_SHARE, PRIOR_TICK_S, SUSTAINED_S, TickBudget
 from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
 
@@ -58,3 +58,31 @@ def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
     _seconds(budget, 10, 0.2, 3)  # recovered
     budget.check_mission()
     budget.check_takeoff(3, 1)
+
+
+def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
+    """The worker's own budget has room, but the machine's cores are busy elsewhere (an
+    emulator, a GCS, the other worker): what the machine leaves idle, shared among the
+    workers, bounds the take-offs — those accepted since it was measured count too."""
+    config = parse_config("service: {tick_budget: 0.9}\n").service
+    budget = TickBudget(config, 50.0, workers=2)
+    per_vehicle = PRIOR_TICK_S * 50  # 2 % of a core
+    for _ in range(3):
+        budget.second(0.05, 0, spare_cores=0.5)  # half a core idle on the machine
+    room = MACHINE_SHARE * 0.5 / 2  # 20 % of a core for this worker
+    budget.check_takeoff(0, int(room / per_vehicle))  # 10 vehicles fit …
+    with pytest.raises(FlightRefused, match=r"the machine cannot serve 11 more vehicles") as e:
+        budget.check_takeoff(0, int(room / per_vehicle) + 1)  # … not 11
+    assert "idle CPU is 50% of a core" in str(e.value) and "of 2" in str(e.value)
+    # accepted but not yet measured: they take from the same room
+    with pytest.raises(FlightRefused, match="the machine cannot serve 3 more"):
+        budget.check_takeoff(8, 3)
+    budget.second(0.05 + 8 * per_vehicle, 8, spare_cores=0.5 - 8 * per_vehicle)  # now measured
+    assert budget.figures()["machine_spare_cores"] == pytest.approx(0.5 - 0.3 * 0.16)
+    budget.check_takeoff(8, 1)
+    # an idle machine: the worker's own budget is the bound, not the machine's
+    idle = TickBudget(config, 50.0, workers=2)
+    idle.second(0.05, 0, spare_cores=2.0)
+    idle.check_takeoff(0, 40)
+    with pytest.raises(FlightRefused, match="cannot serve 43 vehicles"):
+        idle.check_takeoff(0, 43)
