@@ -4,6 +4,8 @@ tick budget refusing and shedding what it cannot serve. Real processes, real UDP
 emulator's truth and its outside-view timing (kernel receive stamps)."""
 
 import json
+import os
+import signal
 import subprocess
 import time
 
@@ -233,3 +235,58 @@ def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
     assert ending == "LANDED", ending
     assert fleet.truth(0)[-1]["armed"] == "0" and float(fleet.truth(0)[-1]["down_m"]) == 0.0
     assert all(r["armed"] == "0" for r in fleet.truth(1))
+
+
+def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tmp_path):
+    """Real time, two workers behind one emulator: worker 0 SIGKILLed while both vehicles
+    hover. v2 (worker 1) keeps its hover and its setpoint stream — as the emulator saw
+    it — through the kill and the restart (a new worker importing beside it on two
+    cores); v1 is landed, by its autopilot's failsafe or the restarted worker's orphan
+    rule."""
+    fleet = Fleet(tmp_path, 2, service="workers: 2").start()
+    try:
+        workers = fleet.daemon.status()["service"]["workers"]
+        assert [w["vehicles"] for w in workers] == [["v1"], ["v2"]]
+        assert fleet.ask({"command": "takeoff", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: all(v["phase"] == "flying" for v in fleet.status()), 90)
+        time.sleep(2.0)
+        os.kill(workers[0]["pid"], signal.SIGKILL)
+        killed_at = time.monotonic()
+        fleet.daemon.wait(
+            lambda: (
+                fleet.daemon.status()["service"]["workers"][0]["alive"]
+                and fleet.daemon.status()["service"]["workers"][0]["restarts"] == 1
+            ),
+            30,
+            "worker 0 restarted",
+        )
+        time.sleep(max(0.0, 4.0 - (time.monotonic() - killed_at)))
+        v2 = fleet.daemon.vehicle("v2")
+        fleet.daemon.wait(lambda: not fleet.daemon.vehicle("v1")["armed"], 60, "v1 landed")
+        assert fleet.ask({"command": "land", "vehicle": "v2"})["ok"]
+        fleet.daemon.wait(lambda: fleet.daemon.vehicle("v2")["phase"] == "idle", 60)
+        ending = fleet.daemon.vehicle("v2")["ending"]
+    finally:
+        timing = fleet.stop()
+    assert v2["phase"] == "flying" and abs(v2["position_ned_m"][2] + 1.0) < 0.05, v2
+    assert ending == "LANDED", ending
+    # v2 through the kill and the restart (its whole hover, as its control log measured
+    # it, from 1 s after the climb's reference reached the hover point): within 5 cm of it
+    flying = [r for r in fleet.control("v2") if r["phase"] == "flying"]
+    hover_at = next(float(r["time_s"]) for r in flying if r["raw_d"] == flying[-1]["raw_d"])
+    errors = [
+        np.linalg.norm([float(r[f"meas_{a}"]) - float(r[f"raw_{a}"]) for a in "ned"])
+        for r in flying
+        if float(r["time_s"]) > hover_at + 1.0
+    ]
+    assert len(errors) > 150 and max(errors) < 0.05, (len(errors), max(errors))
+    # its setpoints, as the emulator received them: never a gap the failsafe would see
+    # (500 ms), nor a doubled period at the median — the kill and the new worker's import
+    # share the two cores with it (gaps to 40-60 ms may come then)
+    assert timing[1]["max_gap_ms"] < 150.0, timing[1]
+    assert 18.0 < timing[1]["setpoint_period_ms"]["p50"] < 22.0, timing[1]
+    v1 = fleet.truth(0)  # v1's setpoints stopped: its autopilot landed it
+    assert {r["mode"] for r in v1} & {"AUTO.LAND", "AUTO.LOITER"}, {r["mode"] for r in v1}
+    assert v1[-1]["armed"] == "0" and float(v1[-1]["down_m"]) == 0.0
+    died = next(e for e in fleet.daemon.events() if e["event"] == "worker_died")
+    assert died["worker"] == 0 and died["died"] == "killed by signal 9"
