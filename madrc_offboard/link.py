@@ -34,7 +34,14 @@ import time
 from collections import Counter
 from collections.abc import Callable
 
-from .mavlink import decode_frames, mavlink, open_connection, pack, parse_datagram
+from .mavlink import (
+    attitude_target_frame,
+    decode_frames,
+    mavlink,
+    open_connection,
+    pack,
+    parse_datagram,
+)
 from .records import RecordFile
 from .signing import INVALID_SIGNATURE, Signing, strip_signature
 
@@ -300,7 +307,9 @@ class VehicleLink:
             return
         if self.signing is not None:
             self.signing.stamp()
-        data = pack(self.connection.mav, message)
+        self._write(pack(self.connection.mav, message))
+
+    def _write(self, data: bytes) -> None:
         try:
             self.connection.write(data)
         except OSError:
@@ -325,17 +334,20 @@ class VehicleLink:
         )
 
     def attitude_target(self, boot_ms: int, quaternion, thrust: float) -> None:
-        """SET_ATTITUDE_TARGET, type_mask 0b00000111: attitude and thrust, no body rates."""
-        self.send(
-            mavlink.MAVLink_set_attitude_target_message(
+        """SET_ATTITUDE_TARGET, type_mask 0b00000111: attitude and thrust, no body rates
+        (framed directly, ``mavlink.attitude_target_frame``: every vehicle, every tick)."""
+        if self.connection is None:
+            return
+        if self.signing is not None:
+            self.signing.stamp()
+        self._write(
+            attitude_target_frame(
+                self.connection.mav,
                 boot_ms & 0xFFFFFFFF,
                 self.target_system,
                 self.target_component,
                 0b00000111,
                 [float(c) for c in quaternion],
-                0.0,
-                0.0,
-                0.0,
                 float(thrust),
             )
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import struct
 
 os.environ.setdefault("MAVLINK20", "1")
 
@@ -284,3 +285,51 @@ def pack(mav, message) -> bytes:
     data = bytes(message.pack(mav))
     mav.seq = (mav.seq + 1) % 256
     return data
+
+
+_HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
+_CRC = struct.Struct("<H")
+_SETPOINT = mavlink.MAVLink_set_attitude_target_message
+_SETPOINT_CRC_EXTRA = bytes((_SETPOINT.crc_extra,))
+
+
+def frame_v2(mav, message_id: int, crc_extra: bytes, payload: bytes) -> bytes:
+    """An unsigned MAVLink 2 frame of ``payload`` (a message's packed fields) with
+    ``mav``'s ids and sequence number, byte for byte what pymavlink writes: the trailing
+    zeros stripped (one byte stays), the CRC over header, payload and CRC_EXTRA. The
+    sequence advances. Needs fastcrc (``mcrf4xx``); pymavlink's framing costs ≈ 8 µs."""
+    payload = payload.rstrip(b"\0") or payload[:1]
+    header = _HEADER.pack(
+        0xFD,
+        len(payload),
+        0,
+        0,
+        mav.seq,
+        mav.srcSystem,
+        mav.srcComponent,
+        message_id & 0xFFFF,
+        message_id >> 16,
+    )
+    mav.seq = (mav.seq + 1) % 256
+    return header + payload + _CRC.pack(mcrf4xx(header[1:] + payload + crc_extra, 0xFFFF))
+
+
+def attitude_target_frame(
+    mav, boot_ms: int, target_system: int, target_component: int, type_mask: int, q, thrust
+) -> bytes:
+    """SET_ATTITUDE_TARGET framed for ``mav`` (no body rates), as ``pack`` would frame
+    ``MAVLink_set_attitude_target_message``, without building the message: the daemon
+    sends one per vehicle per tick. Unsigned only; without fastcrc, or signing, the
+    message goes through pymavlink."""
+    if mcrf4xx is None or mav.signing.sign_outgoing:
+        return pack(
+            mav,
+            _SETPOINT(
+                boot_ms, target_system, target_component, type_mask, q, 0.0, 0.0, 0.0, thrust
+            ),
+        )
+    payload = _SETPOINT.unpacker.pack(
+        boot_ms, q[0], q[1], q[2], q[3], 0.0, 0.0, 0.0, thrust,
+        target_system, target_component, type_mask,
+    )  # fmt: skip
+    return frame_v2(mav, _SETPOINT.id, _SETPOINT_CRC_EXTRA, payload)

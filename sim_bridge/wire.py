@@ -23,19 +23,10 @@ tests/test_emulator_fleet.py checks both against pymavlink on random messages.
 from __future__ import annotations
 
 import operator
-import struct
 
-from madrc_offboard.mavlink import decode_frames, mavlink
+from madrc_offboard.mavlink import decode_frames, frame_v2, mavlink, mcrf4xx
 from madrc_offboard.mavlink import pack as pymavlink_pack
 
-try:
-    from fastcrc.crc16 import mcrf4xx
-except ImportError:  # pymavlink works without it; so does this module, slower
-    mcrf4xx = None
-
-HEADER = struct.Struct("<BBBBBBBHB")  # magic, len, incompat, compat, seq, sys, comp, id
-CRC = struct.Struct("<H")
-MAGIC_V2 = 0xFD
 SETPOINT = mavlink.MAVLink_set_attitude_target_message
 
 _plans: dict[type, tuple | None] = {}
@@ -65,22 +56,7 @@ def pack(mav, message) -> bytes:
     if plan is None or mcrf4xx is None or mav.signing.sign_outgoing:
         return pymavlink_pack(mav, message)
     message_id, crc_extra, payload_struct, fields = plan
-    payload = payload_struct.pack(*fields(message))
-    payload = payload.rstrip(b"\0") or payload[:1]  # MAVLink 2: at least one byte stays
-    header = HEADER.pack(
-        MAGIC_V2,
-        len(payload),
-        0,
-        0,
-        mav.seq,
-        mav.srcSystem,
-        mav.srcComponent,
-        message_id & 0xFFFF,
-        message_id >> 16,
-    )
-    mav.seq = (mav.seq + 1) % 256
-    crc = mcrf4xx(header[1:] + payload + crc_extra, 0xFFFF)
-    return header + payload + CRC.pack(crc)
+    return frame_v2(mav, message_id, crc_extra, payload_struct.pack(*fields(message)))
 
 
 def lone_setpoint(data: bytes) -> SETPOINT | None:

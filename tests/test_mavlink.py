@@ -9,11 +9,13 @@ from pymavlink.quaternion import QuaternionBase
 from madrc_offboard.mavlink import (
     MODE_NAMES_ARDUPILOT,
     MODE_NAMES_PX4,
+    attitude_target_frame,
     decode_frames,
     euler_from_mavlink_quaternion,
     limit_tilt,
     mavlink,
     mode_name,
+    pack,
     px4_custom_mode,
 )
 
@@ -198,3 +200,31 @@ def test_the_fast_decoder_leaves_whatever_is_odd_to_pymavlink():
     ):
         assert decode_frames(odd) is None or odd == b"", odd
     assert decode_frames(b"") == []
+
+
+def test_the_direct_setpoint_frame_is_pymavlinks_byte_for_byte(rng):
+    """``attitude_target_frame`` (every vehicle, every tick) against pymavlink's packing
+    of the same SET_ATTITUDE_TARGET, over random values, ids and a sequence wrap; a
+    signing link goes through pymavlink, signed."""
+    ours, theirs = mavlink.MAVLink(None, 255, 190), mavlink.MAVLink(None, 255, 190)
+    ours.seq = theirs.seq = 250
+    for _ in range(300):
+        q = [float(v) for v in rng.normal(size=4)]
+        boot_ms = int(rng.integers(0, 2**32))
+        system, component = (int(v) for v in rng.integers(0, 256, size=2))
+        thrust = float(rng.choice([0.0, rng.uniform(0.0, 1.0)]))
+        frame = attitude_target_frame(ours, boot_ms, system, component, 0b111, q, thrust)
+        expected = pack(
+            theirs,
+            mavlink.MAVLink_set_attitude_target_message(
+                boot_ms, system, component, 0b111, q, 0.0, 0.0, 0.0, thrust
+            ),
+        )
+        assert frame == expected
+        assert ours.seq == theirs.seq
+    assert decode_frames(frame)[0].thrust == pytest.approx(thrust)
+    signer = mavlink.MAVLink(None, 255, 190)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True
+    signed = attitude_target_frame(signer, 1, 1, 1, 0b111, [1.0, 0.0, 0.0, 0.0], 0.5)
+    assert signed[2] & mavlink.MAVLINK_IFLAG_SIGNED and len(signed) == 12 + signed[1] + 13
