@@ -7,10 +7,11 @@ When a vehicle ticks (``service.clock: realtime``):
   measured 3.5 ms p50 with the phase-locked deadline before, 0.49 ms with a
   naive pymavlink script that answers each sample). Only to a stream at our own
   rate (``TickClock.locked``); a sample that arrives sooner than MIN_GAP of a period
-  after the last one answered, or LATE_GAP after a deadline's tick (this period's,
-  late), is left to the next tick — a late sample followed by a punctual one is
-  one period, not two — and a stream faster than ours is answered at our rate on
-  average (a bucket of ticks refilled one a period);
+  after the last one answered (jitter) is ticked when that spacing is reached; one
+  within LATE_GAP after a deadline's tick (this period's, late) is left to the next
+  tick — a late sample followed by a punctual one is one period, not two — and a
+  stream faster than ours is answered at our rate on average (a bucket of ticks
+  refilled one a period);
 - **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
   ticks predict-only GRACE_S after a period without one, then every period until
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
@@ -70,6 +71,7 @@ class Slot:
     tokens: float = 1.0  # ticks in hand (``_refilled``)
     tokens_at: float = 0.0
     kept_deadline: bool = False  # the last tick was its deadline's (no sample answered)
+    answer_at: float = -math.inf  # a sample to answer, not before this (an early one)
 
 
 @dataclass
@@ -118,9 +120,10 @@ class Ticker:
         """A fresh position for ``agent``: answered on the loop's next turn, with every
         other vehicle whose sample came in on this one — unless its stream is not at our
         rate, or it is this period's sample come late, after its deadline's tick (within
-        LATE_GAP of a period of it: the next one, a period on, is answered), or it came
-        sooner than MIN_GAP of a period after the last one answered (both: left to the
-        deadline, moved a period and GRACE_S after it) — and with fewer than
+        LATE_GAP of a period of it: left to the deadline, moved a period and GRACE_S
+        after it; the next one, a period on, is answered), or it came sooner than MIN_GAP
+        of a period after the last one answered (ticked when that spacing is reached,
+        with this sample) — and with fewer than
         ANSWER_TOKENS ticks in hand it is ticked as soon as the bucket allows.
 
         After a tick that answered a sample, the spacing counts between the samples'
@@ -133,12 +136,12 @@ class Ticker:
         if agent.phase in NOT_OURS or not agent.clock.locked(agent.telemetry):
             return  # the deadline's tick takes it (idle: IDLE_PERIOD_S's)
         now = self._loop.time()
+        arrived = agent.telemetry.sample.arrived
         if slot.kept_deadline:  # the next period's sample comes ~17 ms after that tick
-            too_soon = agent.telemetry.sample.arrived - slot.last_s < LATE_GAP * self.step_s
+            too_soon = arrived - slot.last_s < LATE_GAP * self.step_s
         else:
-            too_soon = agent.telemetry.sample.arrived - slot.answered_arrival_s < (
-                MIN_GAP * self.step_s
-            )
+            earliest = slot.answered_arrival_s + MIN_GAP * self.step_s
+            too_soon = arrived < earliest
         tokens = self._refilled(slot, now)
         if not too_soon and tokens < ANSWER_TOKENS:  # a stream faster than ours: this one
             # is ticked as soon as the period allows, not at the deadline (47 Hz, not 50)
@@ -146,12 +149,20 @@ class Ticker:
             self._schedule(now)
             return
         if too_soon:
-            # this period's sample, late after its deadline's tick: the next is due a
-            # period after it — the deadline moves there, so the next one is answered
-            slot.deadline_s = max(slot.deadline_s, now + self.step_s + GRACE_S)
+            if slot.kept_deadline:
+                # this period's sample, late after its deadline's tick: the next is due a
+                # period after it — the deadline moves there, so the next one is answered
+                slot.deadline_s = max(slot.deadline_s, now + self.step_s + GRACE_S)
+                self._schedule(now)
+                return
+            # a jittered sample ahead of its time (12 ms after the last one, with 4 ms of
+            # jitter): answered as soon as the spacing allows — left to the deadline a
+            # period on, its period was 38 ms and the rate 48 Hz
+            slot.answer, slot.answer_at = True, earliest
+            slot.expected_s = arrived + self.step_s
             self._schedule(now)
             return
-        slot.answer = True
+        slot.answer, slot.answer_at = True, -math.inf
         slot.expected_s = now + self.step_s
         if self._soon:
             return
@@ -183,7 +194,7 @@ class Ticker:
 
     @staticmethod
     def _due_at(slot: Slot) -> float:
-        return -math.inf if slot.answer else slot.deadline_s
+        return slot.answer_at if slot.answer else slot.deadline_s
 
     def _schedule(self, now: float) -> None:
         earliest = min((self._due_at(s) for s in self.slots.values()), default=math.inf)
@@ -227,7 +238,11 @@ class Ticker:
         for slot in due:
             flown += slot.agent.phase not in NOT_OURS
             sample = slot.agent.telemetry.sample
-            since = sample.arrived if slot.answer and sample is not None else slot.deadline_s
+            since = (
+                max(sample.arrived, slot.answer_at)
+                if slot.answer and sample is not None
+                else slot.deadline_s
+            )
             lag = max(lag, now - since)
             late += now - since > self.late_s
             self._advance(slot, now)
@@ -290,7 +305,7 @@ class Ticker:
             if now - slot.deadline_s > STALLED_PERIODS * self.step_s:
                 slot.deadline_s = now + self.step_s
         slot.last_s = now
-        slot.answer = False
+        slot.answer, slot.answer_at = False, -math.inf
 
 
 def _step_together(group: list) -> list:

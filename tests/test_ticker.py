@@ -14,7 +14,7 @@ import pytest
 import virtual_time
 
 from madrc_offboard.supervisor import Phase
-from madrc_offboard.ticker import GRACE_S, LATE_GAP, Ticker
+from madrc_offboard.ticker import GRACE_S, LATE_GAP, MIN_GAP, Ticker
 
 STEP_S = 0.02
 
@@ -133,6 +133,26 @@ def test_a_jittered_stream_at_our_rate_is_answered_at_once_and_keeps_50_hz():
         assert before.size and arrival - before.max() < LATE_GAP * STEP_S, arrival
     intervals = np.diff([t for t, _ in flying])
     assert intervals.max() <= STEP_S + GRACE_S + 1e-9
+    assert 49.5 < _rate_hz(flying) < 50.5
+
+
+def test_an_early_sample_is_ticked_as_soon_as_the_spacing_allows():
+    """Samples ±4 ms off a 20 ms grid (gaps of 12-28 ms): one sooner than MIN_GAP of a
+    period after the last one answered is ticked when that spacing is reached, with it —
+    not left to the deadline a period on (periods of 38 ms, 48 ticks a second)."""
+    ticks, arrivals = _fly(STEP_S, duration_s=8.0, jitter_s=0.004)
+    flying = _flying(ticks, arrivals)
+    predict_only = np.array([t for t, took in flying[1:] if not took])
+    delays = _delays(ticks, arrivals[1:])
+    early = 0
+    for arrival, delay in zip(arrivals[1:], delays, strict=True):
+        before = predict_only[predict_only <= arrival]
+        if before.size and arrival - before.max() < LATE_GAP * STEP_S:
+            continue  # late, after its period's predict-only tick
+        assert delay <= (1.0 - MIN_GAP) * STEP_S + 1e-9, (arrival, delay)
+        early += delay > 1e-9
+    assert early > 10  # the case was there (16 times in this draw)
+    assert np.diff([t for t, _ in flying]).max() < 1.5 * STEP_S
     assert 49.5 < _rate_hz(flying) < 50.5
 
 
