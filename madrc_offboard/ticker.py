@@ -13,7 +13,8 @@ When a vehicle ticks (``service.clock: realtime``):
   stream faster than ours is answered at our rate on average (a bucket of ticks
   refilled one a period);
 - **a deadline keeps the 50 Hz** when samples are late or lost: a locked vehicle
-  ticks predict-only GRACE_S after a period without one, then every period until
+  ticks predict-only a grace after a period without one (GRACE_S, or longer if its
+  stream comes later than that now and then), then every period until
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
   free-running 50 Hz deadline, each sample carried to the tick by its velocity;
 - **a vehicle we send nothing to** (idle, foreign, released) is supervised at 10 Hz
@@ -49,7 +50,15 @@ LATE_GAP = 0.5  # × the period: after a deadline's tick, a sample sooner is the
 BURST = 1.25  # ticks in hand at most: a sample's jitter (PX4 stamps: 16-24 ms) is answered
 ANSWER_TOKENS = 0.75  # … and a sample is answered only with this many in hand
 MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last answered one
-GRACE_S = 0.003  # a locked vehicle's deadline: this long after a period without a sample
+GRACE_S = 0.003  # a locked vehicle's deadline: at least this long after a period without one
+# … and longer for a stream whose samples come later than that now and then: PX4 SIH's
+# LOCAL_POSITION_NED steps 20 or 24 ms on its 4 ms clock and arrives up to 26.5 ms after
+# the last; with 3 ms, the deadline's predict-only tick came first and one sample in five
+# was dropped (fresh ticks 79 %; ArduCopter's 76 %). The grace follows the stream: p95 of
+# the last GRACE_WINDOW intervals past a period, plus GRACE_MARGIN_S, at most MAX_GRACE.
+GRACE_WINDOW = 50
+GRACE_MARGIN_S = 0.001
+MAX_GRACE = 0.5  # × the period: a sample lost is replaced at most 30 ms after the last
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
 # a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
@@ -72,6 +81,9 @@ class Slot:
     tokens_at: float = 0.0
     kept_deadline: bool = False  # the last tick was its deadline's (no sample answered)
     answer_at: float = -math.inf  # a sample to answer, not before this (an early one)
+    grace_s: float = GRACE_S  # the deadline's, after a period without a sample
+    intervals: list = field(default_factory=list)  # between samples' arrivals, for it
+    arrived_s: float = -math.inf  # the last sample's arrival, answered or not
 
 
 @dataclass
@@ -120,7 +132,7 @@ class Ticker:
         """A fresh position for ``agent``: answered on the loop's next turn, with every
         other vehicle whose sample came in on this one — unless its stream is not at our
         rate, or it is this period's sample come late, after its deadline's tick (within
-        LATE_GAP of a period of it: left to the deadline, moved a period and GRACE_S
+        LATE_GAP of a period of it: left to the deadline, moved a period and the grace
         after it; the next one, a period on, is answered), or it came sooner than MIN_GAP
         of a period after the last one answered (ticked when that spacing is reached,
         with this sample) — and with fewer than
@@ -137,6 +149,8 @@ class Ticker:
             return  # the deadline's tick takes it (idle: IDLE_PERIOD_S's)
         now = self._loop.time()
         arrived = agent.telemetry.sample.arrived
+        self._learn_grace(slot, arrived - slot.arrived_s)
+        slot.arrived_s = arrived
         if slot.kept_deadline:  # the next period's sample comes ~17 ms after that tick
             too_soon = arrived - slot.last_s < LATE_GAP * self.step_s
         else:
@@ -152,7 +166,7 @@ class Ticker:
             if slot.kept_deadline:
                 # this period's sample, late after its deadline's tick: the next is due a
                 # period after it — the deadline moves there, so the next one is answered
-                slot.deadline_s = max(slot.deadline_s, now + self.step_s + GRACE_S)
+                slot.deadline_s = max(slot.deadline_s, now + self.step_s + slot.grace_s)
                 self._schedule(now)
                 return
             # a jittered sample ahead of its time (12 ms after the last one, with 4 ms of
@@ -288,16 +302,21 @@ class Ticker:
         return slot.tokens
 
     def _advance(self, slot: Slot, now: float) -> None:
-        """The slot's next deadline, from this tick: a period and GRACE_S after a sample
-        it answered; a period after the deadline it kept (samples missing, or a stream
-        not at our rate), from now if that deadline is STALLED_PERIODS behind."""
+        """The slot's next deadline, from this tick: a period and the slot's grace after
+        the arrival of a sample it answered (not after the tick: a faster tick would
+        make the deadline come sooner), and no sooner than LATE_GAP of a period after
+        the tick; a period after the deadline it kept (samples missing, or a stream not
+        at our rate), from now if that deadline is STALLED_PERIODS behind."""
         slot.kept_deadline = not slot.answer
         self._refilled(slot, now)
         slot.tokens -= 1.0
         if slot.answer:
             sample = slot.agent.telemetry.sample
-            slot.answered_arrival_s = sample.arrived if sample is not None else now
-            slot.deadline_s = now + self.step_s + GRACE_S
+            arrived = sample.arrived if sample is not None else now
+            slot.answered_arrival_s = arrived
+            slot.deadline_s = max(
+                arrived + self.step_s + slot.grace_s, now + LATE_GAP * self.step_s
+            )
         elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
             slot.deadline_s = now + IDLE_PERIOD_S
         else:
@@ -306,6 +325,18 @@ class Ticker:
                 slot.deadline_s = now + self.step_s
         slot.last_s = now
         slot.answer, slot.answer_at = False, -math.inf
+
+    def _learn_grace(self, slot: Slot, interval_s: float) -> None:
+        """The interval between two samples' arrivals, about a period apart (none lost),
+        into the slot's grace: every GRACE_WINDOW of them, p95 past a period and a
+        margin — the late ones count, answered or not (dropped, they must count)."""
+        if not 0.5 * self.step_s < interval_s < 1.5 * self.step_s:
+            return
+        slot.intervals.append(interval_s)
+        if len(slot.intervals) >= GRACE_WINDOW:
+            late = sorted(slot.intervals)[int(0.95 * len(slot.intervals))] - self.step_s
+            slot.grace_s = min(max(GRACE_S, late + GRACE_MARGIN_S), MAX_GRACE * self.step_s)
+            slot.intervals.clear()
 
 
 def _step_together(group: list) -> list:

@@ -14,7 +14,7 @@ import pytest
 import virtual_time
 
 from madrc_offboard.supervisor import Phase
-from madrc_offboard.ticker import GRACE_S, LATE_GAP, MIN_GAP, Ticker
+from madrc_offboard.ticker import GRACE_S, GRACE_WINDOW, LATE_GAP, MAX_GRACE, MIN_GAP, Ticker
 
 STEP_S = 0.02
 
@@ -62,10 +62,11 @@ class _Vehicle:
         raise AssertionError(reason)
 
 
-def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter_s=0.0):
+def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter_s=0.0, late=()):
     """Samples every ``period_s`` (those numbered in ``lost`` never come; each up to
     ``jitter_s`` off its time, a seeded uniform draw; the loop busy 6 ms between sample
-    ``busy_at``'s arrival and its handling); returns the vehicle's ticks and
+    ``busy_at``'s arrival and its handling; those numbered in ``late`` 6.5 ms late, the
+    others on time); returns the vehicle's ticks and
     the samples' arrival times."""
     vehicle = _Vehicle()
     arrivals = []
@@ -87,7 +88,8 @@ def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter
 
         for index in range(count):
             if index not in lost:
-                loop.call_at(start + index * period_s + offsets[index], arrive, index)
+                delay = offsets[index] + (0.0065 if index in late else 0.0)
+                loop.call_at(start + index * period_s + delay, arrive, index)
         await asyncio.sleep(0.1 + duration_s + 0.05)
         ticker.remove(vehicle)
 
@@ -132,7 +134,24 @@ def test_a_jittered_stream_at_our_rate_is_answered_at_once_and_keeps_50_hz():
         before = predict_only[predict_only <= arrival]
         assert before.size and arrival - before.max() < LATE_GAP * STEP_S, arrival
     intervals = np.diff([t for t, _ in flying])
-    assert intervals.max() <= STEP_S + GRACE_S + 1e-9
+    assert intervals.max() <= STEP_S + MAX_GRACE * STEP_S + 1e-9
+    assert 49.5 < _rate_hz(flying) < 50.5
+
+
+def test_a_stream_that_comes_late_now_and_then_is_answered_whole_once_its_grace_is_learnt():
+    """PX4 SIH's positions: one in five 6.5 ms late (its 4 ms clock; 26.5 ms after the
+    last). With GRACE_S alone the deadline's predict-only tick came first and each late
+    sample was dropped (fresh ticks 79 % on the firmware); the grace follows the stream."""
+    late = set(range(3, 400, 5))
+    ticks, arrivals = _fly(STEP_S, duration_s=8.0, late=late)
+    flying = _flying(ticks, arrivals)
+    learning = arrivals[0] + (GRACE_WINDOW + 5) * STEP_S * 1.25  # 50 intervals, and some
+    before = [took for t, took in flying[1:] if t < learning]
+    after = [took for t, took in flying if t >= learning]
+    assert before.count(False) >= 8  # the late ones dropped while it learns …
+    assert all(after) and len(after) > 200  # … and none after: every tick a fresh sample
+    intervals = np.diff([t for t, _ in flying if t >= learning])
+    assert intervals.max() < STEP_S + MAX_GRACE * STEP_S  # no lost period either
     assert 49.5 < _rate_hz(flying) < 50.5
 
 
