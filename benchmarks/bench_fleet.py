@@ -14,7 +14,11 @@ together. Printed per M:
 The take-offs are asked one by one: what the tick budget refuses is counted, with the
 first refusal's reason (150 asked: the overload). Prints figures; asserts nothing.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [1 10 50 100 150]
+On one 2-core machine the emulator's M vehicles share the cores the daemon flies them
+from, each period's burst of positions meeting the workers' batches; ``--emulator-nice
+10`` runs it at a lower priority, as vehicles with CPUs of their own would not compete.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [--emulator-nice 10] [1 10 50 100 150]
 """
 
 from __future__ import annotations
@@ -61,7 +65,9 @@ def _children(pid: int) -> list[int]:
 
 
 class Run:
-    def __init__(self, vehicles: int, directory: Path, service: str = "") -> None:
+    def __init__(
+        self, vehicles: int, directory: Path, service: str = "", emulator_nice: int = 0
+    ) -> None:
         self.vehicles = vehicles
         self.directory = directory
         self.names = [f"v{k + 1}" for k in range(vehicles)]
@@ -95,6 +101,7 @@ class Run:
                 str(self.timing_path),
             ],
             stderr=subprocess.DEVNULL,
+            preexec_fn=(lambda: os.nice(emulator_nice)) if emulator_nice else None,
         )
         self.daemon = subprocess.Popen(
             [sys.executable, "-m", "madrc_offboard", "serve", "--config", str(config)],
@@ -172,13 +179,13 @@ def _meets(figures: dict | None) -> bool:
     )
 
 
-def fly(vehicles: int) -> dict:
+def fly(vehicles: int, emulator_nice: int = 0) -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
             tmp = Path(keep) / f"M{vehicles}"
             tmp.mkdir(parents=True, exist_ok=True)
-        run = Run(vehicles, Path(tmp))
+        run = Run(vehicles, Path(tmp), emulator_nice=emulator_nice)
         refused: list[str] = []
         workers: list[dict] = []
         hovering: set[str] = set()
@@ -297,8 +304,16 @@ def report(result: dict) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("fleets", nargs="*", type=int, default=[1, 10, 50, 100])
-    for vehicles in parser.parse_args().fleets:
-        report(fly(vehicles))
+    parser.add_argument(
+        "--emulator-nice",
+        type=int,
+        default=0,
+        help="run the emulator under nice N: it stands in for vehicles with CPUs of their "
+        "own, and the daemon counts a niced process's CPU as spare",
+    )
+    arguments = parser.parse_args()
+    for vehicles in arguments.fleets:
+        report(fly(vehicles, arguments.emulator_nice))
 
 
 if __name__ == "__main__":

@@ -21,12 +21,17 @@ beside a 100-vehicle emulator: 68 accepted, every one overran).
 A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budget,
 is an overrun: said (a transient one) and counted;
 SUSTAINED_S of them in a row stop new missions until RECOVERED_S calm seconds have
-passed, and each further second sheds one vehicle — the caller lands the newest
-take-off.
+passed, and shed vehicles — the caller lands the newest take-offs: as many as the load
+is past the budget (``shed_count``), one when the ticks are late within it. A vehicle
+being landed is ticked until it is down (5 s or so), so the caller sheds again only
+once the ones it shed are down: shedding one a second, 50 vehicles whose ticks the
+machine's other processes made late were all landed, each second's verdict blind to
+the four still landing.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from .commands import FlightRefused
@@ -47,7 +52,7 @@ RECOVERED_S = 5  # seconds without an overrun before new missions are taken agai
 @dataclass(frozen=True)
 class Verdict:
     transient: bool = False  # this second was an overrun
-    shed: bool = False  # … one of several in a row: land a vehicle
+    shed: int = 0  # … one of several in a row: land this many vehicles, the newest first
     fields: dict = field(default_factory=dict)
 
 
@@ -78,9 +83,16 @@ class TickBudget:
         self.core_ticks += core_ticks
         self.late += late
 
-    def second(self, load: float, committed: int, spare_cores: float | None = None) -> Verdict:
+    def second(
+        self,
+        load: float,
+        committed: int,
+        spare_cores: float | None = None,
+        shed_landing: int = 0,
+    ) -> Verdict:
         """The last second's figures (``spare_cores``: the machine's CPU left idle by
-        every process, in cores, when it is known); returns what to do about them."""
+        every process, in cores, when it is known; ``shed_landing``: the vehicles shed
+        before that are not down yet); returns what to do about them."""
         if spare_cores is not None:
             self.spare_cores = (
                 spare_cores
@@ -123,8 +135,11 @@ class TickBudget:
             "in_a_row": self.in_a_row,
             "vehicles": committed,
         }
-        shed = self.in_a_row >= SUSTAINED_S
-        self.sustained = self.sustained or shed
+        sustained = self.in_a_row >= SUSTAINED_S
+        self.sustained = self.sustained or sustained
+        # the vehicles shed before still cost their ticks until they are down: their
+        # relief is not in this second's figures yet
+        shed = self.shed_count(load) if sustained and not shed_landing else 0
         return Verdict(transient=True, shed=shed, fields=fields)
 
     @property
@@ -132,6 +147,13 @@ class TickBudget:
         """A sustained overrun, or RECOVERED_S calm seconds not yet past one: no new
         take-off or mission (a transient one is said and counted, nothing more)."""
         return self.in_a_row >= SUSTAINED_S or (self.sustained and self.calm < RECOVERED_S)
+
+    def shed_count(self, load: float) -> int:
+        """How many vehicles a shed lands: those whose cost puts ``load`` past the budget
+        (at the learnt cost a tick), at least one — late ticks within the budget tell no
+        number, and one is what it takes to see whether shedding helps."""
+        per_vehicle = self.tick_s * self.rate_hz
+        return max(1, math.ceil((load - self.budget) / per_vehicle - 1e-9))
 
     def projected_load(self, vehicles: int) -> float:
         return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import os
 import time
 from pathlib import Path
 
@@ -33,8 +34,11 @@ BUDGET_EVERY_S = 1.0
 
 
 def machine_cpu() -> tuple[int, int, int] | None:
-    """/proc/stat's idle and total jiffies over all CPUs, and how many CPUs; None where
-    there is no /proc."""
+    """/proc/stat's spare and total jiffies over all CPUs, and how many CPUs; None where
+    there is no /proc. Spare is idle and iowait — and, for a process not itself niced,
+    the CPU of the niced ones (/proc/stat's ``nice``): the scheduler gives it to us when
+    we want it (a nice-10 process gets a tenth of a contended core against a nice-0
+    one), so it is ours to promise: a batch job, or an emulator started under ``nice``."""
     try:
         with open("/proc/stat") as stat:
             lines = stat.read().splitlines()
@@ -42,7 +46,8 @@ def machine_cpu() -> tuple[int, int, int] | None:
         return None
     fields = [int(v) for v in lines[0].split()[1:9]]  # user … steal (guest is in user)
     cpus = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
-    return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
+    spare = fields[3] + fields[4] + (fields[1] if os.nice(0) <= 0 else 0)
+    return spare, sum(fields), cpus
 
 
 def spare_cores(before, after) -> float | None:
@@ -94,6 +99,7 @@ class Fleet:
         self._budget_task: asyncio.Task | None = None
         self._taken_off: dict[str, float] = {}  # name → when its take-off was accepted
         self._taking_off: set[str] = set()  # accepted, not yet streaming
+        self._shed: set[str] = set()  # landed by a sustained overrun, not yet down
 
     # --- lifecycle ------------------------------------------------------------------------
 
@@ -178,26 +184,34 @@ class Fleet:
             cpu, wall = time.process_time(), time.monotonic()
             machine = machine_cpu()
             flying = self._committed()
+            self._shed &= {a.name for a in flying}
             verdict = self.budget.second(
                 (cpu - cpu_before) / max(wall - wall_before, 1e-6),
                 len(flying),
                 spare_cores(machine_before, machine),
+                len(self._shed),
             )
             cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:
                 log.warning("tick_overrun", **verdict.fields)
             if verdict.shed:
-                newest = max(
-                    (a for a in flying if a.phase == Phase.FLYING and not a.guard_holding),
-                    key=lambda a: self._taken_off.get(a.name, 0.0),
-                    default=None,
-                )
-                if newest is not None:
-                    self.budget.shed += 1
-                    log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
-                    if newest.mission_active:
-                        newest.stop_mission()
-                    self._spawn(newest, newest.land())
+                self._shed_newest(verdict.shed, verdict)
+
+    def _shed_newest(self, count: int, verdict) -> None:
+        """Land the ``count`` newest take-offs among the vehicles flying on their own (not
+        landing already, not held by the oscillation guard)."""
+        candidates = sorted(
+            (a for a in self._committed() if a.phase == Phase.FLYING and not a.guard_holding),
+            key=lambda a: self._taken_off.get(a.name, 0.0),
+            reverse=True,
+        )
+        for newest in candidates[:count]:
+            self.budget.shed += 1
+            self._shed.add(newest.name)
+            log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
+            if newest.mission_active:
+                newest.stop_mission()
+            self._spawn(newest, newest.land())
 
     # --- requests ---------------------------------------------------------------------------
 

@@ -1,21 +1,30 @@
 """The tick budget's decisions (issue 9), pure: measured seconds in, verdicts out."""
 
+import math
+import os
+import subprocess
+import sys
+import time
+
 import pytest
 
 from madrc_offboard.budget import MACHINE_SHARE, PRIOR_TICK_S, SUSTAINED_S, TickBudget
 from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
+from madrc_offboard.fleet import machine_cpu, spare_cores
 
 
 def _budget(share: float = 0.5) -> TickBudget:
     return TickBudget(parse_config(f"service: {{tick_budget: {share}}}\n").service, 50.0)
 
 
-def _seconds(budget: TickBudget, n: int, load: float, committed: int, late: int = 0):
+def _seconds(
+    budget: TickBudget, n: int, load: float, committed: int, late: int = 0, shed_landing: int = 0
+):
     verdicts = []
     for _ in range(n):
         budget.batch(50 * max(committed, 1), 50 * committed, late)
-        verdicts.append(budget.second(load, committed))
+        verdicts.append(budget.second(load, committed, shed_landing=shed_landing))
     return verdicts
 
 
@@ -49,7 +58,7 @@ def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
     assert not calm.transient and not calm.shed
     budget.check_takeoff(5, 1)  # a transient overrun is said and counted, nothing more
     verdicts = _seconds(budget, SUSTAINED_S + 2, 0.7, 5)  # past the budget, second after second
-    assert [v.shed for v in verdicts] == [False] * (SUSTAINED_S - 1) + [True] * 3
+    assert [v.shed > 0 for v in verdicts] == [False] * (SUSTAINED_S - 1) + [True] * 3
     with pytest.raises(FlightRefused, match="no new take-off or mission"):
         budget.check_mission()
     _seconds(budget, 2, 0.2, 3)  # calm, but not long enough after a sustained overrun
@@ -58,6 +67,29 @@ def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
     _seconds(budget, 10, 0.2, 3)  # recovered
     budget.check_mission()
     budget.check_takeoff(3, 1)
+
+
+def test_a_shed_lands_what_the_load_is_past_the_budget_and_waits_for_them_to_be_down():
+    """A sustained overrun sheds as many vehicles as the load is past the budget at the
+    learnt cost (one when only the ticks are late), then none while those are still
+    landing — they cost their ticks until they are down, and a verdict a second blind to
+    them shed every one of 50 vehicles whose ticks other processes had made late."""
+    budget = _budget(0.5)
+    _seconds(budget, 5, 0.1, 0)
+    _seconds(budget, 10, 0.1 + 8 * 50 * 0.001, 8)  # 8 vehicles at 1 ms a tick: 5 % each
+    assert budget.figures()["tick_ms"] == pytest.approx(1.0, rel=0.05)
+    over = _seconds(budget, SUSTAINED_S, 0.66, 8)  # 16 % past the budget
+    per_vehicle = budget.figures()["tick_ms"] / 1000 * 50  # learnt meanwhile: 1.1-1.4 ms
+    expected = math.ceil(0.16 / per_vehicle)
+    assert 2 <= expected <= 4
+    assert [v.shed for v in over] == [0] * (SUSTAINED_S - 1) + [expected]
+    assert over[-1].fields["load"] == 0.66
+    landing = _seconds(budget, 5, 0.66, 8, shed_landing=expected)  # still over: landing
+    assert all(v.transient for v in landing) and [v.shed for v in landing] == [0] * 5
+    assert _seconds(budget, 1, 0.66, 4)[0].shed >= 2  # down, and still past it: shed again
+    late = _seconds(budget, SUSTAINED_S + 1, 0.3, 4, late=60)  # late ticks within the budget
+    assert [v.shed for v in late] == [1] * (SUSTAINED_S + 1)  # in a row since the last ones
+    assert [v.shed for v in _seconds(budget, 2, 0.3, 3, late=60, shed_landing=1)] == [0, 0]
 
 
 def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
@@ -86,3 +118,27 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     idle.check_takeoff(0, 40)
     with pytest.raises(FlightRefused, match="cannot serve 43 vehicles"):
         idle.check_takeoff(0, 43)
+
+
+def test_the_cpu_of_niced_processes_counts_as_spare():
+    """A busy process under ``nice``: its core is ours when we want it (the scheduler
+    gives a nice-19 process a sliver of a contended core), so the machine's spare CPU
+    counts it; a busy process at our own priority is not spare. Real processes, /proc."""
+
+    def spare_while(nice: int) -> float:
+        spinner = subprocess.Popen(
+            [sys.executable, "-c", "while True: pass"],
+            preexec_fn=lambda: os.nice(nice),
+        )
+        try:
+            time.sleep(0.3)  # it is spinning
+            before = machine_cpu()
+            time.sleep(1.0)
+            return spare_cores(before, machine_cpu())
+        finally:
+            spinner.kill()
+            spinner.wait()
+
+    assert os.nice(0) == 0, "the test runs at the default priority"
+    niced, ours = spare_while(19), spare_while(0)
+    assert niced - ours > 0.7, (niced, ours)  # the spinner's core: spare, then not

@@ -208,7 +208,8 @@ def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
     fleet = Fleet(tmp_path, 2, service="workers: 1, tick_budget: 0.05")
     fleet.start()
     try:
-        assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
+        answer = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
+        assert answer["ok"], answer
         # the overrun is sustained before the climb ends: v1 may be shed within a poll of
         # reaching its hover, so the wait is for its landing (or its end), not its hover
         fleet.daemon.wait(

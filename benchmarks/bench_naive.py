@@ -1,0 +1,186 @@
+"""Outside-view latency of one vehicle: the daemon's controller against a naive pilot,
+on this machine, in one run (issue 9's yardstick).
+
+The issue measured, elsewhere, a ~100-line pymavlink P-P pilot that answers each
+LOCAL_POSITION_NED with a SET_ATTITUDE_TARGET: p50 0.49 ms, p99 0.81 ms. That figure is
+that machine's; this one's loopback, wake-up and interpreter cost what they cost here.
+So both are flown here, one after the other, each against its own real-time emulator
+(a subprocess, loopback UDP), and the emulator measures both the same way (kernel
+receive stamps: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received):
+- ``naive``: the pilot below, in this process — arm, OFFBOARD, hover 1 m on a P-P law
+  for ``--seconds``; nothing but pymavlink's own parser and packer;
+- ``fly``: ``madrc-offboard fly`` (the agent with its supervisor, reference, MADRC core,
+  logs) flying the packaged unit ramp.
+Prints p50 / p99 of each and their ratio. Prints figures; asserts nothing.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_naive.py [--seconds 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from madrc_offboard.demo import free_udp_port
+
+ROOT = Path(__file__).resolve().parents[1]
+MISSION = ROOT / "madrc_offboard" / "missions" / "unit-ramp.yaml"
+PX4_OFFBOARD = 6  # PX4's main mode number for OFFBOARD
+HOVER_THRUST = 0.42  # the emulator's PX4 vehicle: MPC_THR_HOVER
+GRAVITY = 9.81
+
+
+def _emulator(port: int, timing: Path) -> subprocess.Popen:
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "madrc_offboard",
+            "emulator",
+            "--connect",
+            f"udpout:127.0.0.1:{port}",
+            "--timing-out",
+            str(timing),
+        ],
+        stderr=subprocess.DEVNULL,
+    )
+
+
+def _stop(emulator: subprocess.Popen, timing: Path) -> dict:
+    emulator.terminate()
+    emulator.wait(30)
+    return json.loads(timing.read_text())["latency_ms"]
+
+
+def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return [
+        cr * cp * cy + sr * sp * sy,
+        sr * cp * cy - cr * sp * sy,
+        cr * sp * cy + sr * cp * sy,
+        cr * cp * sy - sr * sp * cy,
+    ]
+
+
+def naive_pilot(port: int, seconds: float) -> None:
+    """The naive pilot: each position answered at once with a P-P attitude and thrust."""
+    from pymavlink import mavutil  # after madrc_offboard's import has chosen MAVLink 2
+
+    link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
+    link.wait_heartbeat(timeout=30)
+    target = (0.0, 0.0, -1.0)
+    kp, kv = 1.5, 3.0  # position → velocity → acceleration (the P-P cascade)
+    started = time.monotonic()
+    armed_at = None
+    while time.monotonic() - started < seconds + 6.0:
+        message = link.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1.0)
+        if message is None:
+            continue
+        position = (message.x, message.y, message.z)
+        velocity = (message.vx, message.vy, message.vz)
+        accel = [
+            kv * (kp * (t - p) - v) for t, p, v in zip(target, position, velocity, strict=True)
+        ]
+        specific = GRAVITY - accel[2]
+        roll = max(-0.35, min(0.35, accel[1] / GRAVITY))
+        pitch = max(-0.35, min(0.35, -accel[0] / GRAVITY))
+        thrust = max(0.05, min(0.9, HOVER_THRUST * specific / GRAVITY))
+        link.mav.set_attitude_target_send(
+            message.time_boot_ms,
+            link.target_system,
+            link.target_component,
+            0b00000111,
+            _quaternion(roll, pitch, 0.0),
+            0.0,
+            0.0,
+            0.0,
+            thrust,
+        )
+        now = time.monotonic()
+        if armed_at is None and now - started > 1.5:  # setpoints streamed first: OFFBOARD
+            link.mav.command_long_send(
+                link.target_system,
+                link.target_component,
+                mavutil.mavlink.MAV_CMD_DO_SET_MODE,
+                0,
+                mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_OFFBOARD,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+            link.mav.command_long_send(
+                link.target_system,
+                link.target_component,
+                mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
+                0,
+                1,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
+            armed_at = now
+    link.close()
+
+
+def ours(port: int, log_dir: Path) -> None:
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "madrc_offboard",
+            "fly",
+            "--mission",
+            str(MISSION),
+            "--connect",
+            f"udpin:127.0.0.1:{port}",
+            "--log-dir",
+            str(log_dir),
+        ],
+        stderr=subprocess.DEVNULL,
+        check=True,
+        timeout=180,
+    )
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=20.0, help="the naive pilot's hover")
+    seconds = parser.parse_args().seconds
+    figures = {}
+    with tempfile.TemporaryDirectory(prefix="bench-naive-") as tmp:
+        for name in ("naive", "fly"):
+            port, timing = free_udp_port(), Path(tmp) / f"{name}.json"
+            emulator = _emulator(port, timing)
+            try:
+                if name == "naive":
+                    naive_pilot(port, seconds)
+                else:
+                    ours(port, Path(tmp) / "logs")
+            finally:
+                figures[name] = _stop(emulator, timing)
+    print("outside view, one vehicle: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received")
+    print(f"{'pilot':<8} {'samples':>8} {'p50 ms':>8} {'p99 ms':>8}")
+    for name, latency in figures.items():
+        print(f"{name:<8} {latency['count']:>8} {latency['p50']:8.3f} {latency['p99']:8.3f}")
+    naive, fly = figures["naive"], figures["fly"]
+    print(
+        f"fly / naive: p50 {fly['p50'] / naive['p50']:.2f}×, p99 {fly['p99'] / naive['p99']:.2f}×"
+    )
+
+
+if __name__ == "__main__":
+    main()
