@@ -221,6 +221,16 @@ def fly(vehicles: int, emulator_nice: int = 0) -> dict:
                 "hovering",
             )
             time.sleep(3.0)
+            try:  # a take-off burst's overrun stops missions until it has recovered
+                run.wait(
+                    lambda: not any(
+                        w["overrun"] for w in run.ask({"command": "status"})["service"]["workers"]
+                    ),
+                    30,
+                    "the overrun's recovery",
+                )
+            except RuntimeError:
+                pass  # the missions are asked all the same: their refusals are counted
             cpu_before, wall_before = _cpu_s(pids), time.monotonic()
             hovering = {v["name"] for v in run.status() if v["phase"] == "flying"}
             missions_refused = []
@@ -232,6 +242,7 @@ def fly(vehicles: int, emulator_nice: int = 0) -> dict:
                 )
                 if not answer["ok"]:
                     missions_refused.append(answer["error"])
+                    run.ask({"command": "land", "vehicle": name})  # not left hovering
             time.sleep(2.0)  # mid-ramp: the workers' own view of their ticks
             workers = run.ask({"command": "status"})["service"]["workers"]
             run.wait(

@@ -26,7 +26,13 @@ is past the budget (``shed_count``), one when the ticks are late within it. A ve
 being landed is ticked until it is down (5 s or so), so the caller sheds again only
 once the ones it shed are down: shedding one a second, 50 vehicles whose ticks the
 machine's other processes made late were all landed, each second's verdict blind to
-the four still landing.
+the four still landing. Ticks late within the budget shed again only while shedding
+helps: when, the shed vehicles down, the share of late ticks has not fallen below
+FUTILE_SHARE of what it was at the shed, the lateness is the machine's (other
+processes' bursts, a stalled VM), not the fleet's cost — landing more would not make
+the rest punctual (seen: 10-20 % late with 1-8 vehicles of 25 left beside a
+50-vehicle emulator). That is said (``futile``) and missions stay stopped; a load
+past the budget still sheds.
 """
 
 from __future__ import annotations
@@ -46,6 +52,7 @@ LATE_SHARE = 0.05
 LATE_MIN = 10
 MACHINE_SHARE = 0.8  # of the machine's idle CPU a take-off may claim: the rest is margin
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
+FUTILE_SHARE = 0.75  # late share after a shed, of the one at it: shedding did not help
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
 
 
@@ -76,6 +83,8 @@ class TickBudget:
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
         self.sustained = False  # a sustained overrun, not yet recovered from
+        self.late_share_at_shed: float | None = None  # late share when ticks late shed
+        self.futile = False  # shedding for late ticks did not make the rest punctual
         self.learned = False
 
     def batch(self, ticks: int, core_ticks: int, late: int) -> None:
@@ -89,10 +98,12 @@ class TickBudget:
         committed: int,
         spare_cores: float | None = None,
         shed_landing: int = 0,
+        sheddable: int = 1,
     ) -> Verdict:
         """The last second's figures (``spare_cores``: the machine's CPU left idle by
         every process, in cores, when it is known; ``shed_landing``: the vehicles shed
-        before that are not down yet); returns what to do about them."""
+        before that are not down yet; ``sheddable``: how many could be landed now — none
+        while they all are still taking off); returns what to do about them."""
         if spare_cores is not None:
             self.spare_cores = (
                 spare_cores
@@ -123,6 +134,8 @@ class TickBudget:
             self.calm += 1
             if self.calm >= RECOVERED_S:
                 self.sustained = False
+                self.late_share_at_shed = None
+                self.futile = False
             return Verdict()
         self.overruns += 1
         self.in_a_row += 1
@@ -137,9 +150,19 @@ class TickBudget:
         }
         sustained = self.in_a_row >= SUSTAINED_S
         self.sustained = self.sustained or sustained
+        shed = 0
         # the vehicles shed before still cost their ticks until they are down: their
         # relief is not in this second's figures yet
-        shed = self.shed_count(load) if sustained and not shed_landing else 0
+        if sustained and not shed_landing and sheddable:
+            if load > self.budget:
+                shed = self.shed_count(load)
+            else:
+                share = late / max(core_ticks, 1)
+                at_shed = self.late_share_at_shed
+                self.futile = at_shed is not None and share >= FUTILE_SHARE * at_shed
+                if not self.futile:
+                    shed, self.late_share_at_shed = 1, share
+        fields["futile"] = self.futile
         return Verdict(transient=True, shed=shed, fields=fields)
 
     @property
@@ -190,10 +213,16 @@ class TickBudget:
             raise FlightRefused(self._overrun_reason())
 
     def _overrun_reason(self) -> str:
+        cause = (
+            "; its ticks stay late with fewer vehicles: the machine's other processes, "
+            "not this fleet's cost"
+            if self.futile
+            else ""
+        )
         return (
             f"the daemon is overrun ({self.overruns} s of overrun, load {self.load:.0%} of a "
-            f"core against service.tick_budget {self.budget:.0%}): no new take-off or "
-            "mission until it has recovered"
+            f"core against service.tick_budget {self.budget:.0%}{cause}): no new take-off "
+            "or mission until it has recovered"
         )
 
     def figures(self) -> dict:
@@ -206,4 +235,5 @@ class TickBudget:
             "late_ticks": self.late_ticks,
             "shed": self.shed,
             "overrun": self.overrun,
+            "futile": self.futile,
         }

@@ -185,33 +185,33 @@ class Fleet:
             machine = machine_cpu()
             flying = self._committed()
             self._shed &= {a.name for a in flying}
+            candidates = self._sheddable()
             verdict = self.budget.second(
                 (cpu - cpu_before) / max(wall - wall_before, 1e-6),
                 len(flying),
                 spare_cores(machine_before, machine),
                 len(self._shed),
+                len(candidates),
             )
             cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:
                 log.warning("tick_overrun", **verdict.fields)
-            if verdict.shed:
-                self._shed_newest(verdict.shed, verdict)
+            for newest in candidates[: verdict.shed]:
+                self.budget.shed += 1
+                self._shed.add(newest.name)
+                log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
+                if newest.mission_active:
+                    newest.stop_mission()
+                self._spawn(newest, newest.land())
 
-    def _shed_newest(self, count: int, verdict) -> None:
-        """Land the ``count`` newest take-offs among the vehicles flying on their own (not
-        landing already, not held by the oscillation guard)."""
-        candidates = sorted(
+    def _sheddable(self) -> list[VehicleAgent]:
+        """The vehicles a shed may land, the newest take-off first: those flying on their
+        own (not taking off or landing already, not held by the oscillation guard)."""
+        return sorted(
             (a for a in self._committed() if a.phase == Phase.FLYING and not a.guard_holding),
             key=lambda a: self._taken_off.get(a.name, 0.0),
             reverse=True,
         )
-        for newest in candidates[:count]:
-            self.budget.shed += 1
-            self._shed.add(newest.name)
-            log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
-            if newest.mission_active:
-                newest.stop_mission()
-            self._spawn(newest, newest.land())
 
     # --- requests ---------------------------------------------------------------------------
 

@@ -250,7 +250,8 @@ class Ticker:
         lag = 0.0
         flown = 0  # ticks of vehicles we send to: a take-off's cost too, core or not
         for slot in due:
-            flown += slot.agent.phase not in NOT_OURS
+            ours = slot.agent.phase not in NOT_OURS
+            flown += ours
             sample = slot.agent.telemetry.sample
             since = (
                 max(sample.arrived, slot.answer_at)
@@ -258,7 +259,8 @@ class Ticker:
                 else slot.deadline_s
             )
             lag = max(lag, now - since)
-            late += now - since > self.late_s
+            # a vehicle on the ground is sent nothing: its watch a little late harms none
+            late += ours and now - since > self.late_s
             self._advance(slot, now)
             steps = slot.agent.tick_steps(True, True)
             try:

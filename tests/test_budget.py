@@ -8,7 +8,13 @@ import time
 
 import pytest
 
-from madrc_offboard.budget import MACHINE_SHARE, PRIOR_TICK_S, SUSTAINED_S, TickBudget
+from madrc_offboard.budget import (
+    MACHINE_SHARE,
+    PRIOR_TICK_S,
+    RECOVERED_S,
+    SUSTAINED_S,
+    TickBudget,
+)
 from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
 from madrc_offboard.fleet import machine_cpu, spare_cores
@@ -19,12 +25,18 @@ def _budget(share: float = 0.5) -> TickBudget:
 
 
 def _seconds(
-    budget: TickBudget, n: int, load: float, committed: int, late: int = 0, shed_landing: int = 0
+    budget: TickBudget,
+    n: int,
+    load: float,
+    committed: int,
+    late: int = 0,
+    shed_landing: int = 0,
+    sheddable: int = 1,
 ):
     verdicts = []
     for _ in range(n):
         budget.batch(50 * max(committed, 1), 50 * committed, late)
-        verdicts.append(budget.second(load, committed, shed_landing=shed_landing))
+        verdicts.append(budget.second(load, committed, None, shed_landing, sheddable))
     return verdicts
 
 
@@ -87,9 +99,32 @@ def test_a_shed_lands_what_the_load_is_past_the_budget_and_waits_for_them_to_be_
     landing = _seconds(budget, 5, 0.66, 8, shed_landing=expected)  # still over: landing
     assert all(v.transient for v in landing) and [v.shed for v in landing] == [0] * 5
     assert _seconds(budget, 1, 0.66, 4)[0].shed >= 2  # down, and still past it: shed again
-    late = _seconds(budget, SUSTAINED_S + 1, 0.3, 4, late=60)  # late ticks within the budget
-    assert [v.shed for v in late] == [1] * (SUSTAINED_S + 1)  # in a row since the last ones
-    assert [v.shed for v in _seconds(budget, 2, 0.3, 3, late=60, shed_landing=1)] == [0, 0]
+
+
+def test_late_ticks_within_the_budget_shed_one_at_a_time_while_it_helps():
+    """Late ticks with the load under the budget: one vehicle is shed, and another once
+    it is down only if the share of late ticks has fallen since; when it has not, the
+    lateness is the machine's — nothing more is landed for it, missions stay stopped,
+    and a load past the budget still sheds."""
+    budget = _budget(0.5)
+    _seconds(budget, 5, 0.1, 0)
+    # all six still taking off: none can be shed, and the lateness is not judged on them
+    assert [v.shed for v in _seconds(budget, 4, 0.3, 6, late=90, sheddable=0)] == [0] * 4
+    assert not budget.figures()["futile"]
+    first = _seconds(budget, 1, 0.3, 6, late=90)  # 30 % of 300 flown ticks late
+    assert [v.shed for v in first] == [1]
+    assert [v.shed for v in _seconds(budget, 3, 0.3, 6, late=90, shed_landing=1)] == [0] * 3
+    helped = _seconds(budget, 1, 0.28, 5, late=40)[0]  # down: 16 % of 250 late, fewer
+    assert helped.shed == 1 and not helped.fields["futile"]
+    _seconds(budget, 2, 0.26, 5, late=40, shed_landing=1)
+    futile = _seconds(budget, 3, 0.26, 4, late=36)  # down, and 18 % of 200: no better
+    assert [v.shed for v in futile] == [0] * 3 and all(v.fields["futile"] for v in futile)
+    assert budget.figures()["futile"] and budget.figures()["overrun"]
+    with pytest.raises(FlightRefused, match="not this fleet's cost"):
+        budget.check_mission()
+    assert _seconds(budget, 1, 0.62, 4, late=36)[0].shed >= 1  # past the budget: it sheds
+    _seconds(budget, RECOVERED_S, 0.2, 3)  # calm: recovered, the verdict forgotten
+    assert not budget.figures()["futile"] and not budget.figures()["overrun"]
 
 
 def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
