@@ -26,13 +26,16 @@ is past the budget (``shed_count``), one when the ticks are late within it. A ve
 being landed is ticked until it is down (5 s or so), so the caller sheds again only
 once the ones it shed are down: shedding one a second, 50 vehicles whose ticks the
 machine's other processes made late were all landed, each second's verdict blind to
-the four still landing. Ticks late within the budget shed again only while shedding
-helps: when, the shed vehicles down, the share of late ticks has not fallen below
-FUTILE_SHARE of what it was at the shed, the lateness is the machine's (other
-processes' bursts, a stalled VM), not the fleet's cost — landing more would not make
-the rest punctual (seen: 10-20 % late with 1-8 vehicles of 25 left beside a
-50-vehicle emulator). That is said (``futile``) and missions stay stopped; a load
-past the budget still sheds.
+the four still landing.
+
+Ticks late with the load within the budget are the machine's: a shed helps only if
+the machine is short of CPU (under MACHINE_SATURATED cores idle over the last
+seconds) — the fleet is part of its demand, and as many vehicles are shed as free this
+worker's share of the shortfall. With CPU idle on the machine the lateness is
+scheduling (another process's bursts, a stalled VM): landing vehicles would not make
+the rest punctual, so none is (seen: 47 of 50 landed one by one, 10-20 % of the ticks
+still late with 1-8 of 25 left, beside a 50-vehicle emulator); that is said (``cause``
+in the overrun's event and status) and missions stay stopped.
 """
 
 from __future__ import annotations
@@ -52,7 +55,7 @@ LATE_SHARE = 0.05
 LATE_MIN = 10
 MACHINE_SHARE = 0.8  # of the machine's idle CPU a take-off may claim: the rest is margin
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
-FUTILE_SHARE = 0.75  # late share after a shed, of the one at it: shedding did not help
+MACHINE_SATURATED = 0.25  # cores idle on the machine under which it is short of CPU
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
 
 
@@ -83,8 +86,7 @@ class TickBudget:
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
         self.sustained = False  # a sustained overrun, not yet recovered from
-        self.late_share_at_shed: float | None = None  # late share when ticks late shed
-        self.futile = False  # shedding for late ticks did not make the rest punctual
+        self.cause: str | None = None  # of the last sustained overrun: load, machine, scheduling
         self.learned = False
 
     def batch(self, ticks: int, core_ticks: int, late: int) -> None:
@@ -134,8 +136,7 @@ class TickBudget:
             self.calm += 1
             if self.calm >= RECOVERED_S:
                 self.sustained = False
-                self.late_share_at_shed = None
-                self.futile = False
+                self.cause = None
             return Verdict()
         self.overruns += 1
         self.in_a_row += 1
@@ -153,16 +154,18 @@ class TickBudget:
         shed = 0
         # the vehicles shed before still cost their ticks until they are down: their
         # relief is not in this second's figures yet
-        if sustained and not shed_landing and sheddable:
-            if load > self.budget:
-                shed = self.shed_count(load)
-            else:
-                share = late / max(core_ticks, 1)
-                at_shed = self.late_share_at_shed
-                self.futile = at_shed is not None and share >= FUTILE_SHARE * at_shed
-                if not self.futile:
-                    shed, self.late_share_at_shed = 1, share
-        fields["futile"] = self.futile
+        if sustained:
+            self.cause = self._cause(load)
+            fields["cause"] = self.cause
+            if self.cause == "scheduling":
+                fields["spare_cores"] = round(self.spare_cores, 3)
+        if sustained and not shed_landing and sheddable and self.cause != "scheduling":
+            if self.cause == "load":
+                shed = self.shed_count(load - self.budget)
+            elif self.spare_cores is None:  # no /proc: nothing tells; one, and judge again
+                shed = 1
+            else:  # this worker's share of the machine's shortfall
+                shed = self.shed_count((MACHINE_SATURATED - self.spare_cores) / self.workers)
         return Verdict(transient=True, shed=shed, fields=fields)
 
     @property
@@ -171,12 +174,21 @@ class TickBudget:
         take-off or mission (a transient one is said and counted, nothing more)."""
         return self.in_a_row >= SUSTAINED_S or (self.sustained and self.calm < RECOVERED_S)
 
-    def shed_count(self, load: float) -> int:
-        """How many vehicles a shed lands: those whose cost puts ``load`` past the budget
-        (at the learnt cost a tick), at least one — late ticks within the budget tell no
-        number, and one is what it takes to see whether shedding helps."""
+    def _cause(self, load: float) -> str:
+        """Why the ticks are late or the load high: ``load`` (past the budget: this
+        worker's own), ``machine`` (the machine's CPU all but used: the fleet's share of
+        it is shed), ``scheduling`` (the machine has CPU idle: not a cost to shed)."""
+        if load > self.budget:
+            return "load"
+        if self.spare_cores is None or self.spare_cores < MACHINE_SATURATED:
+            return "machine"
+        return "scheduling"
+
+    def shed_count(self, excess: float) -> int:
+        """How many vehicles free ``excess`` (a share of a core) at the learnt cost of a
+        tick: at least one."""
         per_vehicle = self.tick_s * self.rate_hz
-        return max(1, math.ceil((load - self.budget) / per_vehicle - 1e-9))
+        return max(1, math.ceil(excess / per_vehicle - 1e-9))
 
     def projected_load(self, vehicles: int) -> float:
         return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz
@@ -214,9 +226,9 @@ class TickBudget:
 
     def _overrun_reason(self) -> str:
         cause = (
-            "; its ticks stay late with fewer vehicles: the machine's other processes, "
-            "not this fleet's cost"
-            if self.futile
+            f"; its ticks are late with {self.spare_cores:.2f} cores idle on the machine: "
+            "scheduling delays, not CPU that landing vehicles would free"
+            if self.cause == "scheduling"
             else ""
         )
         return (
@@ -235,5 +247,5 @@ class TickBudget:
             "late_ticks": self.late_ticks,
             "shed": self.shed,
             "overrun": self.overrun,
-            "futile": self.futile,
+            "cause": self.cause,
         }

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import gc
-import os
 import time
 from pathlib import Path
 
@@ -34,11 +33,9 @@ BUDGET_EVERY_S = 1.0
 
 
 def machine_cpu() -> tuple[int, int, int] | None:
-    """/proc/stat's spare and total jiffies over all CPUs, and how many CPUs; None where
-    there is no /proc. Spare is idle and iowait — and, for a process not itself niced,
-    the CPU of the niced ones (/proc/stat's ``nice``): the scheduler gives it to us when
-    we want it (a nice-10 process gets a tenth of a contended core against a nice-0
-    one), so it is ours to promise: a batch job, or an emulator started under ``nice``."""
+    """/proc/stat's idle and total jiffies over all CPUs, and how many CPUs; None where
+    there is no /proc. A niced process's CPU is not counted as idle: an emulator under
+    ``nice`` is still a fleet that must keep its real time."""
     try:
         with open("/proc/stat") as stat:
             lines = stat.read().splitlines()
@@ -46,8 +43,7 @@ def machine_cpu() -> tuple[int, int, int] | None:
         return None
     fields = [int(v) for v in lines[0].split()[1:9]]  # user … steal (guest is in user)
     cpus = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
-    spare = fields[3] + fields[4] + (fields[1] if os.nice(0) <= 0 else 0)
-    return spare, sum(fields), cpus
+    return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
 
 
 def spare_cores(before, after) -> float | None:

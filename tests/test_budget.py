@@ -1,10 +1,6 @@
 """The tick budget's decisions (issue 9), pure: measured seconds in, verdicts out."""
 
 import math
-import os
-import subprocess
-import sys
-import time
 
 import pytest
 
@@ -17,7 +13,6 @@ from madrc_offboard.budget import (
 )
 from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
-from madrc_offboard.fleet import machine_cpu, spare_cores
 
 
 def _budget(share: float = 0.5) -> TickBudget:
@@ -101,30 +96,44 @@ def test_a_shed_lands_what_the_load_is_past_the_budget_and_waits_for_them_to_be_
     assert _seconds(budget, 1, 0.66, 4)[0].shed >= 2  # down, and still past it: shed again
 
 
-def test_late_ticks_within_the_budget_shed_one_at_a_time_while_it_helps():
-    """Late ticks with the load under the budget: one vehicle is shed, and another once
-    it is down only if the share of late ticks has fallen since; when it has not, the
-    lateness is the machine's — nothing more is landed for it, missions stay stopped,
-    and a load past the budget still sheds."""
-    budget = _budget(0.5)
-    _seconds(budget, 5, 0.1, 0)
-    # all six still taking off: none can be shed, and the lateness is not judged on them
-    assert [v.shed for v in _seconds(budget, 4, 0.3, 6, late=90, sheddable=0)] == [0] * 4
-    assert not budget.figures()["futile"]
-    first = _seconds(budget, 1, 0.3, 6, late=90)  # 30 % of 300 flown ticks late
-    assert [v.shed for v in first] == [1]
-    assert [v.shed for v in _seconds(budget, 3, 0.3, 6, late=90, shed_landing=1)] == [0] * 3
-    helped = _seconds(budget, 1, 0.28, 5, late=40)[0]  # down: 16 % of 250 late, fewer
-    assert helped.shed == 1 and not helped.fields["futile"]
-    _seconds(budget, 2, 0.26, 5, late=40, shed_landing=1)
-    futile = _seconds(budget, 3, 0.26, 4, late=36)  # down, and 18 % of 200: no better
-    assert [v.shed for v in futile] == [0] * 3 and all(v.fields["futile"] for v in futile)
-    assert budget.figures()["futile"] and budget.figures()["overrun"]
-    with pytest.raises(FlightRefused, match="not this fleet's cost"):
+def test_late_ticks_within_the_budget_shed_only_what_the_machine_lacks():
+    """Late ticks with the load under the budget: on a machine short of CPU the fleet
+    is part of the demand, and this worker's share of the shortfall is shed; on one
+    with CPU idle the lateness is scheduling — nothing is landed for it, it is said,
+    and missions stay stopped; a load past the budget sheds whatever the machine."""
+    config = parse_config("service: {tick_budget: 0.5}\n").service
+    budget = TickBudget(config, 50.0, workers=2)
+    for _ in range(5):
+        budget.second(0.1, 0, spare_cores=0.1)
+    for _ in range(10):  # 8 vehicles at 1 ms a tick, the machine all but full
+        budget.batch(400, 400, 0)
+        budget.second(0.1 + 8 * 50 * 0.001, 8, spare_cores=0.1)
+
+    def seconds(n, spare, late=60, shed_landing=0, sheddable=8, load=0.3):
+        verdicts = []
+        for _ in range(n):
+            budget.batch(400, 400, late)
+            verdicts.append(budget.second(load, 8, spare, shed_landing, sheddable))
+        return verdicts
+
+    # all still taking off: none can be shed
+    assert [v.shed for v in seconds(SUSTAINED_S + 1, 0.1, sheddable=0)] == [0] * 4
+    short = seconds(1, 0.1)[0]  # 0.15 cores short, shared by 2 workers
+    per_vehicle = budget.figures()["tick_ms"] / 1000 * 50  # as learnt meanwhile
+    assert short.fields["cause"] == "machine"
+    assert short.shed == math.ceil((0.25 - 0.1) / 2 / per_vehicle - 1e-9) >= 2
+    assert [v.shed for v in seconds(3, 0.1, shed_landing=short.shed)] == [0] * 3
+    for _ in range(RECOVERED_S + 1):  # calm
+        budget.second(0.2, 8, 1.2)
+    assert not budget.figures()["overrun"] and budget.figures()["cause"] is None
+    idle = seconds(SUSTAINED_S + 2, 1.2)  # late, and over a core idle: scheduling
+    assert [v.shed for v in idle] == [0] * (SUSTAINED_S + 2)
+    assert idle[-1].fields["cause"] == "scheduling" and budget.figures()["overrun"]
+    with pytest.raises(FlightRefused, match="scheduling delays, not CPU"):
         budget.check_mission()
-    assert _seconds(budget, 1, 0.62, 4, late=36)[0].shed >= 1  # past the budget: it sheds
-    _seconds(budget, RECOVERED_S, 0.2, 3)  # calm: recovered, the verdict forgotten
-    assert not budget.figures()["futile"] and not budget.figures()["overrun"]
+    past = seconds(1, 1.2, load=0.62)[0]  # past the budget: it sheds, whatever the machine
+    per_vehicle = budget.figures()["tick_ms"] / 1000 * 50
+    assert past.fields["cause"] == "load" and past.shed == math.ceil(0.12 / per_vehicle - 1e-9)
 
 
 def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
@@ -153,27 +162,3 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     idle.check_takeoff(0, 40)
     with pytest.raises(FlightRefused, match="cannot serve 43 vehicles"):
         idle.check_takeoff(0, 43)
-
-
-def test_the_cpu_of_niced_processes_counts_as_spare():
-    """A busy process under ``nice``: its core is ours when we want it (the scheduler
-    gives a nice-19 process a sliver of a contended core), so the machine's spare CPU
-    counts it; a busy process at our own priority is not spare. Real processes, /proc."""
-
-    def spare_while(nice: int) -> float:
-        spinner = subprocess.Popen(
-            [sys.executable, "-c", "while True: pass"],
-            preexec_fn=lambda: os.nice(nice),
-        )
-        try:
-            time.sleep(0.3)  # it is spinning
-            before = machine_cpu()
-            time.sleep(1.0)
-            return spare_cores(before, machine_cpu())
-        finally:
-            spinner.kill()
-            spinner.wait()
-
-    assert os.nice(0) == 0, "the test runs at the default priority"
-    niced, ours = spare_while(19), spare_while(0)
-    assert niced - ours > 0.7, (niced, ours)  # the spinner's core: spare, then not
