@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import dataclasses
+import random
 import socket
 import subprocess
 import sys
@@ -33,11 +34,26 @@ def free_udp_port() -> int:
         return probe.getsockname()[1]
 
 
-def free_udp_ports(count: int) -> int:
+def ephemeral_ports() -> tuple[int, int]:
+    """The kernel's range for ports bound to 0 (Linux's default where it cannot tell)."""
+    try:
+        low, high = Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()
+        return int(low), int(high)
+    except (OSError, ValueError):
+        return 32768, 60999
+
+
+def free_udp_ports(count: int, rng: random.Random | None = None) -> int:
     """A base port with ``count`` consecutive loopback UDP ports free right now above it
-    (``emulator --vehicles M`` and the daemon's links to it)."""
+    (``emulator --vehicles M`` and the daemon's links to it), below the kernel's
+    ephemeral range: the emulator's own M sockets are bound to ports from that range
+    while the daemon opens its M, and 150 of each in it collided ("Address already in
+    use") about one run in two."""
+    rng = rng or random.Random()
+    low, _ = ephemeral_ports()
+    floor = 10_000 if low > 10_000 + count else 1024
     for _ in range(200):
-        base = free_udp_port()
+        base = rng.randrange(floor, max(low - count, floor + 1))
         if base + count > 65535:
             continue
         sockets = []

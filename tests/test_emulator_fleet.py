@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import random
+import socket
 import subprocess
 import time
 
@@ -15,6 +16,7 @@ import numpy as np
 import pytest
 from mavclient import EXECUTABLE, ScriptedClient, altitude_hold, emulator, read_truth
 
+from madrc_offboard.demo import ephemeral_ports, free_udp_ports
 from madrc_offboard.mavlink import mavlink, parse_datagram
 from madrc_offboard.mavlink import pack as pymavlink_pack
 from sim_bridge import wire
@@ -241,3 +243,22 @@ def test_a_lone_setpoint_decodes_as_pymavlink_decodes_it_and_nothing_else_does()
         assert wire.lone_setpoint(data[:-1]) is None
     heartbeat = pymavlink_pack(sender, mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
     assert wire.lone_setpoint(heartbeat) is None
+
+
+def test_a_fleets_ports_are_below_the_ephemeral_range():
+    """``free_udp_ports``: 150 consecutive ports, all free, none where the kernel binds
+    the emulator's own sockets (ports bound to 0) — 150 of those among the daemon's 150
+    collided about one run in two."""
+    low, high = ephemeral_ports()
+    for seed in range(5):
+        base = free_udp_ports(150, random.Random(seed))
+        assert base + 150 <= low, (base, low, high)
+        probes = []
+        try:
+            for port in range(base, base + 150):
+                probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+                probes.append(probe)
+                probe.bind(("127.0.0.1", port))
+        finally:
+            for probe in probes:
+                probe.close()
