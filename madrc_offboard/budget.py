@@ -54,6 +54,7 @@ SMOOTHING = 0.3  # of each second's figures into the running ones
 LATE_SHARE = 0.05
 LATE_MIN = 10
 MACHINE_SHARE = 0.8  # of the machine's idle CPU a take-off may claim: the rest is margin
+SETTLE_S = 5.0  # after its take-off is accepted, a vehicle's cost is not all measured yet
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
 MACHINE_SATURATED = 0.25  # cores idle on the machine under which it is short of CPU
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
@@ -101,18 +102,22 @@ class TickBudget:
         spare_cores: float | None = None,
         shed_landing: int = 0,
         sheddable: int = 1,
+        settled: int | None = None,
     ) -> Verdict:
         """The last second's figures (``spare_cores``: the machine's CPU left idle by
         every process, in cores, when it is known; ``shed_landing``: the vehicles shed
         before that are not down yet; ``sheddable``: how many could be landed now — none
-        while they all are still taking off); returns what to do about them."""
+        while they all are still taking off; ``settled``: how many of ``committed`` cost
+        their full tick in this second's figures — a take-off accepted SETTLE_S ago or
+        less streams, spools up and climbs first, and the machine's CPU it will take is
+        not in the measurement yet); returns what to do about them."""
         if spare_cores is not None:
             self.spare_cores = (
                 spare_cores
                 if self.spare_cores is None
                 else self.spare_cores + SMOOTHING * (spare_cores - self.spare_cores)
             )
-            self.measured_committed = committed
+            self.measured_committed = committed if settled is None else settled
         ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
         self.ticks = self.core_ticks = self.late = 0
         self.late_ticks += late

@@ -12,12 +12,13 @@ from __future__ import annotations
 
 import asyncio
 import gc
+import math
 import time
 from pathlib import Path
 
 import structlog
 
-from .budget import TickBudget
+from .budget import SETTLE_S, TickBudget
 from .config import Config, VehicleLinkConfig
 from .errors import ConfigError
 from .flight_report import percentiles
@@ -182,12 +183,14 @@ class Fleet:
             flying = self._committed()
             self._shed &= {a.name for a in flying}
             candidates = self._sheddable()
+            settled = sum(wall - self._taken_off.get(a.name, -math.inf) > SETTLE_S for a in flying)
             verdict = self.budget.second(
                 (cpu - cpu_before) / max(wall - wall_before, 1e-6),
                 len(flying),
                 spare_cores(machine_before, machine),
                 len(self._shed),
                 len(candidates),
+                settled,
             )
             cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:

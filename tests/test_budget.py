@@ -156,6 +156,17 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     budget.second(0.05 + 8 * per_vehicle, 8, spare_cores=0.5 - 8 * per_vehicle)  # now measured
     assert budget.figures()["machine_spare_cores"] == pytest.approx(0.5 - 0.3 * 0.16)
     budget.check_takeoff(8, 1)
+    # measured while those 8 still take off (accepted under SETTLE_S ago): their cost is
+    # not in the measurement, so they still count — 68 were accepted for a machine whose
+    # idle CPU was measured before their take-offs had begun to cost it
+    taking_off = TickBudget(config, 50.0, workers=2)
+    for _ in range(3):
+        taking_off.second(0.05, 0, spare_cores=0.5)
+    taking_off.second(0.06, 8, spare_cores=0.48, settled=0)
+    with pytest.raises(FlightRefused, match="the machine cannot serve 3 more"):
+        taking_off.check_takeoff(8, 3)
+    taking_off.second(0.06 + 8 * per_vehicle, 8, spare_cores=0.48 - 8 * per_vehicle, settled=8)
+    taking_off.check_takeoff(8, 1)
     # an idle machine: the worker's own budget is the bound, not the machine's
     idle = TickBudget(config, 50.0, workers=2)
     idle.second(0.05, 0, spare_cores=2.0)
