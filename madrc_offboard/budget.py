@@ -28,14 +28,14 @@ once the ones it shed are down: shedding one a second, 50 vehicles whose ticks t
 machine's other processes made late were all landed, each second's verdict blind to
 the four still landing.
 
-Ticks late with the load within the budget are the machine's: a shed helps only if
-the machine is short of CPU (under MACHINE_SATURATED cores idle over the last
-seconds) — the fleet is part of its demand, and as many vehicles are shed as free this
-worker's share of the shortfall. With CPU idle on the machine the lateness is
-scheduling (another process's bursts, a stalled VM): landing vehicles would not make
-the rest punctual, so none is (seen: 47 of 50 landed one by one, 10-20 % of the ticks
-still late with 1-8 of 25 left, beside a 50-vehicle emulator); that is said (``cause``
-in the overrun's event and status) and missions stay stopped.
+Ticks late with the load within the budget: if the machine is short of CPU (under
+MACHINE_SATURATED cores idle over the last seconds) the fleet is part of its demand,
+and as many vehicles are shed as free this worker's share of the shortfall; if it has
+CPU idle, one vehicle at a time (``cause`` ``late``: the worker's loop itself behind, a
+burst of samples queued behind a batch, or another process's burst — which of them,
+the figures of a second do not tell). Landing them is the safe side: judged to be the
+machine's and left flying, 40 of 46 vehicles beside a 150-vehicle emulator, their
+ticks up to 37 ms late, were ended by the oscillation guard.
 """
 
 from __future__ import annotations
@@ -87,7 +87,7 @@ class TickBudget:
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
         self.sustained = False  # a sustained overrun, not yet recovered from
-        self.cause: str | None = None  # of the last sustained overrun: load, machine, scheduling
+        self.cause: str | None = None  # of the last sustained overrun: load, machine, late
         self.learned = False
 
     def batch(self, ticks: int, core_ticks: int, late: int) -> None:
@@ -112,12 +112,7 @@ class TickBudget:
         less streams, spools up and climbs first, and the machine's CPU it will take is
         not in the measurement yet); returns what to do about them."""
         if spare_cores is not None:
-            self.spare_cores = (
-                spare_cores
-                if self.spare_cores is None
-                else self.spare_cores + SMOOTHING * (spare_cores - self.spare_cores)
-            )
-            self.measured_committed = committed if settled is None else settled
+            self.note_spare(spare_cores, committed if settled is None else settled)
         ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
         self.ticks = self.core_ticks = self.late = 0
         self.late_ticks += late
@@ -162,16 +157,26 @@ class TickBudget:
         if sustained:
             self.cause = self._cause(load)
             fields["cause"] = self.cause
-            if self.cause == "scheduling":
+            if self.spare_cores is not None:
                 fields["spare_cores"] = round(self.spare_cores, 3)
-        if sustained and not shed_landing and sheddable and self.cause != "scheduling":
+        if sustained and not shed_landing and sheddable:
             if self.cause == "load":
                 shed = self.shed_count(load - self.budget)
-            elif self.spare_cores is None:  # no /proc: nothing tells; one, and judge again
-                shed = 1
-            else:  # this worker's share of the machine's shortfall
+            elif self.cause == "machine":  # this worker's share of the machine's shortfall
                 shed = self.shed_count((MACHINE_SATURATED - self.spare_cores) / self.workers)
+            else:  # one, and judged again once it is down
+                shed = 1
         return Verdict(transient=True, shed=shed, fields=fields)
+
+    def note_spare(self, spare_cores: float, measured_committed: int) -> None:
+        """The machine's idle CPU (cores), measured with ``measured_committed`` vehicles'
+        cost in it."""
+        self.spare_cores = (
+            spare_cores
+            if self.spare_cores is None
+            else self.spare_cores + SMOOTHING * (spare_cores - self.spare_cores)
+        )
+        self.measured_committed = measured_committed
 
     @property
     def overrun(self) -> bool:
@@ -180,14 +185,14 @@ class TickBudget:
         return self.in_a_row >= SUSTAINED_S or (self.sustained and self.calm < RECOVERED_S)
 
     def _cause(self, load: float) -> str:
-        """Why the ticks are late or the load high: ``load`` (past the budget: this
-        worker's own), ``machine`` (the machine's CPU all but used: the fleet's share of
-        it is shed), ``scheduling`` (the machine has CPU idle: not a cost to shed)."""
+        """What a sustained overrun is seen to come from: ``load`` (past the budget: this
+        worker's own), ``machine`` (the machine's CPU all but used), ``late`` (ticks late
+        with CPU idle on the machine)."""
         if load > self.budget:
             return "load"
-        if self.spare_cores is None or self.spare_cores < MACHINE_SATURATED:
+        if self.spare_cores is not None and self.spare_cores < MACHINE_SATURATED:
             return "machine"
-        return "scheduling"
+        return "late"
 
     def shed_count(self, excess: float) -> int:
         """How many vehicles free ``excess`` (a share of a core) at the learnt cost of a
@@ -231,9 +236,8 @@ class TickBudget:
 
     def _overrun_reason(self) -> str:
         cause = (
-            f"; its ticks are late with {self.spare_cores:.2f} cores idle on the machine: "
-            "scheduling delays, not CPU that landing vehicles would free"
-            if self.cause == "scheduling"
+            f"; its ticks are late with {self.spare_cores:.2f} cores idle on the machine"
+            if self.cause == "late" and self.spare_cores is not None
             else ""
         )
         return (

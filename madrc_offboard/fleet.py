@@ -31,6 +31,7 @@ log = structlog.get_logger("madrc_offboard")
 COMMANDS = ("status", "takeoff", "mission_start", "mission_stop", "land", "kill")
 NOTHING_TO_DO = ("no mission is running", "no vehicle is in the air")  # for all: not an error
 BUDGET_EVERY_S = 1.0
+FIRST_MEASUREMENT_S = 0.25
 
 
 def machine_cpu() -> tuple[int, int, int] | None:
@@ -203,6 +204,16 @@ class Fleet:
                     newest.stop_mission()
                 self._spawn(newest, newest.land())
 
+    async def _first_machine_measurement(self) -> None:
+        """Before the budget's first second, the machine's idle CPU over
+        FIRST_MEASUREMENT_S: take-offs asked as the daemon starts are otherwise judged
+        on no measurement (68 of 150 were accepted so, beside a 150-vehicle emulator)."""
+        before = machine_cpu()
+        await asyncio.sleep(FIRST_MEASUREMENT_S)
+        spare = spare_cores(before, machine_cpu())
+        if self.budget.spare_cores is None and spare is not None:
+            self.budget.note_spare(spare, 0)
+
     def _sheddable(self) -> list[VehicleAgent]:
         """The vehicles a shed may land, the newest take-off first: those flying on their
         own (not taking off or landing already, not held by the oscillation guard)."""
@@ -247,6 +258,8 @@ class Fleet:
                     return {"ok": False, "error": "takeoff needs altitude_m, a number"}
                 for agent in targets:  # all or none
                     agent.check_takeoff(float(altitude))
+                if self.budget.spare_cores is None and self._budget_task is not None:
+                    await self._first_machine_measurement()
                 self.budget.check_takeoff(len(self._committed()), len(targets))
                 if not dry_run:
                     for agent in targets:

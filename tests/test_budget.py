@@ -96,11 +96,11 @@ def test_a_shed_lands_what_the_load_is_past_the_budget_and_waits_for_them_to_be_
     assert _seconds(budget, 1, 0.66, 4)[0].shed >= 2  # down, and still past it: shed again
 
 
-def test_late_ticks_within_the_budget_shed_only_what_the_machine_lacks():
+def test_late_ticks_within_the_budget_shed_what_the_machine_lacks_or_one_at_a_time():
     """Late ticks with the load under the budget: on a machine short of CPU the fleet
     is part of the demand, and this worker's share of the shortfall is shed; on one
-    with CPU idle the lateness is scheduling — nothing is landed for it, it is said,
-    and missions stay stopped; a load past the budget sheds whatever the machine."""
+    with CPU idle, one vehicle at a time, each once the last is down (its cause said,
+    missions stopped); a load past the budget sheds its excess whatever the machine."""
     config = parse_config("service: {tick_budget: 0.5}\n").service
     budget = TickBudget(config, 50.0, workers=2)
     for _ in range(5):
@@ -126,12 +126,14 @@ def test_late_ticks_within_the_budget_shed_only_what_the_machine_lacks():
     for _ in range(RECOVERED_S + 1):  # calm
         budget.second(0.2, 8, 1.2)
     assert not budget.figures()["overrun"] and budget.figures()["cause"] is None
-    idle = seconds(SUSTAINED_S + 2, 1.2)  # late, and over a core idle: scheduling
-    assert [v.shed for v in idle] == [0] * (SUSTAINED_S + 2)
-    assert idle[-1].fields["cause"] == "scheduling" and budget.figures()["overrun"]
-    with pytest.raises(FlightRefused, match="scheduling delays, not CPU"):
+    idle = seconds(SUSTAINED_S, 1.2)  # late, and over a core idle
+    assert [v.shed for v in idle] == [0] * (SUSTAINED_S - 1) + [1]
+    assert idle[-1].fields["cause"] == "late" and budget.figures()["overrun"]
+    assert [v.shed for v in seconds(3, 1.2, shed_landing=1)] == [0] * 3  # it is landing
+    assert seconds(1, 1.2)[0].shed == 1  # down, still late: the next one
+    with pytest.raises(FlightRefused, match=r"late with 1\.\d\d cores idle on the machine"):
         budget.check_mission()
-    past = seconds(1, 1.2, load=0.62)[0]  # past the budget: it sheds, whatever the machine
+    past = seconds(1, 1.2, load=0.62)[0]  # past the budget: its excess, whatever the machine
     per_vehicle = budget.figures()["tick_ms"] / 1000 * 50
     assert past.fields["cause"] == "load" and past.shed == math.ceil(0.12 / per_vehicle - 1e-9)
 
