@@ -54,6 +54,7 @@ SMOOTHING = 0.3  # of each second's figures into the running ones
 LATE_SHARE = 0.05
 LATE_MIN = 10
 MACHINE_SHARE = 0.8  # of the machine's idle CPU a take-off may claim: the rest is margin
+WARMUP_S = 2  # the first seconds of a worker: its start-up, not its idle load
 SETTLE_S = 5.0  # after its take-off is accepted, a vehicle's cost is not all measured yet
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
 MACHINE_SATURATED = 0.25  # cores idle on the machine under which it is short of CPU
@@ -89,6 +90,7 @@ class TickBudget:
         self.sustained = False  # a sustained overrun, not yet recovered from
         self.cause: str | None = None  # of the last sustained overrun: load, machine, late
         self.learned = False
+        self.seconds = 0  # measured so far
 
     def batch(self, ticks: int, core_ticks: int, late: int) -> None:
         self.ticks += ticks
@@ -117,8 +119,11 @@ class TickBudget:
         self.ticks = self.core_ticks = self.late = 0
         self.late_ticks += late
         self.load += SMOOTHING * (load - self.load)
+        self.seconds += 1
         if committed == 0:
             self.flying_for = 0
+            if self.seconds <= WARMUP_S:  # start-up's work (links, logs, imports) is not idle
+                return Verdict()
             self.idle_load = (
                 load
                 if self.idle_load is None

@@ -9,6 +9,7 @@ from madrc_offboard.budget import (
     PRIOR_TICK_S,
     RECOVERED_S,
     SUSTAINED_S,
+    WARMUP_S,
     TickBudget,
 )
 from madrc_offboard.commands import FlightRefused
@@ -171,7 +172,25 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     taking_off.check_takeoff(8, 1)
     # an idle machine: the worker's own budget is the bound, not the machine's
     idle = TickBudget(config, 50.0, workers=2)
-    idle.second(0.05, 0, spare_cores=2.0)
+    for _ in range(3):  # past its start-up
+        idle.second(0.05, 0, spare_cores=2.0)
     idle.check_takeoff(0, 40)
     with pytest.raises(FlightRefused, match="cannot serve 43 vehicles"):
         idle.check_takeoff(0, 43)
+
+
+def test_a_workers_start_up_is_not_its_idle_load():
+    """The first WARMUP_S seconds of a worker carry its start-up (links, logs, imports):
+    not its idle load — measured so, 6 % against 2 % a take-off as the daemon started
+    was refused under a budget it fits."""
+    budget = _budget(0.05)
+    budget.second(0.06, 0)  # starting up
+    budget.check_takeoff(0, 1)  # 0 + 2 % of the prior: it fits
+    for _ in range(WARMUP_S - 1):
+        budget.second(0.06, 0)
+    assert budget.figures()["idle_load"] is None
+    _seconds(budget, 3, 0.02, 0)
+    assert budget.figures()["idle_load"] == pytest.approx(0.02)
+    budget.check_takeoff(0, 1)
+    with pytest.raises(FlightRefused, match="cannot serve 2 vehicles"):
+        budget.check_takeoff(0, 2)
