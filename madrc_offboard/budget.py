@@ -22,11 +22,10 @@ A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budg
 is an overrun: said (a transient one) and counted;
 SUSTAINED_S of them in a row stop new missions until RECOVERED_S calm seconds have
 passed, and shed vehicles — the caller lands the newest take-offs: as many as the load
-is past the budget (``shed_count``), one when the ticks are late within it. A vehicle
-being landed is ticked until it is down (5 s or so), so the caller sheds again only
-once the ones it shed are down: shedding one a second, 50 vehicles whose ticks the
-machine's other processes made late were all landed, each second's verdict blind to
-the four still landing.
+is past the budget (``shed_count``). A vehicle being landed is ticked until it is down
+(5 s or so), so nothing more is shed until the ones shed are down: shedding one a
+second, every one of 50 vehicles was landed, each second's verdict blind to the four
+still landing.
 
 Ticks late with the load within the budget: if the machine is short of CPU (under
 MACHINE_SATURATED cores idle over the last seconds) the fleet is part of its demand,
@@ -157,13 +156,13 @@ class TickBudget:
         sustained = self.in_a_row >= SUSTAINED_S
         self.sustained = self.sustained or sustained
         shed = 0
-        # the vehicles shed before still cost their ticks until they are down: their
-        # relief is not in this second's figures yet
         if sustained:
             self.cause = self._cause(load)
             fields["cause"] = self.cause
             if self.spare_cores is not None:
                 fields["spare_cores"] = round(self.spare_cores, 3)
+        # the vehicles shed before still cost their ticks until they are down: their
+        # relief is not in this second's figures yet
         if sustained and not shed_landing and sheddable:
             if self.cause == "load":
                 shed = self.shed_count(load - self.budget)
