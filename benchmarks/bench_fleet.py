@@ -223,8 +223,11 @@ def fly(vehicles: int, emulator_nice: int = 0) -> dict:
             time.sleep(3.0)
             try:  # a take-off burst's overrun stops missions until it has recovered
                 run.wait(
-                    lambda: not any(
-                        w["overrun"] for w in run.ask({"command": "status"})["service"]["workers"]
+                    lambda: (
+                        not any(
+                            w["overrun"]
+                            for w in run.ask({"command": "status"})["service"]["workers"]
+                        )
                     ),
                     30,
                     "the overrun's recovery",
