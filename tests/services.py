@@ -3,12 +3,15 @@
 from __future__ import annotations
 
 import asyncio
+import atexit
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -18,6 +21,25 @@ from madrc_offboard import control_socket
 
 ROOT = Path(__file__).resolve().parents[1]
 _INTERPRETERS: dict[str, str] = {}
+_CHECKOUTS: list[Path] = []
+
+
+def _checkout_for_others() -> Path:
+    """A copy of the packages another user may read (the CLI's socket commands need
+    nothing else): a checkout under a 0700 directory (mktemp -d, /root) is closed to
+    nobody — "No module named madrc_offboard"."""
+    if not _CHECKOUTS:
+        directory = Path(tempfile.mkdtemp(prefix="madrc-cli-"))
+        directory.chmod(0o755)
+        for package in ("madrc_offboard", "sim_bridge"):  # the CLI's parser names both
+            shutil.copytree(
+                ROOT / package, directory / package, ignore=shutil.ignore_patterns("__pycache__")
+            )
+        for path in directory.rglob("*"):
+            path.chmod(0o755 if path.is_dir() else 0o644)
+        atexit.register(shutil.rmtree, directory, True)
+        _CHECKOUTS.append(directory)
+    return _CHECKOUTS[0]
 
 
 def python_for(user: str) -> str:
@@ -168,7 +190,7 @@ class Daemon:
             user=user,
             group=group,
             extra_groups=extra_groups,
-            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            env={**os.environ, "PYTHONPATH": str(_checkout_for_others())},
             cwd="/",
         )
         stdout, stderr = process.communicate(timeout=timeout_s)
