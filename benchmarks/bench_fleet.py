@@ -323,7 +323,7 @@ def main() -> None:
         type=int,
         default=0,
         help="run the emulator under nice N: it stands in for vehicles with CPUs of their "
-        "own, and the daemon counts a niced process's CPU as spare",
+        "own (the daemon still counts its CPU as used, not spare)",
     )
     arguments = parser.parse_args()
     for vehicles in arguments.fleets:

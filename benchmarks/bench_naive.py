@@ -59,6 +59,8 @@ def _stop(emulator: subprocess.Popen, timing: Path) -> dict:
 
 
 def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
+    """ZYX Euler angles → (w, x, y, z): the naive pilot's own, in plain floats, as a
+    100-line script would have it (the core's ``quaternion_from_euler`` is numpy's)."""
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)

@@ -183,7 +183,7 @@ class Fleet:
             machine = machine_cpu()
             flying = self._committed()
             self._shed &= {a.name for a in flying}
-            candidates = self._sheddable()
+            candidates = self._sheddable(flying)
             settled = sum(wall - self._taken_off.get(a.name, -math.inf) > SETTLE_S for a in flying)
             verdict = self.budget.second(
                 (cpu - cpu_before) / max(wall - wall_before, 1e-6),
@@ -214,11 +214,12 @@ class Fleet:
         if self.budget.spare_cores is None and spare is not None:
             self.budget.note_spare(spare, 0)
 
-    def _sheddable(self) -> list[VehicleAgent]:
-        """The vehicles a shed may land, the newest take-off first: those flying on their
-        own (not taking off or landing already, not held by the oscillation guard)."""
+    def _sheddable(self, committed: list[VehicleAgent]) -> list[VehicleAgent]:
+        """The vehicles of ``committed`` a shed may land, the newest take-off first: those
+        flying on their own (not taking off or landing already, not held by the
+        oscillation guard)."""
         return sorted(
-            (a for a in self._committed() if a.phase == Phase.FLYING and not a.guard_holding),
+            (a for a in committed if a.phase == Phase.FLYING and not a.guard_holding),
             key=lambda a: self._taken_off.get(a.name, 0.0),
             reverse=True,
         )
