@@ -179,13 +179,13 @@ def _meets(figures: dict | None) -> bool:
     )
 
 
-def fly(vehicles: int, emulator_nice: int = 0) -> dict:
+def fly(vehicles: int, emulator_nice: int = 0, service: str = "") -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
             tmp = Path(keep) / f"M{vehicles}"
             tmp.mkdir(parents=True, exist_ok=True)
-        run = Run(vehicles, Path(tmp), emulator_nice=emulator_nice)
+        run = Run(vehicles, Path(tmp), service, emulator_nice)
         refused: list[str] = []
         workers: list[dict] = []
         hovering: set[str] = set()
@@ -300,7 +300,9 @@ def report(result: dict) -> None:
     )
     for w in result["workers"]:
         print(
-            f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%}, "
+            f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%} "
+            f"(idle {w['idle_load'] or 0:.0%}), tick {w['tick_ms']} ms, answers "
+            f"{w['capacity']}, {w['ticks'] / max(w['batches'], 1):.1f} ticks a batch, "
             f"batch p50/p99 {w['batch_ms']['p50']}/{w['batch_ms']['p99']} ms, "
             f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "
             f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}"
@@ -325,9 +327,15 @@ def main() -> None:
         help="run the emulator under nice N: it stands in for vehicles with CPUs of their "
         "own (the daemon still counts its CPU as used, not spare)",
     )
+    parser.add_argument(
+        "--service",
+        default="idle_stream_hz: 10",
+        help="the daemon's service settings, YAML flow (default: %(default)r — the vehicles "
+        "on the ground stream at 10 Hz; '' for the defaults)",
+    )
     arguments = parser.parse_args()
     for vehicles in arguments.fleets:
-        report(fly(vehicles, arguments.emulator_nice))
+        report(fly(vehicles, arguments.emulator_nice, arguments.service))
 
 
 if __name__ == "__main__":

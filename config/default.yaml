@@ -107,6 +107,7 @@ service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   component_id: 190  # our MAVLink component id [-] [1, 255]; DESIGN.md
   clock: realtime  # tick on a monotonic 50 Hz deadline, or on each fresh LOCAL_POSITION_NED (lockstep) [-] realtime | vehicle; -
   stream_hz: 50.0  # LOCAL_POSITION_NED and ATTITUDE rate asked of the vehicle [Hz] [1.0, 200.0]; DESIGN.md
+  idle_stream_hz: 0.0  # LOCAL_POSITION_NED and ATTITUDE rate asked while no flight of ours is under way (the vehicle idle, foreign or released; a take-off asks for stream_hz first): a fleet's vehicles on the ground cost their datagrams; 0: stream_hz always [Hz] [0.0, 200.0]; docs/fleet.md
   control_socket: ""  # control socket path; empty: $RUNTIME_DIRECTORY/control.sock, else /run/madrc-offboard/control.sock [-] ; -
   control_group: ""  # group (name or number) whose members may command the vehicles over the control socket, besides root and the daemon's user (status: anyone who can open it); empty: the daemon's own primary group (the unit's Group=) [-] ; -
   log_dir: ""  # flight log directory; empty: $STATE_DIRECTORY/flights, else ./flights [-] ; -

@@ -9,9 +9,11 @@ Pure decisions over two measurements the worker takes:
   many vehicles it flies or has agreed to fly (``committed``).
 
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
-idle load, shared among the ticks of the vehicles it flies — starting from PRIOR_TICK_S.
-A take-off is refused when the load it would bring passes ``service.tick_budget``, or
-while the worker is overrun, or when the machine has not the CPU to spare for it: the
+idle load (where one was measured), shared among the ticks of the vehicles it flies —
+starting from PRIOR_TICK_S.
+A take-off is refused when the load it would bring passes ``service.tick_budget``, when
+the worker could not answer its vehicles within ``service.tick_late_ms`` (``burst_s``),
+or while the worker is overrun, or when the machine has not the CPU to spare for it: the
 cores left idle by every process on it (an emulator, a GCS, the other workers), shared
 among the workers, less what the vehicles accepted since the last measurement will
 take. The budget is a share of one core; on a machine whose cores are busy elsewhere a
@@ -58,6 +60,9 @@ SETTLE_S = 5.0  # after its take-off is accepted, a vehicle's cost is not all me
 SUSTAINED_S = 3  # overrun seconds in a row: missions stop, vehicles are shed
 MACHINE_SATURATED = 0.25  # cores idle on the machine under which it is short of CPU
 RECOVERED_S = 5  # seconds without an overrun before new missions are taken again
+# of service.tick_late_ms a period's burst of ticks may take: the rest is the margin for
+# the loop's other work and the machine's hiccups
+BURST_SHARE = 0.8
 
 
 @dataclass(frozen=True)
@@ -70,6 +75,7 @@ class Verdict:
 class TickBudget:
     def __init__(self, service, rate_hz: float, workers: int = 1) -> None:
         self.budget = service.tick_budget  # share of one core
+        self.late_s = service.tick_late_ms / 1000.0
         self.rate_hz = rate_hz
         self.workers = workers  # the machine's idle CPU is shared among them
         self.spare_cores: float | None = None  # the machine's idle CPU, smoothed (cores)
@@ -130,8 +136,11 @@ class TickBudget:
             )
         else:
             self.flying_for += 1
-            if self.flying_for > LEARNED_AFTER_S and self.idle_load is not None and core_ticks:
-                measured = max(load - self.idle_load, 0.0) / core_ticks
+            if self.flying_for > LEARNED_AFTER_S and core_ticks:
+                # take-offs asked as the worker started leave no idle second to measure:
+                # all of the load is the flying vehicles' then (an over-estimate, the
+                # safe side — left at the prior, 20 were accepted at 0.40 ms a tick)
+                measured = max(load - (self.idle_load or 0.0), 0.0) / core_ticks
                 self.tick_s += SMOOTHING * (measured - self.tick_s)
                 self.learned = True
         overrun = late > max(LATE_SHARE * ticks, LATE_MIN) or load > self.budget
@@ -207,18 +216,43 @@ class TickBudget:
     def projected_load(self, vehicles: int) -> float:
         return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz
 
+    def burst_s(self, vehicles: int) -> float:
+        """How long the worker takes to answer a period's samples when they arrive
+        together — a fleet behind one emulator or router sends them in one burst, and a
+        worker answers them one after another: the vehicles on the ground's share of a
+        period (their datagrams are read too) and a tick for each of ``vehicles``. The
+        last one is answered that late: tick_late_ms bounds it."""
+        return (self.idle_load or 0.0) / self.rate_hz + vehicles * self.tick_s
+
+    def capacity(self) -> int:
+        """How many vehicles the worker can answer within BURST_SHARE of tick_late_ms."""
+        room = BURST_SHARE * self.late_s - self.burst_s(0)
+        return max(int(room / self.tick_s + 1e-9), 0)
+
     def check_takeoff(self, committed: int, more: int) -> None:
         if self.overrun:
             raise FlightRefused(self._overrun_reason())
         load = self.projected_load(committed + more)
         if load > self.budget:
             raise FlightRefused(
-                f"this worker cannot serve {committed + more} vehicles at "
+                f"this worker cannot serve {_vehicles(committed + more)} at "
                 f"{self.rate_hz:g} Hz: they would need {load:.0%} of a core "
                 f"({1000 * self.tick_s:.2f} ms of CPU a tick each, "
                 f"{'measured' if self.learned else 'before any is measured'}; idle "
                 f"{self.idle_load or 0.0:.0%}) against service.tick_budget {self.budget:.0%} "
                 f"(it flies {committed}); add workers or cores"
+            )
+        burst = self.burst_s(committed + more)
+        if burst > BURST_SHARE * self.late_s:
+            raise FlightRefused(
+                f"this worker cannot answer {_vehicles(committed + more)} within "
+                f"service.tick_late_ms ({1000 * self.late_s:g} ms): a period's samples, "
+                f"arriving together, take {1000 * burst:.1f} ms to answer "
+                f"({1000 * self.tick_s:.2f} ms a tick each, "
+                f"{'measured' if self.learned else 'before any is measured'}; "
+                f"{1000 * self.burst_s(0):.1f} ms for the vehicles on the ground), past "
+                f"{BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
+                f"{committed}); add workers or cores, or raise service.tick_late_ms"
             )
         if self.spare_cores is None:
             return
@@ -256,9 +290,14 @@ class TickBudget:
             "machine_spare_cores": None if self.spare_cores is None else round(self.spare_cores, 3),
             "idle_load": None if self.idle_load is None else round(self.idle_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
+            "capacity": self.capacity(),
             "overruns": self.overruns,
             "late_ticks": self.late_ticks,
             "shed": self.shed,
             "overrun": self.overrun,
             "cause": self.cause,
         }
+
+
+def _vehicles(count: int) -> str:
+    return f"{count} vehicle{'s' if count != 1 else ''}"

@@ -381,6 +381,16 @@ class ServiceConfig:
         1.0,
         200.0,
     )
+    idle_stream_hz: float = param(
+        0.0,
+        "Hz",
+        "LOCAL_POSITION_NED and ATTITUDE rate asked while no flight of ours is under way "
+        "(the vehicle idle, foreign or released; a take-off asks for stream_hz first): a "
+        "fleet's vehicles on the ground cost their datagrams; 0: stream_hz always",
+        "docs/fleet.md",
+        0.0,
+        200.0,
+    )
     control_socket: str = param(
         "",
         "-",
@@ -700,6 +710,14 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             vehicle.attitude_delay_s,
             f"is {delay_steps:.2f} control periods; Eq. 7's model needs a whole number "
             f"(±0.25) at controller.rate_hz = {config.controller.rate_hz}",
+        )
+    service = config.service
+    if service.idle_stream_hz and not 1.0 <= service.idle_stream_hz <= service.stream_hz:
+        fail(
+            "service.idle_stream_hz",
+            service.idle_stream_hz,
+            f"must be 0 (service.stream_hz always) or within [1, service.stream_hz = "
+            f"{service.stream_hz}]",
         )
     safety = config.safety
     if safety.oscillation_band_deg >= limits.tilt_max_deg:

@@ -20,6 +20,7 @@ the agent decides what it means.
 from __future__ import annotations
 
 import math
+import statistics
 from dataclasses import dataclass
 from enum import Enum
 
@@ -30,6 +31,7 @@ from .mavlink import mavlink
 
 PLAUSIBLE_SLACK_M = 0.3  # besides max speed × time: noise and one-sample outliers
 RATE_SMOOTHING = 0.1  # share of each new sample period in the measured stream period
+RATE_FIRST = 5  # periods whose median is the stream's first measured period
 
 
 class News(Enum):
@@ -65,6 +67,7 @@ class Telemetry:
         self.ekf_flags: int | None = None  # ArduPilot's EKF_STATUS_REPORT.flags
         self.params: dict[str, tuple[float, float]] = {}  # name → (value, arrived)
         self.mean_stream_period_s: float | None = None  # smoothed over the stream
+        self._first_periods: list[float] | None = []  # until it is known (``_measure_period``)
         self.samples_refused = 0
         self.last_refusal = ""
         self._seq = 0
@@ -161,13 +164,24 @@ class Telemetry:
         self.sample = Sample(position, velocity, message.time_boot_ms, arrived, self._seq)
         period = None if previous is None else (message.time_boot_ms - previous.boot_ms) / 1000.0
         if period is not None and 0.0 < period < 1.0:
-            mean = self.mean_stream_period_s
-            if mean is not None and period > 1.5 * mean:  # samples lost between: k periods
-                period /= round(period / mean)
-            self.mean_stream_period_s = (
-                period if mean is None else mean + RATE_SMOOTHING * (period - mean)
-            )
+            self._measure_period(period)
         return News.POSITION
+
+    def _measure_period(self, period: float) -> None:
+        """The stream's mean period, from the vehicle's stamps: first the median of the
+        first RATE_FIRST periods (after a new rate is asked, the old rate's last ones come
+        in among them: taken for the rate, the new one read as samples lost), then
+        smoothed, a period past 1.5 means read as k periods with samples lost between."""
+        if self._first_periods is not None:
+            self._first_periods.append(period)
+            if len(self._first_periods) >= RATE_FIRST:
+                self.mean_stream_period_s = statistics.median(self._first_periods)
+                self._first_periods = None
+            return
+        mean = self.mean_stream_period_s
+        if period > 1.5 * mean:  # samples lost between: k periods
+            period /= round(period / mean)
+        self.mean_stream_period_s = mean + RATE_SMOOTHING * (period - mean)
 
     def _refuse(self, why: str) -> News:
         self.samples_refused += 1
@@ -191,6 +205,11 @@ class Telemetry:
 
     def link_up(self, now: float, link_lost_s: float) -> bool:
         return now - self.heartbeat_at <= link_lost_s
+
+    def measure_rate_afresh(self) -> None:
+        """A new stream rate was asked: measured again from its first samples."""
+        self.mean_stream_period_s = None
+        self._first_periods = []
 
     @property
     def stream_hz(self) -> float | None:

@@ -62,7 +62,10 @@ MAX_GRACE = 0.5  # × the period: a sample lost is replaced at most 30 ms after 
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
 # a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
-# idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing
+# idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing.
+# Each in its own period of the IDLE_PERIOD_S (the k-th vehicle added in period k mod 5):
+# watched all at once, 65 of them joined the batch of the 10 flying every fifth period,
+# and those ticks were late (batch p99 5-7 ms, lag p99 7-8 ms)
 IDLE_PERIOD_S = 0.1
 
 
@@ -74,6 +77,7 @@ class Slot:
     agent: object
     last_s: float
     deadline_s: float
+    idle_phase_s: float = 0.0  # its idle watch's time within IDLE_PERIOD_S
     answer: bool = False
     expected_s: float = -math.inf  # when its next sample should arrive
     answered_arrival_s: float = -math.inf  # the arrival of the last sample answered
@@ -119,7 +123,11 @@ class Ticker:
     def add(self, agent) -> None:
         self._loop = asyncio.get_running_loop()
         now = self._loop.time()
-        self.slots[id(agent)] = Slot(agent, -math.inf, now + self.step_s, tokens_at=now)
+        spread = max(round(IDLE_PERIOD_S / self.step_s), 1)
+        phase = (len(self.slots) % spread) * self.step_s
+        self.slots[id(agent)] = Slot(
+            agent, -math.inf, now + self.step_s + phase, phase, tokens_at=now
+        )
         self._schedule(now)
 
     def remove(self, agent) -> None:
@@ -320,7 +328,12 @@ class Ticker:
                 arrived + self.step_s + slot.grace_s, now + LATE_GAP * self.step_s
             )
         elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
-            slot.deadline_s = now + IDLE_PERIOD_S
+            # its next phase point at least LATE_GAP of a period on (a batch run EARLY_S
+            # before it must not find it due again a millisecond later)
+            soonest = now + LATE_GAP * self.step_s
+            slot.deadline_s = (
+                soonest + IDLE_PERIOD_S - (soonest - slot.idle_phase_s) % IDLE_PERIOD_S
+            )
         else:
             slot.deadline_s += self.step_s
             if now - slot.deadline_s > STALLED_PERIODS * self.step_s:

@@ -62,7 +62,8 @@ FAILED_TICKS_LAND = 5  # ticks that raise in a row before the autopilot's landin
 TIMING_WINDOW = 3000  # ticks kept for the latency / jitter percentiles
 STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the streams again …
 STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
-STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once
+STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once …
+STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it was asked
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
@@ -192,6 +193,8 @@ class VehicleAgent:
         self._failing_ticks = 0  # in a row
         self._attitude_stale = False
         self._streams_asked_at = -math.inf
+        self._streams_hz: float | None = None  # the position stream's rate last asked for
+        self._streams_task: asyncio.Task | None = None
         self._streams_asked_again = False
         self._stream_rate_said = False
         self.phase = Phase.IDLE
@@ -353,10 +356,11 @@ class VehicleAgent:
             self._event("phase", **fields)
             self._wake_waiters()
 
-    def _background(self, coroutine, name: str) -> None:
+    def _background(self, coroutine, name: str) -> asyncio.Task:
         task = asyncio.create_task(coroutine, name=f"{self.name}-{name}")
         self._side_tasks.add(task)
         task.add_done_callback(self._side_tasks.discard)
+        return task
 
     # --- telemetry in ----------------------------------------------------------------------
 
@@ -403,7 +407,7 @@ class VehicleAgent:
             system_id=self.link.target_system,
             armed=self.armed,
         )
-        self._ask_for_streams()
+        self._ask_for_streams(self._idle_stream_hz())
         if self.armed:
             self._set_phase(Phase.FOREIGN, reason="armed before we flew it")
             if self._in_our_mode() and self.config.safety.orphan == "land":
@@ -414,22 +418,36 @@ class VehicleAgent:
                 self._autopilot_land()
                 self.watch = replace(self.watch, handed_over=True)
 
-    def _ask_for_streams(self) -> None:
+    def _idle_stream_hz(self) -> float:
+        """The position stream's rate while no flight of ours is under way
+        (``service.idle_stream_hz``; 0: ``stream_hz``)."""
+        service = self.config.service
+        return service.idle_stream_hz or service.stream_hz
+
+    def _ask_for_streams(self, hz: float) -> None:
         """As soon as the vehicle is heard: ArduPilot sends nothing but HEARTBEAT on a
         link until that link asks, PX4 too little. In the background, and again if the
-        positions never come (``_heartbeat_loop``)."""
+        positions never come (``_heartbeat_loop``); at the idle rate when a flight ends."""
+        self._cancel_stream_request()
+        self._streams_task = self._background(self._request_streams(hz), "streams")
+
+    def _cancel_stream_request(self) -> None:
+        """One request at a time: the ACKs of a command are told apart by its id alone, and
+        an idle rate asked last must not land after a take-off's."""
+        if self._streams_task is not None and not self._streams_task.done():
+            self._streams_task.cancel()
+
+    async def _request_streams(self, hz: float) -> None:
+        """The position and attitude streams at ``hz`` (the others at the dialect's own
+        rates); a new rate is measured afresh, from its first samples."""
         self._streams_asked_at = time.monotonic()
-
-        async def ask() -> None:
-            refused = await procedures.request_streams(
-                self.commander, self.dialect, self.config.service.stream_hz
-            )
-            for message_id, why in refused.items():  # some stream regardless: go on, say so
-                self._event(
-                    "stream_rate_refused", level="warning", message_id=message_id, error=why
-                )
-
-        self._background(ask(), "streams")
+        if hz != self._streams_hz:
+            self._streams_hz = hz
+            self.telemetry.measure_rate_afresh()
+            self._stream_rate_said = False
+        refused = await procedures.request_streams(self.commander, self.dialect, hz)
+        for message_id, why in refused.items():  # some stream regardless: go on, say so
+            self._event("stream_rate_refused", level="warning", message_id=message_id, error=why)
 
     # --- the loops -------------------------------------------------------------------------
 
@@ -450,7 +468,7 @@ class VehicleAgent:
                 if not self._streams_asked_again:  # said once a silence, not each time
                     self._event("streams_again", level="warning")
                 self._streams_asked_again = True
-                self._ask_for_streams()
+                self._ask_for_streams(self._streams_hz or self._idle_stream_hz())
             elif not silent:
                 self._streams_asked_again = False
             self._check_stream_rate()
@@ -467,8 +485,14 @@ class VehicleAgent:
 
     def _check_stream_rate(self) -> None:
         rate = self.telemetry.stream_hz
-        asked = self.config.service.stream_hz
-        if rate is None or self._stream_rate_said or abs(rate - asked) <= STREAM_RATE_OFF * asked:
+        asked = self._streams_hz
+        if (
+            rate is None
+            or asked is None
+            or self._stream_rate_said
+            or time.monotonic() - self._streams_asked_at < STREAM_RATE_SETTLE_S
+            or abs(rate - asked) <= STREAM_RATE_OFF * asked
+        ):
             return
         self._stream_rate_said = True
         self._event("stream_rate", level="warning", asked_hz=asked, measured_hz=round(rate, 1))
@@ -1080,6 +1104,8 @@ class VehicleAgent:
         if self._params_before_guard is not None:  # the next flight flies the configured gains
             self.params, self._params_before_guard = self._params_before_guard, None
         self._flights += 1
+        if self._streams_hz != self._idle_stream_hz() and self.dialect is not None:
+            self._ask_for_streams(self._idle_stream_hz())
         self._wake_waiters()  # a sequence waiting on this flight sees it end, ticks or not
 
     # --- flights ---------------------------------------------------------------------------------
@@ -1226,6 +1252,10 @@ class VehicleAgent:
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
         timeout_s = self.config.flight.ready_timeout_s
+        if self._streams_hz != self.config.service.stream_hz:  # on the ground at the idle rate
+            self._cancel_stream_request()
+            await self._request_streams(self.config.service.stream_hz)
+            self._still_ours(generation)
         why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
         if why is not None:
             self._event("waiting_for_vehicle", why=why, timeout_s=timeout_s)

@@ -469,7 +469,7 @@ class Autopilot:
             )
             return ACCEPTED, self._set_mode(mode, now_s, view)
         if command == mavlink.MAV_CMD_SET_MESSAGE_INTERVAL:
-            return self._set_interval(round(p[0]), p[1]), []
+            return self._set_interval(round(p[0]), p[1], now_s), []
         if command == mavlink.MAV_CMD_GET_MESSAGE_INTERVAL:
             interval = self.intervals_s.get(round(p[0]))
             if round(p[0]) not in self.intervals_s:
@@ -548,7 +548,12 @@ class Autopilot:
             and now_s - self.stream_start_s >= self.settings.offboard_prestream_s
         )
 
-    def _set_interval(self, message_id: int, interval_us: float) -> int:
+    def _set_interval(self, message_id: int, interval_us: float, now_s: float) -> int:
+        """MAV_CMD_SET_MESSAGE_INTERVAL. A stream slower than the plant's step starts in
+        the step of its system id's turn: vehicles of their own (PX4 SITL's instances)
+        run their streams at phases of their own, where the emulator's M vehicles, asked
+        together, would all send in the same step (65 vehicles' 10 Hz streams in one
+        period of five, queued before the others' 50 Hz positions)."""
         if message_id not in self.intervals_s or message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return UNSUPPORTED
         if not math.isfinite(interval_us):
@@ -560,7 +565,15 @@ class Autopilot:
         else:
             fastest = 1.0 / self.settings.max_stream_hz
             self.intervals_s[message_id] = max(interval_us / 1e6, fastest)
-        self.next_due_s[message_id] = 0.0
+        interval = self.intervals_s[message_id]
+        step_s = self.plant_params.step_s
+        turns = 0 if interval is None else int(interval / step_s + 1e-9)
+        if turns > 1:  # the first step after this one that is this vehicle's turn
+            step = math.floor(now_s / step_s + 1e-9) + 1
+            step += (self.system_id - 1 - step) % turns
+            self.next_due_s[message_id] = step * step_s
+        else:
+            self.next_due_s[message_id] = 0.0
         return ACCEPTED
 
     # --- parameters ---------------------------------------------------------------------

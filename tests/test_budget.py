@@ -5,6 +5,7 @@ import math
 import pytest
 
 from madrc_offboard.budget import (
+    BURST_SHARE,
     MACHINE_SHARE,
     PRIOR_TICK_S,
     RECOVERED_S,
@@ -16,8 +17,11 @@ from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
 
 
-def _budget(share: float = 0.5) -> TickBudget:
-    return TickBudget(parse_config(f"service: {{tick_budget: {share}}}\n").service, 50.0)
+def _budget(share: float = 0.5, late_ms: float = 20.0) -> TickBudget:
+    """A budget of ``share`` of a core; ``late_ms`` 20 (the most): the load and machine
+    rules are tested with the latency bound out of their way."""
+    config = parse_config(f"service: {{tick_budget: {share}, tick_late_ms: {late_ms}}}\n")
+    return TickBudget(config.service, 50.0)
 
 
 def _seconds(
@@ -47,13 +51,37 @@ def test_a_takeoff_is_refused_past_the_budget_with_the_figures():
 
 
 def test_the_cost_is_learnt_from_the_load_above_idle():
-    budget = _budget(0.9)
-    _seconds(budget, 5, 0.1, 0)
-    _seconds(budget, 30, 0.1 + 10 * 50 * 0.001, 10)  # 10 vehicles at 1 ms a tick
+    budget = _budget(0.8)
+    _seconds(budget, 5, 0.02, 0)
+    _seconds(budget, 30, 0.02 + 10 * 50 * 0.001, 10)  # 10 vehicles at 1 ms a tick
     assert budget.figures()["tick_ms"] == pytest.approx(1.0, rel=0.05)
-    budget.check_takeoff(10, 5)  # 0.1 + 15 × 5 % = 85 %
-    with pytest.raises(FlightRefused, match="cannot serve 17 vehicles"):
-        budget.check_takeoff(10, 7)
+    budget.check_takeoff(10, 5)  # 0.02 + 15 × 5 % = 77 %
+    with pytest.raises(FlightRefused, match="cannot serve 16 vehicles"):
+        budget.check_takeoff(10, 6)
+
+
+def test_a_takeoff_is_refused_when_a_burst_of_samples_would_be_answered_late():
+    """A fleet behind one emulator or router sends a period's samples together, and the
+    worker answers them one after another: the last one waits for every tick before it.
+    Within the CPU budget, a worker past BURST_SHARE of tick_late_ms refuses, with the
+    figures (at 0.3 ms a vehicle, 25 per worker were answered 7.5 ms late and more)."""
+    budget = _budget(0.9, late_ms=5.0)
+    _seconds(budget, 5, 0.02, 0)  # the vehicles on the ground: 0.4 ms a period
+    _seconds(budget, 30, 0.02 + 10 * 50 * 0.0003, 10)  # 10 vehicles at 0.3 ms a tick
+    assert budget.figures()["tick_ms"] == pytest.approx(0.3, rel=0.05)
+    fits = int((BURST_SHARE * 0.005 - 0.0004) / budget.tick_s)  # 12
+    assert budget.figures()["capacity"] == fits
+    budget.check_takeoff(10, fits - 10)  # load 0.02 + 12 × 1.5 % = 38 %: the budget's fine
+    with pytest.raises(FlightRefused, match=rf"cannot answer {fits + 1} vehicles within") as e:
+        budget.check_takeoff(10, fits - 9)
+    assert "service.tick_late_ms (5 ms)" in str(e.value)
+    assert f"it answers {fits}" in str(e.value) and "measured" in str(e.value)
+    # a worker allowed later answers: twice the room, more than twice the vehicles
+    patient = _budget(0.9, late_ms=10.0)
+    _seconds(patient, 5, 0.02, 0)
+    _seconds(patient, 30, 0.02 + 10 * 50 * 0.0003, 10)
+    assert patient.figures()["capacity"] > 2 * fits
+    patient.check_takeoff(10, 2 * fits - 10)
 
 
 def test_a_transient_overrun_is_counted_and_a_sustained_one_sheds():
@@ -143,7 +171,7 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     """The worker's own budget has room, but the machine's cores are busy elsewhere (an
     emulator, a GCS, the other worker): what the machine leaves idle, shared among the
     workers, bounds the take-offs — those accepted since it was measured count too."""
-    config = parse_config("service: {tick_budget: 0.9}\n").service
+    config = parse_config("service: {tick_budget: 0.9, tick_late_ms: 20}\n").service
     budget = TickBudget(config, 50.0, workers=2)
     per_vehicle = PRIOR_TICK_S * 50  # 2 % of a core
     for _ in range(3):
@@ -171,12 +199,13 @@ def test_a_takeoff_is_refused_when_the_machine_has_no_cpu_to_spare():
     taking_off.second(0.06 + 8 * per_vehicle, 8, spare_cores=0.48 - 8 * per_vehicle, settled=8)
     taking_off.check_takeoff(8, 1)
     # an idle machine: the worker's own budget is the bound, not the machine's
-    idle = TickBudget(config, 50.0, workers=2)
+    half = parse_config("service: {tick_budget: 0.5, tick_late_ms: 20}\n").service
+    idle = TickBudget(half, 50.0, workers=2)
     for _ in range(3):  # past its start-up
         idle.second(0.05, 0, spare_cores=2.0)
-    idle.check_takeoff(0, 40)
-    with pytest.raises(FlightRefused, match="cannot serve 43 vehicles"):
-        idle.check_takeoff(0, 43)
+    idle.check_takeoff(0, 22)  # 5 % + 22 × 2 %
+    with pytest.raises(FlightRefused, match="cannot serve 23 vehicles"):
+        idle.check_takeoff(0, 23)
 
 
 def test_a_workers_start_up_is_not_its_idle_load():
@@ -194,3 +223,12 @@ def test_a_workers_start_up_is_not_its_idle_load():
     budget.check_takeoff(0, 1)
     with pytest.raises(FlightRefused, match="cannot serve 2 vehicles"):
         budget.check_takeoff(0, 2)
+
+
+def test_the_cost_is_learnt_without_an_idle_second_to_measure():
+    """Take-offs asked as the worker started: no idle load was measured, and the whole
+    load is charged to the flying vehicles (the safe side), not left at the prior."""
+    budget = _budget(0.9)
+    _seconds(budget, 10, 0.25, 10)  # 10 vehicles from the first second: 0.5 ms a tick
+    assert budget.figures()["idle_load"] is None
+    assert budget.figures()["tick_ms"] == pytest.approx(0.5, rel=0.05)

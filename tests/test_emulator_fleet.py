@@ -117,6 +117,38 @@ def test_three_vehicles_on_consecutive_ports_are_independent(tmp_path):
         assert idle["states_sent"] > 0 and idle["unanswered"] == idle["states_sent"]
 
 
+def test_slower_streams_of_a_fleet_start_in_turn(tmp_path):
+    """Five vehicles asked for 10 Hz positions at once send them in five different
+    periods (system id k in period k − 1 of five), as vehicles with clocks of their
+    own would, not all in the same one; each stream keeps its 100 ms."""
+    clients = _consecutive_clients(5)
+    try:
+        with emulator(clients[0].port, "--vehicles", "5", "--truth", str(tmp_path / "t.csv")):
+            for k, c in enumerate(clients):
+                c.target_system = k + 1
+                c.wait(lambda c=c: c.heartbeat() is not None, 10)
+            for c in clients:
+                assert c.set_rate(POSITION, 10) == ACCEPTED
+            for c in clients:
+                c.received.clear()
+            started = time.monotonic()
+            while time.monotonic() - started < 1.5:
+                for c in clients:
+                    c.pump(0.001)
+            stamps = [
+                [m.time_boot_ms for m in c.received if m.get_type() == "LOCAL_POSITION_NED"]
+                for c in clients
+            ]
+    finally:
+        for c in clients:
+            c.close()
+    for series in stamps:
+        assert len(series) >= 10, series
+        assert set(np.diff(series[1:])) == {100}, series
+    phases = [round((series[-1] % 100) / 20) % 5 for series in stamps]
+    assert sorted(phases) == [0, 1, 2, 3, 4], stamps
+
+
 def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_path):
     timing_file = tmp_path / "timing.json"
     with emulator(client.port, "--timing-out", str(timing_file)) as run:

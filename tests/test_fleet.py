@@ -5,6 +5,7 @@ emulator's truth and its outside-view timing (kernel receive stamps)."""
 
 import json
 import os
+import re
 import signal
 import subprocess
 import time
@@ -186,6 +187,38 @@ def test_lost_samples_keep_the_period_and_the_rest_are_answered_at_once(tmp_path
     assert timing[0]["setpoint_period_ms"]["p50"] < 22.0
 
 
+def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
+    """service.idle_stream_hz: a vehicle on the ground streams its position at 10 Hz (a
+    fleet's idle vehicles cost their datagrams); a take-off asks for 50 Hz first, the
+    flight answers its samples as they come, and the landing brings the rate down again
+    — the other vehicle's stays at 10 Hz throughout."""
+    fleet = Fleet(tmp_path, 2, service="workers: 1, idle_stream_hz: 10").start()
+
+    def rates() -> dict:
+        return {v["name"]: v["stream_hz"] for v in fleet.status()}
+
+    def near(rate, hz) -> bool:
+        return rate is not None and abs(rate - hz) < 0.1 * hz
+
+    try:
+        fleet.daemon.wait(lambda: all(near(r, 10) for r in rates().values()), 20, "10 Hz")
+        answer = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
+        assert answer["ok"], answer
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "flying", 60, "v1 flying")
+        flying = rates()
+        fleet.ask({"command": "land", "vehicle": "v1"})
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "idle", 60, "v1 landed")
+        fleet.daemon.wait(lambda: near(rates()["v1"], 10), 20, "v1 back at 10 Hz")
+        after = rates()
+    finally:
+        fleet.stop()
+    assert near(flying["v1"], 50) and near(flying["v2"], 10), flying
+    assert near(after["v2"], 10), after
+    rows = [r for r in fleet.control("v1") if r["phase"] == "flying"]
+    fresh = sum(r["fresh"] == "1" for r in rows)
+    assert fresh > 0.9 * len(rows), (fresh, len(rows))  # each tick had its own sample
+
+
 def test_takeoffs_past_the_budget_are_refused(tmp_path):
     """A budget of 5 % of a core: six take-offs at once are refused, all of them, with
     the figures (even at the prior cost of a tick, six need more)."""
@@ -199,6 +232,25 @@ def test_takeoffs_past_the_budget_are_refused(tmp_path):
     assert "service.tick_budget 5%" in refused.stderr
     assert all(v["phase"] == "idle" for v in status)
     assert all(r["armed"] == "0" for k in range(6) for r in fleet.truth(k))
+
+
+def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
+    """Within its CPU budget, a worker whose vehicles' samples, arriving together, would
+    be answered past service.tick_late_ms refuses the take-offs, with the figures: within
+    80 % of 1.4 ms, a lone vehicle is answered (the prior cost of a tick: 0.4 ms, and the
+    idle load's share of a period), three are not."""
+    fleet = Fleet(tmp_path, 3, service="workers: 1, tick_late_ms: 1.4").start()
+    try:
+        refused = fleet.daemon.cli("takeoff", "--alt", "1.0")
+        status = fleet.status()
+        one = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
+    finally:
+        fleet.stop()
+    assert refused.returncode == 3, refused.stderr
+    assert "cannot answer 3 vehicles within service.tick_late_ms (1.4 ms)" in refused.stderr
+    assert re.search(r"it answers [12] \(it flies 0\)", refused.stderr), refused.stderr
+    assert all(v["phase"] == "idle" for v in status)
+    assert one["ok"], one
 
 
 def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):

@@ -14,7 +14,15 @@ import pytest
 import virtual_time
 
 from madrc_offboard.supervisor import Phase
-from madrc_offboard.ticker import GRACE_S, GRACE_WINDOW, LATE_GAP, MAX_GRACE, MIN_GAP, Ticker
+from madrc_offboard.ticker import (
+    GRACE_S,
+    GRACE_WINDOW,
+    IDLE_PERIOD_S,
+    LATE_GAP,
+    MAX_GRACE,
+    MIN_GAP,
+    Ticker,
+)
 
 STEP_S = 0.02
 
@@ -208,3 +216,32 @@ def test_a_late_tick_does_not_hold_back_the_next_sample():
     assert np.delete(delays, 29).max() < 1e-9  # … and every other, the next too, at once
     intervals = np.diff([t for t, _ in flying])
     assert intervals.max() <= STEP_S + 0.006 + 1e-9
+
+
+def test_the_vehicles_on_the_ground_are_watched_in_turn_at_10_hz():
+    """Idle vehicles are watched at IDLE_PERIOD_S each, in their own period of it, not all
+    at once: 65 watched together joined every fifth batch of the ones flying, whose
+    ticks were late then. Ten idle vehicles: 10 Hz each, two a period, never ten."""
+    vehicles = [_Vehicle() for _ in range(10)]
+    for vehicle in vehicles:
+        vehicle.phase = Phase.IDLE
+
+    async def run() -> None:
+        ticker = Ticker(STEP_S)
+        for vehicle in vehicles:
+            ticker.add(vehicle)
+        await asyncio.sleep(2.0)
+        for vehicle in vehicles:
+            ticker.remove(vehicle)
+
+    virtual_time.run(run())
+    for vehicle in vehicles:
+        times = np.array([when for when, _ in vehicle.ticks])
+        assert 19 <= len(times) <= 21, len(times)
+        assert np.allclose(np.diff(times)[1:], IDLE_PERIOD_S, atol=1e-6), np.diff(times)
+    start = min(when for v in vehicles for when, _ in v.ticks) + IDLE_PERIOD_S  # in turn by then
+    every = np.array(
+        sorted(round(when / STEP_S) for v in vehicles for when, _ in v.ticks if when >= start)
+    )
+    _, per_period = np.unique(every, return_counts=True)
+    assert per_period.max() == 2, per_period
