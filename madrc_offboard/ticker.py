@@ -18,7 +18,9 @@ When a vehicle ticks (``service.clock: realtime``):
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
   free-running 50 Hz deadline, each sample carried to the tick by its velocity;
 - **a vehicle we send nothing to** (idle, foreign, released) is supervised at 10 Hz
-  (IDLE_PERIOD_S); a take-off's first phase brings it back to 50 Hz within 0.1 s.
+  (IDLE_PERIOD_S), each in its own fifth of that period, and with a batch of the flying
+  ones (after their setpoints are out) when it is due within IDLE_EARLY_S of it; a
+  take-off's first phase brings it back to 50 Hz within 0.1 s.
 
 The vehicles whose samples are due together are ticked in one batch: the first
 sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
@@ -26,7 +28,7 @@ sample of a round waits up to GATHER_S for the others expected within GATHER_S o
 nothing), and every vehicle due then is in the batch. Each vehicle's
 ``tick_steps`` runs up to its core step; the steps of vehicles sharing parameters
 are stacked into one ``core.step`` (the core is vectorised: 100 vehicles cost about
-as much as 2 alone) and each vehicle's rows go back to finish its tick. Each batch's
+as much as 2 alone) and each vehicle's state and floats go back to finish its tick. Each batch's
 cost is measured (``TickBudget``, the daemon's tick budget).
 """
 
@@ -67,6 +69,7 @@ STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from
 # watched all at once, 65 of them joined the batch of the 10 flying every fifth period,
 # and those ticks were late (batch p99 5-7 ms, lag p99 7-8 ms)
 IDLE_PERIOD_S = 0.1
+IDLE_EARLY_S = 0.02  # … and one due this soon is watched with the batch being run
 
 
 @dataclass
@@ -241,9 +244,17 @@ class Ticker:
         self._timer, self._timer_at = None, math.inf
         now = self._loop.time()
         try:
-            due = [s for s in self.slots.values() if self._due_at(s) <= now + EARLY_S]
-            if due:
-                self._tick(due, now)
+            ours, idle = [], []
+            for slot in self.slots.values():
+                if slot.agent.phase in NOT_OURS:
+                    if slot.deadline_s <= now + IDLE_EARLY_S:
+                        idle.append(slot)
+                elif self._due_at(slot) <= now + EARLY_S:
+                    ours.append(slot)
+            if not ours:  # the watch alone: only those due now
+                idle = [slot for slot in idle if slot.deadline_s <= now + EARLY_S]
+            if ours or idle:
+                self._tick(ours, idle, now)
         except Exception as error:  # a bug of ours outside every vehicle's own tick
             log.critical("ticker_failed", error=repr(error))
             for slot in list(self.slots.values()):
@@ -251,15 +262,33 @@ class Ticker:
         finally:
             self._schedule(self._loop.time())
 
-    def _tick(self, due: list[Slot], now: float) -> None:
+    def _tick(self, ours: list[Slot], idle: list[Slot], now: float) -> None:
+        """The batch: the vehicles we send to first, then the watch of the ones on the
+        ground (those due within IDLE_EARLY_S: one wake-up, not two, and their watch
+        after the setpoints are out)."""
         started = time.perf_counter()
+        late, lag = self._steps(ours, now)
+        idle_lag = self._steps(idle, now)[1] if idle else 0.0
+        seconds = time.perf_counter() - started
+        stats = self.stats
+        ticks = len(ours) + len(idle)
+        stats.batches += 1
+        stats.ticks += ticks
+        stats.largest = max(stats.largest, ticks)
+        stats.busy_s += seconds
+        stats.batch_ms.append(1000.0 * seconds)
+        stats.lag_ms.append(1000.0 * max(lag, idle_lag))
+        if self.on_batch is not None:
+            self.on_batch(ticks, len(ours), late)
+
+    def _steps(self, due: list[Slot], now: float) -> tuple[int, float]:
+        """Each slot's tick, their core steps together; how many were late, and the
+        most delayed one's wait (from its sample's arrival or its deadline)."""
         waiting = []  # (slot, its steps, its core.step arguments)
         late = 0
         lag = 0.0
-        flown = 0  # ticks of vehicles we send to: a take-off's cost too, core or not
         for slot in due:
             ours = slot.agent.phase not in NOT_OURS
-            flown += ours
             sample = slot.agent.telemetry.sample
             since = (
                 max(sample.arrived, slot.answer_at)
@@ -290,16 +319,7 @@ class Ticker:
                     slot.agent.tick_done()
                 except Exception as error:
                     slot.agent.tick_failed(error)
-        seconds = time.perf_counter() - started
-        stats = self.stats
-        stats.batches += 1
-        stats.ticks += len(due)
-        stats.largest = max(stats.largest, len(due))
-        stats.busy_s += seconds
-        stats.batch_ms.append(1000.0 * seconds)
-        stats.lag_ms.append(1000.0 * lag)
-        if self.on_batch is not None:
-            self.on_batch(len(due), flown, late)
+        return late, lag
 
     def _refilled(self, slot: Slot, now: float) -> float:
         """The slot's ticks in hand: one a period, at most BURST — answered samples keep
@@ -328,9 +348,9 @@ class Ticker:
                 arrived + self.step_s + slot.grace_s, now + LATE_GAP * self.step_s
             )
         elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
-            # its next phase point at least LATE_GAP of a period on (a batch run EARLY_S
-            # before it must not find it due again a millisecond later)
-            soonest = now + LATE_GAP * self.step_s
+            # its next phase point, past this one's: a watch run up to IDLE_EARLY_S
+            # before its time must not find it due again when that time comes
+            soonest = now + IDLE_EARLY_S + LATE_GAP * self.step_s
             slot.deadline_s = (
                 soonest + IDLE_PERIOD_S - (soonest - slot.idle_phase_s) % IDLE_PERIOD_S
             )
@@ -354,13 +374,22 @@ class Ticker:
             slot.intervals.clear()
 
 
+def step_alone(call: tuple) -> tuple:
+    """One vehicle's core step (``call``: its ``core.step`` arguments): its next state and
+    its command and estimates as floats (``core.sent_and_logged``), as a vehicle's
+    ``tick_steps`` takes them back."""
+    state, command, telemetry = core.step(*call)
+    return state, core.sent_and_logged(command, telemetry)[0]
+
+
 def _step_together(group: list) -> list:
     """The core steps of ``group`` (same parameters), in one call when there are several:
-    each vehicle's (state, command, telemetry), or the exception its step raised."""
+    each vehicle's (state, floats) as ``step_alone`` gives them, or the exception its
+    step raised."""
     calls = [call for _, _, call in group]
     if len(calls) == 1:
         try:
-            return [core.step(*calls[0])]
+            return [step_alone(calls[0])]
         except Exception as error:
             return [error]
     params = calls[0][0]
@@ -377,19 +406,17 @@ def _step_together(group: list) -> list:
             core.stack([call[3] for call in calls]),
             excitation,
         )
+        rows = core.sent_and_logged(command, telemetry)
     except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
         return _step_together_alone(calls)
-    return [
-        (core.take(state, i), core.Row(command, i), core.Row(telemetry, i))
-        for i in range(len(calls))
-    ]
+    return [(core.take(state, i), rows[i]) for i in range(len(calls))]
 
 
 def _step_together_alone(calls: list) -> list:
     results = []
     for call in calls:
         try:
-            results.append(core.step(*call))
+            results.append(step_alone(call))
         except Exception as error:
             results.append(error)
     return results

@@ -50,7 +50,7 @@ from .reference import Shaper
 from .signing import KeyFileError, Signing, TimestampStore, read_key, timestamp_path
 from .supervisor import AIRBORNE, NOT_OURS, Action, Do, Ending, Phase, Situation, Watch, supervise
 from .telemetry import News, Sample, Telemetry
-from .ticker import Ticker
+from .ticker import Ticker, step_alone
 
 __all__ = ["Ending", "FlightRefused", "Phase", "Sample", "VehicleAgent", "replace_connect"]
 
@@ -520,7 +520,7 @@ class VehicleAgent:
         steps = self.tick_steps(use_sample, send)
         try:
             call = next(steps)
-            steps.send(core.step(*call))
+            steps.send(step_alone(call))
         except StopIteration:
             pass
         except Exception as error:
@@ -580,7 +580,7 @@ class VehicleAgent:
         if command is None:  # nothing is ours to send: a healthy tick all the same
             self._ticked()
             return
-        roll, pitch, yaw, thrust, telemetry, quaternion = command
+        roll, pitch, yaw, thrust, estimates, quaternion = command
         if not send:
             if self.state is not None:
                 roll, pitch, yaw, thrust = self.last_command
@@ -592,7 +592,7 @@ class VehicleAgent:
                     np.array([self._specific(thrust)]),
                 )
             if self.flight is not None:
-                self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, None)
+                self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, estimates, None)
             self._ticked()
             return
         if quaternion is None:  # not the core's command: a phase of the take-off or landing
@@ -608,7 +608,7 @@ class VehicleAgent:
         self.last_command = (roll, pitch, yaw, thrust)
         self._ticked()
         if self.flight is not None:
-            self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency)
+            self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, estimates, latency)
 
     def _wake_waiters(self) -> None:
         """The sequences waiting for a condition of the flight (``_until``) that now holds
@@ -691,8 +691,9 @@ class VehicleAgent:
         return state
 
     def _setpoint(self, now: float, fresh: bool):
-        """(roll, pitch, yaw, thrust, telemetry, quaternion or None) for this tick, or None
-        to send nothing; a generator (``tick_steps``), yielding its core step's arguments."""
+        """(roll, pitch, yaw, thrust, the core's estimates or None, quaternion or None) for
+        this tick, or None to send nothing; a generator (``tick_steps``), yielding its core
+        step's arguments and taking back its next state and floats (``step_alone``)."""
         phase = self.phase
         yaw = self.shaper.yaw if self.shaper is not None else float(self.attitude[2])
         if phase in NOT_OURS:
@@ -745,13 +746,14 @@ class VehicleAgent:
                 np.array([offsets.specific_thrust_m_s2]),
             )
         )
-        self.state, command, telemetry = yield (
+        self.state, floats = yield (
             self.params,
             self.state,
             reference,
             measurement,
             excitation,
         )
+        estimates = floats[8:]
         if phase == Phase.STALE_HOLD:
             thrust = self._hover_thrust()
             self.state = core.record_sent(
@@ -761,17 +763,10 @@ class VehicleAgent:
                 np.array([shaped.yaw_rad]),
                 np.array([self._specific(thrust)]),
             )
-            return 0.0, 0.0, shaped.yaw_rad, thrust, telemetry, None
-        return (
-            float(command.roll_rad[0]),
-            float(command.pitch_rad[0]),
-            float(command.yaw_rad[0]),
-            float(command.thrust[0]),
-            telemetry,
-            command.quaternion[0],
-        )
+            return 0.0, 0.0, shaped.yaw_rad, thrust, estimates, None
+        return (*floats[:4], estimates, floats[4:8])
 
-    def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, telemetry, latency) -> None:
+    def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, estimates, latency) -> None:
         """control.csv's row for this tick (``flightlog.CONTROL_FIELDS``), formatted in
         a few calls: it is written for every vehicle every tick."""
         phase = self.phase
@@ -781,20 +776,8 @@ class VehicleAgent:
             if sample
             else f"{now - self.flight_started:.4f},,{phase},{int(fresh)},,,"
         )
-        if telemetry is not None and self.shaper is not None:
-            estimates = np.concatenate(
-                (
-                    self.shaper.raw_target,
-                    telemetry.td_position_m[0],
-                    telemetry.td_velocity_m_s[0],
-                    telemetry.eso_position_m[0],
-                    telemetry.eso_velocity_m_s[0],
-                    telemetry.predicted_position_m[0],
-                    telemetry.predicted_velocity_m_s[0],
-                    telemetry.disturbance_m_s2[0],
-                )
-            )
-            middle = ESTIMATES_FORMAT % tuple(estimates.tolist())
+        if estimates is not None and self.shaper is not None:
+            middle = ESTIMATES_FORMAT % (*self.shaper.raw_target.tolist(), *estimates)
         else:
             middle = NO_ESTIMATES
         offsets = self.offsets if phase == Phase.FLYING else exc.NO_OFFSETS

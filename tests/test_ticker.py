@@ -17,6 +17,7 @@ from madrc_offboard.supervisor import Phase
 from madrc_offboard.ticker import (
     GRACE_S,
     GRACE_WINDOW,
+    IDLE_EARLY_S,
     IDLE_PERIOD_S,
     LATE_GAP,
     MAX_GRACE,
@@ -245,3 +246,61 @@ def test_the_vehicles_on_the_ground_are_watched_in_turn_at_10_hz():
     )
     _, per_period = np.unique(every, return_counts=True)
     assert per_period.max() == 2, per_period
+
+
+def test_the_watch_of_the_vehicles_on_the_ground_rides_on_the_flying_ones_batches():
+    """With a vehicle flying, the ones on the ground due within IDLE_EARLY_S are watched
+    in its batch, after its tick (its setpoint out first), and cost no wake-up of their
+    own: every watch falls on an instant the flying vehicle ticked."""
+    order: list[tuple[float, str]] = []  # (when, who), in the order ticked
+
+    class Recorded(_Vehicle):
+        def __init__(self, name: str) -> None:
+            super().__init__()
+            self.name = name
+
+        def tick_steps(self, use_sample: bool, send: bool):
+            order.append((asyncio.get_running_loop().time(), self.name))
+            return super().tick_steps(use_sample, send)
+
+    flying = Recorded("flying")
+    idle = [Recorded(f"idle{k}") for k in range(8)]
+    for vehicle in idle:
+        vehicle.phase = Phase.IDLE
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        ticker = Ticker(STEP_S)
+        ticker.add(flying)
+        for vehicle in idle:
+            ticker.add(vehicle)
+        start = loop.time() + 0.107  # off the idle watches' 20 ms grid
+
+        def arrive() -> None:
+            flying.telemetry.sample = _Sample(loop.time())
+            ticker.sample_arrived(flying)
+
+        for index in range(100):
+            loop.call_at(start + index * STEP_S, arrive)
+        await asyncio.sleep(0.1 + 100 * STEP_S)
+        for vehicle in (flying, *idle):
+            ticker.remove(vehicle)
+
+    virtual_time.run(run())
+    instants = {round(when, 9) for when, _ in flying.ticks}
+    flown_from = sorted(instants)[10] + IDLE_PERIOD_S  # the samples answered, watches merged
+    for vehicle in idle:
+        watched = [round(when, 9) for when, _ in vehicle.ticks if when >= flown_from]
+        assert len(watched) >= 15, len(watched)  # ~10 Hz over 2 s
+        assert set(watched) <= instants, sorted(set(watched) - instants)
+        gaps = np.diff(watched)
+        assert gaps.min() >= IDLE_PERIOD_S - IDLE_EARLY_S - 1e-9 and gaps.max() <= 0.14, gaps
+    # in its batch the flying vehicle's tick comes first (its setpoint out first); a watch
+    # whose own deadline falls on the sample's very instant may run just before, alone
+    first: dict[float, str] = {}
+    for when, name in order:
+        first.setdefault(round(when, 9), name)
+    wrong = sorted(when for when in instants if first[when] != "flying")
+    assert len(wrong) <= 0.05 * len(instants), [
+        (w, [n for t, n in order if round(t, 9) == w]) for w in wrong[:3]
+    ]

@@ -741,20 +741,30 @@ def take(batch, index: int):
     return _made(type(batch), values)
 
 
-class Row:
-    """Vehicle ``index`` of a stacked dataclass, read as an N = 1 one field by field —
-    ``row.thrust`` is ``batch.thrust[index:index + 1]`` — for what is only read (a
-    command, telemetry): only the fields used are sliced."""
-
-    __slots__ = ("_batch", "_index")
-
-    def __init__(self, batch, index: int) -> None:
-        self._batch = batch
-        self._index = index
-
-    def __getattr__(self, name: str):
-        value = getattr(self._batch, name)
-        return value if value is None else value[self._index : self._index + 1]
+def sent_and_logged(command: Command, telemetry: Telemetry) -> list[list[float]]:
+    """Each vehicle's command and estimates as Python floats, for all N in one numpy
+    call — what the daemon sends and logs each tick, read per vehicle from a list:
+    roll, pitch, yaw (rad), thrust (MAVLink), q = [w, x, y, z] (8), then the TD's,
+    the ESO's and the predictor's position (m) and velocity (m/s) and the disturbance
+    (m/s²) (21). Sliced vehicle by vehicle and converted float by float, the same
+    cost 15-20 µs a vehicle a tick."""
+    return np.concatenate(
+        (
+            command.roll_rad[:, None],
+            command.pitch_rad[:, None],
+            command.yaw_rad[:, None],
+            command.thrust[:, None],
+            command.quaternion,
+            telemetry.td_position_m,
+            telemetry.td_velocity_m_s,
+            telemetry.eso_position_m,
+            telemetry.eso_velocity_m_s,
+            telemetry.predicted_position_m,
+            telemetry.predicted_velocity_m_s,
+            telemetry.disturbance_m_s2,
+        ),
+        axis=1,
+    ).tolist()
 
 
 _FIELD_NAMES: dict[type, tuple[str, ...]] = {}
