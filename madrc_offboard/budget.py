@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from .commands import FlightRefused
 
 PRIOR_TICK_S = 0.0004  # CPU per flying vehicle-tick before any is measured: decode, tick, log
+MIN_TICK_S = 0.00002  # the learnt cost's floor: what a tick cannot cost less than
 LEARNED_AFTER_S = 3  # seconds with vehicles flying before their measured cost counts
 SMOOTHING = 0.3  # of each second's figures into the running ones
 # late ticks past this share of a second's ticks, and at least LATE_MIN of them: an
@@ -141,7 +142,9 @@ class TickBudget:
                 # all of the load is the flying vehicles' then (an over-estimate, the
                 # safe side — left at the prior, 20 were accepted at 0.40 ms a tick)
                 measured = max(load - (self.idle_load or 0.0), 0.0) / core_ticks
-                self.tick_s += SMOOTHING * (measured - self.tick_s)
+                # a load under the idle one measured earlier (vehicles gone, their streams
+                # slowed) reads as free ticks: never below MIN_TICK_S, which divides
+                self.tick_s = max(self.tick_s + SMOOTHING * (measured - self.tick_s), MIN_TICK_S)
                 self.learned = True
         overrun = late > max(LATE_SHARE * ticks, LATE_MIN) or load > self.budget
         if not overrun:

@@ -7,6 +7,7 @@ import pytest
 from madrc_offboard.budget import (
     BURST_SHARE,
     MACHINE_SHARE,
+    MIN_TICK_S,
     PRIOR_TICK_S,
     RECOVERED_S,
     SUSTAINED_S,
@@ -232,3 +233,15 @@ def test_the_cost_is_learnt_without_an_idle_second_to_measure():
     _seconds(budget, 10, 0.25, 10)  # 10 vehicles from the first second: 0.5 ms a tick
     assert budget.figures()["idle_load"] is None
     assert budget.figures()["tick_ms"] == pytest.approx(0.5, rel=0.05)
+
+
+def test_a_load_under_the_idle_one_does_not_make_ticks_free():
+    """The idle load measured with many vehicles streaming, then most of them gone: the
+    load reads under it for hours, and the learnt cost must not decay to zero (the
+    capacity and the shed count divide by it)."""
+    budget = _budget(0.9)
+    _seconds(budget, 5, 0.30, 0)  # 150 vehicles on the ground at 50 Hz
+    _seconds(budget, 3000, 0.05, 2)  # they are gone; two fly
+    assert budget.tick_s >= MIN_TICK_S
+    assert budget.figures()["capacity"] > 0
+    assert budget.shed_count(0.1) >= 1
