@@ -140,7 +140,8 @@ class TickBudget:
             if self.flying_for > LEARNED_AFTER_S and core_ticks:
                 # take-offs asked as the worker started leave no idle second to measure:
                 # all of the load is the flying vehicles' then (an over-estimate, the
-                # safe side — left at the prior, 20 were accepted at 0.40 ms a tick)
+                # safe side: left at the 0.40 ms prior, the workers of a 150-vehicle run
+                # took 10 each when they could answer 4-6 in time)
                 measured = max(load - (self.idle_load or 0.0), 0.0) / core_ticks
                 # a load under the idle one measured earlier (vehicles gone, their streams
                 # slowed) reads as free ticks: never below MIN_TICK_S, which divides

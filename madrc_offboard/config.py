@@ -712,11 +712,12 @@ def _cross_checks(config: Config, source: str, lines: dict[str, int]) -> None:
             f"(±0.25) at controller.rate_hz = {config.controller.rate_hz}",
         )
     service = config.service
-    if service.idle_stream_hz and not 1.0 <= service.idle_stream_hz <= service.stream_hz:
+    # 2 Hz at least: the stream's rate is measured from periods under a second
+    if service.idle_stream_hz and not 2.0 <= service.idle_stream_hz <= service.stream_hz:
         fail(
             "service.idle_stream_hz",
             service.idle_stream_hz,
-            f"must be 0 (service.stream_hz always) or within [1, service.stream_hz = "
+            f"must be 0 (service.stream_hz always) or within [2, service.stream_hz = "
             f"{service.stream_hz}]",
         )
     safety = config.safety

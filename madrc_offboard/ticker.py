@@ -18,9 +18,9 @@ When a vehicle ticks (``service.clock: realtime``):
   they return; a stream at another rate (PX4's 30 Hz before it is asked) gets a
   free-running 50 Hz deadline, each sample carried to the tick by its velocity;
 - **a vehicle we send nothing to** (idle, foreign, released) is supervised at 10 Hz
-  (IDLE_PERIOD_S), each in its own fifth of that period, and with a batch of the flying
-  ones (after their setpoints are out) when it is due within IDLE_EARLY_S of it; a
-  take-off's first phase brings it back to 50 Hz within 0.1 s.
+  (IDLE_PERIOD_S), the vehicles in turn (one of its periods each: a fifth at 50 Hz),
+  with a batch of the flying ones (after their setpoints are out) when it is due within
+  IDLE_EARLY_S of it; a take-off's first phase brings it back to 50 Hz within 0.1 s.
 
 The vehicles whose samples are due together are ticked in one batch: the first
 sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
@@ -28,8 +28,8 @@ sample of a round waits up to GATHER_S for the others expected within GATHER_S o
 nothing), and every vehicle due then is in the batch. Each vehicle's
 ``tick_steps`` runs up to its core step; the steps of vehicles sharing parameters
 are stacked into one ``core.step`` (the core is vectorised: 100 vehicles cost about
-as much as 2 alone) and each vehicle's state and floats go back to finish its tick. Each batch's
-cost is measured (``TickBudget``, the daemon's tick budget).
+as much as 2 alone) and each vehicle's state and floats go back to finish its tick.
+Each batch's cost is measured (``TickBudget``, the daemon's tick budget).
 """
 
 from __future__ import annotations
@@ -219,7 +219,11 @@ class Ticker:
 
     @staticmethod
     def _due_at(slot: Slot) -> float:
-        return slot.answer_at if slot.answer else slot.deadline_s
+        """When the slot ticks: its sample's answer, or its deadline — a vehicle that is
+        no longer ours (a kill between a sample and its tick) waits for its watch's."""
+        if slot.answer and slot.agent.phase not in NOT_OURS:
+            return slot.answer_at
+        return slot.deadline_s
 
     def _schedule(self, now: float) -> None:
         earliest = min((self._due_at(s) for s in self.slots.values()), default=math.inf)

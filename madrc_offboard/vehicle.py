@@ -64,6 +64,7 @@ STREAMS_SILENT_S = 3.0  # heard, but no position for this long: ask for the stre
 STREAMS_AGAIN_S = 10.0  # … and then every so often (ArduPilot: none for 41 s after boot)
 STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, once …
 STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it was asked
+FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
@@ -195,6 +196,7 @@ class VehicleAgent:
         self._streams_asked_at = -math.inf
         self._streams_hz: float | None = None  # the position stream's rate last asked for
         self._streams_task: asyncio.Task | None = None
+        self._streams_requesting = False  # a request's commands under way
         self._streams_asked_again = False
         self._stream_rate_said = False
         self.phase = Phase.IDLE
@@ -432,22 +434,68 @@ class VehicleAgent:
         self._streams_task = self._background(self._request_streams(hz), "streams")
 
     def _cancel_stream_request(self) -> None:
-        """One request at a time: the ACKs of a command are told apart by its id alone, and
-        an idle rate asked last must not land after a take-off's."""
+        """The background request, if one is under way, before another: the ACKs of a
+        command are told apart by its id alone, and an idle rate asked last must not land
+        after a take-off's (which is then measured, ``_streams_for_flight``)."""
         if self._streams_task is not None and not self._streams_task.done():
             self._streams_task.cancel()
 
     async def _request_streams(self, hz: float) -> None:
         """The position and attitude streams at ``hz`` (the others at the dialect's own
-        rates); a new rate is measured afresh, from its first samples."""
+        rates); a new rate is measured afresh once it is answered — measured from the
+        request, the old rate's samples still on their way (a round trip of 60 ms on a
+        radio) made three of the first five periods at 50 Hz, read as the idle one."""
         self._streams_asked_at = time.monotonic()
-        if hz != self._streams_hz:
-            self._streams_hz = hz
+        changed = hz != self._streams_hz
+        self._streams_hz = hz
+        self._streams_requesting = True
+        try:
+            refused = await procedures.request_streams(self.commander, self.dialect, hz)
+        finally:
+            self._streams_requesting = False
+        if changed:
             self.telemetry.measure_rate_afresh()
             self._stream_rate_said = False
-        refused = await procedures.request_streams(self.commander, self.dialect, hz)
         for message_id, why in refused.items():  # some stream regardless: go on, say so
             self._event("stream_rate_refused", level="warning", message_id=message_id, error=why)
+
+    def _idle_rate_again(self) -> None:
+        """No flight of ours is under way any more: the idle rate, if one is set (not while
+        the agent stops: its link is closing)."""
+        if (
+            self._running
+            and self.dialect is not None
+            and self._streams_hz != self._idle_stream_hz()
+        ):
+            self._ask_for_streams(self._idle_stream_hz())
+
+    async def _streams_for_flight(self, generation: int) -> None:
+        """``service.idle_stream_hz`` set: the flight's rate asked, and measured, before the
+        take-off goes on — asked and not answered (refused, lost, an ACK of the idle
+        request taken for it), the position would come at the idle rate in flight. Asked
+        twice; then the take-off is refused with the rate it comes at."""
+        stream_hz = self.config.service.stream_hz
+
+        def near() -> bool:
+            rate = self.telemetry.stream_hz
+            return rate is not None and abs(rate - stream_hz) <= STREAM_RATE_OFF * stream_hz
+
+        for attempt in range(2):
+            if attempt or self._streams_hz != stream_hz or not near():
+                self._cancel_stream_request()
+                await self._request_streams(stream_hz)
+                self._still_ours(generation)
+            try:
+                await self._until(near, FLIGHT_RATE_WAIT_S, "")
+                return
+            except FlightRefused:
+                self._still_ours(generation)
+        rate = self.telemetry.stream_hz
+        raise FlightRefused(
+            f"{self.name}: the position stream did not come to service.stream_hz "
+            f"{stream_hz:g} Hz for the flight (it comes at "
+            f"{'no measured rate' if rate is None else f'{rate:.1f} Hz'}; asked twice)"
+        )
 
     # --- the loops -------------------------------------------------------------------------
 
@@ -463,6 +511,7 @@ class VehicleAgent:
                 self.dialect is not None
                 and self.link_up(now)
                 and silent
+                and not self._streams_requesting  # one request at a time (a take-off's)
                 and now - self._streams_asked_at > again_s
             ):
                 if not self._streams_asked_again:  # said once a silence, not each time
@@ -1087,8 +1136,7 @@ class VehicleAgent:
         if self._params_before_guard is not None:  # the next flight flies the configured gains
             self.params, self._params_before_guard = self._params_before_guard, None
         self._flights += 1
-        if self._streams_hz != self._idle_stream_hz() and self.dialect is not None:
-            self._ask_for_streams(self._idle_stream_hz())
+        self._idle_rate_again()
         self._wake_waiters()  # a sequence waiting on this flight sees it end, ticks or not
 
     # --- flights ---------------------------------------------------------------------------------
@@ -1218,6 +1266,7 @@ class VehicleAgent:
             elif self.phase == Phase.IDLE and self.ending is None:
                 self.ending, self.ending_reason = Ending.REFUSED, str(error) or "cancelled"
                 self._end_flight_log()
+                self._idle_rate_again()
             raise
         except Exception as error:  # a bug of ours mid-take-off: the autopilot has it
             self._event("takeoff_failed", level="critical", error=repr(error))
@@ -1235,10 +1284,8 @@ class VehicleAgent:
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
         timeout_s = self.config.flight.ready_timeout_s
-        if self._streams_hz != self.config.service.stream_hz:  # on the ground at the idle rate
-            self._cancel_stream_request()
-            await self._request_streams(self.config.service.stream_hz)
-            self._still_ours(generation)
+        if self.config.service.idle_stream_hz:  # on the ground at the idle rate
+            await self._streams_for_flight(generation)
         why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
         if why is not None:
             self._event("waiting_for_vehicle", why=why, timeout_s=timeout_s)

@@ -105,12 +105,12 @@ def test_partial_file_keeps_the_other_defaults():
             r"attitude_delay_s = 0\.13: is 6\.50 control periods",
         ),
         (
-            "service: {idle_stream_hz: 0.5}\n",
-            r"service\.idle_stream_hz = 0\.5: must be 0 \(service\.stream_hz always\) or within",
+            "service: {idle_stream_hz: 1}\n",
+            r"service\.idle_stream_hz = 1\.0: must be 0 \(service\.stream_hz always\) or within",
         ),
         (
             "service: {stream_hz: 30, idle_stream_hz: 40}\n",
-            r"service\.idle_stream_hz = 40\.0: .* within \[1, service\.stream_hz = 30\.0\]",
+            r"service\.idle_stream_hz = 40\.0: .* within \[2, service\.stream_hz = 30\.0\]",
         ),
         ("limits: {tilt_max_deg: 30, tilt_max_deg: 20}\n", r"duplicate key"),
         ("limits: [\n", r"not valid YAML"),

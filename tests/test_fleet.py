@@ -219,6 +219,32 @@ def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
     assert fresh > 0.9 * len(rows), (fresh, len(rows))  # each tick had its own sample
 
 
+def test_a_takeoff_whose_stream_stays_at_the_idle_rate_is_refused(tmp_path):
+    """The flight's rate is asked and measured before the take-off goes on: a vehicle
+    that streams no faster than 20 Hz (the emulator's max_stream_hz) is refused after
+    two asks, with the rate it comes at, never armed — and goes back to the idle rate."""
+    scenario = tmp_path / "slow.yaml"
+    scenario.write_text("autopilot: {max_stream_hz: 20}\n")
+    fleet = Fleet(
+        tmp_path, 1, "--scenario", str(scenario), service="workers: 1, idle_stream_hz: 10"
+    ).start()
+
+    def rate():
+        return fleet.status()[0]["stream_hz"]
+
+    try:
+        fleet.daemon.wait(lambda: rate() is not None and abs(rate() - 10) < 1, 20, "10 Hz")
+        assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: fleet.status()[0]["ending"] == "REFUSED", 30, "refused")
+        reason = fleet.status()[0]["reason"]
+        fleet.daemon.wait(lambda: rate() is not None and abs(rate() - 10) < 1, 20, "10 Hz")
+    finally:
+        fleet.stop()
+    assert "did not come to service.stream_hz 50 Hz for the flight (it comes at" in reason, reason
+    assert "asked twice" in reason and re.search(r"at (19|20|21)\.\d Hz", reason), reason
+    assert all(r["armed"] == "0" for r in read_csv(tmp_path / "truth.csv"))  # one vehicle
+
+
 def test_takeoffs_past_the_budget_are_refused(tmp_path):
     """A budget of 5 % of a core: six take-offs at once are refused, all of them, with
     the figures (even at the prior cost of a tick, six need more)."""
