@@ -470,18 +470,24 @@ class VehicleAgent:
             self._ask_for_streams(self._idle_stream_hz())
 
     async def _streams_for_flight(self, generation: int) -> None:
-        """``service.idle_stream_hz`` set: the flight's rate asked, and measured, before the
-        take-off goes on — asked and not answered (refused, lost, an ACK of the idle
-        request taken for it), the position would come at the idle rate in flight. Asked
-        twice; then the take-off is refused with the rate it comes at."""
+        """``service.idle_stream_hz`` set: the flight's rate, asked as the take-off began
+        (``_prepare``), measured before the pre-stream — asked and not answered (refused,
+        lost, an ACK of the idle request taken for it), the position would come at the
+        idle rate in flight. Measured after the vehicle is ready and has a position:
+        ArduCopter sends no LOCAL_POSITION_NED before its EKF has GPS, and a take-off
+        asked then was refused for "no measured rate". Asked again once; then the
+        take-off is refused with the rate it comes at."""
         stream_hz = self.config.service.stream_hz
 
         def near() -> bool:
             rate = self.telemetry.stream_hz
             return rate is not None and abs(rate - stream_hz) <= STREAM_RATE_OFF * stream_hz
 
+        if self._streams_task is not None and not self._streams_task.done():
+            await asyncio.wait({self._streams_task})  # its commands' answers, or its end
+            self._still_ours(generation)
         for attempt in range(2):
-            if attempt or self._streams_hz != stream_hz or not near():
+            if attempt or self._streams_hz != stream_hz:
                 self._cancel_stream_request()
                 await self._request_streams(stream_hz)
                 self._still_ours(generation)
@@ -1284,8 +1290,8 @@ class VehicleAgent:
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
         timeout_s = self.config.flight.ready_timeout_s
-        if self.config.service.idle_stream_hz:  # on the ground at the idle rate
-            await self._streams_for_flight(generation)
+        if self.config.service.idle_stream_hz:  # on the ground at the idle rate: asked now,
+            self._ask_for_streams(self.config.service.stream_hz)  # measured before the pre-stream
         why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
         if why is not None:
             self._event("waiting_for_vehicle", why=why, timeout_s=timeout_s)
@@ -1309,6 +1315,8 @@ class VehicleAgent:
         elif autopilots is not None:
             self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
         self._event("hover_thrust", thrust=round(self._hover_thrust(), 4), source=self.hover_source)
+        if self.config.service.idle_stream_hz:
+            await self._streams_for_flight(generation)
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
         self._still_ours(generation)

@@ -245,6 +245,34 @@ def test_a_takeoff_whose_stream_stays_at_the_idle_rate_is_refused(tmp_path):
     assert all(r["armed"] == "0" for r in read_csv(tmp_path / "truth.csv"))  # one vehicle
 
 
+def test_a_takeoff_asked_before_the_vehicle_has_a_position_measures_its_rate_after(tmp_path):
+    """ArduCopter sends no LOCAL_POSITION_NED before its EKF is ready (the emulator: 6 s
+    after boot). A take-off asked before then waits for the vehicle, and only then
+    measures the flight's stream rate — measured at once, SITL's take-off was refused
+    for "no measured rate" (``service.idle_stream_hz`` set)."""
+    scenario = tmp_path / "warming.yaml"
+    scenario.write_text("autopilot: {estimator_ready_s: 6}\n")
+    flags = ("--autopilot", "ardupilot", "--guid-options", "8", "--scenario", str(scenario))
+    fleet = Fleet(tmp_path, 1, *flags, service="workers: 1, idle_stream_hz: 10")
+    fleet.daemon.start(timeout_s=60)
+    try:
+        fleet.daemon.wait(lambda: fleet.status()[0]["link"] == "up", 30, "the link")
+        assert fleet.status()[0]["position_ned_m"] is None  # not yet: its EKF warms up
+        assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(
+            lambda: fleet.status()[0]["phase"] == "flying" or fleet.status()[0]["ending"],
+            90,
+            "the take-off",
+        )
+        status = fleet.status()[0]
+        if status["phase"] == "flying":
+            fleet.ask({"command": "land", "vehicle": "v1"})
+            fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "idle", 60, "landed")
+    finally:
+        fleet.stop()
+    assert status["phase"] == "flying", status
+
+
 def test_takeoffs_past_the_budget_are_refused(tmp_path):
     """A budget of 5 % of a core: six take-offs at once are refused, all of them, with
     the figures (even at the prior cost of a tick, six need more)."""
