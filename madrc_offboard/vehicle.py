@@ -478,11 +478,6 @@ class VehicleAgent:
         asked then was refused for "no measured rate". Asked again once; then the
         take-off is refused with the rate it comes at."""
         stream_hz = self.config.service.stream_hz
-
-        def near() -> bool:
-            rate = self.telemetry.stream_hz
-            return rate is not None and abs(rate - stream_hz) <= STREAM_RATE_OFF * stream_hz
-
         if self._streams_task is not None and not self._streams_task.done():
             await asyncio.wait({self._streams_task})  # its commands' answers, or its end
             self._still_ours(generation)
@@ -492,7 +487,7 @@ class VehicleAgent:
                 await self._request_streams(stream_hz)
                 self._still_ours(generation)
             try:
-                await self._until(near, FLIGHT_RATE_WAIT_S, "")
+                await self._until(lambda: self._streaming_at(stream_hz), FLIGHT_RATE_WAIT_S, "")
                 return
             except FlightRefused:
                 self._still_ours(generation)
@@ -538,6 +533,11 @@ class VehicleAgent:
         self._signing_refused_said = signing.refused_total()
         self._event("signing_refused", level="warning", refused=signing.status()["refused"])
 
+    def _streaming_at(self, hz: float) -> bool:
+        """The position stream is measured within STREAM_RATE_OFF of ``hz``."""
+        rate = self.telemetry.stream_hz
+        return rate is not None and abs(rate - hz) <= STREAM_RATE_OFF * hz
+
     def _check_stream_rate(self) -> None:
         rate = self.telemetry.stream_hz
         asked = self._streams_hz
@@ -546,7 +546,7 @@ class VehicleAgent:
             or asked is None
             or self._stream_rate_said
             or time.monotonic() - self._streams_asked_at < STREAM_RATE_SETTLE_S
-            or abs(rate - asked) <= STREAM_RATE_OFF * asked
+            or self._streaming_at(asked)
         ):
             return
         self._stream_rate_said = True
