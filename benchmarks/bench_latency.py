@@ -7,7 +7,7 @@ unit ramp. Each answered sample is stamped at
   parsed     the datagram is parsed and dispatched (telemetry has the sample)
   tick       the ticker's batch starts
   core_in    the tick has its core.step arguments (supervisor, reference, inputs)
-  core_out   core.step returned
+  core_out   the core's step returned (``ticker.step_alone``)
   send_in    the setpoint is built (quaternion, thrust) and goes to pymavlink
   sent       sendto returned (and the tlog has it)
 and the figures are the medians and p99 of each stage, in ms. The outside view (the
@@ -58,11 +58,11 @@ def _stamping():
         stamps["tick"] = now()
         run(self)
 
-    step = ticker_module.core.step
+    step = ticker_module.step_alone  # one vehicle: its step, on floats or core.step's
 
-    def stamped_step(*args, **kwargs):
+    def stamped_step(call):
         stamps["core_in"] = now()
-        result = step(*args, **kwargs)
+        result = step(call)
         stamps["core_out"] = now()
         return result
 
@@ -78,7 +78,7 @@ def _stamping():
 
     VehicleLink._readable = stamped_readable
     ticker_module.Ticker._run = stamped_run
-    ticker_module.core.step = stamped_step
+    ticker_module.step_alone = stamped_step
     VehicleLink.attitude_target = stamped_attitude_target
     return rows
 

@@ -8,11 +8,12 @@ is explained in madrc_offboard/control/core.py's docstring.
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 
 from madrc_offboard.config import controller_params, load_config
-from madrc_offboard.control import core
+from madrc_offboard.control import core, one
 from sim_bridge import plant
 
 REPEATS = 7
@@ -40,6 +41,28 @@ def _controller(vehicles: int):
         box["state"], _, _ = core.step(params, box["state"], reference, measurement)
 
     return tick
+
+
+def _daemon_one():
+    """One vehicle as the daemon steps it: its parameters (no Kalman filter beside), a
+    shaped reference, the step and the floats it sends and logs — core.step's and
+    control.one's."""
+    params = replace(controller_params(load_config(None)), kalman_alongside=False)
+    position = np.array([[0.0, 0.0, -1.0]])
+    state = core.initial_state(params, position)
+    target = position + np.array([0.3, 0.0, 0.0])
+    reference = core.Reference(target, np.zeros(1), np.zeros((1, 3)))
+    measurement = core.Measurement(position, np.ones(1, bool), np.zeros((1, 3)))
+    gains = one.gains(params)
+
+    def numpy_tick() -> None:
+        _, command, telemetry = core.step(params, state, reference, measurement)
+        core.sent_and_logged(command, telemetry)
+
+    def float_tick() -> None:
+        one.step(params, gains, state, reference, measurement)
+
+    return numpy_tick, float_tick
 
 
 def _plant(vehicles: int):
@@ -70,12 +93,21 @@ def main() -> None:
             tick()
 
     looped = _best_us(loop, 10)
+    numpy_tick, float_tick = _daemon_one()
+    daemon_numpy = _best_us(numpy_tick, 500)
+    daemon_floats = _best_us(float_tick, 500)
     plant_one = _best_us(_plant(1), 300)
     plant_hundred = _best_us(_plant(100), 100)
     print("controller core (madrc_offboard.control.core.step), default.yaml:")
     print(f"  N = 1                   {one:8.1f} µs/tick  ({one / 20_000:.2%} of a 20 ms period)")
     print(f"  N = 100, vectorised     {hundred:8.1f} µs/tick  ({hundred / 100:.1f} µs per vehicle)")
     print(f"  N = 100, loop of N = 1  {looped:8.1f} µs/tick  ({looped / hundred:.0f}× slower)")
+    print("the daemon's one vehicle (no Kalman filter beside, shaped reference, its floats):")
+    print(f"  core.step                {daemon_numpy:8.1f} µs/tick")
+    print(
+        f"  control.one              {daemon_floats:8.1f} µs/tick  "
+        f"({daemon_numpy / daemon_floats:.1f}× faster)"
+    )
     print("plant (sim_bridge.plant.step, 10 substeps = 500 Hz):")
     print(f"  N = 1                   {plant_one:8.1f} µs/period")
     print(f"  N = 100                 {plant_hundred:8.1f} µs/period")

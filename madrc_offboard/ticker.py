@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 
 import structlog
 
-from .control import core
+from .control import core, one
 from .flight_report import Recent
 from .supervisor import NOT_OURS
 
@@ -381,7 +381,15 @@ class Ticker:
 def step_alone(call: tuple) -> tuple:
     """One vehicle's core step (``call``: its ``core.step`` arguments): its next state and
     its command and estimates as floats (``core.sent_and_logged``), as a vehicle's
-    ``tick_steps`` takes them back."""
+    ``tick_steps`` takes them back: on floats (``control.one``) where it serves the
+    tick — 35 µs where ``core.step`` takes 175 µs for one vehicle — else ``core.step``."""
+    params, state, reference, measurement, excitation = call
+    if excitation is None:
+        gains = one.gains(params)
+        if gains is not None:
+            result = one.step(params, gains, state, reference, measurement)
+            if result is not None:
+                return result
     state, command, telemetry = core.step(*call)
     return state, core.sent_and_logged(command, telemetry)[0]
 

@@ -26,15 +26,17 @@ Structure per tick k (h = 1/rate):
 Axes are (north, east, down); every array has a leading vehicle axis N.
 
 Why numpy arrays for one vehicle too (STYLE.md §4, measured by
-``benchmarks/bench_tick.py`` on the 2-core CI machine): a tick costs ≈ 0.27 ms
-for N = 1 — 1.3 % of the 20 ms period, and under a third of the loopback
-round trip the daemon will add anyway — and ≈ 0.42 ms for N = 100 (4 µs a
-vehicle), where looping over 100 single-vehicle states costs ≈ 26 ms (63×). A
-scalar ``math`` version might bring N = 1 to tens of µs, but would be a second
-implementation of every equation to keep equal to this one; at 50 Hz the
-saving is not worth that. The predictor is evaluated in closed form over the
-horizon (one actuator-model call, cumulative sums) because a per-step Python
-loop there cost half of the tick.
+``benchmarks/bench_tick.py`` on the 2-core CI machine): a tick costs ≈ 0.2 ms
+for N = 1 and ≈ 0.42 ms for N = 100 (4 µs a vehicle), where looping over 100
+single-vehicle states costs ≈ 26 ms (63×). One implementation serves the study,
+the tuning sweeps and a fleet's batch. The daemon's lone vehicle is the exception:
+in flight, after the sleep between two samples, this step took 0.41 ms of the
+0.92 ms from datagram to setpoint (cold caches), against the issue's 0.6 ms from
+the vehicle's side, so ``one.py`` has the same tick on floats for the daemon's
+configuration (35 µs warm, 0.1 ms in flight), held equal to this one tick by tick
+by its test. The predictor is evaluated in closed form over the horizon (one
+actuator-model call, cumulative sums) because a per-step Python loop there cost
+half of the tick.
 """
 
 from __future__ import annotations
