@@ -63,6 +63,10 @@ GRACE_MARGIN_S = 0.001
 MAX_GRACE = 0.5  # × the period: a sample lost is replaced at most 30 ms after the last
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
+# fewer vehicles than this in a batch are stepped one by one on floats (control.one):
+# 40 µs a vehicle, where one core.step of the batch costs 260 µs for 2, 390 for 10, 1000
+# for 50 (with stack and take; warm, best of 5)
+FLOATS_BELOW = 10
 # a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
 # idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing.
 # Each in its own period of the IDLE_PERIOD_S (the k-th vehicle added in period k mod 5):
@@ -395,15 +399,12 @@ def step_alone(call: tuple) -> tuple:
 
 
 def _step_together(group: list) -> list:
-    """The core steps of ``group`` (same parameters), in one call when there are several:
-    each vehicle's (state, floats) as ``step_alone`` gives them, or the exception its
-    step raised."""
+    """The core steps of ``group`` (same parameters), in one call when there are
+    FLOATS_BELOW or more: each vehicle's (state, floats) as ``step_alone`` gives them,
+    or the exception its step raised."""
     calls = [call for _, _, call in group]
-    if len(calls) == 1:
-        try:
-            return [step_alone(calls[0])]
-        except Exception as error:
-            return [error]
+    if len(calls) < FLOATS_BELOW:
+        return _step_together_alone(calls)
     params = calls[0][0]
     excitations = [call[4] for call in calls]
     if all(e is None for e in excitations):

@@ -7,14 +7,17 @@ machine's own clock a timer burst (15 ms late, seen on a 2-core CI VM) made a 23
 deadline look like a doubled period. The daemon on the real clock is test_fleet.py's."""
 
 import asyncio
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 import virtual_time
 
+from madrc_offboard.config import controller_params, load_config
+from madrc_offboard.control import core
 from madrc_offboard.supervisor import Phase
 from madrc_offboard.ticker import (
+    FLOATS_BELOW,
     GRACE_S,
     GRACE_WINDOW,
     IDLE_EARLY_S,
@@ -23,6 +26,7 @@ from madrc_offboard.ticker import (
     MAX_GRACE,
     MIN_GAP,
     Ticker,
+    _step_together,
 )
 
 STEP_S = 0.02
@@ -304,3 +308,45 @@ def test_the_watch_of_the_vehicles_on_the_ground_rides_on_the_flying_ones_batche
     assert len(wrong) <= 0.05 * len(instants), [
         (w, [n for t, n in order if round(t, 9) == w]) for w in wrong[:3]
     ]
+
+
+def _core_calls(count: int) -> list[tuple]:
+    """``count`` vehicles' core.step arguments as a vehicle's tick yields them."""
+    params = replace(controller_params(load_config(None)), kalman_alongside=False)
+    calls = []
+    for k in range(count):
+        position = np.array([[0.1 * k, -0.05 * k, -1.0]])
+        state = core.initial_state(params, position)
+        reference = core.Reference(
+            position + np.array([0.3, 0.0, 0.0]), np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3))
+        )
+        measurement = core.Measurement(position, np.ones(1, bool), np.zeros((1, 3)))
+        calls.append((params, state, reference, measurement, None))
+    return calls
+
+
+@pytest.mark.parametrize("count", [3, FLOATS_BELOW + 2])
+def test_a_batchs_core_steps_are_each_vehicles_own_and_a_broken_one_spares_the_others(count):
+    """One by one on floats below FLOATS_BELOW, one core.step above: either way each
+    vehicle gets its own step's result, and a vehicle whose inputs raise gets its error
+    while the others fly on."""
+    calls = _core_calls(count)
+    params, state, reference, _, _ = calls[1]
+    calls[1] = (
+        params,
+        state,
+        reference,
+        core.Measurement(np.zeros((1, 2)), np.ones(1, bool)),
+        None,
+    )
+    results = _step_together([(None, None, call) for call in calls])
+    assert isinstance(results[1], Exception)
+    for k, (call, result) in enumerate(zip(calls, results, strict=True)):
+        if k == 1:
+            continue
+        expected_state, command, telemetry = core.step(*call)
+        np.testing.assert_allclose(
+            result[1], core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-9
+        )
+        np.testing.assert_allclose(result[0].z1, expected_state.z1, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(result[0].history, expected_state.history, rtol=1e-9)
