@@ -301,7 +301,8 @@ def report(result: dict) -> None:
     for w in result["workers"]:
         print(
             f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%} "
-            f"(idle {w['idle_load'] or 0:.0%}), tick {w['tick_ms']} ms, answers "
+            f"(idle {w['idle_load'] or 0:.0%}, on the ground {w.get('ground_load') or 0:.0%}), "
+            f"tick {w['tick_ms']} ms, answers "
             f"{w['capacity']}, {w['ticks'] / max(w['batches'], 1):.1f} ticks a batch, "
             f"batch p50/p99 {w['batch_ms']['p50']}/{w['batch_ms']['p99']} ms, "
             f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "

@@ -9,8 +9,13 @@ Pure decisions over two measurements the worker takes:
   many vehicles it flies or has agreed to fly (``committed``).
 
 The cost of a flying vehicle's tick is learnt from those seconds — the load above the
-idle load (where one was measured), shared among the ticks of the vehicles it flies —
-starting from PRIOR_TICK_S.
+idle load (where one was measured) and the ground load, shared among the ticks of the
+vehicles it flies — starting from PRIOR_TICK_S. The ground load is measured each second
+too: the CPU the worker spent on its vehicles on the ground (reading their datagrams,
+watching them). Learnt from idle seconds alone, it was not known when the take-offs came
+as the worker started: at 100 vehicles on 2 workers, 40 on the ground took 1.4 ms of
+each worker's period, the 10 accepted on each at the prior overran, and 5 of 20 did
+not reach their hover in time.
 A take-off is refused when the load it would bring passes ``service.tick_budget``, when
 the worker could not answer its vehicles within ``service.tick_late_ms`` (``burst_s``),
 or while the worker is overrun, or when the machine has not the CPU to spare for it: the
@@ -89,7 +94,8 @@ class TickBudget:
         self.in_a_row = 0
         self.calm = RECOVERED_S
         self.load = 0.0  # share of a core, smoothed
-        self.idle_load: float | None = None
+        self.idle_load: float | None = None  # with no vehicle committed, less the ground's
+        self.ground_load: float | None = None  # the vehicles on the ground's, smoothed
         self.tick_s = PRIOR_TICK_S
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
@@ -111,6 +117,7 @@ class TickBudget:
         shed_landing: int = 0,
         sheddable: int = 1,
         settled: int | None = None,
+        ground: float | None = None,
     ) -> Verdict:
         """The last second's figures (``spare_cores``: the machine's CPU left idle by
         every process, in cores, when it is known; ``shed_landing``: the vehicles shed
@@ -118,7 +125,12 @@ class TickBudget:
         while they all are still taking off; ``settled``: how many of ``committed`` cost
         their full tick in this second's figures — a take-off accepted SETTLE_S ago or
         less streams, spools up and climbs first, and the machine's CPU it will take is
-        not in the measurement yet); returns what to do about them."""
+        not in the measurement yet; ``ground``: the share of a core of ``load`` spent on
+        the vehicles on the ground); returns what to do about them."""
+        if ground is not None:
+            ground = min(max(ground, 0.0), load)
+            self.note_ground(ground)
+        ground_now = 0.0 if ground is None else ground
         if spare_cores is not None:
             self.note_spare(spare_cores, committed if settled is None else settled)
         ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
@@ -130,10 +142,11 @@ class TickBudget:
             self.flying_for = 0
             if self.seconds <= WARMUP_S:  # start-up's work (links, logs, imports) is not idle
                 return Verdict()
+            base = load - ground_now
             self.idle_load = (
-                load
+                base
                 if self.idle_load is None
-                else self.idle_load + SMOOTHING * (load - self.idle_load)
+                else self.idle_load + SMOOTHING * (base - self.idle_load)
             )
         else:
             self.flying_for += 1
@@ -142,7 +155,7 @@ class TickBudget:
                 # all of the load is the flying vehicles' then (an over-estimate, the
                 # safe side: left at the 0.40 ms prior, the workers of a 150-vehicle run
                 # took 10 each when they could answer 4-6 in time)
-                measured = max(load - (self.idle_load or 0.0), 0.0) / core_ticks
+                measured = max(load - (self.idle_load or 0.0) - ground_now, 0.0) / core_ticks
                 # a load under the idle one measured earlier (vehicles gone, their streams
                 # slowed) reads as free ticks: never below MIN_TICK_S, which divides
                 self.tick_s = max(self.tick_s + SMOOTHING * (measured - self.tick_s), MIN_TICK_S)
@@ -185,6 +198,14 @@ class TickBudget:
                 shed = 1
         return Verdict(transient=True, shed=shed, fields=fields)
 
+    def note_ground(self, ground: float) -> None:
+        """The load of the vehicles on the ground (share of a core), measured."""
+        self.ground_load = (
+            ground
+            if self.ground_load is None
+            else self.ground_load + SMOOTHING * (ground - self.ground_load)
+        )
+
     def note_spare(self, spare_cores: float, measured_committed: int) -> None:
         """The machine's idle CPU (cores), measured with ``measured_committed`` vehicles'
         cost in it."""
@@ -217,36 +238,46 @@ class TickBudget:
         per_vehicle = self.tick_s * self.rate_hz
         return max(1, math.ceil(excess / per_vehicle - 1e-9))
 
-    def projected_load(self, vehicles: int) -> float:
-        return (self.idle_load or 0.0) + vehicles * self.tick_s * self.rate_hz
+    def _base_load(self, leaving: float = 0.0) -> float:
+        """What the worker costs besides its flying vehicles: its own idle load and its
+        vehicles on the ground's (share of a core), ``leaving`` of them taking off."""
+        return (self.idle_load or 0.0) + (self.ground_load or 0.0) * (1.0 - leaving)
 
-    def burst_s(self, vehicles: int) -> float:
+    def projected_load(self, vehicles: int, leaving: float = 0.0) -> float:
+        return self._base_load(leaving) + vehicles * self.tick_s * self.rate_hz
+
+    def burst_s(self, vehicles: int, leaving: float = 0.0) -> float:
         """How long the worker takes to answer a period's samples when they arrive
         together — a fleet behind one emulator or router sends them in one burst, and a
         worker answers them one after another: the vehicles on the ground's share of a
         period (their datagrams are read too) and a tick for each of ``vehicles``. The
-        last one is answered that late: tick_late_ms bounds it."""
-        return (self.idle_load or 0.0) / self.rate_hz + vehicles * self.tick_s
+        last one is answered that late: tick_late_ms bounds it. ``leaving``: the share
+        of the vehicles on the ground that are taking off (their ground load goes)."""
+        return self._base_load(leaving) / self.rate_hz + vehicles * self.tick_s
 
     def capacity(self) -> int:
         """How many vehicles the worker can answer within BURST_SHARE of tick_late_ms."""
         room = BURST_SHARE * self.late_s - self.burst_s(0)
         return max(int(room / self.tick_s + 1e-9), 0)
 
-    def check_takeoff(self, committed: int, more: int) -> None:
+    def check_takeoff(self, committed: int, more: int, on_the_ground: int = 0) -> None:
+        """Refuse (FlightRefused) ``more`` take-offs beside ``committed`` vehicles, of
+        ``on_the_ground`` vehicles on the ground (the ``more`` among them)."""
         if self.overrun:
             raise FlightRefused(self._overrun_reason())
-        load = self.projected_load(committed + more)
+        leaving = min(more / on_the_ground, 1.0) if on_the_ground else 0.0
+        load = self.projected_load(committed + more, leaving)
         if load > self.budget:
             raise FlightRefused(
                 f"this worker cannot serve {_vehicles(committed + more)} at "
                 f"{self.rate_hz:g} Hz: they would need {load:.0%} of a core "
                 f"({1000 * self.tick_s:.2f} ms of CPU a tick each, "
-                f"{'measured' if self.learned else 'before any is measured'}; idle "
-                f"{self.idle_load or 0.0:.0%}) against service.tick_budget {self.budget:.0%} "
+                f"{'measured' if self.learned else 'before any is measured'}; idle and on "
+                f"the ground {self._base_load(leaving):.0%}) against service.tick_budget "
+                f"{self.budget:.0%} "
                 f"(it flies {committed}); add workers or cores"
             )
-        burst = self.burst_s(committed + more)
+        burst = self.burst_s(committed + more, leaving)
         if burst > BURST_SHARE * self.late_s:
             raise FlightRefused(
                 f"this worker cannot answer {_vehicles(committed + more)} within "
@@ -254,7 +285,7 @@ class TickBudget:
                 f"arriving together, take {1000 * burst:.1f} ms to answer "
                 f"({1000 * self.tick_s:.2f} ms a tick each, "
                 f"{'measured' if self.learned else 'before any is measured'}; "
-                f"{1000 * self.burst_s(0):.1f} ms for the vehicles on the ground), past "
+                f"{1000 * self.burst_s(0, leaving):.1f} ms for the vehicles on the ground), past "
                 f"{BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
                 f"{committed}); add workers or cores, or raise service.tick_late_ms"
             )
@@ -293,6 +324,7 @@ class TickBudget:
             "load": round(self.load, 3),
             "machine_spare_cores": None if self.spare_cores is None else round(self.spare_cores, 3),
             "idle_load": None if self.idle_load is None else round(self.idle_load, 3),
+            "ground_load": None if self.ground_load is None else round(self.ground_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
             "capacity": self.capacity(),
             "overruns": self.overruns,

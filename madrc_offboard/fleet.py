@@ -172,15 +172,34 @@ class Fleet:
             a for a in self.agents.values() if a.phase not in NOT_OURS or a.name in self._taking_off
         ]
 
+    def _ground_spent_s(self, before: dict) -> float:
+        """The time spent on the vehicles on the ground since ``before`` was last updated
+        (the time spent on each link, by name, and on the watch, None): reading their
+        links and watching them (a vehicle is counted on the side it is on now: one that
+        took off or landed meanwhile, with all of its second)."""
+        committed = {a.name for a in self._committed()}
+        watched = self.ticker.stats.watch_s
+        spent = watched - before.get(None, watched)
+        before[None] = watched
+        for agent in self.agents.values():
+            busy = agent.link.busy_s
+            if agent.name not in committed:
+                spent += busy - before.get(agent.name, busy)
+            before[agent.name] = busy
+        return spent
+
     async def _watch_budget(self) -> None:
         """Once a second: the budget's verdict on the last second. A sustained overrun
         lands the vehicles it cannot serve, the newest take-off first."""
         cpu_before, wall_before = time.process_time(), time.monotonic()
         machine_before = machine_cpu()
+        ground_before: dict = {}
+        self._ground_spent_s(ground_before)
         while True:
             await asyncio.sleep(BUDGET_EVERY_S)
             cpu, wall = time.process_time(), time.monotonic()
             machine = machine_cpu()
+            ground_s = self._ground_spent_s(ground_before)
             flying = self._committed()
             self._shed &= {a.name for a in flying}
             candidates = self._sheddable(flying)
@@ -192,6 +211,7 @@ class Fleet:
                 len(self._shed),
                 len(candidates),
                 settled,
+                ground_s / max(wall - wall_before, 1e-6),
             )
             cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:
@@ -205,14 +225,21 @@ class Fleet:
                 self._spawn(newest, newest.land())
 
     async def _first_machine_measurement(self) -> None:
-        """Before the budget's first second, the machine's idle CPU over
-        FIRST_MEASUREMENT_S: take-offs asked as the daemon starts are otherwise judged
-        on no measurement (68 of 150 were accepted so, beside a 150-vehicle emulator)."""
-        before = machine_cpu()
+        """Before the budget's first second, the machine's idle CPU and the vehicles on
+        the ground's load over FIRST_MEASUREMENT_S: take-offs asked as the daemon starts
+        are otherwise judged on no measurement (68 of 150 were accepted so, beside a
+        150-vehicle emulator; at 100 vehicles on 2 workers, 10 on each where the 40 on
+        the ground left room for 5)."""
+        before, ground_before = machine_cpu(), {}
+        self._ground_spent_s(ground_before)
+        started = time.monotonic()
         await asyncio.sleep(FIRST_MEASUREMENT_S)
         spare = spare_cores(before, machine_cpu())
         if self.budget.spare_cores is None and spare is not None:
             self.budget.note_spare(spare, 0)
+        if self.budget.ground_load is None:
+            elapsed = max(time.monotonic() - started, 1e-6)
+            self.budget.note_ground(self._ground_spent_s(ground_before) / elapsed)
 
     def _sheddable(self, committed: list[VehicleAgent]) -> list[VehicleAgent]:
         """The vehicles of ``committed`` a shed may land, the newest take-off first: those
@@ -259,9 +286,11 @@ class Fleet:
                     return {"ok": False, "error": "takeoff needs altitude_m, a number"}
                 for agent in targets:  # all or none
                     agent.check_takeoff(float(altitude))
-                if self.budget.spare_cores is None and self._budget_task is not None:
+                unmeasured = self.budget.spare_cores is None or self.budget.ground_load is None
+                if unmeasured and self._budget_task is not None:
                     await self._first_machine_measurement()
-                self.budget.check_takeoff(len(self._committed()), len(targets))
+                committed = len(self._committed())
+                self.budget.check_takeoff(committed, len(targets), len(self.agents) - committed)
                 if not dry_run:
                     for agent in targets:
                         self._taken_off[agent.name] = time.monotonic()

@@ -148,6 +148,7 @@ class VehicleLink:
         self._acks: dict[int, asyncio.Future] = {}
         self._in_progress: set[int] = set()  # commands the vehicle said it is carrying out
         self._loop: asyncio.AbstractEventLoop | None = None
+        self.busy_s = 0.0  # wall time spent reading the link (the tick budget's ground load)
         self.peer = None  # UDP: the vehicle's address, from its HEARTBEAT
         self.peer_heard = -math.inf
         self.signing = signing
@@ -181,6 +182,13 @@ class VehicleLink:
     # --- receiving ----------------------------------------------------------------------
 
     def _readable(self) -> None:
+        started = time.perf_counter()
+        try:
+            self._read_all()
+        finally:
+            self.busy_s += time.perf_counter() - started
+
+    def _read_all(self) -> None:
         while self.connection is not None:
             try:
                 if self._datagrams:  # where it came from, too (pymavlink's recv drops it)

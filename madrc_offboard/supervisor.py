@@ -30,6 +30,7 @@ The rules, in the order they are checked:
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, replace
 from enum import StrEnum
@@ -224,6 +225,7 @@ def supervise(
     return _touchdown(s, replace(watch, oscillation=OscillationWatch()), flight)
 
 
+@functools.lru_cache(maxsize=16)  # asked every flying tick; a vehicle's safety is fixed
 def oscillation_limits(safety: SafetyConfig) -> OscillationLimits:
     return OscillationLimits(
         window_s=safety.oscillation_window_s,
@@ -246,7 +248,14 @@ def _oscillation(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watc
         return replace(watch, oscillation=OscillationWatch()), ()
     limits = oscillation_limits(safety)
     seen, verdict = observe(watch.oscillation, s.clock_s, s.command_tilt_rad, limits)
-    watch = replace(watch, oscillation=seen)
+    # every flying tick: Watch's own constructor, a third of dataclasses.replace's cost
+    watch = Watch(
+        touchdown_since_s=watch.touchdown_since_s,
+        fence_hold_since_s=watch.fence_hold_since_s,
+        oscillation=seen,
+        oscillation_hold_since_s=watch.oscillation_hold_since_s,
+        handed_over=watch.handed_over,
+    )
     if not verdict.tripped:
         return watch, ()
     rms_deg = math.degrees(verdict.tilt_rms_rad)
@@ -282,8 +291,11 @@ def _geofence(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watch, 
             return replace(watch, fence_hold_since_s=None), (Action(Do.BEGIN_LANDING),)
         return watch, ()
     low, high = safety.geofence_min_ned_m, safety.geofence_max_ned_m
-    outside = any(not low[i] <= p[i] <= high[i] for i in range(3))
-    above = s.ground_down_m - p[2] > safety.ceiling_m
+    north, east, down = p.tolist()  # floats: every flying tick
+    outside = not (
+        low[0] <= north <= high[0] and low[1] <= east <= high[1] and low[2] <= down <= high[2]
+    )
+    above = s.ground_down_m - down > safety.ceiling_m
     if not (outside or above):
         return watch, ()
     where = "above the ceiling" if above else "outside the geofence"

@@ -105,6 +105,7 @@ class BatchStats:
     ticks: int = 0
     largest: int = 0
     busy_s: float = 0.0  # wall time inside batches
+    watch_s: float = 0.0  # … of it, watching the vehicles on the ground (the tick budget's)
     # each batch's duration, and how long its most delayed vehicle waited for it (from its
     # sample's arrival or its deadline): the worker's own view of its timing
     batch_ms: Recent = field(default_factory=lambda: Recent(3000))
@@ -276,9 +277,13 @@ class Ticker:
         after the setpoints are out)."""
         started = time.perf_counter()
         late, lag = self._steps(ours, now)
-        idle_lag = self._steps(idle, now)[1] if idle else 0.0
-        seconds = time.perf_counter() - started
         stats = self.stats
+        idle_lag = 0.0
+        if idle:
+            watched = time.perf_counter()
+            idle_lag = self._steps(idle, now)[1]
+            stats.watch_s += time.perf_counter() - watched
+        seconds = time.perf_counter() - started
         ticks = len(ours) + len(idle)
         stats.batches += 1
         stats.ticks += ticks

@@ -245,3 +245,55 @@ def test_a_load_under_the_idle_one_does_not_make_ticks_free():
     assert budget.tick_s >= MIN_TICK_S
     assert budget.figures()["capacity"] > 0
     assert budget.shed_count(0.1) >= 1
+
+
+def test_the_vehicles_on_the_ground_are_measured_while_others_fly():
+    """Take-offs asked as the worker started, beside vehicles on the ground: their load,
+    measured each second (their links read, their watch), is neither a flying vehicle's
+    tick nor free — it takes its share of every period's burst. At 100 vehicles on two
+    workers, 40 on the ground took 1.4 ms of each worker's period."""
+    budget = _budget(0.9, late_ms=5.0)
+    for _ in range(10):  # 10 fly at 0.25 ms a tick; 40 on the ground take 7 % of a core
+        budget.batch(500, 500, 0)
+        budget.second(0.07 + 10 * 50 * 0.00025, 10, None, 0, 1, None, ground=0.07)
+    figures = budget.figures()
+    assert figures["tick_ms"] == pytest.approx(0.25, rel=0.05)  # the flying ones' alone
+    assert figures["ground_load"] == pytest.approx(0.07, rel=0.05)
+    on_the_ground_s = 0.07 / 50  # 1.4 ms of each period
+    assert budget.burst_s(0) == pytest.approx(on_the_ground_s, rel=0.05)
+    fits = int((BURST_SHARE * 0.005 - on_the_ground_s) / budget.tick_s + 1e-9)  # 10
+    assert figures["capacity"] == fits
+    with pytest.raises(FlightRefused, match=r"1\.4 ms for the vehicles on the ground"):
+        budget.check_takeoff(10, fits - 9)
+    # without the ground's measurement, all of it was charged to the flying ticks
+    blind = _budget(0.9, late_ms=5.0)
+    _seconds(blind, 10, 0.07 + 10 * 50 * 0.00025, 10)
+    assert blind.figures()["tick_ms"] == pytest.approx(0.39, rel=0.05)
+
+
+def test_an_idle_second_is_the_workers_own_load_less_the_grounds():
+    budget = _budget(0.9)
+    for _ in range(WARMUP_S + 10):
+        budget.batch(0, 0, 0)
+        budget.second(0.10, 0, None, 0, 1, None, ground=0.06)
+    assert budget.figures()["idle_load"] == pytest.approx(0.04, rel=0.01)
+    assert budget.projected_load(0) == pytest.approx(0.10, rel=0.01)  # not 0.16
+
+
+def test_the_vehicles_taking_off_leave_the_grounds_load():
+    """Take-offs judged on a ground load measured with them still on it: their own share
+    of it goes as they take off, and is not counted twice (as ground and as flying)."""
+    budget = _budget(0.9, late_ms=5.0)
+    budget.note_ground(0.08)  # 40 on the ground: 1.6 ms of each period
+    room_s = BURST_SHARE * 0.005
+    counted_twice = int((room_s - 0.08 / 50) / PRIOR_TICK_S + 1e-9)  # 6
+    assert budget.capacity() == counted_twice
+    # all 40 taking off: none stays on the ground
+    alone = int(room_s / PRIOR_TICK_S + 1e-9)  # 10
+    budget.check_takeoff(0, alone, on_the_ground=alone)
+    with pytest.raises(FlightRefused, match="cannot answer"):
+        budget.check_takeoff(0, alone + 1, on_the_ground=alone + 1)
+    # 7 of 40 leave: the 33 staying take 1.32 ms — 6 fit, 7 do not
+    budget.check_takeoff(0, 6, on_the_ground=40)
+    with pytest.raises(FlightRefused, match=r"1\.3 ms for the vehicles on the ground"):
+        budget.check_takeoff(0, 7, on_the_ground=40)

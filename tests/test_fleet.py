@@ -200,12 +200,19 @@ def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
     def near(rate, hz) -> bool:
         return rate is not None and abs(rate - hz) < 0.1 * hz
 
+    def worker() -> dict:
+        return fleet.daemon.status()["service"]["workers"][0]
+
     try:
         fleet.daemon.wait(lambda: all(near(r, 10) for r in rates().values()), 20, "10 Hz")
         answer = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
         assert answer["ok"], answer
         fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "flying", 60, "v1 flying")
         flying = rates()
+        # v2 on the ground is measured as such: its load is in the budget, not free
+        # and not v1's tick
+        fleet.daemon.wait(lambda: (worker().get("ground_load") or 0) > 0, 10, "ground load")
+        ground = worker()
         fleet.ask({"command": "land", "vehicle": "v1"})
         fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "idle", 60, "v1 landed")
         fleet.daemon.wait(lambda: near(rates()["v1"], 10), 20, "v1 back at 10 Hz")
@@ -213,6 +220,7 @@ def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
     finally:
         fleet.stop()
     assert near(flying["v1"], 50) and near(flying["v2"], 10), flying
+    assert 0 < ground["ground_load"] < ground["load"], ground
     assert near(after["v2"], 10), after
     rows = [r for r in fleet.control("v1") if r["phase"] == "flying"]
     fresh = sum(r["fresh"] == "1" for r in rows)
