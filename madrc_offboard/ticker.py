@@ -26,9 +26,10 @@ The vehicles whose samples are due together are ticked in one batch: the first
 sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
 (a fleet behind one emulator or router arrives as a burst; a lone vehicle waits for
 nothing), and every vehicle due then is in the batch. Each vehicle's
-``tick_steps`` runs up to its core step; the steps of vehicles sharing parameters
-are stacked into one ``core.step`` (the core is vectorised: 100 vehicles cost about
-as much as 2 alone) and each vehicle's state and floats go back to finish its tick.
+``tick_steps`` runs up to its core step; the steps of FLOATS_BELOW or more vehicles
+sharing parameters are stacked into one ``core.step`` (the core is vectorised: 100
+vehicles cost about as much as 2 alone), fewer are stepped one by one on floats
+(``control.one``), and each vehicle's state and floats go back to finish its tick.
 Each batch's cost is measured (``TickBudget``, the daemon's tick budget).
 """
 

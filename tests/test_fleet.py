@@ -103,7 +103,7 @@ def _ramp_figures(fleet: Fleet, k: int) -> dict:
 def test_a_fleet_flies_the_ramp_together(tmp_path):
     """Six vehicles behind one emulator, two workers, one socket: all take off, fly the
     unit ramp and land together; they hold the ramp limits on their own truth, the
-    setpoints keep their period, and each worker steps several vehicles' cores at once."""
+    setpoints keep their period, and each worker ticks several vehicles in one batch."""
     fleet = Fleet(tmp_path, 6, service="workers: 2").start()
     try:
         workers = fleet.daemon.status()["service"]["workers"]
