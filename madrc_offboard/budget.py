@@ -13,9 +13,9 @@ idle load (where one was measured) and the ground load, shared among the ticks o
 vehicles it flies — starting from PRIOR_TICK_S. The ground load is measured each second
 too: the CPU the worker spent on its vehicles on the ground (reading their datagrams,
 watching them). Learnt from idle seconds alone, it was not known when the take-offs came
-as the worker started: at 100 vehicles on 2 workers, 40 on the ground took 1.4 ms of
-each worker's period, the 10 accepted on each at the prior overran, and 5 of 20 did
-not reach their hover in time.
+as the worker started: at 100 vehicles on 2 workers, 40 on the ground took 1.6 ms of
+each worker's period (8 % of a core), the 10 accepted on each at the prior overran, and
+5 of 20 did not reach their hover in time.
 A take-off is refused when the load it would bring passes ``service.tick_budget``, when
 the worker could not answer its vehicles within ``service.tick_late_ms`` (``burst_s``),
 or while the worker is overrun, or when the machine has not the CPU to spare for it: the

@@ -251,24 +251,25 @@ def test_the_vehicles_on_the_ground_are_measured_while_others_fly():
     """Take-offs asked as the worker started, beside vehicles on the ground: their load,
     measured each second (their links read, their watch), is neither a flying vehicle's
     tick nor free — it takes its share of every period's burst. At 100 vehicles on two
-    workers, 40 on the ground took 1.4 ms of each worker's period."""
+    workers, 40 on the ground took 1.6 ms of each worker's period."""
     budget = _budget(0.9, late_ms=5.0)
-    for _ in range(10):  # 10 fly at 0.25 ms a tick; 40 on the ground take 7 % of a core
+    for _ in range(10):  # 10 fly at 0.25 ms a tick; 40 on the ground take 8 % of a core
         budget.batch(500, 500, 0)
-        budget.second(0.07 + 10 * 50 * 0.00025, 10, None, 0, 1, None, ground=0.07)
+        budget.second(0.08 + 10 * 50 * 0.00025, 10, None, 0, 1, None, ground=0.08)
     figures = budget.figures()
     assert figures["tick_ms"] == pytest.approx(0.25, rel=0.05)  # the flying ones' alone
-    assert figures["ground_load"] == pytest.approx(0.07, rel=0.05)
-    on_the_ground_s = 0.07 / 50  # 1.4 ms of each period
+    assert figures["ground_load"] == pytest.approx(0.08, rel=0.05)
+    on_the_ground_s = 0.08 / 50  # 1.6 ms of each period
     assert budget.burst_s(0) == pytest.approx(on_the_ground_s, rel=0.05)
-    fits = int((BURST_SHARE * 0.005 - on_the_ground_s) / budget.tick_s + 1e-9)  # 10
+    fits = int((BURST_SHARE * 0.005 - on_the_ground_s) / budget.tick_s + 1e-9)  # 9
     assert figures["capacity"] == fits
-    with pytest.raises(FlightRefused, match=r"1\.4 ms for the vehicles on the ground"):
+    budget.check_takeoff(0, fits)
+    with pytest.raises(FlightRefused, match=r"1\.6 ms for the vehicles on the ground"):
         budget.check_takeoff(10, fits - 9)
     # without the ground's measurement, all of it was charged to the flying ticks
     blind = _budget(0.9, late_ms=5.0)
-    _seconds(blind, 10, 0.07 + 10 * 50 * 0.00025, 10)
-    assert blind.figures()["tick_ms"] == pytest.approx(0.39, rel=0.05)
+    _seconds(blind, 10, 0.08 + 10 * 50 * 0.00025, 10)
+    assert blind.figures()["tick_ms"] == pytest.approx(0.41, rel=0.05)
 
 
 def test_an_idle_second_is_the_workers_own_load_less_the_grounds():

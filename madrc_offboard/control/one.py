@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .core import ControllerState
+from .core import EFFECTIVENESS_RANGE, ControllerState
+from .thrust_map import ROTOR_COMMAND_MAX
 
 TWO_PI = 2.0 * math.pi
-EFFECTIVENESS_LOW, EFFECTIVENESS_HIGH = 0.5, 2.0  # core.EFFECTIVENESS_RANGE
 
 
 @dataclass(frozen=True)
@@ -176,7 +176,7 @@ def step(params, gains_: Gains, state, reference, measurement):
     if params.estimate_thrust_effectiveness:  # core.thrust_effectiveness
         vertical = thrusts[0] * math.cos(attitude[0]) * math.cos(attitude[1])
         effectiveness = 1.0 - z3[2] / max(vertical, 1e-6)
-        effectiveness = min(max(effectiveness, EFFECTIVENESS_LOW), EFFECTIVENESS_HIGH)
+        effectiveness = min(max(effectiveness, EFFECTIVENESS_RANGE[0]), EFFECTIVENESS_RANGE[1])
     else:
         effectiveness = 1.0
     drag = params.drag_per_s
@@ -220,7 +220,7 @@ def step(params, gains_: Gains, state, reference, measurement):
         if reference.accel_ned_m_s2 is None
         else reference.accel_ned_m_s2[0].tolist()
     )
-    velocity_target, law_accel = [], []
+    law_accel = []  # the velocity target v* is not logged: not kept
     for axis in range(3):
         target = td_velocity[axis] + gains_.kp[axis] * _fal(
             td_position[axis] - predicted_position[axis],
@@ -228,7 +228,6 @@ def step(params, gains_: Gains, state, reference, measurement):
             gains_.delta_m[axis],
             gains_.law_slope[axis],
         )
-        velocity_target.append(target)
         law_accel.append(
             gains_.kv[axis] * (target - predicted_velocity[axis])
             + gains_.feedforward[axis] * td_accel[axis]
@@ -305,7 +304,7 @@ def _mavlink_thrust(params, specific: float) -> float:
     per_rotor = specific * model.mass_kg / curve.rotor_count
     radicand = curve.b_n * curve.b_n + 4.0 * curve.a_n * (per_rotor - curve.c_n)
     rotor_command = (-curve.b_n + math.sqrt(max(radicand, 0.0))) / (2.0 * curve.a_n)
-    return min(max(rotor_command, 0.0), 2.0) / 2.0
+    return min(max(rotor_command, 0.0), ROTOR_COMMAND_MAX) / ROTOR_COMMAND_MAX
 
 
 def _quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
