@@ -14,6 +14,7 @@ from structlog.testing import capture_logs
 from madrc_offboard import reference, vehicle
 from madrc_offboard.clock import TickClock
 from madrc_offboard.config import parse_config
+from madrc_offboard.control import one
 from madrc_offboard.mission import parse_mission
 from madrc_offboard.vehicle import Ending, FlightRefused, Phase, VehicleAgent
 
@@ -37,10 +38,10 @@ def _broken(*args, **kwargs):
     raise RuntimeError("a bug in the core")
 
 
-def _fly_then_break(emulator: Emulator, monkeypatch, target, name: str, on_tick=None):
-    """Take off, then replace ``target.name`` by a function that raises; back once the
-    flight has ended and the vehicle is disarmed (the autopilot's landing). Returns the
-    agent and the structlog events."""
+def _fly_then_break(emulator: Emulator, monkeypatch, targets, name: str, on_tick=None):
+    """Take off, then replace ``target.name`` by a function that raises, for each of
+    ``targets``; back once the flight has ended and the vehicle is disarmed (the
+    autopilot's landing). Returns the agent and the structlog events."""
 
     async def run() -> VehicleAgent:
         agent = _agent(emulator)
@@ -48,7 +49,8 @@ def _fly_then_break(emulator: Emulator, monkeypatch, target, name: str, on_tick=
         await _connected(agent)
         try:
             await agent.takeoff(1.0)
-            monkeypatch.setattr(target, name, _broken)
+            for target in targets:
+                monkeypatch.setattr(target, name, _broken)
             await wait_until(lambda: agent.ending is not None, 10, "the flight to end")
             await wait_until(lambda: not agent.armed, 60, "the autopilot's landing to disarm")
         finally:
@@ -74,7 +76,7 @@ def test_a_core_that_raises_every_tick_hands_the_vehicle_to_its_landing(tmp_path
     agent, logs = _fly_then_break(
         emulator,
         monkeypatch,
-        vehicle.core,
+        [vehicle.core, one],  # the step on arrays, and the lone vehicle's on floats
         "step",
         on_tick=lambda a: heard.append((str(a.phase), a.counters["failed_ticks"])),
     )
@@ -128,7 +130,7 @@ def test_a_crashed_tick_loop_is_said_and_lands(tmp_path, monkeypatch):
     and the vehicle goes to the autopilot's landing; before, the task died silently and
     `stop()` swallowed its exception."""
     emulator = Emulator(tmp_path, "alpha")
-    agent, logs = _fly_then_break(emulator, monkeypatch, TickClock, "vehicle_ticks_due")
+    agent, logs = _fly_then_break(emulator, monkeypatch, [TickClock], "vehicle_ticks_due")
     assert agent.ending == Ending.FAILED and "loop crashed" in agent.ending_reason
     crash = next(e for e in logs if e["event"] == "loop_crashed")
     assert crash["log_level"] == "critical" and "a bug in the core" in crash["error"]

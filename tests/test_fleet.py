@@ -318,8 +318,12 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
 def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
     """One vehicle costs more than a 5 % budget once it flies: each second over it is
     said and counted (status, STATUS line); after three in a row it is landed by our
-    controller, and no take-off is taken until the worker has recovered."""
-    fleet = Fleet(tmp_path, 2, service="workers: 1, tick_budget: 0.05")
+    controller, and no take-off is taken until the worker has recovered. It flies the
+    P-P law, on ``core.step``: on floats (control/one.py) the MADRC vehicle costs 3-4.6 %
+    of a core, too close to the 2 % a take-off is judged on before its cost is known."""
+    fleet = Fleet(
+        tmp_path, 2, service="workers: 1, tick_budget: 0.05", config="controller: {law: pp}\n"
+    )
     fleet.start()
     try:
         answer = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
