@@ -208,6 +208,7 @@ def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
         answer = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
         assert answer["ok"], answer
         fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "flying", 60, "v1 flying")
+        time.sleep(2.0)  # a hover's worth of ticks for the log (landed at once: 0-2 rows)
         flying = rates()
         # v2 on the ground is measured as such: its load is in the budget, not free
         # and not v1's tick
@@ -224,7 +225,7 @@ def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
     assert near(after["v2"], 10), after
     rows = [r for r in fleet.control("v1") if r["phase"] == "flying"]
     fresh = sum(r["fresh"] == "1" for r in rows)
-    assert fresh > 0.9 * len(rows), (fresh, len(rows))  # each tick had its own sample
+    assert len(rows) > 50 and fresh > 0.9 * len(rows), (fresh, len(rows))  # each its sample
 
 
 def test_a_takeoff_whose_stream_stays_at_the_idle_rate_is_refused(tmp_path):
