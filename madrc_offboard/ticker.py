@@ -405,11 +405,13 @@ def step_alone(call: tuple) -> tuple:
 
 
 def _step_together(group: list) -> list:
-    """The core steps of ``group`` (same parameters), in one call when there are
-    FLOATS_BELOW or more: each vehicle's (state, floats) as ``step_alone`` gives them,
-    or the exception its step raised."""
+    """The core steps of ``group`` (same parameters), in one call when there are several —
+    FLOATS_BELOW or more where the steps would go on floats (``step_alone``): each
+    vehicle's (state, floats) as ``step_alone`` gives them, or the exception its step
+    raised."""
     calls = [call for _, _, call in group]
-    if len(calls) < FLOATS_BELOW:
+    on_floats = one.gains(calls[0][0]) is not None and all(call[4] is None for call in calls)
+    if len(calls) == 1 or (on_floats and len(calls) < FLOATS_BELOW):
         return _step_together_alone(calls)
     params = calls[0][0]
     excitations = [call[4] for call in calls]

@@ -310,9 +310,9 @@ def test_the_watch_of_the_vehicles_on_the_ground_rides_on_the_flying_ones_batche
     ]
 
 
-def _core_calls(count: int) -> list[tuple]:
+def _core_calls(count: int, **changes) -> list[tuple]:
     """``count`` vehicles' core.step arguments as a vehicle's tick yields them."""
-    params = replace(controller_params(load_config(None)), kalman_alongside=False)
+    params = replace(controller_params(load_config(None)), kalman_alongside=False, **changes)
     calls = []
     for k in range(count):
         position = np.array([[0.1 * k, -0.05 * k, -1.0]])
@@ -350,3 +350,22 @@ def test_a_batchs_core_steps_are_each_vehicles_own_and_a_broken_one_spares_the_o
         )
         np.testing.assert_allclose(result[0].z1, expected_state.z1, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(result[0].history, expected_state.history, rtol=1e-9)
+
+
+def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):
+    """The P-P law is not on floats: three vehicles of it are one core.step of N = 3, not
+    three of N = 1 (175 µs each)."""
+    calls = _core_calls(3, law="pp")
+    sizes = []
+    step = core.step
+
+    def counted(params, state, *rest):
+        sizes.append(state.z1.shape[0])
+        return step(params, state, *rest)
+
+    monkeypatch.setattr(core, "step", counted)
+    results = _step_together([(None, None, call) for call in calls])
+    assert sizes == [3]
+    for call, result in zip(calls, results, strict=True):
+        _, command, telemetry = step(*call)
+        np.testing.assert_allclose(result[1], core.sent_and_logged(command, telemetry)[0])
