@@ -93,16 +93,19 @@ def test_a_position_dropout_freezes_the_mission_and_resumes_from_the_vehicle(tmp
 
 def test_a_position_dropout_while_landing_lands(tmp_path):
     """Positions stop for 1 s during the descent: level hold, then the landing goes on
-    from where the vehicle is, touches down and disarms."""
+    from where the vehicle is, touches down and disarms. The dropout starts 7.0 s after
+    arming, about 1.4 s into the descent (which lasts 2.7 s, and starts a few hundred ms
+    earlier or later with the arming's round trip): at 7.5 s a loaded CI run touched
+    down 0.2 s into the dropout, before safety.stale_position_s (0.3 s) began the hold."""
     flight = fly_mission(
         tmp_path,
         HOVER.replace("8.0", "1.0"),
         scenario="autopilot:\n  dropouts_from: arming\n"
-        "  position_dropouts: [{start_s: 7.5, duration_s: 1.0}]\n",
+        "  position_dropouts: [{start_s: 7.0, duration_s: 1.0}]\n",
     )
     assert flight.returncode == 0, flight.stderr
     landing_s = flight.phase_start("landing")
-    dropout_s = _armed_at(flight) + 7.5
+    dropout_s = _armed_at(flight) + 7.0
     assert landing_s < dropout_s, (landing_s, dropout_s)
     phases = [r["phase"] for r in flight.control]
     held = phases.index("stale_hold")
