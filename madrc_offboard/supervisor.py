@@ -248,14 +248,7 @@ def _oscillation(s: Situation, watch: Watch, safety: SafetyConfig) -> tuple[Watc
         return replace(watch, oscillation=OscillationWatch()), ()
     limits = oscillation_limits(safety)
     seen, verdict = observe(watch.oscillation, s.clock_s, s.command_tilt_rad, limits)
-    # every flying tick: Watch's own constructor, 1.2 µs where dataclasses.replace takes 1.9
-    watch = Watch(
-        touchdown_since_s=watch.touchdown_since_s,
-        fence_hold_since_s=watch.fence_hold_since_s,
-        oscillation=seen,
-        oscillation_hold_since_s=watch.oscillation_hold_since_s,
-        handed_over=watch.handed_over,
-    )
+    watch = replace(watch, oscillation=seen)
     if not verdict.tripped:
         return watch, ()
     rms_deg = math.degrees(verdict.tilt_rms_rad)

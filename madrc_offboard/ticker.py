@@ -388,18 +388,23 @@ class Ticker:
             slot.intervals.clear()
 
 
+def _float_gains(call: tuple):
+    """``control.one``'s gains for a step of ``call`` (its ``core.step`` arguments), or
+    None where the floats do not serve it (another law or estimator, an excitation)."""
+    return one.gains(call[0]) if call[4] is None else None
+
+
 def step_alone(call: tuple) -> tuple:
     """One vehicle's core step (``call``: its ``core.step`` arguments): its next state and
     its command and estimates as floats (``core.sent_and_logged``), as a vehicle's
     ``tick_steps`` takes them back: on floats (``control.one``) where it serves the
     tick — 35 µs where ``core.step`` takes 175 µs for one vehicle — else ``core.step``."""
-    params, state, reference, measurement, excitation = call
-    if excitation is None:
-        gains = one.gains(params)
-        if gains is not None:
-            result = one.step(params, gains, state, reference, measurement)
-            if result is not None:
-                return result
+    gains = _float_gains(call)
+    if gains is not None:
+        params, state, reference, measurement, _ = call
+        result = one.step(params, gains, state, reference, measurement)
+        if result is not None:
+            return result
     state, command, telemetry = core.step(*call)
     return state, core.sent_and_logged(command, telemetry)[0]
 
@@ -410,7 +415,7 @@ def _step_together(group: list) -> list:
     vehicle's (state, floats) as ``step_alone`` gives them, or the exception its step
     raised."""
     calls = [call for _, _, call in group]
-    on_floats = one.gains(calls[0][0]) is not None and all(call[4] is None for call in calls)
+    on_floats = all(_float_gains(call) is not None for call in calls)
     if len(calls) == 1 or (on_floats and len(calls) < FLOATS_BELOW):
         return _step_together_alone(calls)
     params = calls[0][0]
