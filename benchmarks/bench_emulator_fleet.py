@@ -11,7 +11,9 @@ per step (``cpu_s``: busy time also counts being descheduled, by this pilot or
 anything else on the machine); with them the outside-view latency and setpoint
 period it measured (which include this pilot's own cost).
 
-Prints figures; asserts nothing. `python benchmarks/bench_emulator_fleet.py [M ...]`.
+Prints figures; asserts nothing.
+`python benchmarks/bench_emulator_fleet.py [--phase-groups G] [M ...]` (G: the
+emulator's, passed on; its default steps a fleet in 5 phase groups).
 """
 
 from __future__ import annotations
@@ -182,17 +184,18 @@ def _percentile_of(timings: list[dict], key: str, field: str) -> float | None:
     return max(values) if values else None
 
 
-def main(fleets: tuple[int, ...] = FLEETS) -> None:
+def main(fleets: tuple[int, ...] = FLEETS, extra: tuple[str, ...] = ()) -> None:
     print(
-        f"emulator --vehicles M, real time, {SIM_SECONDS:.0f} simulated s, a lean pilot "
-        "answering every 50 Hz position (bring-up, climb to 1 m, hover):"
+        f"emulator --vehicles M {' '.join(extra)}, real time, {SIM_SECONDS:.0f} simulated s, "
+        "a lean pilot answering every 50 Hz position (bring-up, climb to 1 m, hover):"
     )
     print(
         "     M  busy µs/vehicle-step  busy ms/step  cpu ms/step  busy_speed_x  speed_x  "
         "armed  worst latency p50/p99 ms  worst period p99 ms  gaps>40ms"
     )
     for count in fleets:
-        s = run(count)
+        groups = extra and ("--phase-groups", str(min(int(extra[1]), count)))
+        s = run(count, extra=groups)
         timings = s["timing"] if isinstance(s["timing"], list) else [s["timing"]]
         busy_s = s["sim_s"] / s["busy_speed_x"]
         per_step_ms = 1000.0 * busy_s / s["steps"]
@@ -210,4 +213,10 @@ def main(fleets: tuple[int, ...] = FLEETS) -> None:
 
 if __name__ == "__main__":
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-    main(tuple(int(a) for a in sys.argv[1:]) or FLEETS)
+    arguments = sys.argv[1:]
+    extra: tuple[str, ...] = ()
+    if "--phase-groups" in arguments:  # passed on: 1, every position of a step in one burst
+        at = arguments.index("--phase-groups")
+        extra = tuple(arguments[at : at + 2])
+        del arguments[at : at + 2]
+    main(tuple(int(a) for a in arguments) or FLEETS, extra)

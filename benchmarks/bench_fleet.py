@@ -5,7 +5,7 @@ For each M: ``emulator --vehicles M`` (one process, consecutive UDP ports, syste
 takes off through the control socket, flies the packaged unit ramp and lands, all
 together. Printed per M:
 - the daemon's CPU (its process and its workers, from /proc) per vehicle, over the
-  flight, in % of a core;
+  flight, in % of a core, and the emulator's, for all its vehicles;
 - the outside view, from the emulator (kernel receive stamps): position sent →
   setpoint received, p50 over all vehicles' samples and the worst vehicle's p99;
   the setpoint period's worst p99; the longest gap and the gaps over 40 ms;
@@ -14,11 +14,14 @@ together. Printed per M:
 The take-offs are asked one by one: what the tick budget refuses is counted, with the
 first refusal's reason (150 asked: the overload). Prints figures; asserts nothing.
 
-On one 2-core machine the emulator's M vehicles share the cores the daemon flies them
-from, each period's burst of positions meeting the workers' batches; ``--emulator-nice
-10`` runs it at a lower priority, as vehicles with CPUs of their own would not compete.
+The emulator steps its vehicles in its default phase groups (vehicle k in group k mod 5,
+4 ms apart, as PX4 SITL's instances stream at phases of their own); ``--phase-groups 1``
+sends every position of a period in one burst, the worst case. On one 2-core machine the
+emulator's M vehicles share the cores the daemon flies them from; ``--emulator-nice 10``
+runs it at a lower priority, as vehicles with CPUs of their own would not compete.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [--emulator-nice 10] [1 10 50 100 150]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_fleet.py [--emulator-nice 10]
+        [--phase-groups G] [1 10 50 100 150]
 """
 
 from __future__ import annotations
@@ -66,7 +69,12 @@ def _children(pid: int) -> list[int]:
 
 class Run:
     def __init__(
-        self, vehicles: int, directory: Path, service: str = "", emulator_nice: int = 0
+        self,
+        vehicles: int,
+        directory: Path,
+        service: str = "",
+        emulator_nice: int = 0,
+        phase_groups: int | None = None,
     ) -> None:
         self.vehicles = vehicles
         self.directory = directory
@@ -99,6 +107,7 @@ class Run:
                 str(directory / "truth.csv"),
                 "--timing-out",
                 str(self.timing_path),
+                *(["--phase-groups", str(phase_groups)] if phase_groups else []),
             ],
             stderr=subprocess.DEVNULL,
             preexec_fn=(lambda: os.nice(emulator_nice)) if emulator_nice else None,
@@ -179,13 +188,15 @@ def _meets(figures: dict | None) -> bool:
     )
 
 
-def fly(vehicles: int, emulator_nice: int = 0, service: str = "") -> dict:
+def fly(
+    vehicles: int, emulator_nice: int = 0, service: str = "", phase_groups: int | None = None
+) -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
             tmp = Path(keep) / f"M{vehicles}"
             tmp.mkdir(parents=True, exist_ok=True)
-        run = Run(vehicles, Path(tmp), service, emulator_nice)
+        run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups)
         refused: list[str] = []
         workers: list[dict] = []
         hovering: set[str] = set()
@@ -235,6 +246,7 @@ def fly(vehicles: int, emulator_nice: int = 0, service: str = "") -> dict:
             except RuntimeError:
                 pass  # the missions are asked all the same: their refusals are counted
             cpu_before, wall_before = _cpu_s(pids), time.monotonic()
+            emulator_before = _cpu_s([run.emulator.pid])
             hovering = {v["name"] for v in run.status() if v["phase"] == "flying"}
             missions_refused = []
             for name in accepted:
@@ -253,7 +265,9 @@ def fly(vehicles: int, emulator_nice: int = 0, service: str = "") -> dict:
                 240,
                 "landed",
             )
-            cpu = (_cpu_s(pids) - cpu_before) / (time.monotonic() - wall_before)
+            wall = time.monotonic() - wall_before
+            cpu = (_cpu_s(pids) - cpu_before) / wall
+            emulator_cpu = (_cpu_s([run.emulator.pid]) - emulator_before) / wall
         finally:
             timing = run.stop()
         scores = {name: _score(run, k, name) for k, name in enumerate(run.names) if name in flying}
@@ -262,6 +276,7 @@ def fly(vehicles: int, emulator_nice: int = 0, service: str = "") -> dict:
             "accepted": len(accepted),
             "refused": refused[:1],
             "cpu_per_vehicle": cpu / len(accepted),
+            "emulator_cpu": emulator_cpu,
             "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
             "scores": scores,
             "workers": workers,
@@ -290,7 +305,8 @@ def report(result: dict) -> None:
 
     print(
         f"M={result['vehicles']:>3}  flown {result['accepted']:>3}  "
-        f"CPU/vehicle {100 * result['cpu_per_vehicle']:5.2f} % of a core  "
+        f"CPU/vehicle {100 * result['cpu_per_vehicle']:5.2f} % of a core "
+        f"(emulator {100 * result['emulator_cpu']:.0f} %)  "
         f"latency p50 {latency_p50:5.2f} ms, worst p99 {latency_p99:5.2f} ms  "
         f"period worst p99 {period_p99:5.2f} ms  longest gap {gap:5.1f} ms ({gaps} > 40 ms)  "
         f"ramp limits held {held}/{len(result['scores'])} "
@@ -302,8 +318,9 @@ def report(result: dict) -> None:
         print(
             f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%} "
             f"(idle {w['idle_load'] or 0:.0%}, on the ground {w.get('ground_load') or 0:.0%}), "
-            f"tick {w['tick_ms']} ms, answers "
-            f"{w['capacity']}, {w['ticks'] / max(w['batches'], 1):.1f} ticks a batch, "
+            f"tick {w['tick_ms']} ms, answers {w['capacity']} (answered in "
+            f"{w.get('answer_ms')} ms at p99), {w['ticks'] / max(w['batches'], 1):.1f} ticks a "
+            "batch, "
             f"batch p50/p99 {w['batch_ms']['p50']}/{w['batch_ms']['p99']} ms, "
             f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "
             f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}"
@@ -334,9 +351,17 @@ def main() -> None:
         help="the daemon's service settings, YAML flow (default: %(default)r — the vehicles "
         "on the ground stream at 10 Hz; '' for the defaults)",
     )
+    parser.add_argument(
+        "--phase-groups",
+        type=int,
+        metavar="G",
+        help="the emulator's --phase-groups: its vehicles step in G phases of the period "
+        "(default: the emulator's, min(M, 5); 1: every position in one burst)",
+    )
     arguments = parser.parse_args()
     for vehicles in arguments.fleets:
-        report(fly(vehicles, arguments.emulator_nice, arguments.service))
+        groups = min(arguments.phase_groups, vehicles) if arguments.phase_groups else None
+        report(fly(vehicles, arguments.emulator_nice, arguments.service, groups))
 
 
 if __name__ == "__main__":

@@ -57,6 +57,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(0..M-1) on the --connect port + k with system id --sysid + k (default: 1)",
     )
     link.add_argument(
+        "--phase-groups",
+        type=int,
+        metavar="G",
+        help="with --vehicles M: step the vehicles in G groups, each 1/G of a period after "
+        "the one before (vehicle k in group k mod G), as vehicles with clocks of their own "
+        "sample at phases of their own; 1: all at once, one burst a period (default: "
+        "min(M, 5), 4 ms apart, as PX4 SITL's instances on their 4 ms clocks; 1 with "
+        "--lockstep)",
+    )
+    link.add_argument(
         "--sysid",
         type=int,
         default=1,
@@ -211,6 +221,7 @@ def main(args: argparse.Namespace) -> int:
             vehicles=args.vehicles,
             timing_path=args.timing_out,
             signing_key=args.signing_key,
+            phase_groups=args.phase_groups,
         )
     except ValueError as error:
         raise ConfigError("command line", None, str(error)) from None

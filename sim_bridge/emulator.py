@@ -96,6 +96,15 @@ STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 ENGAGED_S = 0.5  # lockstep waits for a controller that sent a setpoint this recently
 NOISE_BLOCK = 1000  # noise samples drawn at a time
+# a fleet's vehicles step in this many phases of the period by default, 4 ms apart: PX4
+# SITL's instances are processes of their own, each streaming at its own phase on its
+# 4 ms clock (SIH: 250 Hz), and vehicles with clocks of their own sample at their own.
+# Stepped all at once, a fleet's positions went out in one burst that met the
+# controller's workers and this process on the same cores at the same instant (40
+# vehicles: latency p99 25.6 ms, 65 gaps over 40 ms; in 5 phases 11.6 ms, 8 gaps). Each
+# group's plant step costs 0.2-0.35 ms, cold: 10 groups, 2 ms apart, took 22 % of a core
+# more than one
+PHASE_GROUPS = 5
 DATAGRAM_BYTES = 1400  # frames that fall due together share a datagram up to this size
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; SCM_TIMESTAMPNS is the same
 TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec (64-bit Linux)
@@ -134,6 +143,9 @@ class EmulatorOptions:
     vehicles: int = 1  # vehicle k: port + k, system id system_id + k
     timing_path: Path | None = None
     signing_key: Path | None = None  # sign, and ignore what is not signed with it
+    # a fleet's vehicles step in this many groups, each a 1/G of a period after the one
+    # before (vehicle k in group k mod G); None: min(M, PHASE_GROUPS), 1 in lockstep
+    phase_groups: int | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
@@ -154,6 +166,20 @@ class EmulatorOptions:
             raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s}")
+        if self.phase_groups is not None:
+            if not 1 <= self.phase_groups <= self.vehicles:
+                raise ValueError(
+                    f"--phase-groups must be 1..{self.vehicles} (the vehicles), "
+                    f"got {self.phase_groups}"
+                )
+            if self.lockstep and self.phase_groups > 1:
+                raise ValueError("--phase-groups > 1 needs real time: lockstep steps all at once")
+
+    @property
+    def groups(self) -> int:
+        if self.phase_groups is not None:
+            return self.phase_groups
+        return 1 if self.lockstep else min(self.vehicles, PHASE_GROUPS)
 
 
 PORTED_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
@@ -289,6 +315,7 @@ class Vehicle:
                 raise ConfigError("--signing-key", str(options.signing_key), error.reason) from None
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
+        self.group = 0  # its phase group (``Emulator``)
         try:
             self.truth = (
                 TruthLog(truth_path, max(1, round(1.0 / params.step_s))) if truth_path else None
@@ -544,9 +571,28 @@ class Vehicle:
         }
 
 
+@dataclass
+class PhaseGroup:
+    """Vehicles stepped together: one plant of their N, at its own phase of the period
+    (``offset_s`` after the first group's steps, in wall time)."""
+
+    members: list[int]  # indices into Emulator.vehicles
+    params: plant.PlantParams
+    gusts: list  # (start_s, end_s, params in the gust)
+    state: plant.PlantState
+    offset_s: float
+    position_noise: np.ndarray
+    attitude_noise: np.ndarray
+    noise_index: np.ndarray
+    rows: np.ndarray
+    steps: int = 0
+    sim_s: float = 0.0
+
+
 class Emulator:
-    """M vehicles (``options.vehicles``) from one process: one plant of N = M vehicles,
-    stepped once per control period for all, and a ``Vehicle`` shell for each."""
+    """M vehicles (``options.vehicles``) from one process: the plant of each phase group
+    (``options.groups``; one in lockstep) stepped once per control period for all its
+    vehicles, and a ``Vehicle`` shell for each."""
 
     def __init__(self, scenario: Scenario, options: EmulatorOptions) -> None:
         self.scenario = scenario
@@ -554,24 +600,7 @@ class Emulator:
         count = options.vehicles
         urls = fleet_urls(options.connect, count)
         self.vehicle_params = plant_params(scenario)  # one vehicle: each autopilot's own
-        self.params = dataclasses.replace(self.vehicle_params, vehicles=count)
-        self.step_s = self.params.step_s
-        initial = scenario.initial
-        self.state = plant.initial_state(
-            self.params, initial.position_ned_m, math.radians(initial.yaw_deg), hovering=False
-        )
-        # a gust is the constant disturbance plus the gust's, for its window (all vehicles)
-        base = np.asarray(scenario.disturbance.accel_ned_m_s2)
-        self.gusts = [
-            (
-                g.start_s,
-                g.start_s + g.duration_s,
-                dataclasses.replace(
-                    self.params, disturbance_accel_m_s2=tuple(base + g.accel_ned_m_s2)
-                ),
-            )
-            for g in scenario.disturbance.gusts
-        ]
+        self.step_s = self.vehicle_params.step_s
         # vehicle k's noise, uplink and downlink seeds are children 3k..3k+2 of the
         # scenario's seed: vehicle 0 of a fleet gets what a lone vehicle gets
         seeds = np.random.SeedSequence(scenario.noise.seed).spawn(3 * count)
@@ -610,82 +639,134 @@ class Emulator:
         # the vehicles whose uplink can hold a datagram back (latency, reordering): each
         # wake-up delivers what has fallen due (a fault-free link never holds one)
         self.delaying = [v for v in self.vehicles if not v.uplink.transparent]
-        self.rows = np.arange(count)
-        self.position_noise = np.empty((NOISE_BLOCK, count, 3))
-        self.attitude_noise = np.empty((NOISE_BLOCK, count, 2))
-        self.noise_index = np.zeros(count, dtype=int)
+        count_groups = options.groups
+        self.groups = [
+            self._group(list(range(g, count, count_groups)), g * self.step_s / count_groups)
+            for g in range(count_groups)
+        ]
+        self.group_of = [0] * count  # vehicle k's group, and its row in the group's plant
+        self.row_of = [0] * count
+        for g, group in enumerate(self.groups):
+            for row, k in enumerate(group.members):
+                self.group_of[k], self.row_of[k] = g, row
+                self.vehicles[k].group = g
         for k in range(count):
             self._draw_noise(k)
-        self.sim_s = 0.0
-        self.steps = 0
         self.stop_requested = False
         self.idle_s = 0.0  # wall time spent waiting for the link
-        self._observe()
+        for group in self.groups:
+            self._observe(group)
         self.poller = _Poller([v.fd for v in self.vehicles])
+
+    def _group(self, members: list[int], offset_s: float) -> PhaseGroup:
+        n = len(members)
+        params = dataclasses.replace(self.vehicle_params, vehicles=n)
+        initial = self.scenario.initial
+        # a gust is the constant disturbance plus the gust's, for its window (all vehicles)
+        base = np.asarray(self.scenario.disturbance.accel_ned_m_s2)
+        gusts = [
+            (
+                g.start_s,
+                g.start_s + g.duration_s,
+                dataclasses.replace(params, disturbance_accel_m_s2=tuple(base + g.accel_ned_m_s2)),
+            )
+            for g in self.scenario.disturbance.gusts
+        ]
+        return PhaseGroup(
+            members,
+            params,
+            gusts,
+            plant.initial_state(
+                params, initial.position_ned_m, math.radians(initial.yaw_deg), hovering=False
+            ),
+            offset_s,
+            np.empty((NOISE_BLOCK, n, 3)),
+            np.empty((NOISE_BLOCK, n, 2)),
+            np.zeros(n, dtype=int),
+            np.arange(n),
+        )
+
+    @property
+    def sim_s(self) -> float:
+        """The simulated time of the first group (the others are a step behind at most)."""
+        return self.groups[0].sim_s
+
+    @property
+    def steps(self) -> int:
+        return self.groups[0].steps
 
     # --- noise and the plant --------------------------------------------------------------
 
     def _draw_noise(self, k: int) -> None:
         """Vehicle k's next block of noise, from its own generator."""
         vehicle = self.vehicles[k]
+        group, row = self.groups[self.group_of[k]], self.row_of[k]
         position, attitude = plant.draw_noise(vehicle.noise_rng, self.vehicle_params, NOISE_BLOCK)
-        self.position_noise[:, k] = position[:, 0]
-        self.attitude_noise[:, k] = attitude[:, 0]
-        self.noise_index[k] = 0
+        group.position_noise[:, row] = position[:, 0]
+        group.attitude_noise[:, row] = attitude[:, 0]
+        group.noise_index[row] = 0
 
-    def _observe(self) -> None:
+    def _observe(self, group: PhaseGroup) -> None:
         out = plant.observe(
-            self.params, self.state, self.position_noise[self.noise_index, self.rows]
+            group.params, group.state, group.position_noise[group.noise_index, group.rows]
         )
-        for k, vehicle in enumerate(self.vehicles):
-            vehicle.view = VehicleView(
-                out.position_ned_m[k],
-                out.velocity_ned_m_s[k],
-                out.attitude_rad[k],
-                bool(out.on_ground[k]),
+        for row, k in enumerate(group.members):
+            self.vehicles[k].view = VehicleView(
+                out.position_ned_m[row],
+                out.velocity_ned_m_s[row],
+                out.attitude_rad[row],
+                bool(out.on_ground[row]),
             )
 
-    def step(self) -> None:
-        """One control period: the autopilots decide, the plant moves all, telemetry goes out."""
-        count = len(self.vehicles)
+    def step(self, group: PhaseGroup | None = None) -> None:
+        """One control period of ``group`` (None: every group, as in lockstep): its
+        autopilots decide, the plant moves its vehicles, their telemetry goes out."""
+        for one in self.groups if group is None else (group,):
+            self._step(one)
+
+    def _step(self, group: PhaseGroup) -> None:
+        count = len(group.members)
         commands = np.empty((5, count))
-        for k, vehicle in enumerate(self.vehicles):
-            if vehicle.control(self.sim_s):
+        sim_s = group.sim_s
+        for row, k in enumerate(group.members):
+            vehicle = self.vehicles[k]
+            if vehicle.control(sim_s):
                 # each flight's noise starts afresh at arming, from the seed and the flight's
                 # number: how long the vehicle idled first (wall time, before a lockstep
                 # client engaged) does not change what a flight sees — lockstep flights repeat
                 vehicle.noise_rng = np.random.default_rng(vehicle.noise_seed.spawn(1)[0])
                 self._draw_noise(k)
             a = vehicle.actuation
-            commands[:, k] = (a.roll_rad, a.pitch_rad, a.yaw_rad, a.thrust, a.armed)
+            commands[:, row] = (a.roll_rad, a.pitch_rad, a.yaw_rad, a.thrust, a.armed)
         command = plant.PlantCommand(
             commands[0], commands[1], commands[2], commands[3], commands[4] != 0.0
         )
-        params = next((p for start, end, p in self.gusts if start <= self.sim_s < end), self.params)
-        self.state = plant.step(
-            params, self.state, command, self.attitude_noise[self.noise_index, self.rows]
+        params = next((p for start, end, p in group.gusts if start <= sim_s < end), group.params)
+        group.state = plant.step(
+            params, group.state, command, group.attitude_noise[group.noise_index, group.rows]
         )
-        self.steps += 1
-        self.sim_s = self.steps * self.step_s
-        self.noise_index += 1
-        for k in np.flatnonzero(self.noise_index >= NOISE_BLOCK):
-            self._draw_noise(int(k))
-        self._observe()
-        for k, vehicle in enumerate(self.vehicles):
-            vehicle.report(self.sim_s, self.state, k)
+        group.steps += 1
+        group.sim_s = group.steps * self.step_s
+        group.noise_index += 1
+        for row in np.flatnonzero(group.noise_index >= NOISE_BLOCK):
+            self._draw_noise(group.members[int(row)])
+        self._observe(group)
+        for row, k in enumerate(group.members):
+            self.vehicles[k].report(group.sim_s, group.state, row)
 
     # --- the loop -------------------------------------------------------------------------
 
     def _take(self, ready_fds) -> None:
         """Read the vehicles whose sockets are ready; deliver what their uplinks held back."""
         for fd in ready_fds:
-            self.by_fd[fd].read(self.sim_s)
+            vehicle = self.by_fd[fd]
+            vehicle.read(self.groups[vehicle.group].sim_s)
         if not self.delaying:
             return
         ready = set(ready_fds)
         for vehicle in self.delaying:
             if vehicle.fd not in ready and vehicle.uplink.holds_back:
-                vehicle.deliver(self.sim_s)
+                vehicle.deliver(self.groups[vehicle.group].sim_s)
 
     def _wait(self, timeout_s: float) -> None:
         waited_from = time.perf_counter()
@@ -698,18 +779,26 @@ class Emulator:
         sim_s = self.sim_s
         return [v for v in self.vehicles if not v.answered and v.engaged(sim_s)]
 
+    def _done(self) -> bool:
+        duration = self.options.duration_s
+        return duration is not None and min(g.sim_s for g in self.groups) >= duration
+
     def run(self) -> dict:
         started = time.perf_counter()
         cpu_started = time.process_time()
         period = self.step_s / (self.options.speed or 1.0)
         ceiling = self.options.speed is not None  # in lockstep too: no faster than --speed
         next_step = started + period
+        # in real time, group g steps g/G of a period after group 0
+        group_next = [
+            started + period + g.offset_s / (self.options.speed or 1.0) for g in self.groups
+        ]
         for vehicle in self.vehicles:
             vehicle.send(vehicle.autopilot.heartbeat(), self.sim_s)
             vehicle.flush(self.sim_s)
         try:
             while not self.stop_requested:
-                if self.options.duration_s is not None and self.sim_s >= self.options.duration_s:
+                if self._done():
                     break
                 if self.options.lockstep and any(v.engaged(self.sim_s) for v in self.vehicles):
                     waited_from = time.perf_counter()
@@ -739,14 +828,17 @@ class Emulator:
                         # silent starts from now, not from a wall clock the simulation
                         # ran ahead of (40× in lockstep: it froze for as long as it led)
                         next_step = time.perf_counter() + period
+                    group_next = [next_step] * len(self.groups)
                     continue
+                g = min(range(len(self.groups)), key=group_next.__getitem__)
                 now = time.perf_counter()
-                if now < next_step:
-                    self._wait(next_step - now)
+                if now < group_next[g]:
+                    self._wait(group_next[g] - now)
                     continue
-                self.step()
+                self.step(self.groups[g])
                 # late by over a step (a stall, or leaving lockstep): no catch-up burst
-                next_step = max(next_step + period, time.perf_counter() - period)
+                group_next[g] = max(group_next[g] + period, time.perf_counter() - period)
+                next_step = min(group_next)
         finally:
             self.poller.close()
             for vehicle in self.vehicles:

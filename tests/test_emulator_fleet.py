@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import random
+import select
 import socket
 import subprocess
 import time
@@ -20,6 +21,7 @@ from madrc_offboard.demo import ephemeral_ports, free_udp_ports
 from madrc_offboard.mavlink import mavlink, parse_datagram
 from madrc_offboard.mavlink import pack as pymavlink_pack
 from sim_bridge import wire
+from sim_bridge.emulator import datagram_message_ids
 from sim_bridge.timing import LinkTiming, SampleRing
 
 POSITION = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -147,6 +149,71 @@ def test_slower_streams_of_a_fleet_start_in_turn(tmp_path):
         assert set(np.diff(series[1:])) == {100}, series
     phases = [round((series[-1] % 100) / 20) % 5 for series in stamps]
     assert sorted(phases) == [0, 1, 2, 3, 4], stamps
+
+
+def _position_phases_ms(clients: list[ScriptedClient], seconds: float) -> list[float]:
+    """Each client's positions' arrival (wall clock), as the median phase after the first
+    client's nearest arrival before it, in ms within the 20 ms period."""
+    arrivals: list[list[float]] = [[] for _ in clients]
+    sockets = {c.conn.port.fileno(): k for k, c in enumerate(clients)}
+    started = time.monotonic()
+    while time.monotonic() - started < seconds:
+        ready, _, _ = select.select(list(sockets), [], [], 0.05)
+        now = time.monotonic()
+        for fd in ready:
+            k = sockets[fd]
+            data = clients[k].conn.port.recv(65535)
+            if POSITION in datagram_message_ids(data):
+                arrivals[k].append(now)
+    first = np.array(arrivals[0])
+    phases = []
+    for series in arrivals:
+        assert len(series) > 25 * seconds, [len(a) for a in arrivals]
+        before = first[np.searchsorted(first, series[5:], side="right") - 1]
+        phases.append(float(np.median((np.array(series[5:]) - before) * 1000.0 % 20.0)))
+    return phases
+
+
+@pytest.mark.parametrize(("groups", "expected_ms"), [(2, [0, 10, 0, 10]), (1, [0, 0, 0, 0])])
+def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
+    """Vehicle k steps in group k mod G, each group 1/G of a period after the one before
+    (PX4 SITL's instances, processes of their own, stream at phases of their own);
+    --phase-groups 1 sends every vehicle's position in one burst."""
+    clients = _consecutive_clients(4)
+    try:
+        flags = ("--vehicles", "4", "--phase-groups", str(groups))
+        with emulator(clients[0].port, *flags) as run:
+            for k, c in enumerate(clients):
+                c.target_system = k + 1
+                c.wait(lambda c=c: c.heartbeat() is not None, 10)
+            for c in clients:
+                assert c.set_rate(POSITION, 50) == ACCEPTED
+            phases = _position_phases_ms(clients, 1.5)
+    finally:
+        for c in clients:
+            c.close()
+    assert run.process.returncode == 0, run.stderr
+    for phase, expected in zip(phases, expected_ms, strict=True):
+        # circular distance within the period: a burst's order puts some just before 20
+        assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (("--vehicles", "3", "--phase-groups", "4"), "--phase-groups must be 1..3"),
+        (("--vehicles", "3", "--phase-groups", "2", "--lockstep"), "needs real time"),
+    ],
+)
+def test_phase_groups_the_fleet_cannot_have_are_refused(flags, message):
+    done = subprocess.run(
+        [str(EXECUTABLE), "emulator", *flags, "--duration", "0.1"],
+        capture_output=True,
+        text=True,
+        timeout=30,
+    )
+    assert done.returncode == 2
+    assert message in done.stderr
 
 
 def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_path):
