@@ -48,6 +48,10 @@ from .supervisor import NOT_OURS
 
 log = structlog.get_logger("madrc_offboard")
 
+# what a vehicle's tick_steps yields once its setpoint is out: the rest (its log row) may
+# wait for the other vehicles of the batch to be answered
+SENT = object()
+
 GATHER_S = 0.002  # a sample waits at most this long for the others due with it
 LATE_GAP = 0.5  # × the period: after a deadline's tick, a sample sooner is the late one
 BURST = 1.25  # ticks in hand at most: a sample's jitter (PX4 stamps: 16-24 ms) is answered
@@ -118,7 +122,9 @@ class Ticker:
         self.step_s = step_s
         self.slots: dict[int, Slot] = {}  # by id(agent), in the order they were added
         self.stats = BatchStats()
-        self.on_batch = None  # the daemon's hook after each batch: (ticks, flown, late)
+        # the daemon's hook after each batch: (ticks, flown, late, answer_s — when the last
+        # vehicle flown was answered after the sample or deadline it waited longest for)
+        self.on_batch = None
         self.late_s = math.inf  # a tick later than this after its sample or deadline is late
         self._loop: asyncio.AbstractEventLoop | None = None
         self._timer: asyncio.TimerHandle | None = None
@@ -278,6 +284,7 @@ class Ticker:
         after the setpoints are out)."""
         started = time.perf_counter()
         late, lag = self._steps(ours, now)
+        answer_s = lag + time.perf_counter() - started if ours else None
         stats = self.stats
         idle_lag = 0.0
         if idle:
@@ -293,14 +300,21 @@ class Ticker:
         stats.batch_ms.append(1000.0 * seconds)
         stats.lag_ms.append(1000.0 * max(lag, idle_lag))
         if self.on_batch is not None:
-            self.on_batch(ticks, len(ours), late)
+            self.on_batch(ticks, len(ours), late, answer_s)
 
     def _steps(self, due: list[Slot], now: float) -> tuple[int, float]:
         """Each slot's tick, their core steps together; how many were late, and the
-        most delayed one's wait (from its sample's arrival or its deadline)."""
+        most delayed one's wait (from its sample's arrival or its deadline).
+
+        The setpoints go out first, the log rows after them all (``SENT``). Fewer than
+        FLOATS_BELOW due, a vehicle whose step goes on floats is stepped and answered
+        as soon as its own tick has its arguments: the first one's setpoint does not wait
+        for the others' supervisors and references."""
         waiting = []  # (slot, its steps, its core.step arguments)
+        sent = []  # (slot, its steps): the rest of its tick, after every setpoint is out
         late = 0
         lag = 0.0
+        one_by_one = len(due) < FLOATS_BELOW
         for slot in due:
             ours = slot.agent.phase not in NOT_OURS
             sample = slot.agent.telemetry.sample
@@ -315,7 +329,13 @@ class Ticker:
             self._advance(slot, now)
             steps = slot.agent.tick_steps(True, True)
             try:
-                waiting.append((slot, steps, next(steps)))
+                call = next(steps)
+                if call is not SENT:
+                    if not (one_by_one and _float_gains(call) is not None):
+                        waiting.append((slot, steps, call))
+                        continue
+                    call = steps.send(step_alone(call))
+                sent.append((slot, steps))
             except StopIteration:
                 slot.agent.tick_done()
             except Exception as error:
@@ -329,10 +349,18 @@ class Ticker:
                     if isinstance(result, Exception):
                         raise result
                     steps.send(result)
+                    sent.append((slot, steps))
                 except StopIteration:
                     slot.agent.tick_done()
                 except Exception as error:
                     slot.agent.tick_failed(error)
+        for slot, steps in sent:
+            try:
+                next(steps)
+            except StopIteration:
+                slot.agent.tick_done()
+            except Exception as error:
+                slot.agent.tick_failed(error)
         return late, lag
 
     def _refilled(self, slot: Slot, now: float) -> float:
@@ -354,19 +382,20 @@ class Ticker:
         slot.kept_deadline = not slot.answer
         self._refilled(slot, now)
         slot.tokens -= 1.0
-        if slot.answer:
+        if slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
+            # its next phase point, past this one's: a watch run up to IDLE_EARLY_S
+            # before its time must not find it due again when that time comes (nor a
+            # sample taken to be answered before a kill)
+            soonest = now + IDLE_EARLY_S + LATE_GAP * self.step_s
+            slot.deadline_s = (
+                soonest + IDLE_PERIOD_S - (soonest - slot.idle_phase_s) % IDLE_PERIOD_S
+            )
+        elif slot.answer:
             sample = slot.agent.telemetry.sample
             arrived = sample.arrived if sample is not None else now
             slot.answered_arrival_s = arrived
             slot.deadline_s = max(
                 arrived + self.step_s + slot.grace_s, now + LATE_GAP * self.step_s
-            )
-        elif slot.agent.phase in NOT_OURS:  # nothing sent: the supervisor's watch, slower
-            # its next phase point, past this one's: a watch run up to IDLE_EARLY_S
-            # before its time must not find it due again when that time comes
-            soonest = now + IDLE_EARLY_S + LATE_GAP * self.step_s
-            slot.deadline_s = (
-                soonest + IDLE_PERIOD_S - (soonest - slot.idle_phase_s) % IDLE_PERIOD_S
             )
         else:
             slot.deadline_s += self.step_s

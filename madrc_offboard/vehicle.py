@@ -50,7 +50,7 @@ from .reference import Shaper
 from .signing import KeyFileError, Signing, TimestampStore, read_key, timestamp_path
 from .supervisor import AIRBORNE, NOT_OURS, Action, Do, Ending, Phase, Situation, Watch, supervise
 from .telemetry import News, Sample, Telemetry
-from .ticker import Ticker, step_alone
+from .ticker import SENT, Ticker, step_alone
 
 __all__ = ["Ending", "FlightRefused", "Phase", "Sample", "VehicleAgent", "replace_connect"]
 
@@ -575,7 +575,9 @@ class VehicleAgent:
         steps = self.tick_steps(use_sample, send)
         try:
             call = next(steps)
-            steps.send(step_alone(call))
+            if call is not SENT:
+                steps.send(step_alone(call))
+            next(steps)  # the rest, after the setpoint went out
         except StopIteration:
             pass
         except Exception as error:
@@ -610,7 +612,9 @@ class VehicleAgent:
     def tick_steps(self, use_sample: bool = True, send: bool = True):
         """One control period, as a generator: it yields the arguments of its
         ``core.step`` (when the phase flies the core) and takes back what the step
-        returned, so that a ``Ticker`` can step many vehicles' cores in one call.
+        returned, so that a ``Ticker`` can step many vehicles' cores in one call; then,
+        with the setpoint sent, it yields SENT before its log row (the ``Ticker`` sends
+        a batch's setpoints before it writes their rows).
         ``send=False``: a period that has already passed on the vehicle (clock: vehicle,
         catching up) — the core steps, but nothing is sent, and the predictor remembers
         the command the vehicle really flew then, the last one."""
@@ -663,6 +667,9 @@ class VehicleAgent:
         self.last_command = (roll, pitch, yaw, thrust)
         self._ticked()
         if self.flight is not None:
+            # the setpoint is out: the log row waits for the others' (a batch's vehicles
+            # are answered before any row of theirs is formatted, 25 µs each)
+            yield SENT
             self._log_row(now, fresh, sample, roll, pitch, yaw, thrust, estimates, latency)
 
     def _wake_waiters(self) -> None:

@@ -25,6 +25,7 @@ from madrc_offboard.ticker import (
     LATE_GAP,
     MAX_GRACE,
     MIN_GAP,
+    SENT,
     Ticker,
     _step_together,
 )
@@ -369,3 +370,85 @@ def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):
     for call, result in zip(calls, results, strict=True):
         _, command, telemetry = step(*call)
         np.testing.assert_allclose(result[1], core.sent_and_logged(command, telemetry)[0])
+
+
+@pytest.mark.parametrize("count", [3, FLOATS_BELOW + 2])
+def test_a_batchs_setpoints_all_go_out_before_its_log_rows(count):
+    """A vehicle's tick yields SENT once its setpoint is out, and the batch's log rows
+    (25 µs each) wait for every setpoint. Below FLOATS_BELOW, each vehicle on floats is
+    answered as soon as its own tick has its arguments, before the next one's begins."""
+    events = []
+    calls = _core_calls(count)
+
+    class Stepped(_Vehicle):
+        def __init__(self, k: int) -> None:
+            super().__init__()
+            self.k = k
+
+        def tick_steps(self, use_sample: bool, send: bool):
+            events.append(("begun", self.k))
+            state, floats = yield calls[self.k]
+            assert len(floats) == 29 and state.z1.shape == (1, 3)
+            events.append(("sent", self.k))
+            yield SENT
+            events.append(("logged", self.k))
+
+    vehicles = [Stepped(k) for k in range(count)]
+
+    async def run() -> None:
+        ticker = Ticker(STEP_S)
+        for vehicle in vehicles:
+            ticker.add(vehicle)
+        ticker._steps(list(ticker.slots.values()), asyncio.get_running_loop().time())
+
+    virtual_time.run(run())
+    kinds = [kind for kind, _ in events]
+    assert kinds.count("sent") == kinds.count("logged") == count
+    assert max(i for i, e in enumerate(kinds) if e == "sent") < kinds.index("logged")
+    if count < FLOATS_BELOW:  # begun, sent, begun, sent, …, then the rows
+        assert kinds == ["begun", "sent"] * count + ["logged"] * count
+    else:  # every tick to its arguments, one core step, the setpoints, the rows
+        assert kinds == ["begun"] * count + ["sent"] * count + ["logged"] * count
+
+
+def test_a_vehicle_killed_between_its_sample_and_its_tick_waits_for_its_watch(monkeypatch):
+    """A kill (phase no longer ours) after a sample was taken to be answered, before the
+    batch runs: the batch leaves it to the 10 Hz watch, and its unanswered sample must
+    not make it due again at once — a timer due 'at the sample' would run the loop for
+    nothing, without end (the clock does not move)."""
+    vehicle = _Vehicle()
+    runs = []
+    run_batch = Ticker._run
+
+    def counted(self) -> None:
+        runs.append(asyncio.get_running_loop().time())
+        if len(runs) > 1000:
+            raise AssertionError("the ticker runs without end")
+        run_batch(self)
+
+    monkeypatch.setattr(Ticker, "_run", counted)
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        ticker = Ticker(STEP_S)
+        ticker.add(vehicle)
+        for _ in range(3):  # flying: each sample answered
+            await asyncio.sleep(STEP_S)
+            vehicle.telemetry.sample = _Sample(loop.time())
+            ticker.sample_arrived(vehicle)
+        await asyncio.sleep(0.001)
+        vehicle.telemetry.sample = _Sample(loop.time())
+        ticker.sample_arrived(vehicle)
+        vehicle.phase = Phase.IDLE  # killed before the batch runs
+        killed = loop.time()
+        await asyncio.sleep(0.5)
+        ticker.remove(vehicle)
+        return killed
+
+    killed = virtual_time.run(run())
+    # its last sample's tick, then the watch's 10 Hz (5 over 0.5 s)
+    after = [t for t, _ in vehicle.ticks if t >= killed]
+    assert 4 <= len(after) <= 8, after
+    watched = [t for t in after if t > killed + STEP_S]
+    assert np.diff(watched).min() >= IDLE_PERIOD_S - IDLE_EARLY_S - 1e-9, after
+    assert len([t for t in runs if t >= killed]) < 20, runs
