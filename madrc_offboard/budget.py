@@ -17,13 +17,15 @@ as the worker started: at 100 vehicles on 2 workers, 40 on the ground took 1.6 m
 each worker's period (8 % of a core), the 10 accepted on each at the prior overran, and
 5 of 20 did not reach their hover in time.
 A take-off is refused when the load it would bring passes ``service.tick_budget``, when
-the worker could not answer its vehicles within ``service.tick_late_ms`` (``burst_s``),
-or while the worker is overrun, or when the machine has not the CPU to spare for it: the
-cores left idle by every process on it (an emulator, a GCS, the other workers), shared
-among the workers, less what the vehicles accepted since the last measurement will
-take. The budget is a share of one core; on a machine whose cores are busy elsewhere a
-worker gets less than that, and its vehicles were all degraded (150 asked on 2 cores
-beside a 100-vehicle emulator: 68 accepted, every one overran).
+the worker could not answer its vehicles within ``service.tick_late_ms`` — by the model
+of a period's samples arriving together (``burst_s``) or by how late its vehicles are
+answered, measured (``answered_s``) — or while the worker is overrun, or when the
+machine has not the CPU to spare for it: the cores left idle by every process on it (an
+emulator, a GCS, the other workers), shared among the workers, less what the vehicles
+accepted since the last measurement will take. The budget is a share of one core; on a
+machine whose cores are busy elsewhere a worker gets less than that, and its vehicles
+were all degraded (150 asked on 2 cores beside a 100-vehicle emulator: 68 accepted,
+every one overran).
 
 A second with late ticks past LATE_SHARE (and LATE_MIN), or a load past the budget,
 is an overrun: said (a transient one) and counted;
@@ -69,6 +71,7 @@ RECOVERED_S = 5  # seconds without an overrun before new missions are taken agai
 # of service.tick_late_ms a period's burst of ticks may take: the rest is the margin for
 # the loop's other work and the machine's hiccups
 BURST_SHARE = 0.8
+ANSWER_QUANTILE = 0.99  # of a second's batches' answer times: the one a take-off is judged on
 
 
 @dataclass(frozen=True)
@@ -103,11 +106,22 @@ class TickBudget:
         self.cause: str | None = None  # of the last sustained overrun: load, machine, late
         self.learned = False
         self.seconds = 0  # measured so far
+        self.answers: list[float] = []  # this second's batches' answer times (s)
+        # how late the vehicles flying are answered, measured (ANSWER_QUANTILE of a
+        # second's batches; a rise taken at once, a fall smoothed), with how many of
+        # them costing their full tick in it
+        self.answer_s: float | None = None
+        self.answer_vehicles = 0
 
-    def batch(self, ticks: int, core_ticks: int, late: int) -> None:
+    def batch(self, ticks: int, core_ticks: int, late: int, answer_s: float | None = None) -> None:
+        """A batch of ``ticks``, ``core_ticks`` of them of vehicles we fly, ``late`` of
+        them late; ``answer_s``: when the last of its vehicles we fly was answered, after
+        the sample or deadline it waited longest for (None: none flown)."""
         self.ticks += ticks
         self.core_ticks += core_ticks
         self.late += late
+        if answer_s is not None:
+            self.answers.append(answer_s)
 
     def second(
         self,
@@ -135,11 +149,13 @@ class TickBudget:
             self.note_spare(spare_cores, committed if settled is None else settled)
         ticks, core_ticks, late = self.ticks, self.core_ticks, self.late
         self.ticks = self.core_ticks = self.late = 0
+        answers, self.answers = self.answers, []
         self.late_ticks += late
         self.load += SMOOTHING * (load - self.load)
         self.seconds += 1
         if committed == 0:
             self.flying_for = 0
+            self.answer_s, self.answer_vehicles = None, 0
             if self.seconds <= WARMUP_S:  # start-up's work (links, logs, imports) is not idle
                 return Verdict()
             base = load - ground_now
@@ -160,6 +176,8 @@ class TickBudget:
                 # slowed) reads as free ticks: never below MIN_TICK_S, which divides
                 self.tick_s = max(self.tick_s + SMOOTHING * (measured - self.tick_s), MIN_TICK_S)
                 self.learned = True
+            if self.flying_for > LEARNED_AFTER_S and answers:
+                self._note_answers(answers, committed if settled is None else settled)
         overrun = late > max(LATE_SHARE * ticks, LATE_MIN) or load > self.budget
         if not overrun:
             self.in_a_row = 0
@@ -197,6 +215,28 @@ class TickBudget:
             else:  # one, and judged again once it is down
                 shed = 1
         return Verdict(transient=True, shed=shed, fields=fields)
+
+    def _note_answers(self, answers: list[float], vehicles: int) -> None:
+        """A second's batches' answer times, ``vehicles`` flying at their full cost: the
+        model of ``burst_s`` (every sample at once, a tick each) is checked against what
+        happened — the machine's other processes, the worker's other work and its
+        hiccups are in this one (at 100 vehicles on 2 workers, the 6 each accepted by the
+        model were answered 6.8 ms late at p99, past the 5 ms they were accepted for)."""
+        answers.sort()
+        worst = answers[int(ANSWER_QUANTILE * (len(answers) - 1))]
+        if self.answer_s is None or worst > self.answer_s:
+            self.answer_s = worst
+        else:
+            self.answer_s += SMOOTHING * (worst - self.answer_s)
+        self.answer_vehicles = vehicles
+
+    def answered_s(self, vehicles: int) -> float | None:
+        """How late ``vehicles`` flying would be answered, from the measurement: each one
+        more than were measured a tick later (it may join the slowest batch); None before
+        a measurement."""
+        if self.answer_s is None:
+            return None
+        return self.answer_s + (vehicles - self.answer_vehicles) * self.tick_s
 
     def note_ground(self, ground: float) -> None:
         """The load of the vehicles on the ground (share of a core), measured."""
@@ -256,9 +296,15 @@ class TickBudget:
         return self._base_load(leaving) / self.rate_hz + vehicles * self.tick_s
 
     def capacity(self) -> int:
-        """How many vehicles the worker can answer within BURST_SHARE of tick_late_ms."""
+        """How many vehicles the worker can answer within BURST_SHARE of tick_late_ms: by
+        the model (``burst_s``) and, once measured, by how late it answers its vehicles
+        (``answered_s``) — the fewer."""
         room = BURST_SHARE * self.late_s - self.burst_s(0)
-        return max(int(room / self.tick_s + 1e-9), 0)
+        modelled = max(int(room / self.tick_s + 1e-9), 0)
+        if self.answer_s is None:
+            return modelled
+        measured = self.answer_vehicles + (BURST_SHARE * self.late_s - self.answer_s) / self.tick_s
+        return max(min(modelled, math.floor(measured + 1e-9)), 0)
 
     def check_takeoff(self, committed: int, more: int, on_the_ground: int = 0) -> None:
         """Refuse (FlightRefused) ``more`` take-offs beside ``committed`` vehicles, of
@@ -287,6 +333,17 @@ class TickBudget:
                 f"{'measured' if self.learned else 'before any is measured'}; "
                 f"{1000 * self.burst_s(0, leaving):.1f} ms for the vehicles on the ground), past "
                 f"{BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
+                f"{committed}); add workers or cores, or raise service.tick_late_ms"
+            )
+        answered = self.answered_s(committed + more)
+        if answered is not None and answered > BURST_SHARE * self.late_s:
+            raise FlightRefused(
+                f"this worker cannot answer {_vehicles(committed + more)} within "
+                f"service.tick_late_ms ({1000 * self.late_s:g} ms): its "
+                f"{_vehicles(self.answer_vehicles)} flying are answered "
+                f"{1000 * self.answer_s:.1f} ms after their samples (p99, measured), "
+                f"{1000 * answered:.1f} ms with {more} more at {1000 * self.tick_s:.2f} ms a "
+                f"tick, past {BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
                 f"{committed}); add workers or cores, or raise service.tick_late_ms"
             )
         if self.spare_cores is None:
@@ -327,6 +384,7 @@ class TickBudget:
             "ground_load": None if self.ground_load is None else round(self.ground_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
             "capacity": self.capacity(),
+            "answer_ms": None if self.answer_s is None else round(1000 * self.answer_s, 3),
             "overruns": self.overruns,
             "late_ticks": self.late_ticks,
             "shed": self.shed,

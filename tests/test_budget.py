@@ -298,3 +298,36 @@ def test_the_vehicles_taking_off_leave_the_grounds_load():
     budget.check_takeoff(0, 6, on_the_ground=40)
     with pytest.raises(FlightRefused, match=r"1\.3 ms for the vehicles on the ground"):
         budget.check_takeoff(0, 7, on_the_ground=40)
+
+
+def test_a_takeoff_is_refused_when_the_vehicles_flying_are_answered_late():
+    """The model of a period's burst accepts what a tick each would answer in time; how
+    late the vehicles flying are answered is measured too (the machine's other processes
+    and the worker's other work are in it): past BURST_SHARE of tick_late_ms, a take-off
+    is refused with the measured figure, and the capacity says how many fit by it. At 100
+    vehicles on 2 workers, the 6 each the model accepted were answered 6.8 ms late."""
+    budget = _budget(0.9, late_ms=5.0)
+    _seconds(budget, 5, 0.02, 0)
+    for _ in range(30):  # 6 fly at 0.3 ms a tick; a second's batches in 3 ms but one
+        for k in range(50):
+            budget.batch(6, 6, 0, 0.003 if k else 0.009)
+        budget.second(0.02 + 6 * 50 * 0.0003, 6, None, 0, 1, 6)
+    figures = budget.figures()
+    assert figures["answer_ms"] == pytest.approx(3.0)  # the p99, not the one hiccup
+    # the model: room for (4.0 − 0.4) / 0.3 = 12; the measurement: 6 + (4.0 − 3.0) / 0.3
+    assert figures["capacity"] == 9
+    budget.check_takeoff(6, 3)
+    with pytest.raises(FlightRefused, match=r"answered 3\.0 ms after their samples") as e:
+        budget.check_takeoff(6, 4)
+    assert "it answers 9 (it flies 6)" in str(e.value)
+    # a second answered late counts at once; calm ones bring it down smoothly
+    for _ in range(50):
+        budget.batch(6, 6, 0, 0.0045)
+    budget.second(0.02 + 6 * 50 * 0.0003, 6, None, 0, 1, 6)
+    assert budget.figures()["answer_ms"] == pytest.approx(4.5)
+    assert budget.figures()["capacity"] == 4  # fewer than it flies: nothing more fits
+    with pytest.raises(FlightRefused, match=r"answered 4\.5 ms"):
+        budget.check_takeoff(6, 1)
+    _seconds(budget, 1, 0.02, 0)  # they landed: the measurement was of them
+    assert budget.figures()["answer_ms"] is None
+    budget.check_takeoff(0, 6)
