@@ -13,7 +13,7 @@ period it measured (which include this pilot's own cost).
 
 Prints figures; asserts nothing.
 `python benchmarks/bench_emulator_fleet.py [--phase-groups G] [M ...]` (G: the
-emulator's, passed on; its default steps a fleet in 5 phase groups).
+emulator's, passed on, at most M; its default, 1, steps a fleet all at once).
 """
 
 from __future__ import annotations

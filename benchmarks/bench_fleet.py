@@ -14,9 +14,9 @@ together. Printed per M:
 The take-offs are asked one by one: what the tick budget refuses is counted, with the
 first refusal's reason (150 asked: the overload). Prints figures; asserts nothing.
 
-The emulator steps its vehicles in its default phase groups (vehicle k in group k mod 5,
-4 ms apart, as PX4 SITL's instances stream at phases of their own); ``--phase-groups 1``
-sends every position of a period in one burst, the worst case. On one 2-core machine the
+The emulator sends every vehicle's position of a period in one burst, the worst case;
+``--phase-groups 5`` steps them in 5 groups 4 ms apart (vehicle k in group k mod 5), as
+PX4 SITL's instances stream at phases of their own. On one 2-core machine the
 emulator's M vehicles share the cores the daemon flies them from; ``--emulator-nice 10``
 runs it at a lower priority, as vehicles with CPUs of their own would not compete.
 
@@ -275,7 +275,7 @@ def fly(
             "vehicles": vehicles,
             "accepted": len(accepted),
             "refused": refused[:1],
-            "cpu_per_vehicle": cpu / len(accepted),
+            "cpu_per_vehicle": cpu / max(len(accepted), 1),
             "emulator_cpu": emulator_cpu,
             "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
             "scores": scores,
@@ -291,6 +291,10 @@ def _mission_json() -> dict:
 
 def report(result: dict) -> None:
     timing = result["timing"]
+    if not timing:  # nothing flown: the refusal says why
+        print(f"M={result['vehicles']:>3}  flown   0", flush=True)
+        print(f"       refused {result['vehicles']}: {(result['refused'] or ['?'])[0]}")
+        return
     latency_p50 = np.median([t["latency_ms"]["p50"] for t in timing if t["latency_ms"]["p50"]])
     latency_p99 = max(t["latency_ms"]["p99"] or 0.0 for t in timing)
     period_p99 = max(t["setpoint_period_ms"]["p99"] or 0.0 for t in timing)
@@ -356,7 +360,7 @@ def main() -> None:
         type=int,
         metavar="G",
         help="the emulator's --phase-groups: its vehicles step in G phases of the period "
-        "(default: the emulator's, min(M, 5); 1: every position in one burst)",
+        "(default: 1, every position of a period in one burst; at most M)",
     )
     arguments = parser.parse_args()
     for vehicles in arguments.fleets:

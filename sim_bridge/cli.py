@@ -59,12 +59,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     link.add_argument(
         "--phase-groups",
         type=int,
+        default=1,
         metavar="G",
         help="with --vehicles M: step the vehicles in G groups, each 1/G of a period after "
         "the one before (vehicle k in group k mod G), as vehicles with clocks of their own "
-        "sample at phases of their own; 1: all at once, one burst a period (default: "
-        "min(M, 5), 4 ms apart, as PX4 SITL's instances on their 4 ms clocks; 1 with "
-        "--lockstep)",
+        "sample at phases of their own (5: 4 ms apart, as PX4 SITL's instances on their "
+        "4 ms clocks); 1: all at once, one burst a period, the worst case (default: 1; "
+        "real time only)",
     )
     link.add_argument(
         "--sysid",

@@ -96,15 +96,6 @@ STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 ATTITUDE_ID = mavlink.MAVLINK_MSG_ID_ATTITUDE
 ENGAGED_S = 0.5  # lockstep waits for a controller that sent a setpoint this recently
 NOISE_BLOCK = 1000  # noise samples drawn at a time
-# a fleet's vehicles step in this many phases of the period by default, 4 ms apart: PX4
-# SITL's instances are processes of their own, each streaming at its own phase on its
-# 4 ms clock (SIH: 250 Hz), and vehicles with clocks of their own sample at their own.
-# Stepped all at once, a fleet's positions went out in one burst that met the
-# controller's workers and this process on the same cores at the same instant (40
-# vehicles: latency p99 25.6 ms, 65 gaps over 40 ms; in 5 phases 11.6 ms, 8 gaps). Each
-# group's plant step costs 0.2-0.35 ms, cold: 10 groups, 2 ms apart, took 22 % of a core
-# more than one
-PHASE_GROUPS = 5
 DATAGRAM_BYTES = 1400  # frames that fall due together share a datagram up to this size
 SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux; SCM_TIMESTAMPNS is the same
 TIMESPEC = struct.Struct("@qq")  # struct timespec: tv_sec, tv_nsec (64-bit Linux)
@@ -144,8 +135,11 @@ class EmulatorOptions:
     timing_path: Path | None = None
     signing_key: Path | None = None  # sign, and ignore what is not signed with it
     # a fleet's vehicles step in this many groups, each a 1/G of a period after the one
-    # before (vehicle k in group k mod G); None: min(M, PHASE_GROUPS), 1 in lockstep
-    phase_groups: int | None = None
+    # before (vehicle k in group k mod G): PX4 SITL's instances are processes of their
+    # own, each streaming at its own phase on its 4 ms clock (SIH: 250 Hz), and vehicles
+    # with clocks of their own sample at their own. 1: all at once, a period's positions
+    # in one burst — the worst case for the controller, the default
+    phase_groups: int = 1
 
     def __post_init__(self) -> None:
         if not 1 <= self.system_id <= 255 or not 1 <= self.component_id <= 255:
@@ -166,20 +160,12 @@ class EmulatorOptions:
             raise ValueError(f"lockstep timeout must be > 0 s, got {self.lockstep_timeout_s}")
         if self.duration_s is not None and not self.duration_s > 0:
             raise ValueError(f"duration must be > 0 s, got {self.duration_s}")
-        if self.phase_groups is not None:
-            if not 1 <= self.phase_groups <= self.vehicles:
-                raise ValueError(
-                    f"--phase-groups must be 1..{self.vehicles} (the vehicles), "
-                    f"got {self.phase_groups}"
-                )
-            if self.lockstep and self.phase_groups > 1:
-                raise ValueError("--phase-groups > 1 needs real time: lockstep steps all at once")
-
-    @property
-    def groups(self) -> int:
-        if self.phase_groups is not None:
-            return self.phase_groups
-        return 1 if self.lockstep else min(self.vehicles, PHASE_GROUPS)
+        if not 1 <= self.phase_groups <= self.vehicles:
+            raise ValueError(
+                f"--phase-groups must be 1..{self.vehicles} (the vehicles), got {self.phase_groups}"
+            )
+        if self.lockstep and self.phase_groups > 1:
+            raise ValueError("--phase-groups > 1 needs real time: lockstep steps all at once")
 
 
 PORTED_SCHEMES = ("udp", "udpin", "udpout", "udpbcast", "tcp", "tcpin")
@@ -591,8 +577,9 @@ class PhaseGroup:
 
 class Emulator:
     """M vehicles (``options.vehicles``) from one process: the plant of each phase group
-    (``options.groups``; one in lockstep) stepped once per control period for all its
-    vehicles, and a ``Vehicle`` shell for each."""
+    (``options.phase_groups``) stepped once per control period for all its vehicles, and a
+    ``Vehicle`` shell for each. Each group's plant step costs 0.2-0.35 ms on a cold cache:
+    100 vehicles flown by the daemon (bench_fleet) took 59 % of a core in 5, 41 % in one."""
 
     def __init__(self, scenario: Scenario, options: EmulatorOptions) -> None:
         self.scenario = scenario
@@ -639,7 +626,7 @@ class Emulator:
         # the vehicles whose uplink can hold a datagram back (latency, reordering): each
         # wake-up delivers what has fallen due (a fault-free link never holds one)
         self.delaying = [v for v in self.vehicles if not v.uplink.transparent]
-        count_groups = options.groups
+        count_groups = options.phase_groups
         self.groups = [
             self._group(list(range(g, count, count_groups)), g * self.step_s / count_groups)
             for g in range(count_groups)
