@@ -99,6 +99,7 @@ class TickBudget:
         self.load = 0.0  # share of a core, smoothed
         self.idle_load: float | None = None  # with no vehicle committed, less the ground's
         self.ground_load: float | None = None  # the vehicles on the ground's, smoothed
+        self.watch_load = 0.0  # … of it, their watch's (run after a batch's setpoints)
         self.tick_s = PRIOR_TICK_S
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
@@ -132,6 +133,7 @@ class TickBudget:
         sheddable: int = 1,
         settled: int | None = None,
         ground: float | None = None,
+        watch: float = 0.0,
     ) -> Verdict:
         """The last second's figures (``spare_cores``: the machine's CPU left idle by
         every process, in cores, when it is known; ``shed_landing``: the vehicles shed
@@ -140,10 +142,11 @@ class TickBudget:
         their full tick in this second's figures — a take-off accepted SETTLE_S ago or
         less streams, spools up and climbs first, and the machine's CPU it will take is
         not in the measurement yet; ``ground``: the share of a core of ``load`` spent on
-        the vehicles on the ground); returns what to do about them."""
+        the vehicles on the ground, ``watch`` of it watching them); returns what to do
+        about them."""
         if ground is not None:
             ground = min(max(ground, 0.0), load)
-            self.note_ground(ground)
+            self.note_ground(ground, watch)
         ground_now = 0.0 if ground is None else ground
         if spare_cores is not None:
             self.note_spare(spare_cores, committed if settled is None else settled)
@@ -238,13 +241,15 @@ class TickBudget:
             return None
         return self.answer_s + (vehicles - self.answer_vehicles) * self.tick_s
 
-    def note_ground(self, ground: float) -> None:
-        """The load of the vehicles on the ground (share of a core), measured."""
-        self.ground_load = (
-            ground
-            if self.ground_load is None
-            else self.ground_load + SMOOTHING * (ground - self.ground_load)
-        )
+    def note_ground(self, ground: float, watch: float = 0.0) -> None:
+        """The load of the vehicles on the ground (share of a core), measured: ``watch``
+        of it their supervisors' watch, the rest reading their links."""
+        watch = min(max(watch, 0.0), ground)
+        if self.ground_load is None:
+            self.ground_load, self.watch_load = ground, watch
+            return
+        self.ground_load += SMOOTHING * (ground - self.ground_load)
+        self.watch_load += SMOOTHING * (watch - self.watch_load)
 
     def note_spare(self, spare_cores: float, measured_committed: int) -> None:
         """The machine's idle CPU (cores), measured with ``measured_committed`` vehicles'
@@ -290,10 +295,12 @@ class TickBudget:
         """How long the worker takes to answer a period's samples when they arrive
         together — a fleet behind one emulator or router sends them in one burst, and a
         worker answers them one after another: the vehicles on the ground's share of a
-        period (their datagrams are read too) and a tick for each of ``vehicles``. The
+        period (their datagrams are read too; their watch runs after the setpoints of the
+        batch it rides on, not before them) and a tick for each of ``vehicles``. The
         last one is answered that late: tick_late_ms bounds it. ``leaving``: the share
         of the vehicles on the ground that are taking off (their ground load goes)."""
-        return self._base_load(leaving) / self.rate_hz + vehicles * self.tick_s
+        before = self._base_load(leaving) - self.watch_load * (1.0 - leaving)
+        return before / self.rate_hz + vehicles * self.tick_s
 
     def capacity(self) -> int:
         """How many vehicles the worker can answer within BURST_SHARE of tick_late_ms: by
@@ -382,6 +389,7 @@ class TickBudget:
             "machine_spare_cores": None if self.spare_cores is None else round(self.spare_cores, 3),
             "idle_load": None if self.idle_load is None else round(self.idle_load, 3),
             "ground_load": None if self.ground_load is None else round(self.ground_load, 3),
+            "watch_load": round(self.watch_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
             "capacity": self.capacity(),
             "answer_ms": None if self.answer_s is None else round(1000 * self.answer_s, 3),

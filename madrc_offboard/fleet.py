@@ -172,21 +172,22 @@ class Fleet:
             a for a in self.agents.values() if a.phase not in NOT_OURS or a.name in self._taking_off
         ]
 
-    def _ground_spent_s(self, before: dict) -> float:
+    def _ground_spent_s(self, before: dict) -> tuple[float, float]:
         """The time spent on the vehicles on the ground since ``before`` was last updated
         (the time spent on each link, by name, and on the watch, None): reading their
-        links and watching them (a vehicle is counted on the side it is on now: one that
-        took off or landed meanwhile, with all of its second)."""
+        links and watching them, and the watch's part of it (a vehicle is counted on the
+        side it is on now: one that took off or landed meanwhile, with all of its second)."""
         committed = {a.name for a in self._committed()}
         watched = self.ticker.stats.watch_s
-        spent = watched - before.get(None, watched)
+        watch = watched - before.get(None, watched)
         before[None] = watched
+        spent = watch
         for agent in self.agents.values():
             busy = agent.link.busy_s
             if agent.name not in committed:
                 spent += busy - before.get(agent.name, busy)
             before[agent.name] = busy
-        return spent
+        return spent, watch
 
     async def _watch_budget(self) -> None:
         """Once a second: the budget's verdict on the last second. A sustained overrun
@@ -199,7 +200,7 @@ class Fleet:
             await asyncio.sleep(BUDGET_EVERY_S)
             cpu, wall = time.process_time(), time.monotonic()
             machine = machine_cpu()
-            ground_s = self._ground_spent_s(ground_before)
+            ground_s, watch_s = self._ground_spent_s(ground_before)
             flying = self._committed()
             self._shed &= {a.name for a in flying}
             candidates = self._sheddable(flying)
@@ -212,6 +213,7 @@ class Fleet:
                 len(candidates),
                 settled,
                 ground_s / max(wall - wall_before, 1e-6),
+                watch_s / max(wall - wall_before, 1e-6),
             )
             cpu_before, wall_before, machine_before = cpu, wall, machine
             if verdict.transient:
@@ -239,7 +241,8 @@ class Fleet:
             self.budget.note_spare(spare, 0)
         if self.budget.ground_load is None:
             elapsed = max(time.monotonic() - started, 1e-6)
-            self.budget.note_ground(self._ground_spent_s(ground_before) / elapsed)
+            ground_s, watch_s = self._ground_spent_s(ground_before)
+            self.budget.note_ground(ground_s / elapsed, watch_s / elapsed)
 
     def _sheddable(self, committed: list[VehicleAgent]) -> list[VehicleAgent]:
         """The vehicles of ``committed`` a shed may land, the newest take-off first: those

@@ -331,3 +331,22 @@ def test_a_takeoff_is_refused_when_the_vehicles_flying_are_answered_late():
     _seconds(budget, 1, 0.02, 0)  # they landed: the measurement was of them
     assert budget.figures()["answer_ms"] is None
     budget.check_takeoff(0, 6)
+
+
+def test_the_watch_of_the_vehicles_on_the_ground_is_not_in_the_burst():
+    """The vehicles on the ground cost their links' reading, in the burst of samples, and
+    their supervisors' watch, which runs after the setpoints of the batch it rides on:
+    the watch counts in the load, not in the time to answer a burst."""
+    budget = _budget(0.9, late_ms=5.0)
+    for _ in range(10):  # 75 on the ground: 10 % of a core, 4 % of it their watch
+        budget.batch(0, 0, 0)
+        budget.second(0.10, 0, None, 0, 1, None, ground=0.10, watch=0.04)
+    figures = budget.figures()
+    assert figures["ground_load"] == pytest.approx(0.10) and figures["watch_load"] == 0.04
+    assert budget.burst_s(0) == pytest.approx(0.06 / 50)  # 1.2 ms, not 2.0 ms
+    assert budget.projected_load(0) == pytest.approx(0.10)
+    fits = int((BURST_SHARE * 0.005 - 0.06 / 50) / PRIOR_TICK_S + 1e-9)  # 7
+    assert figures["capacity"] == fits
+    budget.check_takeoff(0, fits, on_the_ground=75)
+    with pytest.raises(FlightRefused, match="cannot answer"):
+        budget.check_takeoff(0, fits + 1, on_the_ground=75)
