@@ -198,24 +198,6 @@ def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
         assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
 
 
-@pytest.mark.parametrize(
-    ("flags", "message"),
-    [
-        (("--vehicles", "3", "--phase-groups", "4"), "--phase-groups must be 1..3"),
-        (("--vehicles", "3", "--phase-groups", "2", "--lockstep"), "needs real time"),
-    ],
-)
-def test_phase_groups_the_fleet_cannot_have_are_refused(flags, message):
-    done = subprocess.run(
-        [str(EXECUTABLE), "emulator", *flags, "--duration", "0.1"],
-        capture_output=True,
-        text=True,
-        timeout=30,
-    )
-    assert done.returncode == 2
-    assert message in done.stderr
-
-
 def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_path):
     timing_file = tmp_path / "timing.json"
     with emulator(client.port, "--timing-out", str(timing_file)) as run:
@@ -239,6 +221,8 @@ def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_pa
         (("--vehicles", "10", "--sysid", "250"), "--vehicles = 10: must be 1..6"),
         (("--vehicles", "2", "--connect", "/dev/ttyUSB0,57600"), "needs a UDP or TCP"),
         (("--vehicles", "2", "--connect", "udpout:localhost"), "needs a UDP or TCP"),
+        (("--vehicles", "3", "--phase-groups", "4"), "--phase-groups must be 1..3"),
+        (("--vehicles", "3", "--phase-groups", "2", "--lockstep"), "needs real time"),
     ],
 )
 def test_a_fleet_that_cannot_be_addressed_is_refused(flags, message):
