@@ -631,12 +631,10 @@ class Emulator:
             self._group(list(range(g, count, count_groups)), g * self.step_s / count_groups)
             for g in range(count_groups)
         ]
-        self.group_of = [0] * count  # vehicle k's group, and its row in the group's plant
-        self.row_of = [0] * count
+        self.row_of = [0] * count  # vehicle k's row in its group's plant
         for g, group in enumerate(self.groups):
             for row, k in enumerate(group.members):
-                self.group_of[k], self.row_of[k] = g, row
-                self.vehicles[k].group = g
+                self.vehicles[k].group, self.row_of[k] = g, row
         for k in range(count):
             self._draw_noise(k)
         self.stop_requested = False
@@ -687,7 +685,7 @@ class Emulator:
     def _draw_noise(self, k: int) -> None:
         """Vehicle k's next block of noise, from its own generator."""
         vehicle = self.vehicles[k]
-        group, row = self.groups[self.group_of[k]], self.row_of[k]
+        group, row = self.groups[vehicle.group], self.row_of[k]
         position, attitude = plant.draw_noise(vehicle.noise_rng, self.vehicle_params, NOISE_BLOCK)
         group.position_noise[:, row] = position[:, 0]
         group.attitude_noise[:, row] = attitude[:, 0]
