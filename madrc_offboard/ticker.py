@@ -334,7 +334,7 @@ class Ticker:
                     if not (one_by_one and _float_gains(call) is not None):
                         waiting.append((slot, steps, call))
                         continue
-                    call = steps.send(step_alone(call))
+                    steps.send(step_alone(call))
                 sent.append((slot, steps))
             except StopIteration:
                 slot.agent.tick_done()
@@ -345,22 +345,12 @@ class Ticker:
             groups.setdefault(id(entry[2][0]), []).append(entry)
         for group in groups.values():
             for (slot, steps, _), result in zip(group, _step_together(group), strict=True):
-                try:
-                    if isinstance(result, Exception):
-                        raise result
-                    steps.send(result)
+                if isinstance(result, Exception):
+                    slot.agent.tick_failed(result)
+                elif _resumed(slot, steps, result):
                     sent.append((slot, steps))
-                except StopIteration:
-                    slot.agent.tick_done()
-                except Exception as error:
-                    slot.agent.tick_failed(error)
         for slot, steps in sent:
-            try:
-                next(steps)
-            except StopIteration:
-                slot.agent.tick_done()
-            except Exception as error:
-                slot.agent.tick_failed(error)
+            _resumed(slot, steps, None)
         return late, lag
 
     def _refilled(self, slot: Slot, now: float) -> float:
@@ -415,6 +405,20 @@ class Ticker:
             late = sorted(slot.intervals)[int(0.95 * len(slot.intervals))] - self.step_s
             slot.grace_s = min(max(GRACE_S, late + GRACE_MARGIN_S), MAX_GRACE * self.step_s)
             slot.intervals.clear()
+
+
+def _resumed(slot: Slot, steps, value) -> bool:
+    """A vehicle's tick (``steps``) resumed with ``value``: True where it yielded again
+    (``SENT``: the rest waits); ended or failed, its agent is told so."""
+    try:
+        steps.send(value)
+    except StopIteration:
+        slot.agent.tick_done()
+    except Exception as error:
+        slot.agent.tick_failed(error)
+    else:
+        return True
+    return False
 
 
 def _float_gains(call: tuple):
