@@ -327,7 +327,8 @@ def report(result: dict) -> None:
             "batch, "
             f"batch p50/p99 {w['batch_ms']['p50']}/{w['batch_ms']['p99']} ms, "
             f"lag p50/p99 {w['lag_ms']['p50']}/{w['lag_ms']['p99']} ms, largest batch "
-            f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}"
+            f"{w['largest_batch']}, overruns {w['overruns']} s, late ticks {w['late_ticks']}, "
+            f"scheduling {w.get('scheduling')}"
         )
     if result["hovering"] < result["accepted"] or result["missions_refused"]:
         print(
@@ -351,9 +352,10 @@ def main() -> None:
     )
     parser.add_argument(
         "--service",
-        default="idle_stream_hz: 10",
+        default="idle_stream_hz: 10, realtime_priority: 10",
         help="the daemon's service settings, YAML flow (default: %(default)r — the vehicles "
-        "on the ground stream at 10 Hz; '' for the defaults)",
+        "on the ground stream at 10 Hz, the workers run under SCHED_RR 10, refused without "
+        "CAP_SYS_NICE; '' for the defaults)",
     )
     parser.add_argument(
         "--phase-groups",

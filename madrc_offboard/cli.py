@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import __version__
+from . import __version__, scheduling
 from .errors import ConfigError
 
 EXIT_OK = 0
@@ -47,6 +47,7 @@ def _fly(args: argparse.Namespace) -> int:
     configure()
     config = load_config(args.config)
     mission = load_mission(args.mission)
+    scheduling.take(config.service.realtime_priority)
     result = asyncio.run(fly(config, mission, args.connect, args.log_dir))
     where = f"; log {result.log_directory}" if result.log_directory else ""
     loop = result.status["loop"]
@@ -137,6 +138,7 @@ def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple
     configure()
     out.mkdir(parents=True, exist_ok=True)
     plan = Plan() if args.altitude is None else Plan(altitude_m=args.altitude)
+    scheduling.take(config.service.realtime_priority)
     outcome = asyncio.run(identification_flight(config, args.connect, out, plan))
     result = outcome.result
     where = f"; log {result.log_directory}" if result.log_directory else ""

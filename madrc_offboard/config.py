@@ -429,6 +429,16 @@ class ServiceConfig:
     tick_late_ms: float = param(
         5.0, "ms", "a tick this late after its sample or deadline counts as late", "-", 0.5, 20.0
     )
+    realtime_priority: int = param(
+        0,
+        "-",
+        "SCHED_RR priority (1-99) taken by each process that flies vehicles (needs "
+        "CAP_SYS_NICE or LimitRTPRIO=; refused: said, and flown as started); 0: the "
+        "scheduling it was started with",
+        "docs/fleet.md",
+        0,
+        99,
+    )
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ from pathlib import Path
 
 import structlog
 
+from . import scheduling
 from .budget import SETTLE_S, TickBudget
 from .config import Config, VehicleLinkConfig
 from .errors import ConfigError
@@ -161,6 +162,7 @@ class Fleet:
             "largest_batch": stats.largest,
             "batch_ms": percentiles(stats.batch_ms),
             "lag_ms": percentiles(stats.lag_ms),
+            "scheduling": scheduling.status(),
             **self.budget.figures(),
         }
 

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import structlog
 
+from . import scheduling
 from .config import Config
 from .control_socket import (
     MAX_REQUEST_BYTES,
@@ -398,4 +399,5 @@ class Service:
 
 
 def serve(config: Config, socket: Path | None = None, level: str = "info") -> int:
+    scheduling.take(config.service.realtime_priority)  # each worker takes its own
     return asyncio.run(Service(config, socket, level).run())

@@ -31,6 +31,7 @@ from pathlib import Path
 
 import structlog
 
+from . import scheduling
 from .config import Config
 from .errors import ConfigError
 
@@ -66,6 +67,7 @@ def worker_main(
 
     logs.configure(level)
     structlog.contextvars.bind_contextvars(worker=index)
+    scheduling.take(config.service.realtime_priority)  # not inherited: SCHED_RESET_ON_FORK
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # a terminal's ^C is the daemon's to handle
     asyncio.run(_worker(index, config, vehicle_indices, log_root, pipe))
 

@@ -112,6 +112,10 @@ def test_partial_file_keeps_the_other_defaults():
             "service: {stream_hz: 30, idle_stream_hz: 40}\n",
             r"service\.idle_stream_hz = 40\.0: .* within \[2, service\.stream_hz = 30\.0\]",
         ),
+        (
+            "service: {realtime_priority: 100}\n",
+            r"service\.realtime_priority = 100: allowed range \[0, 99\]",
+        ),
         ("limits: {tilt_max_deg: 30, tilt_max_deg: 20}\n", r"duplicate key"),
         ("limits: [\n", r"not valid YAML"),
     ],

@@ -51,6 +51,9 @@ def test_the_unit_keeps_the_contract():
         "WatchdogSec=",
     ):
         assert line in text
+    # the control loops real-time: a priority the daemon keeps (scheduling.take_realtime)
+    assert "CPUSchedulingPolicy=rr" in text
+    assert 1 <= int(re.search(r"CPUSchedulingPriority=(\d+)", text).group(1)) <= 99
     stop = int(re.search(r"TimeoutStopSec=(\d+)", text).group(1))
     from madrc_offboard.config import Config
 
