@@ -11,8 +11,10 @@ together. Printed per M:
   the setpoint period's worst p99; the longest gap and the gaps over 40 ms;
 - how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
   5 cm, from each vehicle's ground truth) and the worst of each figure.
-The take-offs are asked one by one: what the tick budget refuses is counted, with the
-first refusal's reason (150 asked: the overload). Prints figures; asserts nothing.
+The take-offs are asked one by one: what the tick budget refuses is asked again once
+those taken are hovering (up to TAKEOFF_ROUNDS rounds, until one takes none), and what
+it still refuses is counted, with the last refusal's reason (150 asked: the overload).
+Prints figures; asserts nothing.
 
 The emulator sends every vehicle's position of a period in one burst, the worst case;
 ``--phase-groups 5`` steps them in 5 groups 4 ms apart (vehicle k in group k mod 5), as
@@ -47,6 +49,7 @@ from madrc_offboard.mission import load_mission, mission_to_json
 MISSION = Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
 LIMITS = {"sse_cm": 1.0, "settle_after_moving_s": 2.5, "overshoot_cm": 5.0}
 TICKS_PER_S = os.sysconf("SC_CLK_TCK")
+TAKEOFF_ROUNDS = 4
 
 
 def _cpu_s(pids: list[int]) -> float:
@@ -67,6 +70,18 @@ def _children(pid: int) -> list[int]:
         return []
 
 
+def _emulator_scheduling(nice: int, priority: int) -> None:
+    """The emulator's process, before it runs: ``nice``, and SCHED_RR ``priority`` (0: the
+    default policy)."""
+    if nice:
+        os.nice(nice)
+    if priority:
+        try:
+            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
+        except PermissionError:  # not root: the default policy, as the daemon's is then
+            pass
+
+
 class Run:
     def __init__(
         self,
@@ -75,6 +90,7 @@ class Run:
         service: str = "",
         emulator_nice: int = 0,
         phase_groups: int | None = None,
+        emulator_priority: int = 0,
     ) -> None:
         self.vehicles = vehicles
         self.directory = directory
@@ -110,7 +126,7 @@ class Run:
                 *(["--phase-groups", str(phase_groups)] if phase_groups else []),
             ],
             stderr=subprocess.DEVNULL,
-            preexec_fn=(lambda: os.nice(emulator_nice)) if emulator_nice else None,
+            preexec_fn=lambda: _emulator_scheduling(emulator_nice, emulator_priority),
         )
         self.daemon = subprocess.Popen(
             [sys.executable, "-m", "madrc_offboard", "serve", "--config", str(config)],
@@ -182,6 +198,12 @@ def _score(run: Run, k: int, name: str) -> dict | None:
     return score_move(t[window], p[window], p[np.searchsorted(t, t0)], goal)
 
 
+def _none_taking_off(run: Run, names: set[str]) -> bool:
+    return not any(
+        v["phase"] in ("prestream", "spool_up") for v in run.status() if v["name"] in names
+    )
+
+
 def _meets(figures: dict | None) -> bool:
     return figures is not None and all(
         figures[key] is not None and figures[key] <= limit for key, limit in LIMITS.items()
@@ -189,14 +211,18 @@ def _meets(figures: dict | None) -> bool:
 
 
 def fly(
-    vehicles: int, emulator_nice: int = 0, service: str = "", phase_groups: int | None = None
+    vehicles: int,
+    emulator_nice: int = 0,
+    service: str = "",
+    phase_groups: int | None = None,
+    emulator_priority: int = 0,
 ) -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
             tmp = Path(keep) / f"M{vehicles}"
             tmp.mkdir(parents=True, exist_ok=True)
-        run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups)
+        run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups, emulator_priority)
         refused: list[str] = []
         workers: list[dict] = []
         hovering: set[str] = set()
@@ -211,27 +237,29 @@ def fly(
                 "links",
             )
             pids = [run.daemon.pid, *_children(run.daemon.pid)]
-            accepted = []  # asked one by one: what the budget cannot serve is refused
-            for name in run.names:
-                answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
-                if answer["ok"]:
-                    accepted.append(name)
-                else:
-                    refused.append(answer["error"])
-            flying = set(accepted)
-            time.sleep(3.0)  # every accepted take-off under way
-            run.wait(
-                lambda: (
-                    not any(
-                        v["phase"] in ("prestream", "spool_up")
-                        for v in run.status()
-                        if v["name"] in flying
-                    )
-                ),
-                180,
-                "hovering",
-            )
-            time.sleep(3.0)
+            # asked one by one: what the budget cannot serve is refused. Those refused are
+            # asked again once the ones taken are hovering and measured, as an operator
+            # would, until a round takes none (at most TAKEOFF_ROUNDS)
+            accepted: list[str] = []
+            asking = list(run.names)
+            for _ in range(TAKEOFF_ROUNDS):
+                refusals = []
+                taken = 0
+                for name in asking:
+                    answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
+                    if answer["ok"]:
+                        accepted.append(name)
+                        taken += 1
+                    else:
+                        refusals.append((name, answer["error"]))
+                flying = set(accepted)
+                time.sleep(3.0)  # every accepted take-off under way
+                run.wait(lambda names=flying: _none_taking_off(run, names), 180, "hovering")
+                time.sleep(3.0)  # their ticks measured
+                refused = [error for _, error in refusals]
+                asking = [name for name, _ in refusals]
+                if not asking or not taken:
+                    break
             try:  # a take-off burst's overrun stops missions until it has recovered
                 run.wait(
                     lambda: (
@@ -351,11 +379,20 @@ def main() -> None:
         "own (the daemon still counts its CPU as used, not spare)",
     )
     parser.add_argument(
+        "--emulator-priority",
+        type=int,
+        default=0,
+        metavar="N",
+        help="run the emulator under SCHED_RR N (default 0: the default policy). Above a "
+        "daemon's realtime_priority, its vehicles keep their own time whatever the daemon "
+        "does, and wake it off its batch for every setpoint they take (docs/fleet.md)",
+    )
+    parser.add_argument(
         "--service",
-        default="idle_stream_hz: 10, realtime_priority: 10",
+        default="idle_stream_hz: 10",
         help="the daemon's service settings, YAML flow (default: %(default)r — the vehicles "
-        "on the ground stream at 10 Hz, the workers run under SCHED_RR 10, refused without "
-        "CAP_SYS_NICE; '' for the defaults)",
+        "on the ground stream at 10 Hz; '' for the defaults; 'idle_stream_hz: 10, "
+        "realtime_priority: 10' for its workers under SCHED_RR 10, as the unit runs them)",
     )
     parser.add_argument(
         "--phase-groups",
@@ -367,7 +404,15 @@ def main() -> None:
     arguments = parser.parse_args()
     for vehicles in arguments.fleets:
         groups = min(arguments.phase_groups, vehicles) if arguments.phase_groups else None
-        report(fly(vehicles, arguments.emulator_nice, arguments.service, groups))
+        report(
+            fly(
+                vehicles,
+                arguments.emulator_nice,
+                arguments.service,
+                groups,
+                arguments.emulator_priority,
+            )
+        )
 
 
 if __name__ == "__main__":

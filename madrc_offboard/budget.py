@@ -298,8 +298,18 @@ class TickBudget:
         period (their datagrams are read too; their watch runs after the setpoints of the
         batch it rides on, not before them) and a tick for each of ``vehicles``. The
         last one is answered that late: tick_late_ms bounds it. ``leaving``: the share
-        of the vehicles on the ground that are taking off (their ground load goes)."""
-        before = self._base_load(leaving) - self.watch_load * (1.0 - leaving)
+        of the vehicles on the ground that are taking off (their ground load goes).
+
+        Once the answers of vehicles flying are measured, the ground's reads are left to
+        the measurement (``answered_s``: what they hold up is in it, and ``capacity`` is
+        the fewer of the two): counted in both, they counted twice. Before, they count in
+        the model: the prior tick (0.40 ms) may be half what the machine takes (0.7-1.0
+        ms measured on a slow day), and the ground's share kept the first take-offs
+        within it."""
+        if self.answer_s is None:
+            before = self._base_load(leaving) - self.watch_load * (1.0 - leaving)
+        else:
+            before = self.idle_load or 0.0
         return before / self.rate_hz + vehicles * self.tick_s
 
     def capacity(self) -> int:
@@ -331,14 +341,19 @@ class TickBudget:
                 f"(it flies {committed}); add workers or cores"
             )
         burst = self.burst_s(committed + more, leaving)
-        if burst > BURST_SHARE * self.late_s:
+        # one vehicle is let fly where the model's ground load alone fills the burst (at
+        # M = 150: 4.7-6.2 ms of it, none flown): its answers, measured, decide the rest
+        bootstrap = committed == 0 and more == 1
+        if burst > BURST_SHARE * self.late_s and not bootstrap:
             raise FlightRefused(
                 f"this worker cannot answer {_vehicles(committed + more)} within "
                 f"service.tick_late_ms ({1000 * self.late_s:g} ms): a period's samples, "
                 f"arriving together, take {1000 * burst:.1f} ms to answer "
                 f"({1000 * self.tick_s:.2f} ms a tick each, "
                 f"{'measured' if self.learned else 'before any is measured'}; "
-                f"{1000 * self.burst_s(0, leaving):.1f} ms for the vehicles on the ground), past "
+                f"{1000 * self.burst_s(0, leaving):.1f} ms "
+                + ("for the vehicles on the ground" if self.answer_s is None else "of its own")
+                + "), past "
                 f"{BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
                 f"{committed}); add workers or cores, or raise service.tick_late_ms"
             )

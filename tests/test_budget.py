@@ -350,3 +350,31 @@ def test_the_watch_of_the_vehicles_on_the_ground_is_not_in_the_burst():
     budget.check_takeoff(0, fits, on_the_ground=75)
     with pytest.raises(FlightRefused, match="cannot answer"):
         budget.check_takeoff(0, fits + 1, on_the_ground=75)
+
+
+def test_the_grounds_reads_leave_the_burst_once_the_answers_are_measured():
+    """The vehicles on the ground fill a period's burst by the model (their reads, at
+    M = 150: 4.7-6.2 ms of it, and none flew): a worker flying nothing still lets one take
+    off, to be measured, and once its answers are measured the model counts the worker's
+    own idle load alone — what the ground's reads hold up is in the measurement."""
+    budget = _budget(0.9, late_ms=5.0)
+    for _ in range(WARMUP_S + 2):  # 75 on the ground: 25 % of a core, 5 ms of each period
+        budget.batch(0, 0, 0)
+        budget.second(0.27, 0, None, 0, 1, None, ground=0.25, watch=0.03)
+    assert budget.burst_s(0) == pytest.approx((0.27 - 0.03) / 50)  # 4.8 ms: no room
+    assert budget.capacity() == 0
+    with pytest.raises(FlightRefused, match=r"cannot answer 2 vehicles"):
+        budget.check_takeoff(0, 2, on_the_ground=75)
+    budget.check_takeoff(0, 1, on_the_ground=75)  # one, to be measured
+    with pytest.raises(FlightRefused, match=r"cannot answer 2 vehicles"):
+        budget.check_takeoff(1, 1, on_the_ground=74)  # not a second before it is
+    for _ in range(6):  # it flies, answered within 1.0 ms of its samples
+        for _ in range(50):
+            budget.batch(1, 1, 0, 0.001)
+        budget.second(0.27 + 50 * 0.0005, 1, None, 0, 1, 1, ground=0.25, watch=0.03)
+    assert budget.figures()["answer_ms"] == pytest.approx(1.0)
+    assert budget.burst_s(0) == pytest.approx(0.02 / 50)  # the idle load's share alone
+    assert budget.capacity() == 7  # (4.0 − 0.4) / 0.47 by the model, 1 + 3.0 / 0.47 measured
+    budget.check_takeoff(1, 6, on_the_ground=74)
+    with pytest.raises(FlightRefused, match=r"cannot answer 8 vehicles.* ms of its own\)"):
+        budget.check_takeoff(1, 7, on_the_ground=74)
