@@ -10,7 +10,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import __version__, scheduling
+from . import __version__
 from .errors import ConfigError
 
 EXIT_OK = 0
@@ -39,6 +39,7 @@ def _study(args: argparse.Namespace) -> int:
 def _fly(args: argparse.Namespace) -> int:
     import asyncio
 
+    from . import scheduling
     from .config import load_config
     from .fly import fly
     from .logs import configure
@@ -132,6 +133,7 @@ def _identify(args: argparse.Namespace) -> int:
 def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple[int, Path | None]:
     import asyncio
 
+    from . import scheduling
     from .identify.flight import Plan, identification_flight
     from .logs import configure
 

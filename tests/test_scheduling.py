@@ -2,8 +2,6 @@
 its own, or say why they could not. Real processes and the kernel's own answer
 (sched_getscheduler), no stand-ins."""
 
-import os
-import resource
 import subprocess
 import sys
 import textwrap
@@ -18,13 +16,16 @@ PRIORITY = 3
 
 
 def _may_take_realtime() -> bool:
-    soft, _ = resource.getrlimit(resource.RLIMIT_RTPRIO)
-    return os.geteuid() == 0 or soft == resource.RLIM_INFINITY or soft >= PRIORITY
+    """Whether a process of this user may take SCHED_RR PRIORITY here, asked of the
+    kernel in a child (root in a container may lack CAP_SYS_NICE)."""
+    code = f"import os; os.sched_setscheduler(0, os.SCHED_RR, os.sched_param({PRIORITY}))"
+    return subprocess.run([sys.executable, "-c", code], capture_output=True).returncode == 0
 
 
 needs_realtime = pytest.mark.skipif(
     not _may_take_realtime(),
-    reason="this machine's user may not take a real-time priority (no CAP_SYS_NICE)",
+    reason="this machine's user may not take a real-time priority (no CAP_SYS_NICE, no "
+    "RLIMIT_RTPRIO)",
 )
 
 
