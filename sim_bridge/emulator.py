@@ -301,7 +301,8 @@ class Vehicle:
                 raise ConfigError("--signing-key", str(options.signing_key), error.reason) from None
         self.last_setpoint_datagram_s = -math.inf
         self.answered = True
-        self.group = 0  # its phase group (``Emulator``)
+        self.group = 0  # its phase group (``Emulator``) …
+        self.row = 0  # … and its row in that group's plant
         try:
             self.truth = (
                 TruthLog(truth_path, max(1, round(1.0 / params.step_s))) if truth_path else None
@@ -631,10 +632,9 @@ class Emulator:
             self._group(list(range(g, count, count_groups)), g * self.step_s / count_groups)
             for g in range(count_groups)
         ]
-        self.row_of = [0] * count  # vehicle k's row in its group's plant
         for g, group in enumerate(self.groups):
             for row, k in enumerate(group.members):
-                self.vehicles[k].group, self.row_of[k] = g, row
+                self.vehicles[k].group, self.vehicles[k].row = g, row
         for k in range(count):
             self._draw_noise(k)
         self.stop_requested = False
@@ -685,7 +685,7 @@ class Emulator:
     def _draw_noise(self, k: int) -> None:
         """Vehicle k's next block of noise, from its own generator."""
         vehicle = self.vehicles[k]
-        group, row = self.groups[vehicle.group], self.row_of[k]
+        group, row = self.groups[vehicle.group], vehicle.row
         position, attitude = plant.draw_noise(vehicle.noise_rng, self.vehicle_params, NOISE_BLOCK)
         group.position_noise[:, row] = position[:, 0]
         group.attitude_noise[:, row] = attitude[:, 0]
