@@ -126,10 +126,19 @@ class Fly:
         )
         self.events: list[dict] = []
         self.lines: list[str] = []
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self._stdout: list[str] = []
+        # Each pipe has one reader, its own thread: communicate() would read (and close)
+        # stderr under the log reader's feet.
+        self._readers = [
+            threading.Thread(target=self._read_log, daemon=True),
+            threading.Thread(
+                target=lambda: self._stdout.append(self.process.stdout.read()), daemon=True
+            ),
+        ]
+        for reader in self._readers:
+            reader.start()
 
-    def _read(self) -> None:
+    def _read_log(self) -> None:
         for line in self.process.stderr:
             self.lines.append(line)
             if line.startswith("{"):
@@ -149,9 +158,12 @@ class Fly:
         raise AssertionError(f"no {name} event: {''.join(self.lines)[-2000:]}")
 
     def finish(self, timeout_s: float = 120.0) -> tuple[int, str]:
-        stdout, _ = self.process.communicate(timeout=timeout_s)
-        self._reader.join(5)
-        return self.process.returncode, stdout
+        self.process.wait(timeout=timeout_s)
+        for reader in self._readers:
+            reader.join(5)
+        self.process.stdout.close()
+        self.process.stderr.close()
+        return self.process.returncode, "".join(self._stdout)
 
     def meta(self) -> dict:
         (directory,) = sorted(self.logs.glob("*"))
