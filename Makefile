@@ -40,6 +40,7 @@ sitl-test: install
 
 bench: install
 	$(BIN)/python benchmarks/bench_tick.py
+	$(BIN)/python benchmarks/bench_wake.py
 	$(BIN)/python benchmarks/bench_lockstep.py
 	$(BIN)/python benchmarks/bench_emulator_fleet.py
 	$(BIN)/python benchmarks/bench_link.py

@@ -1,0 +1,109 @@
+"""What a control period's work costs after the process has waited, against back to back
+(issue 9: why a flying tick costs 2-4× its cost in ``bench_tick.py``).
+
+The daemon works in short bursts: a sample arrives, it is answered, and the process waits
+for the next one, about 20 ms later. On this machine (a Firecracker VM, ``nested_pvm=1``
+on the kernel's command line) the first system calls and the first Python work after such
+a wait are many times slower than the same work repeated at once. This prints, for waits
+of 0 (back to back) to 20 ms, the median and p99 cost of:
+- ``getppid``: the cheapest system call;
+- ``sendto``: one 53-byte datagram over loopback UDP (a SET_ATTITUDE_TARGET's size) — the
+  daemon's one send a vehicle-tick;
+- ``recvmsg``: receiving it, with its kernel stamp (``SO_TIMESTAMPNS``, as the link does);
+- ``control.one``: one vehicle's float step, as the daemon's ticker runs it.
+The wait is a sleep (what the daemon's event loop does between samples) or a spin on the
+clock without a system call (the core kept busy). Each row is WAITS rounds of the four, in
+that order; the ratio is against the back-to-back row of the same run.
+Prints figures; asserts nothing.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_wake.py
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from madrc_offboard.config import controller_params, load_config
+from madrc_offboard.control import core, one
+from madrc_offboard.link import SO_TIMESTAMPNS, STAMP_BUFFER
+
+WAITS = 300
+GAPS_MS = (0.0, 0.5, 2.0, 5.0, 20.0)
+DATAGRAM = bytes(53)
+
+
+def _float_step():
+    params = replace(controller_params(load_config(None)), kalman_alongside=False)
+    position = np.array([[0.0, 0.0, -1.0]])
+    state = core.initial_state(params, position)
+    reference = core.Reference(position + np.array([0.3, 0.0, 0.0]), np.zeros(1), np.zeros((1, 3)))
+    measurement = core.Measurement(position, np.ones(1, bool), np.zeros((1, 3)))
+    gains = one.gains(params)
+    return lambda: one.step(params, gains, state, reference, measurement)
+
+
+def _spin(seconds: float) -> None:
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        pass
+
+
+def _round(gap_s: float, wait, step, sender, receiver, address) -> tuple[float, ...]:
+    if gap_s:
+        wait(gap_s)
+    clock = time.perf_counter
+    started = clock()
+    os.getppid()
+    called = clock()
+    sender.sendto(DATAGRAM, address)
+    sent = clock()
+    receiver.recvmsg(128, STAMP_BUFFER)
+    received = clock()
+    step()
+    stepped = clock()
+    return called - started, sent - called, received - sent, stepped - received
+
+
+def _row(gap_s: float, wait, step, sender, receiver, address) -> np.ndarray:
+    """µs, p50 and p99 of each of the four, over WAITS rounds: shape (4, 2)."""
+    rounds = np.array([_round(gap_s, wait, step, sender, receiver, address) for _ in range(WAITS)])
+    return 1e6 * np.percentile(rounds, [50, 99], axis=0).T
+
+
+def main() -> None:
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    address = receiver.getsockname()
+    step = _float_step()
+    for _ in range(200):  # imports, caches and the socket's first use out of the figures
+        _round(0.0, time.sleep, step, sender, receiver, address)
+    names = ("getppid", "sendto", "recvmsg", "control.one")
+    print(f"{WAITS} rounds a row; µs p50 / p99 (× the back-to-back p50)")
+    print(f"{'wait':>16} " + " ".join(f"{name:>24}" for name in names))
+    base = None
+    for wait, label in ((time.sleep, "sleep"), (_spin, "spin")):
+        for gap_ms in GAPS_MS:
+            if label == "spin" and gap_ms == 0.0:
+                continue
+            figures = _row(gap_ms / 1000.0, wait, step, sender, receiver, address)
+            if base is None:
+                base = figures[:, 0]
+            cells = [
+                f"{p50:7.1f} / {p99:7.1f} ({p50 / ref:4.1f}×)"
+                for (p50, p99), ref in zip(figures, base, strict=True)
+            ]
+            name = "back to back" if gap_ms == 0.0 else f"{label} {gap_ms:g} ms"
+            print(f"{name:>16} " + " ".join(f"{cell:>24}" for cell in cells))
+    receiver.close()
+    sender.close()
+
+
+if __name__ == "__main__":
+    main()
