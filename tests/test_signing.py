@@ -159,10 +159,12 @@ class Fly:
 
     def finish(self, timeout_s: float = 120.0) -> tuple[int, str]:
         self.process.wait(timeout=timeout_s)
-        for reader in self._readers:
+        for reader, pipe in zip(
+            self._readers, (self.process.stderr, self.process.stdout), strict=True
+        ):
             reader.join(5)
-        self.process.stdout.close()
-        self.process.stderr.close()
+            if not reader.is_alive():  # a pipe closed under its reader raises in the thread
+                pipe.close()
         return self.process.returncode, "".join(self._stdout)
 
     def meta(self) -> dict:
