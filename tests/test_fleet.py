@@ -238,15 +238,16 @@ def test_a_takeoff_whose_stream_stays_at_the_idle_rate_is_refused(tmp_path):
         tmp_path, 1, "--scenario", str(scenario), service="workers: 1, idle_stream_hz: 10"
     ).start()
 
-    def rate():
-        return fleet.status()[0]["stream_hz"]
+    def at_idle_rate() -> bool:
+        rate = fleet.status()[0]["stream_hz"]  # read once: it is None again once refused
+        return rate is not None and abs(rate - 10) < 1
 
     try:
-        fleet.daemon.wait(lambda: rate() is not None and abs(rate() - 10) < 1, 20, "10 Hz")
+        fleet.daemon.wait(at_idle_rate, 20, "10 Hz")
         assert fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})["ok"]
         fleet.daemon.wait(lambda: fleet.status()[0]["ending"] == "REFUSED", 30, "refused")
         reason = fleet.status()[0]["reason"]
-        fleet.daemon.wait(lambda: rate() is not None and abs(rate() - 10) < 1, 20, "10 Hz")
+        fleet.daemon.wait(at_idle_rate, 20, "10 Hz")
     finally:
         fleet.stop()
     assert "did not come to service.stream_hz 50 Hz for the flight (it comes at" in reason, reason
@@ -311,7 +312,10 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
         fleet.stop()
     assert refused.returncode == 3, refused.stderr
     assert "cannot answer 3 vehicles within service.tick_late_ms (1.4 ms)" in refused.stderr
-    assert re.search(r"it answers [12] \(it flies 0\)", refused.stderr), refused.stderr
+    # fewer than the three asked; how many depends on the idle load the worker measured
+    # (a loaded CI machine's left room for none by the model: "it answers 0")
+    answers = re.search(r"it answers (\d+) \(it flies 0\)", refused.stderr)
+    assert answers and int(answers[1]) < 3, refused.stderr
     assert all(v["phase"] == "idle" for v in status)
     assert one["ok"], one
 
