@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-from madrc_offboard import control_socket
+from madrc_offboard import control_socket, scheduling
 from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
@@ -75,11 +75,7 @@ def _emulator_scheduling(nice: int, priority: int) -> None:
     default policy)."""
     if nice:
         os.nice(nice)
-    if priority:
-        try:
-            os.sched_setscheduler(0, os.SCHED_RR, os.sched_param(priority))
-        except PermissionError:  # not root: the default policy, as the daemon's is then
-            pass
+    scheduling.take_realtime(priority)  # refused (not root): the default policy, as the daemon's
 
 
 class Run:

@@ -43,7 +43,7 @@ def _controller(vehicles: int):
     return tick
 
 
-def _daemon_one():
+def daemon_one():
     """One vehicle as the daemon steps it: its parameters (no Kalman filter beside), a
     shaped reference, the step and the floats it sends and logs — core.step's and
     control.one's."""
@@ -93,7 +93,7 @@ def main() -> None:
             tick()
 
     looped = _best_us(loop, 10)
-    numpy_tick, float_tick = _daemon_one()
+    numpy_tick, float_tick = daemon_one()
     daemon_numpy = _best_us(numpy_tick, 500)
     daemon_floats = _best_us(float_tick, 500)
     plant_one = _best_us(_plant(1), 300)

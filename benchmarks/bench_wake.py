@@ -24,27 +24,15 @@ from __future__ import annotations
 import os
 import socket
 import time
-from dataclasses import replace
 
 import numpy as np
+from bench_tick import daemon_one
 
-from madrc_offboard.config import controller_params, load_config
-from madrc_offboard.control import core, one
 from madrc_offboard.link import SO_TIMESTAMPNS, STAMP_BUFFER
 
 WAITS = 300
 GAPS_MS = (0.0, 0.5, 2.0, 5.0, 20.0)
 DATAGRAM = bytes(53)
-
-
-def _float_step():
-    params = replace(controller_params(load_config(None)), kalman_alongside=False)
-    position = np.array([[0.0, 0.0, -1.0]])
-    state = core.initial_state(params, position)
-    reference = core.Reference(position + np.array([0.3, 0.0, 0.0]), np.zeros(1), np.zeros((1, 3)))
-    measurement = core.Measurement(position, np.ones(1, bool), np.zeros((1, 3)))
-    gains = one.gains(params)
-    return lambda: one.step(params, gains, state, reference, measurement)
 
 
 def _spin(seconds: float) -> None:
@@ -81,7 +69,7 @@ def main() -> None:
     receiver.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
     sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     address = receiver.getsockname()
-    step = _float_step()
+    _, step = daemon_one()  # bench_tick's vehicle, on floats
     for _ in range(200):  # imports, caches and the socket's first use out of the figures
         _round(0.0, time.sleep, step, sender, receiver, address)
     names = ("getppid", "sendto", "recvmsg", "control.one")
