@@ -355,7 +355,9 @@ class TickBudget:
                 + ("for the vehicles on the ground" if self.answer_s is None else "of its own")
                 + "), past "
                 f"{BURST_SHARE:.0%} of it; it answers {self.capacity()} (it flies "
-                f"{committed}); add workers or cores, or raise service.tick_late_ms"
+                f"{committed})"
+                + (", or one asked alone, to be measured" if committed == 0 else "")
+                + "; add workers or cores, or raise service.tick_late_ms"
             )
         answered = self.answered_s(committed + more)
         if answered is not None and answered > BURST_SHARE * self.late_s:

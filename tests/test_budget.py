@@ -363,9 +363,12 @@ def test_the_grounds_reads_leave_the_burst_once_the_answers_are_measured():
         budget.second(0.27, 0, None, 0, 1, None, ground=0.25, watch=0.03)
     assert budget.burst_s(0) == pytest.approx((0.27 - 0.03) / 50)  # 4.8 ms: no room
     assert budget.capacity() == 0
-    with pytest.raises(FlightRefused, match=r"cannot answer 2 vehicles"):
+    with pytest.raises(
+        FlightRefused,
+        match=r"cannot answer 2 vehicles.*it answers 0 \(it flies 0\), or one asked alone",
+    ):
         budget.check_takeoff(0, 2, on_the_ground=75)
-    budget.check_takeoff(0, 1, on_the_ground=75)  # one, to be measured
+    budget.check_takeoff(0, 1, on_the_ground=75)  # one, to be measured, as it said
     with pytest.raises(FlightRefused, match=r"cannot answer 2 vehicles"):
         budget.check_takeoff(1, 1, on_the_ground=74)  # not a second before it is
     for _ in range(6):  # it flies, answered within 1.0 ms of its samples
