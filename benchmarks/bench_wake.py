@@ -13,8 +13,10 @@ of 0 (back to back) to 20 ms, the median and p99 cost of:
 - ``control.one``: one vehicle's float step, as the daemon's ticker runs it.
 The wait is a sleep (what the daemon's event loop does between samples) or a spin on the
 clock without a system call (the core kept busy). Each row is WAITS rounds of the four, in
-that order; the ratio is against the back-to-back row of the same run.
-Prints figures; asserts nothing.
+that order; the ratio is against the back-to-back row of its table. The table is printed
+twice: as the machine idles, then with the CPUs' wake-up latency held at 0
+(``service.cpu_latency_us: 0``, /dev/cpu_dma_latency; as root), when idle CPUs poll
+instead of halting. Prints figures; asserts nothing.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_wake.py
 """
@@ -28,6 +30,7 @@ import time
 import numpy as np
 from bench_tick import daemon_one
 
+from madrc_offboard import scheduling
 from madrc_offboard.link import SO_TIMESTAMPNS, STAMP_BUFFER
 
 WAITS = 300
@@ -63,17 +66,8 @@ def _row(gap_s: float, wait, step, sender, receiver, address) -> np.ndarray:
     return 1e6 * np.percentile(rounds, [50, 99], axis=0).T
 
 
-def main() -> None:
-    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    receiver.bind(("127.0.0.1", 0))
-    receiver.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
-    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    address = receiver.getsockname()
-    _, step = daemon_one()  # bench_tick's vehicle, on floats
-    for _ in range(200):  # imports, caches and the socket's first use out of the figures
-        _round(0.0, time.sleep, step, sender, receiver, address)
+def _table(step, sender, receiver, address) -> None:
     names = ("getppid", "sendto", "recvmsg", "control.one")
-    print(f"{WAITS} rounds a row; µs p50 / p99 (× the back-to-back p50)")
     print(f"{'wait':>16} " + " ".join(f"{name:>24}" for name in names))
     base = None
     for wait, label in ((time.sleep, "sleep"), (_spin, "spin")):
@@ -89,6 +83,28 @@ def main() -> None:
             ]
             name = "back to back" if gap_ms == 0.0 else f"{label} {gap_ms:g} ms"
             print(f"{name:>16} " + " ".join(f"{cell:>24}" for cell in cells))
+
+
+def main() -> None:
+    receiver = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    receiver.bind(("127.0.0.1", 0))
+    receiver.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+    sender = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    address = receiver.getsockname()
+    _, step = daemon_one()  # bench_tick's vehicle, on floats
+    for _ in range(200):  # imports, caches and the socket's first use out of the figures
+        _round(0.0, time.sleep, step, sender, receiver, address)
+    print(f"{WAITS} rounds a row; µs p50 / p99 (× the back-to-back p50)")
+    limit = scheduling.cpu_latency_limit()
+    print(f"\nas the machine idles (the kernel's wake-up latency limit: {limit} µs)")
+    _table(step, sender, receiver, address)
+    held = scheduling.hold_cpu_latency(0)  # what service.cpu_latency_us: 0 asks
+    if held.refused:
+        print(f"\nservice.cpu_latency_us 0 not measured: {held.refused}")
+    else:
+        print(f"\nthe CPUs' wake-up latency held at 0 ({held}): idle CPUs poll")
+        _table(step, sender, receiver, address)
+    scheduling.hold_cpu_latency(scheduling.NOT_ASKED)
     receiver.close()
     sender.close()
 

@@ -105,6 +105,7 @@ service:  # The ground station itself (DESIGN.md: MAVLink behaviour).
   tick_budget: 0.7  # share of one core a worker may spend on its vehicles; a take-off past it is refused [-] [0.05, 1.0]; -
   tick_late_ms: 5.0  # a tick this late after its sample or deadline counts as late [ms] [0.5, 20.0]; -
   realtime_priority: 0  # SCHED_RR priority (1-99) taken by each process that flies vehicles (needs CAP_SYS_NICE or LimitRTPRIO=; refused: said, and flown as started); 0: the scheduling it was started with [-] [0, 99]; docs/fleet.md
+  cpu_latency_us: -1  # the CPUs' wake-up latency the daemon asks of the kernel while it runs (PM QoS, /dev/cpu_dma_latency: root, or its group's write access; refused: said, and flown as the machine idles): 0 keeps idle CPUs polling, out of the halt and sleep states a sample would wake them from; -1: not asked [µs] [-1, 100000]; docs/fleet.md
 vehicles:  # a list; One vehicle the service flies.
   - name: vehicle1  # its name in status, logs and control commands [-] ; -
     connect: udpin:127.0.0.1:14540  # pymavlink connection string (PX4 SITL's offboard port) [-] ; DESIGN.md

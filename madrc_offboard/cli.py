@@ -48,7 +48,7 @@ def _fly(args: argparse.Namespace) -> int:
     configure()
     config = load_config(args.config)
     mission = load_mission(args.mission)
-    scheduling.take(config.service.realtime_priority)
+    scheduling.take(config.service.realtime_priority, config.service.cpu_latency_us)
     result = asyncio.run(fly(config, mission, args.connect, args.log_dir))
     where = f"; log {result.log_directory}" if result.log_directory else ""
     loop = result.status["loop"]
@@ -140,7 +140,7 @@ def _identification_flight(args: argparse.Namespace, config, out: Path) -> tuple
     configure()
     out.mkdir(parents=True, exist_ok=True)
     plan = Plan() if args.altitude is None else Plan(altitude_m=args.altitude)
-    scheduling.take(config.service.realtime_priority)
+    scheduling.take(config.service.realtime_priority, config.service.cpu_latency_us)
     outcome = asyncio.run(identification_flight(config, args.connect, out, plan))
     result = outcome.result
     where = f"; log {result.log_directory}" if result.log_directory else ""

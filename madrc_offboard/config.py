@@ -439,6 +439,17 @@ class ServiceConfig:
         0,
         99,
     )
+    cpu_latency_us: int = param(
+        -1,
+        "µs",
+        "the CPUs' wake-up latency the daemon asks of the kernel while it runs (PM QoS, "
+        "/dev/cpu_dma_latency: root, or its group's write access; refused: said, and flown "
+        "as the machine idles): 0 keeps idle CPUs polling, out of the halt and sleep "
+        "states a sample would wake them from; -1: not asked",
+        "docs/fleet.md",
+        -1,
+        100000,
+    )
 
 
 @dataclass(frozen=True)

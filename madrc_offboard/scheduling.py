@@ -13,12 +13,26 @@ SCHED_RESET_ON_FORK: what this process starts does not inherit it (each worker t
 itself, from its configuration). The kernel's real-time throttling
 (/proc/sys/kernel/sched_rt_runtime_us, 95 % by default) leaves the rest of the machine
 a share should a loop of ours never block.
+
+The CPUs' wake-up latency (``service.cpu_latency_us``). Between two samples a worker
+sleeps 19 ms, and an idle CPU halts: in a VM the hypervisor takes the halted vCPU off
+its core, and on bare metal the CPU drops into a C-state. Whatever the tick then runs
+starts cold. On the development machine (a Firecracker VM) a `getppid` after a 20 ms
+sleep took 30-34 µs against 0.4 back to back, one vehicle's float step 520-620 µs
+against 53-71 (benchmarks/bench_wake.py); with /dev/cpu_dma_latency held at 0 the idle
+CPUs poll instead, and the same step took 111 µs. It is the kernel's PM QoS interface
+(cyclictest, tuned's latency-performance profile): the request stands while the file
+stays open, and costs the power of CPUs that never sleep. Only the daemon's own
+process holds it (it is the machine's, not a process's); its workers do not inherit
+the descriptor (PEP 446).
 """
 
 from __future__ import annotations
 
 import os
+import struct
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import structlog
 
@@ -34,6 +48,8 @@ NAMES = {
 }
 REALTIME = ("fifo", "rr")
 _refused: str | None = None  # this process's priority asked and refused (``take``)
+CPU_LATENCY = Path("/dev/cpu_dma_latency")
+NOT_ASKED = -1  # service.cpu_latency_us: leave the machine's idle states as they are
 
 
 @dataclass(frozen=True)
@@ -83,17 +99,92 @@ def take_realtime(priority: int) -> Scheduling:
     return current()
 
 
-def take(priority: int) -> Scheduling:
-    """``take_realtime`` for this process, said in its log (``realtime`` or, refused,
-    ``realtime_refused``) and kept for its ``status``."""
-    global _refused
+@dataclass(frozen=True)
+class CpuLatency:
+    """The CPUs' wake-up latency asked of the kernel (µs, NOT_ASKED for none), the limit
+    it then keeps for the whole machine (µs, the smallest any process asks; None if not
+    read), and why the request could not be made (None if it was, or none was asked)."""
+
+    asked_us: int
+    limit_us: int | None = None
+    refused: str | None = None
+
+    def __str__(self) -> str:
+        if self.refused:
+            return f"not held ({self.refused})"
+        if self.asked_us == NOT_ASKED:
+            return "not asked"
+        return f"{self.asked_us} µs asked, {self.limit_us} µs kept"
+
+
+_cpu_latency = CpuLatency(NOT_ASKED)
+_cpu_latency_fd: int | None = None  # open as long as the request is to stand
+
+
+def cpu_latency_limit(device: Path = CPU_LATENCY) -> int | None:
+    """The wake-up latency the kernel keeps now (µs; 2000000000: no limit), or None if
+    the device cannot be read here."""
+    try:
+        with device.open("rb") as f:
+            return struct.unpack("i", f.read(4))[0]
+    except (OSError, struct.error):
+        return None
+
+
+def hold_cpu_latency(latency_us: int, device: Path = CPU_LATENCY) -> CpuLatency:
+    """Ask the kernel to keep every CPU's wake-up latency at ``latency_us`` or less for
+    as long as this process lives (PM QoS: the request is the open file, its value the
+    32-bit number written to it). NOT_ASKED asks nothing, and a second call replaces
+    the first request.
+
+    Refused (the device is root's, mode 0600; a unit's PrivateDevices= hides it), the
+    process runs on as the machine idles, and ``refused`` says why: its ticks start
+    colder, the tick budget measures them and refuses take-offs past it."""
+    global _cpu_latency_fd
+    if _cpu_latency_fd is not None:
+        os.close(_cpu_latency_fd)
+        _cpu_latency_fd = None
+    if latency_us == NOT_ASKED:
+        return CpuLatency(NOT_ASKED)
+    try:
+        fd = os.open(device, os.O_WRONLY)  # not inheritable: the workers hold nothing
+    except OSError as error:
+        return CpuLatency(
+            latency_us,
+            refused=f"service.cpu_latency_us {latency_us}: {device}: {error.strerror}; it "
+            "needs root or write access to it (systemd/madrc-offboard-cpu-latency.service "
+            "holds it for the unit)",
+        )
+    os.write(fd, struct.pack("i", latency_us))
+    _cpu_latency_fd = fd
+    return CpuLatency(latency_us, cpu_latency_limit(device))
+
+
+def take(priority: int, cpu_latency_us: int = NOT_ASKED) -> Scheduling:
+    """``take_realtime`` for this process, and ``hold_cpu_latency`` if ``cpu_latency_us``
+    is asked (the daemon's own process, not its workers), each said in its log
+    (``realtime``, ``cpu_latency``; refused, ``realtime_refused``, ``cpu_latency_refused``)
+    and kept for ``status``."""
+    global _refused, _cpu_latency
     taken = take_realtime(priority)
     _refused = taken.refused
     if taken.refused:
         log.warning("realtime_refused", why=taken.refused, scheduling=str(taken))
     elif priority:
         log.info("realtime", scheduling=str(taken))
+    if cpu_latency_us != NOT_ASKED:
+        _cpu_latency = hold_cpu_latency(cpu_latency_us)
+        if _cpu_latency.refused:
+            log.warning("cpu_latency_refused", why=_cpu_latency.refused)
+        else:
+            log.info("cpu_latency", asked_us=_cpu_latency.asked_us, limit_us=_cpu_latency.limit_us)
     return taken
+
+
+def cpu_latency_status() -> str:
+    """The daemon's wake-up latency request as ``status`` shows it: "0 µs asked, 0 µs
+    kept", "not asked", or "not held (why)"."""
+    return str(_cpu_latency)
 
 
 def status() -> str:

@@ -382,6 +382,7 @@ class Service:
             "socket": str(self.socket),
             "log_dir": str(self.log_root),
             "status": self.status_line(),
+            "cpu_latency": scheduling.cpu_latency_status(),
         }
         if self.fleet is not None:
             status["workers"] = [
@@ -399,5 +400,6 @@ class Service:
 
 
 def serve(config: Config, socket: Path | None = None, level: str = "info") -> int:
-    scheduling.take(config.service.realtime_priority)  # each worker takes its own
+    # each worker takes its own priority; the wake-up latency is the machine's: held here
+    scheduling.take(config.service.realtime_priority, config.service.cpu_latency_us)
     return asyncio.run(Service(config, socket, level).run())

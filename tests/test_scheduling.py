@@ -1,10 +1,14 @@
-"""service.realtime_priority (issue 9): the processes that fly vehicles take SCHED_RR, each
-its own, or say why they could not. Real processes and the kernel's own answer
-(sched_getscheduler), no stand-ins."""
+"""service.realtime_priority and service.cpu_latency_us (issue 9): the processes that fly
+vehicles take SCHED_RR, each its own, and the daemon holds the CPUs' wake-up latency; or
+they say why they could not. Real processes and the kernel's own answer
+(sched_getscheduler, /dev/cpu_dma_latency's limit, /proc's open files), no stand-ins."""
 
+import os
 import subprocess
 import sys
 import textwrap
+import time
+from pathlib import Path
 
 import pytest
 from services import Daemon
@@ -102,3 +106,119 @@ def test_every_worker_of_the_daemon_takes_the_priority_itself(tmp_path):
     assert [w["scheduling"] for w in workers] == [f"rr {PRIORITY}"] * 2, workers
     assert all(str(p) == f"rr {PRIORITY}" for p in policies.values()), policies
     assert str(daemon_own) == f"rr {PRIORITY}"
+
+
+# --- the CPUs' wake-up latency (service.cpu_latency_us) --------------------------------
+
+
+def _may_hold_cpu_latency() -> bool:
+    return os.access(scheduling.CPU_LATENCY, os.W_OK)
+
+
+needs_cpu_latency = pytest.mark.skipif(
+    not _may_hold_cpu_latency(),
+    reason=f"this machine's user may not write {scheduling.CPU_LATENCY} (root's, mode 0600)",
+)
+
+
+def _holders() -> set[int]:
+    """The processes that have the PM QoS device open (each one a request)."""
+    found = set()
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            links = [os.readlink(fd) for fd in fd_dir.iterdir()]
+        except OSError:
+            continue
+        if str(scheduling.CPU_LATENCY) in links:
+            found.add(int(fd_dir.parent.name))
+    return found
+
+
+def _released(before: int, timeout_s: float = 5.0) -> int | None:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if scheduling.cpu_latency_limit() == before:
+            return before
+        time.sleep(0.05)
+    return scheduling.cpu_latency_limit()
+
+
+def test_a_latency_not_asked_holds_nothing():
+    assert str(scheduling.hold_cpu_latency(scheduling.NOT_ASKED)) == "not asked"
+    assert os.getpid() not in _holders()
+
+
+@needs_cpu_latency
+def test_a_latency_held_is_the_kernels_while_the_process_lives_and_no_longer():
+    before = scheduling.cpu_latency_limit()
+    assert before is not None and before > 0, before  # nothing else here holds 0
+    child = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            "import sys, time\n"
+            "from madrc_offboard import logs, scheduling\n"
+            "logs.configure()\n"
+            "scheduling.take(0, 0)\n"
+            "print(scheduling.cpu_latency_status(), flush=True)\n"
+            "time.sleep(60)\n",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        said = child.stdout.readline().strip()
+        held = scheduling.cpu_latency_limit()  # as the kernel has it, not as it says
+        holders = _holders()
+    finally:
+        child.kill()
+        log = child.communicate()[1]
+    assert said == "0 µs asked, 0 µs kept", said + log
+    assert held == 0
+    assert child.pid in holders, holders
+    assert "cpu_latency" in log and '"limit_us": 0' in log, log
+    assert _released(before) == before  # the request went with the process
+
+
+def test_a_latency_refused_is_said_and_the_process_runs_on():
+    out = _python(
+        """
+        import os
+        from madrc_offboard import logs, scheduling
+        if os.geteuid() == 0:  # the device is root's, mode 0600
+            os.setgid(65534)
+            os.setuid(65534)
+        logs.configure()
+        taken = scheduling.take(0, 0)
+        print("taken", taken.policy)
+        print("status", scheduling.cpu_latency_status())
+        """
+    )
+    assert f"status not held (service.cpu_latency_us 0: {scheduling.CPU_LATENCY}: " in out, out
+    assert "systemd/madrc-offboard-cpu-latency.service" in out, out
+    assert "cpu_latency_refused" in out, out  # the warning in its log
+    assert "taken other" in out, out
+
+
+@needs_cpu_latency
+def test_the_daemon_holds_the_latency_itself_and_its_workers_do_not(tmp_path):
+    before = scheduling.cpu_latency_limit()
+    base = free_udp_ports(2)
+    daemon = Daemon(
+        tmp_path,
+        {"v1": base, "v2": base + 1},
+        clock="realtime",
+        service="workers: 2, cpu_latency_us: 0",
+    ).start(timeout_s=60)
+    try:
+        service = daemon.status()["service"]
+        held = scheduling.cpu_latency_limit()
+        holders = _holders()
+    finally:
+        daemon.stop()
+    assert service["cpu_latency"] == "0 µs asked, 0 µs kept", service
+    assert held == 0
+    assert daemon.process.pid in holders, holders
+    assert not holders & {w["pid"] for w in service["workers"]}, (holders, service["workers"])
+    assert _released(before) == before

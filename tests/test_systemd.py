@@ -1,9 +1,13 @@
-"""The shipped unit, alone and with its realtime drop-in: `systemd-analyze verify` is clean
-and its exposure is at most 2.0."""
+"""The shipped units — the daemon's, alone and with its realtime drop-in, and the one that
+holds the CPUs' wake-up latency for it: `systemd-analyze verify` is clean and each one's
+exposure is at most 2.0."""
 
+import os
 import re
+import shlex
 import shutil
 import subprocess
+import time
 from pathlib import Path
 
 import pytest
@@ -77,3 +81,62 @@ def test_the_unit_keeps_the_contract():
     from madrc_offboard.config import Config
 
     assert stop > Config().safety.shutdown_s  # above the landing bound
+
+
+# --- madrc-offboard-cpu-latency.service: the daemon's PM QoS request, held for it ------
+
+LATENCY_UNIT = ROOT / "systemd" / "madrc-offboard-cpu-latency.service"
+
+
+def test_the_cpu_latency_unit_verifies_clean_at_exposure_at_most_2(tmp_path):
+    shutil.copy(LATENCY_UNIT, tmp_path)  # beside the daemon's unit, which it binds to
+    (tmp_path / UNIT.name).write_text(UNIT.read_text().replace("/opt/madrc-offboard", str(ROOT)))
+    unit = tmp_path / LATENCY_UNIT.name
+    verify = subprocess.run(
+        ["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60
+    )
+    assert verify.returncode == 0 and verify.stderr.strip() == "", verify.stderr
+    security = subprocess.run(
+        ["systemd-analyze", "security", "--offline=true", str(unit)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    match = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", security.stdout)
+    assert match, security.stdout[-500:] + security.stderr
+    print(f"exposure {match.group(1)}")
+    assert float(match.group(1)) <= 2.0
+
+
+def test_the_cpu_latency_unit_comes_and_goes_with_the_daemon():
+    text = LATENCY_UNIT.read_text()
+    assert f"BindsTo={UNIT.name}" in text  # stopped with it
+    assert f"WantedBy={UNIT.name}" in text  # started with it, once enabled
+    assert "DeviceAllow=/dev/cpu_dma_latency w" in text
+
+
+@pytest.mark.skipif(
+    not os.access("/dev/cpu_dma_latency", os.W_OK),
+    reason="this machine's user may not write /dev/cpu_dma_latency (root's, mode 0600)",
+)
+def test_the_cpu_latency_units_command_holds_0_until_it_is_stopped():
+    from madrc_offboard import scheduling
+
+    before = scheduling.cpu_latency_limit()
+    assert before is not None and before > 0, before
+    command = re.search(r"^ExecStart=(.+)$", LATENCY_UNIT.read_text(), re.M).group(1)
+    held = subprocess.Popen(shlex.split(command))  # systemd's quoting is the shell's here
+    try:
+        deadline = time.monotonic() + 10
+        while scheduling.cpu_latency_limit() != 0 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        during = scheduling.cpu_latency_limit()
+        assert held.poll() is None  # it goes on holding it
+    finally:
+        held.terminate()  # as `systemctl stop` does
+        held.wait(timeout=10)
+    assert during == 0
+    deadline = time.monotonic() + 5
+    while scheduling.cpu_latency_limit() != before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert scheduling.cpu_latency_limit() == before
