@@ -29,6 +29,7 @@ runs it at a lower priority, as vehicles with CPUs of their own would not compet
 from __future__ import annotations
 
 import argparse
+import collections
 import csv
 import json
 import os
@@ -144,7 +145,14 @@ class Run:
             except (OSError, KeyError, ValueError):
                 pass
             time.sleep(0.5)
-        raise RuntimeError(f"timed out: {what}")
+        try:  # what the vehicles were doing, for the reader of the failure
+            counted = collections.Counter(
+                f"{v['phase']} ({v.get('ending') or v.get('link')})" for v in self.status()
+            )
+            phases = str(dict(counted))
+        except (OSError, KeyError, ValueError) as error:
+            phases = f"status not read: {error!r}"
+        raise RuntimeError(f"timed out: {what}; the vehicles' phases: {phases}")
 
     def stop(self) -> list[dict]:
         for process in (self.daemon, self.emulator):
@@ -220,7 +228,7 @@ def fly(
             tmp.mkdir(parents=True, exist_ok=True)
         run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups, emulator_priority)
         refused: list[str] = []
-        workers: list[dict] = []
+        service: dict = {"workers": [], "cpu_latency": None}
         hovering: set[str] = set()
         missions_refused: list[str] = []
         try:
@@ -283,7 +291,7 @@ def fly(
                     missions_refused.append(answer["error"])
                     run.ask({"command": "land", "vehicle": name})  # not left hovering
             time.sleep(2.0)  # mid-ramp: the workers' own view of their ticks
-            workers = run.ask({"command": "status"})["service"]["workers"]
+            service = run.ask({"command": "status"})["service"]
             run.wait(
                 lambda: all(v["phase"] == "idle" for v in run.status() if v["name"] in flying),
                 240,
@@ -303,7 +311,8 @@ def fly(
             "emulator_cpu": emulator_cpu,
             "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
             "scores": scores,
-            "workers": workers,
+            "workers": service["workers"],
+            "cpu_latency": service["cpu_latency"],
             "hovering": len(hovering),
             "missions_refused": missions_refused,
         }
@@ -342,6 +351,7 @@ def report(result: dict) -> None:
         f"overshoot {worst('overshoot_cm'):.2f} cm)",
         flush=True,
     )
+    print(f"       the CPUs' wake-up latency (service.cpu_latency_us): {result['cpu_latency']}")
     for w in result["workers"]:
         print(
             f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%} "

@@ -13,10 +13,13 @@ unit ramp. Each answered sample is stamped at
 and the figures are the medians and p99 of each stage, in ms. The outside view (the
 emulator's clock: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received) is
 ``bench_fleet.py``'s. Prints figures; asserts nothing.
+
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_latency.py [--cpu-latency-us 0]
 """
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import shutil
 import subprocess
@@ -27,6 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
+from madrc_offboard import scheduling
 from madrc_offboard import ticker as ticker_module
 from madrc_offboard.config import parse_config
 from madrc_offboard.demo import free_udp_port
@@ -102,6 +106,18 @@ async def _fly(port: int) -> None:
 
 
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=scheduling.NOT_ASKED,
+        help="hold the CPUs' wake-up latency at this (µs, /dev/cpu_dma_latency, as root), "
+        "as service.cpu_latency_us does; default: not asked",
+    )
+    held = scheduling.hold_cpu_latency(parser.parse_args().cpu_latency_us)
+    if held.refused:
+        raise SystemExit(held.refused)
+    print(f"the CPUs' wake-up latency: {held}")
     port = free_udp_port()
     emulator = subprocess.Popen(
         [

@@ -13,7 +13,7 @@ receive stamps: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received):
   logs) flying the packaged unit ramp.
 Prints p50 / p99 of each and their ratio. Prints figures; asserts nothing.
 
-    PYTHONPATH=. .venv/bin/python benchmarks/bench_naive.py [--seconds 20]
+    PYTHONPATH=. .venv/bin/python benchmarks/bench_naive.py [--seconds 20] [--cpu-latency-us 0]
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from madrc_offboard import scheduling
 from madrc_offboard.demo import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -161,7 +162,19 @@ def ours(port: int, log_dir: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="the naive pilot's hover")
-    seconds = parser.parse_args().seconds
+    parser.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=scheduling.NOT_ASKED,
+        help="hold the CPUs' wake-up latency at this (µs, /dev/cpu_dma_latency, as root) "
+        "for both pilots, as service.cpu_latency_us does for the daemon; default: not asked",
+    )
+    args = parser.parse_args()
+    seconds = args.seconds
+    held = scheduling.hold_cpu_latency(args.cpu_latency_us)
+    if held.refused:
+        raise SystemExit(held.refused)
+    print(f"the CPUs' wake-up latency: {held}")
     figures = {}
     with tempfile.TemporaryDirectory(prefix="bench-naive-") as tmp:
         for name in ("naive", "fly"):

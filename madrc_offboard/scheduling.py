@@ -146,16 +146,19 @@ def hold_cpu_latency(latency_us: int, device: Path = CPU_LATENCY) -> CpuLatency:
         _cpu_latency_fd = None
     if latency_us == NOT_ASKED:
         return CpuLatency(NOT_ASKED)
+    fd = None
     try:
         fd = os.open(device, os.O_WRONLY)  # not inheritable: the workers hold nothing
+        os.write(fd, struct.pack("i", latency_us))
     except OSError as error:
+        if fd is not None:
+            os.close(fd)
         return CpuLatency(
             latency_us,
             refused=f"service.cpu_latency_us {latency_us}: {device}: {error.strerror}; it "
             "needs root or write access to it (systemd/madrc-offboard-cpu-latency.service "
             "holds it for the unit)",
         )
-    os.write(fd, struct.pack("i", latency_us))
     _cpu_latency_fd = fd
     return CpuLatency(latency_us, cpu_latency_limit(device))
 

@@ -233,3 +233,42 @@ class Daemon:
             except ValueError:
                 continue
         return out
+
+
+def cpu_latency_holders() -> set[int]:
+    """The processes that have /dev/cpu_dma_latency open: each one a PM QoS request."""
+    from madrc_offboard import scheduling
+
+    found = set()
+    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
+        try:
+            links = [os.readlink(fd) for fd in fd_dir.iterdir()]
+        except OSError:
+            continue
+        if str(scheduling.CPU_LATENCY) in links:
+            found.add(int(fd_dir.parent.name))
+    return found
+
+
+def cpu_latency_unheld() -> int:
+    """The kernel's wake-up latency limit before a test asks one: no other process's
+    request may stand, or what the test asks cannot be told from it."""
+    from madrc_offboard import scheduling
+
+    limit = scheduling.cpu_latency_limit()
+    assert limit is not None and limit > 0, (
+        f"the wake-up latency is held at {limit} µs by {sorted(cpu_latency_holders())}: "
+        "a test of the request needs none other"
+    )
+    return limit
+
+
+def cpu_latency_released(before: int, timeout_s: float = 5.0) -> int | None:
+    """The kernel's limit once it is ``before`` again (a request goes with its file), or
+    as it is after ``timeout_s``."""
+    from madrc_offboard import scheduling
+
+    deadline = time.monotonic() + timeout_s
+    while scheduling.cpu_latency_limit() != before and time.monotonic() < deadline:
+        time.sleep(0.05)
+    return scheduling.cpu_latency_limit()

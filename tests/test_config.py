@@ -116,6 +116,11 @@ def test_partial_file_keeps_the_other_defaults():
             "service: {realtime_priority: 100}\n",
             r"service\.realtime_priority = 100: allowed range \[0, 99\]",
         ),
+        (
+            "service: {cpu_latency_us: -2}\n",
+            r"service\.cpu_latency_us = -2: allowed range \[-1, 100000\]",
+        ),
+        ("service: {cpu_latency_us: 0.5}\n", r"service\.cpu_latency_us"),
         ("limits: {tilt_max_deg: 30, tilt_max_deg: 20}\n", r"duplicate key"),
         ("limits: [\n", r"not valid YAML"),
     ],

@@ -7,11 +7,9 @@ import os
 import subprocess
 import sys
 import textwrap
-import time
-from pathlib import Path
 
 import pytest
-from services import Daemon
+from services import Daemon, cpu_latency_holders, cpu_latency_released, cpu_latency_unheld
 
 from madrc_offboard import scheduling
 from madrc_offboard.demo import free_udp_ports
@@ -121,37 +119,14 @@ needs_cpu_latency = pytest.mark.skipif(
 )
 
 
-def _holders() -> set[int]:
-    """The processes that have the PM QoS device open (each one a request)."""
-    found = set()
-    for fd_dir in Path("/proc").glob("[0-9]*/fd"):
-        try:
-            links = [os.readlink(fd) for fd in fd_dir.iterdir()]
-        except OSError:
-            continue
-        if str(scheduling.CPU_LATENCY) in links:
-            found.add(int(fd_dir.parent.name))
-    return found
-
-
-def _released(before: int, timeout_s: float = 5.0) -> int | None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if scheduling.cpu_latency_limit() == before:
-            return before
-        time.sleep(0.05)
-    return scheduling.cpu_latency_limit()
-
-
 def test_a_latency_not_asked_holds_nothing():
     assert str(scheduling.hold_cpu_latency(scheduling.NOT_ASKED)) == "not asked"
-    assert os.getpid() not in _holders()
+    assert os.getpid() not in cpu_latency_holders()
 
 
 @needs_cpu_latency
 def test_a_latency_held_is_the_kernels_while_the_process_lives_and_no_longer():
-    before = scheduling.cpu_latency_limit()
-    assert before is not None and before > 0, before  # nothing else here holds 0
+    before = cpu_latency_unheld()
     child = subprocess.Popen(
         [
             sys.executable,
@@ -170,7 +145,7 @@ def test_a_latency_held_is_the_kernels_while_the_process_lives_and_no_longer():
     try:
         said = child.stdout.readline().strip()
         held = scheduling.cpu_latency_limit()  # as the kernel has it, not as it says
-        holders = _holders()
+        holders = cpu_latency_holders()
     finally:
         child.kill()
         log = child.communicate()[1]
@@ -178,7 +153,7 @@ def test_a_latency_held_is_the_kernels_while_the_process_lives_and_no_longer():
     assert held == 0
     assert child.pid in holders, holders
     assert "cpu_latency" in log and '"limit_us": 0' in log, log
-    assert _released(before) == before  # the request went with the process
+    assert cpu_latency_released(before) == before  # the request went with the process
 
 
 def test_a_latency_refused_is_said_and_the_process_runs_on():
@@ -203,7 +178,7 @@ def test_a_latency_refused_is_said_and_the_process_runs_on():
 
 @needs_cpu_latency
 def test_the_daemon_holds_the_latency_itself_and_its_workers_do_not(tmp_path):
-    before = scheduling.cpu_latency_limit()
+    before = cpu_latency_unheld()
     base = free_udp_ports(2)
     daemon = Daemon(
         tmp_path,
@@ -214,11 +189,11 @@ def test_the_daemon_holds_the_latency_itself_and_its_workers_do_not(tmp_path):
     try:
         service = daemon.status()["service"]
         held = scheduling.cpu_latency_limit()
-        holders = _holders()
+        holders = cpu_latency_holders()
     finally:
         daemon.stop()
     assert service["cpu_latency"] == "0 µs asked, 0 µs kept", service
     assert held == 0
     assert daemon.process.pid in holders, holders
     assert not holders & {w["pid"] for w in service["workers"]}, (holders, service["workers"])
-    assert _released(before) == before
+    assert cpu_latency_released(before) == before

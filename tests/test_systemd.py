@@ -17,14 +17,22 @@ UNIT = ROOT / "systemd" / "madrc-offboard.service"
 DROP_IN = ROOT / "systemd" / "realtime.conf"
 
 
-@pytest.fixture(params=["unit", "with the realtime drop-in"])
+LATENCY_UNIT = ROOT / "systemd" / "madrc-offboard-cpu-latency.service"
+
+
+@pytest.fixture(params=["unit", "with the realtime drop-in", "the cpu latency unit"])
 def unit(tmp_path, request):
     """The unit as installed from this checkout: ExecStart must name a real executable."""
     assert shutil.which("systemd-analyze"), "systemd-analyze is needed (.ci/run installs systemd)"
     rendered = tmp_path / UNIT.name
     rendered.write_text(UNIT.read_text().replace("/opt/madrc-offboard", str(ROOT)))
     assert (ROOT / ".venv" / "bin" / "madrc-offboard").exists()
-    if request.param != "unit":  # as installed: <unit>.d/ beside it, read by both tools
+    if request.param == "the cpu latency unit":  # beside the daemon's, which it binds to
+        shutil.copy(LATENCY_UNIT, tmp_path)
+        return tmp_path / LATENCY_UNIT.name
+    if (
+        request.param == "with the realtime drop-in"
+    ):  # as installed: <unit>.d/ beside it, read by both tools
         drop_ins = tmp_path / f"{UNIT.name}.d"
         drop_ins.mkdir()
         shutil.copy(DROP_IN, drop_ins / DROP_IN.name)
@@ -85,28 +93,6 @@ def test_the_unit_keeps_the_contract():
 
 # --- madrc-offboard-cpu-latency.service: the daemon's PM QoS request, held for it ------
 
-LATENCY_UNIT = ROOT / "systemd" / "madrc-offboard-cpu-latency.service"
-
-
-def test_the_cpu_latency_unit_verifies_clean_at_exposure_at_most_2(tmp_path):
-    shutil.copy(LATENCY_UNIT, tmp_path)  # beside the daemon's unit, which it binds to
-    (tmp_path / UNIT.name).write_text(UNIT.read_text().replace("/opt/madrc-offboard", str(ROOT)))
-    unit = tmp_path / LATENCY_UNIT.name
-    verify = subprocess.run(
-        ["systemd-analyze", "verify", str(unit)], capture_output=True, text=True, timeout=60
-    )
-    assert verify.returncode == 0 and verify.stderr.strip() == "", verify.stderr
-    security = subprocess.run(
-        ["systemd-analyze", "security", "--offline=true", str(unit)],
-        capture_output=True,
-        text=True,
-        timeout=60,
-    )
-    match = re.search(r"Overall exposure level for \S+: (\d+\.\d+)", security.stdout)
-    assert match, security.stdout[-500:] + security.stderr
-    print(f"exposure {match.group(1)}")
-    assert float(match.group(1)) <= 2.0
-
 
 def test_the_cpu_latency_unit_comes_and_goes_with_the_daemon():
     text = LATENCY_UNIT.read_text()
@@ -120,10 +106,11 @@ def test_the_cpu_latency_unit_comes_and_goes_with_the_daemon():
     reason="this machine's user may not write /dev/cpu_dma_latency (root's, mode 0600)",
 )
 def test_the_cpu_latency_units_command_holds_0_until_it_is_stopped():
+    from services import cpu_latency_released, cpu_latency_unheld
+
     from madrc_offboard import scheduling
 
-    before = scheduling.cpu_latency_limit()
-    assert before is not None and before > 0, before
+    before = cpu_latency_unheld()
     command = re.search(r"^ExecStart=(.+)$", LATENCY_UNIT.read_text(), re.M).group(1)
     held = subprocess.Popen(shlex.split(command))  # systemd's quoting is the shell's here
     try:
@@ -136,7 +123,4 @@ def test_the_cpu_latency_units_command_holds_0_until_it_is_stopped():
         held.terminate()  # as `systemctl stop` does
         held.wait(timeout=10)
     assert during == 0
-    deadline = time.monotonic() + 5
-    while scheduling.cpu_latency_limit() != before and time.monotonic() < deadline:
-        time.sleep(0.05)
-    assert scheduling.cpu_latency_limit() == before
+    assert cpu_latency_released(before) == before
