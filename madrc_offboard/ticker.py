@@ -56,6 +56,14 @@ GATHER_S = 0.002  # a sample waits at most this long for the others due with it
 LATE_GAP = 0.5  # × the period: after a deadline's tick, a sample sooner is the late one
 BURST = 1.25  # ticks in hand at most: a sample's jitter (PX4 stamps: 16-24 ms) is answered
 ANSWER_TOKENS = 0.75  # … and a sample is answered only with this many in hand
+# … refilled 2 % faster than our rate: a tick held up by a stall of the loop, or a late
+# sample answered in its grace, finds the bucket full and leaves it short by the delay.
+# Refilled at exactly our rate, nothing gave that back: after one stall of 11-15 ms, every
+# sample of a 50 Hz stream waited 4-6 ms for its token for the rest of the flight (on a
+# simulated clock; on the development machine, in 5 of 8 one-vehicle flights, 13-57 % of
+# the ticks ran at the bucket's time, 1-3 ms after their samples). A faster stream is held
+# to 51 Hz.
+REFILL = 1.02
 MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last answered one
 GRACE_S = 0.003  # a locked vehicle's deadline: at least this long after a period without one
 # … and longer for a stream whose samples come later than that now and then: PX4 SIH's
@@ -354,12 +362,12 @@ class Ticker:
         return late, lag
 
     def _refilled(self, slot: Slot, now: float) -> float:
-        """The slot's ticks in hand: one a period, at most BURST — answered samples keep
-        to 50 Hz on average however fast a stream that passes for ours comes (57 Hz is
+        """The slot's ticks in hand: REFILL a period, at most BURST — answered samples keep
+        to 51 Hz on average however fast a stream that passes for ours comes (57 Hz is
         within ``locked``'s 10 %: answered each, the core's h = 20 ms would run 13 %
         fast). ArduCopter SITL's arrivals alternate 17.7 and 23.4 ms around a 20.0 ms
         mean: answered each, 50.06 ticks a second."""
-        slot.tokens = min(slot.tokens + (now - slot.tokens_at) / self.step_s, BURST)
+        slot.tokens = min(slot.tokens + (now - slot.tokens_at) * REFILL / self.step_s, BURST)
         slot.tokens_at = now
         return slot.tokens
 

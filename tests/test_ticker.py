@@ -25,6 +25,7 @@ from madrc_offboard.ticker import (
     LATE_GAP,
     MAX_GRACE,
     MIN_GAP,
+    REFILL,
     SENT,
     Ticker,
     _step_together,
@@ -76,12 +77,20 @@ class _Vehicle:
         raise AssertionError(reason)
 
 
-def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter_s=0.0, late=()):
+def _fly(
+    period_s: float,
+    duration_s: float = 1.6,
+    lost=(),
+    busy_at=None,
+    jitter_s=0.0,
+    late=(),
+    busy_s=0.006,
+):
     """Samples every ``period_s`` (those numbered in ``lost`` never come; each up to
-    ``jitter_s`` off its time, a seeded uniform draw; the loop busy 6 ms between sample
-    ``busy_at``'s arrival and its handling; those numbered in ``late`` 6.5 ms late, the
-    others on time); returns the vehicle's ticks and
-    the samples' arrival times."""
+    ``jitter_s`` off its time, a seeded uniform draw; the loop busy ``busy_s`` between
+    sample ``busy_at``'s arrival and its handling; those numbered in ``late`` 6.5 ms
+    late, the others on time); returns the vehicle's ticks and the samples' arrival
+    times."""
     vehicle = _Vehicle()
     arrivals = []
     offsets = np.random.default_rng(7).uniform(-jitter_s, jitter_s, 10_000)
@@ -97,7 +106,7 @@ def _fly(period_s: float, duration_s: float = 1.6, lost=(), busy_at=None, jitter
             vehicle.telemetry.sample = _Sample(loop.time())
             arrivals.append(loop.time())
             if index == busy_at:  # another vehicle's work, a busy core: its tick runs late
-                loop.spend(0.006)
+                loop.spend(busy_s)
             ticker.sample_arrived(vehicle)
 
         for index in range(count):
@@ -190,10 +199,11 @@ def test_an_early_sample_is_ticked_as_soon_as_the_spacing_allows():
 
 
 def test_a_faster_stream_is_answered_at_our_rate():
-    """57 Hz, within the 10 % that passes for our rate: still 50 ticks a second."""
+    """57 Hz, within the 10 % that passes for our rate: 50 ticks a second, and the
+    bucket's 2 % (REFILL)."""
     ticks, arrivals = _fly(1 / 57.0, duration_s=2.0)
     flying = _flying(ticks, arrivals)
-    assert 49.5 < _rate_hz(flying) < 50.5
+    assert 49.5 < _rate_hz(flying) < 50.0 * REFILL + 0.3
     assert len(arrivals) > 1.1 * len(flying)
     assert all(took for _, took in flying[1:])  # every tick a fresh sample's
 
@@ -222,6 +232,20 @@ def test_a_late_tick_does_not_hold_back_the_next_sample():
     assert np.delete(delays, 29).max() < 1e-9  # … and every other, the next too, at once
     intervals = np.diff([t for t, _ in flying])
     assert intervals.max() <= STEP_S + 0.006 + 1e-9
+
+
+@pytest.mark.parametrize("stall_s", [0.011, 0.015])
+def test_a_stall_of_the_loop_does_not_hold_back_the_samples_after_it(stall_s):
+    """One tick held up 11-15 ms (the machine's timer bursts; a VM's vCPU taken off its
+    core), then the stream at our rate, ±2 ms: its samples are answered at once again
+    within a second. With the bucket refilled at exactly our rate, the stall's delay
+    was never given back: every sample after it waited 4-6 ms for its token."""
+    ticks, arrivals = _fly(STEP_S, duration_s=8.0, jitter_s=0.002, busy_at=50, busy_s=stall_s)
+    delays = _delays(ticks, arrivals[1:])
+    assert delays[49] == pytest.approx(stall_s, abs=1e-9)  # the stall was there
+    after = delays[100:]  # a second after it
+    assert np.mean(after > 1e-4) < 0.02, np.mean(after > 1e-4)
+    assert after.mean() < 0.0005, after.mean()
 
 
 def test_the_vehicles_on_the_ground_are_watched_in_turn_at_10_hz():
