@@ -17,10 +17,10 @@ a share should a loop of ours never block.
 The CPUs' wake-up latency (``service.cpu_latency_us``). Between two samples a worker
 sleeps 19 ms, and an idle CPU halts: in a VM the hypervisor takes the halted vCPU off
 its core, and on bare metal the CPU drops into a C-state. Whatever the tick then runs
-starts cold. On the development machine (a Firecracker VM) a `getppid` after a 20 ms
-sleep took 30-34 µs against 0.4 back to back, one vehicle's float step 520-620 µs
-against 53-71 (benchmarks/bench_wake.py); with /dev/cpu_dma_latency held at 0 the idle
-CPUs poll instead, and the same step took 111 µs. It is the kernel's PM QoS interface
+starts cold. On the development machine (a Firecracker VM) one vehicle's float step
+after a 20 ms sleep took 465-668 µs against 36-49 back to back; with /dev/cpu_dma_latency
+held at 0 the idle CPUs poll instead, and the same step took 52-364 µs (two runs of
+benchmarks/bench_wake.py, each with both tables). It is the kernel's PM QoS interface
 (cyclictest, tuned's latency-performance profile): the request stands while the file
 stays open, and costs the power of CPUs that never sleep. Only the daemon's own
 process holds it (it is the machine's, not a process's); its workers do not inherit
