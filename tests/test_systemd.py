@@ -15,8 +15,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 UNIT = ROOT / "systemd" / "madrc-offboard.service"
 DROP_IN = ROOT / "systemd" / "realtime.conf"
-
-
 LATENCY_UNIT = ROOT / "systemd" / "madrc-offboard-cpu-latency.service"
 
 
@@ -30,9 +28,8 @@ def unit(tmp_path, request):
     if request.param == "the cpu latency unit":  # beside the daemon's, which it binds to
         shutil.copy(LATENCY_UNIT, tmp_path)
         return tmp_path / LATENCY_UNIT.name
-    if (
-        request.param == "with the realtime drop-in"
-    ):  # as installed: <unit>.d/ beside it, read by both tools
+    if request.param == "with the realtime drop-in":
+        # as installed: <unit>.d/ beside it, read by both tools
         drop_ins = tmp_path / f"{UNIT.name}.d"
         drop_ins.mkdir()
         shutil.copy(DROP_IN, drop_ins / DROP_IN.name)
