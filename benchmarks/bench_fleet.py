@@ -234,7 +234,7 @@ def fly(
             tmp.mkdir(parents=True, exist_ok=True)
         run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups, emulator_priority)
         refused: list[str] = []
-        service: dict = {"workers": [], "cpu_latency": None}
+        mid_ramp: dict = {"workers": [], "cpu_latency": None}  # the service status then
         hovering: set[str] = set()
         missions_refused: list[str] = []
         try:
@@ -297,7 +297,7 @@ def fly(
                     missions_refused.append(answer["error"])
                     run.ask({"command": "land", "vehicle": name})  # not left hovering
             time.sleep(2.0)  # mid-ramp: the workers' own view of their ticks
-            service = run.ask({"command": "status"})["service"]
+            mid_ramp = run.ask({"command": "status"})["service"]
             run.wait(
                 lambda: all(v["phase"] == "idle" for v in run.status() if v["name"] in flying),
                 240,
@@ -317,8 +317,8 @@ def fly(
             "emulator_cpu": emulator_cpu,
             "timing": [t for k, t in enumerate(timing) if run.names[k] in flying],
             "scores": scores,
-            "workers": service["workers"],
-            "cpu_latency": service["cpu_latency"],
+            "workers": mid_ramp["workers"],
+            "cpu_latency": mid_ramp["cpu_latency"],
             "hovering": len(hovering),
             "missions_refused": missions_refused,
         }

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_wake import add_cpu_latency_option, hold_asked
 
-from madrc_offboard import scheduling
 from madrc_offboard import ticker as ticker_module
 from madrc_offboard.config import parse_config
 from madrc_offboard.demo import free_udp_port
@@ -107,17 +107,8 @@ async def _fly(port: int) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument(
-        "--cpu-latency-us",
-        type=int,
-        default=scheduling.NOT_ASKED,
-        help="hold the CPUs' wake-up latency at this (µs, /dev/cpu_dma_latency, as root), "
-        "as service.cpu_latency_us does; default: not asked",
-    )
-    held = scheduling.hold_cpu_latency(parser.parse_args().cpu_latency_us)
-    if held.refused:
-        raise SystemExit(held.refused)
-    print(f"the CPUs' wake-up latency: {held}")
+    add_cpu_latency_option(parser, "the agent and its emulator")
+    hold_asked(parser.parse_args())
     port = free_udp_port()
     emulator = subprocess.Popen(
         [

@@ -27,7 +27,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from madrc_offboard import scheduling
+from bench_wake import add_cpu_latency_option, hold_asked
+
 from madrc_offboard.demo import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,19 +163,10 @@ def ours(port: int, log_dir: Path) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="the naive pilot's hover")
-    parser.add_argument(
-        "--cpu-latency-us",
-        type=int,
-        default=scheduling.NOT_ASKED,
-        help="hold the CPUs' wake-up latency at this (µs, /dev/cpu_dma_latency, as root) "
-        "for both pilots, as service.cpu_latency_us does for the daemon; default: not asked",
-    )
+    add_cpu_latency_option(parser, "both pilots")
     args = parser.parse_args()
     seconds = args.seconds
-    held = scheduling.hold_cpu_latency(args.cpu_latency_us)
-    if held.refused:
-        raise SystemExit(held.refused)
-    print(f"the CPUs' wake-up latency: {held}")
+    hold_asked(args)
     figures = {}
     with tempfile.TemporaryDirectory(prefix="bench-naive-") as tmp:
         for name in ("naive", "fly"):

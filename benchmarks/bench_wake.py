@@ -23,6 +23,7 @@ instead of halting. Prints figures; asserts nothing.
 
 from __future__ import annotations
 
+import argparse
 import os
 import socket
 import time
@@ -36,6 +37,27 @@ from madrc_offboard.link import SO_TIMESTAMPNS, STAMP_BUFFER
 WAITS = 300
 GAPS_MS = (0.0, 0.5, 2.0, 5.0, 20.0)
 DATAGRAM = bytes(53)
+
+
+def add_cpu_latency_option(parser: argparse.ArgumentParser, held_for: str) -> None:
+    """``--cpu-latency-us``: what ``service.cpu_latency_us`` asks, held by the bench itself
+    for ``held_for`` (the request is the whole machine's)."""
+    parser.add_argument(
+        "--cpu-latency-us",
+        type=int,
+        default=scheduling.NOT_ASKED,
+        help=f"hold the CPUs' wake-up latency at this (µs, /dev/cpu_dma_latency, as root) "
+        f"for {held_for}, as service.cpu_latency_us does; default: not asked",
+    )
+
+
+def hold_asked(arguments: argparse.Namespace) -> None:
+    """Hold what ``--cpu-latency-us`` asked for the rest of the run, and say so; refused,
+    the run stops with the reason (its figures would not be what was asked)."""
+    held = scheduling.hold_cpu_latency(arguments.cpu_latency_us)
+    if held.refused:
+        raise SystemExit(held.refused)
+    print(f"the CPUs' wake-up latency: {held}")
 
 
 def _spin(seconds: float) -> None:
