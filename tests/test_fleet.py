@@ -372,7 +372,16 @@ def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tm
         workers = fleet.daemon.status()["service"]["workers"]
         assert [w["vehicles"] for w in workers] == [["v1"], ["v2"]]
         assert fleet.ask({"command": "takeoff", "altitude_m": 1.0})["ok"]
-        fleet.daemon.wait(lambda: all(v["phase"] == "flying" for v in fleet.status()), 90)
+        # hovering: the climb goes on in the phase "flying" until the reference reaches
+        # the hover point (CI once killed mid-climb, and v2's hover before the land was 3 s)
+        fleet.daemon.wait(
+            lambda: all(
+                v["phase"] == "flying" and abs(v["position_ned_m"][2] + 1.0) < 0.02
+                for v in fleet.status()
+            ),
+            90,
+            "both hovering",
+        )
         time.sleep(2.0)
         os.kill(workers[0]["pid"], signal.SIGKILL)
         killed_at = time.monotonic()
@@ -403,7 +412,8 @@ def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tm
         for r in flying
         if float(r["time_s"]) > hover_at + 1.0
     ]
-    assert len(errors) > 150 and max(errors) < 0.05, (len(errors), max(errors))
+    # the kill came 2 s into the hover (1 s into this window) and the land 4 s or more after
+    assert len(errors) > 200 and max(errors) < 0.05, (len(errors), max(errors))
     # its setpoints, as the emulator received them: never a gap the failsafe would see
     # (500 ms), nor a doubled period at the median — the kill and the new worker's import
     # share the two cores with it (gaps to 40-60 ms may come then)
