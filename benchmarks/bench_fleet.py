@@ -204,11 +204,11 @@ def _score(run: Run, k: int, name: str) -> dict | None:
 
 def _none_taking_off(run: Run, names: set[str]) -> bool:
     """None of ``names`` between its take-off's acceptance and its hover. Still "idle"
-    with a flight log open is a take-off being prepared (readiness, parameters, stream
+    and ``preparing`` is a take-off being prepared (readiness, parameters, stream
     rate): at M = 150 under SCHED_RR the parameter reads were retried for 12 s, and a
     wait that counted only the pre-stream and spool-up phases found none taking off."""
     return not any(
-        v["phase"] in ("prestream", "spool_up") or (v["phase"] == "idle" and v["flight_log"])
+        v["phase"] in ("prestream", "spool_up") or v["preparing"]
         for v in run.status()
         if v["name"] in names
     )

@@ -287,7 +287,9 @@ def _format_status(answer: dict) -> list[str]:
         )
         lat, per = v["loop"]["latency_ms"], v["loop"]["period_ms"]
         lines.append(
-            f"{v['name']}: {v['phase']}, link {v['link']} ({v['connect']}), {v['autopilot']} "
+            f"{v['name']}: {v['phase']}"
+            + (f" ({v['preparing']})" if v.get("preparing") else "")
+            + f", link {v['link']} ({v['connect']}), {v['autopilot']} "
             f"mode {v['mode']}, {'armed' if v['armed'] else 'disarmed'}, {where}"
             + (f", mission {v['mission']}" if v["mission"] else "")
             + (f", last flight {v['ending']}: {v['reason']}" if v["ending"] else "")

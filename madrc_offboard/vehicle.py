@@ -67,6 +67,7 @@ STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it w
 FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
+READY = "waiting for the vehicle to be ready"  # a take-off's first step (status: preparing)
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
 POSITION_FORMAT = "%.5f,%.5f,%.5f"
 ESTIMATES_FORMAT = ",".join(["%.5f"] * 24)
@@ -216,6 +217,9 @@ class VehicleAgent:
         self.flying_since_s: float | None = None
         self.ending: Ending | None = None
         self.ending_reason = ""
+        # a take-off accepted and not yet streaming: (altitude_m, its step), for status —
+        # the phase is still idle, and under load this lasted 12 s (docs/fleet.md)
+        self.preparing: tuple[float, str] | None = None
         self._handover: asyncio.Task | None = None  # the autopilot's landing, being asked
         self.mission: Mission | None = None
         self.mission_active = False
@@ -1269,7 +1273,10 @@ class VehicleAgent:
         self._start_flight_log(f"takeoff to {altitude_m} m")
         generation = self._flights
         try:
-            await self._prepare(altitude_m, generation)
+            try:
+                await self._prepare(altitude_m, generation)
+            finally:
+                self.preparing = None
             await self._arm_and_climb(altitude_m, generation)
         except (FlightRefused, asyncio.CancelledError) as error:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
@@ -1297,6 +1304,7 @@ class VehicleAgent:
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
         timeout_s = self.config.flight.ready_timeout_s
+        self.preparing = (altitude_m, READY)
         if self.config.service.idle_stream_hz:  # on the ground at the idle rate: asked now,
             self._ask_for_streams(self.config.service.stream_hz)  # measured before the pre-stream
         why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
@@ -1307,6 +1315,7 @@ class VehicleAgent:
             self._has_position, timeout_s, "no position (LOCAL_POSITION_NED) from the vehicle"
         )
         self._check_hover_point(altitude_m)
+        self.preparing = (altitude_m, "reading its parameters")
         await procedures.check_parameters(self.commander, dialect)
         autopilots = await procedures.hover_thrust(self.commander, dialect)
         self._still_ours(generation)
@@ -1323,7 +1332,9 @@ class VehicleAgent:
             self.hover_thrust, self.hover_source = autopilots, dialect.hover_thrust_param
         self._event("hover_thrust", thrust=round(self._hover_thrust(), 4), source=self.hover_source)
         if self.config.service.idle_stream_hz:
+            self.preparing = (altitude_m, "asking for its streams at the flight's rate")
             await self._streams_for_flight(generation)
+        self.preparing = None
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
         self._still_ours(generation)
@@ -1576,6 +1587,7 @@ class VehicleAgent:
             "mode": None if self.dialect is None else self.dialect.mode_name(self.custom_mode),
             "armed": self.armed,
             "phase": str(self.phase),
+            "preparing": self._preparing_text(),
             "landed_state": self.telemetry.landed_state,
             "position_ned_m": None
             if sample is None
@@ -1599,6 +1611,18 @@ class VehicleAgent:
             "signing": None if self.link.signing is None else self.link.signing.status(),
             "flight_log": None if self.flight is None else str(self.flight.directory),
         }
+
+    def _preparing_text(self) -> str | None:
+        """What an accepted take-off is doing before its pre-stream: ``None`` otherwise."""
+        if self.preparing is None:
+            return None
+        altitude_m, step = self.preparing
+        if step == READY:
+            why = self.dialect.not_ready(self.telemetry) or (
+                None if self._has_position() else "no position"
+            )
+            step = f"{READY} ({why})" if why else READY
+        return f"take-off to {altitude_m:g} m: {step}"
 
     def _impostor_counters(self) -> dict:
         telemetry = self.telemetry

@@ -252,3 +252,40 @@ def test_fly_lands_on_sigterm(tmp_path, vehicles):
     assert _on_ground_disarmed(truth)
     assert float(truth[-1]["north_m"]) < 2.9  # it landed where it was, mission abandoned
     assert {r["mode"] for r in truth if float(r["down_m"]) < -0.05} == {"OFFBOARD"}
+
+
+def test_a_takeoff_being_prepared_says_what_it_waits_for(tmp_path, vehicles):
+    """Accepted, a take-off stays in the phase idle until its pre-stream (readiness,
+    parameters, stream rate: 12 s under load at M = 150, docs/fleet.md). `status` and
+    the CLI say what it waits for — here PX4 still starting, for 15 s — and nothing once
+    it is refused (4 s: flight.ready_timeout_s), nor once it streams."""
+    scenario = tmp_path / "slow-estimator.yaml"
+    scenario.write_text("autopilot: {estimator_ready_s: 15.0, motor_start_s: 0}\n")
+    booted = time.monotonic()
+    alpha = vehicles("alpha", "--scenario", str(scenario), lockstep=False)
+    daemon = Daemon(
+        tmp_path, {"alpha": alpha.port}, "flight: {ready_timeout_s: 4.0}\n", clock="realtime"
+    ).start()
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
+        assert daemon.vehicle("alpha")["preparing"] is None
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        waiting = daemon.vehicle("alpha")
+        assert waiting["phase"] == "idle", waiting
+        assert waiting["preparing"] == (
+            "take-off to 1 m: waiting for the vehicle to be ready "
+            "(it is still starting (HEARTBEAT system_status UNINIT))"
+        ), waiting
+        human = daemon.cli("status").stdout
+        assert "alpha: idle (take-off to 1 m: waiting for the vehicle to be ready (it is" in human
+        daemon.wait(lambda: daemon.vehicle("alpha")["ending"] == "REFUSED", 20, "refused")
+        refused = daemon.vehicle("alpha")
+        assert refused["preparing"] is None and "not ready to arm after 4 s" in refused["reason"]
+        time.sleep(max(0.0, booted + 16.0 - time.monotonic()))  # the estimator is up
+        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "flying", 60, "flying")
+        assert daemon.vehicle("alpha")["preparing"] is None
+        assert daemon.cli("land").returncode == 0
+        daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "idle", 60, "landed")
+    finally:
+        daemon.stop()
