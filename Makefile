@@ -43,6 +43,7 @@ bench: install
 	$(BIN)/python benchmarks/bench_wake.py
 	$(BIN)/python benchmarks/bench_lockstep.py
 	$(BIN)/python benchmarks/bench_emulator_fleet.py
+	$(BIN)/python benchmarks/bench_fleet_cpu.py
 	$(BIN)/python benchmarks/bench_link.py
 	$(BIN)/python benchmarks/bench_identify_flight.py
 
