@@ -57,9 +57,8 @@ def _hover_and_measure(vehicles: int, directory: Path) -> dict:
         [*run, "emulator", *lockstep],
         stderr=subprocess.DEVNULL,
     )
-    daemon = subprocess.Popen(
-        [*run, "serve", "--config", str(config)], stderr=(directory / "daemon.log").open("w")
-    )
+    with (directory / "daemon.log").open("w") as daemon_log:
+        daemon = subprocess.Popen([*run, "serve", "--config", str(config)], stderr=daemon_log)
 
     def status() -> dict:
         return control_socket.request(socket, {"command": "status"}, timeout_s=30.0)
@@ -92,19 +91,21 @@ def _hover_and_measure(vehicles: int, directory: Path) -> dict:
         time.sleep(HOLD_S)
         ticks = sum(v["counters"]["ticks"] for v in status()["vehicles"]) - ticks_before
         wall_s = time.monotonic() - started
+        if ticks <= 0:
+            raise RuntimeError(f"no tick in {wall_s:.1f} s (M = {vehicles}): lockstep stalled")
         return {
             "ticks_per_s": ticks / wall_s,
             "daemon_ms": 1000.0 * (_cpu_s(pids) - daemon_before) / ticks,
             "emulator_ms": 1000.0 * (_cpu_s([emulator.pid]) - emulator_before) / ticks,
         }
     finally:
-        daemon.terminate()
-        try:
-            daemon.wait(60)
-        except subprocess.TimeoutExpired:
-            daemon.kill()
-        emulator.terminate()
-        emulator.wait(30)
+        for process, patience_s in ((daemon, 60), (emulator, 30)):
+            process.terminate()
+            try:
+                process.wait(patience_s)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
 
 
 def main() -> None:

@@ -263,9 +263,13 @@ def _ask(args: argparse.Namespace, request: dict) -> dict | int:
 
 
 def _format_status(answer: dict) -> list[str]:
+    service = answer["service"]
+    latency = service.get("cpu_latency", "not asked")
     lines = [
-        f"service: {answer['service']['status']} (up {answer['service']['uptime_s']} s, "
-        f"logs in {answer['service']['log_dir']})"
+        f"service: {service['status']} (up {service['uptime_s']} s, "
+        f"logs in {service['log_dir']}"
+        + ("" if latency == "not asked" else f"; CPUs' wake-up latency: {latency}")
+        + ")"
     ]
     for w in answer["service"].get("workers", []):
         if not w.get("alive", True):

@@ -296,6 +296,13 @@ class Fleet:
                     await self._first_machine_measurement()
                 committed = len(self._committed())
                 self.budget.check_takeoff(committed, len(targets), len(self.agents) - committed)
+                if any(agent.name in self._taking_off for agent in targets):
+                    # accepted, and its task not begun (or accepted during the wait above):
+                    # the agent's own check sees it only once its take-off runs
+                    raise FlightRefused(
+                        ", ".join(a.name for a in targets if a.name in self._taking_off)
+                        + ": already taking off"
+                    )
                 if not dry_run:
                     for agent in targets:
                         self._taken_off[agent.name] = time.monotonic()

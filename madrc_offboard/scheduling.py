@@ -18,7 +18,7 @@ The CPUs' wake-up latency (``service.cpu_latency_us``). Between two samples a wo
 sleeps 19 ms, and an idle CPU halts: in a VM the hypervisor takes the halted vCPU off
 its core, and on bare metal the CPU drops into a C-state. Whatever the tick then runs
 starts cold. On the development machine (a Firecracker VM) one vehicle's float step
-after a 20 ms sleep took 465-668 µs against 36-49 back to back; with /dev/cpu_dma_latency
+after a 20 ms sleep took 465-668 µs against 36-39 back to back; with /dev/cpu_dma_latency
 held at 0 the idle CPUs poll instead, and the same step took 52-364 µs (two runs of
 benchmarks/bench_wake.py, each with both tables). It is the kernel's PM QoS interface
 (cyclictest, tuned's latency-performance profile): the request stands while the file
@@ -114,7 +114,8 @@ class CpuLatency:
             return f"not held ({self.refused})"
         if self.asked_us == NOT_ASKED:
             return "not asked"
-        return f"{self.asked_us} µs asked, {self.limit_us} µs kept"
+        kept = "not readable" if self.limit_us is None else f"{self.limit_us} µs"
+        return f"{self.asked_us} µs asked, {kept} kept"
 
 
 _cpu_latency = CpuLatency(NOT_ASKED)
@@ -134,17 +135,16 @@ def cpu_latency_limit(device: Path = CPU_LATENCY) -> int | None:
 def hold_cpu_latency(latency_us: int, device: Path = CPU_LATENCY) -> CpuLatency:
     """Ask the kernel to keep every CPU's wake-up latency at ``latency_us`` or less for
     as long as this process lives (PM QoS: the request is the open file, its value the
-    32-bit number written to it). NOT_ASKED asks nothing, and a second call replaces
-    the first request.
+    32-bit number written to it). NOT_ASKED asks nothing (and drops a request made
+    before); a second request replaces the first once it stands (refused, the first
+    stands on).
 
     Refused (the device is root's, mode 0600; a unit's PrivateDevices= hides it), the
     process runs on as the machine idles, and ``refused`` says why: its ticks start
     colder, the tick budget measures them and refuses take-offs past it."""
     global _cpu_latency_fd
-    if _cpu_latency_fd is not None:
-        os.close(_cpu_latency_fd)
-        _cpu_latency_fd = None
     if latency_us == NOT_ASKED:
+        _release_cpu_latency()
         return CpuLatency(NOT_ASKED)
     fd = None
     try:
@@ -159,8 +159,16 @@ def hold_cpu_latency(latency_us: int, device: Path = CPU_LATENCY) -> CpuLatency:
             "needs root or write access to it (systemd/madrc-offboard-cpu-latency.service "
             "holds it for the unit)",
         )
+    _release_cpu_latency()  # the new request stands first: no moment without one
     _cpu_latency_fd = fd
     return CpuLatency(latency_us, cpu_latency_limit(device))
+
+
+def _release_cpu_latency() -> None:
+    global _cpu_latency_fd
+    if _cpu_latency_fd is not None:
+        os.close(_cpu_latency_fd)
+        _cpu_latency_fd = None
 
 
 def take(priority: int, cpu_latency_us: int = NOT_ASKED) -> Scheduling:

@@ -58,11 +58,11 @@ BURST = 1.25  # ticks in hand at most: a sample's jitter (PX4 stamps: 16-24 ms) 
 ANSWER_TOKENS = 0.75  # … and a sample is answered only with this many in hand
 # … refilled 2 % faster than our rate: a tick held up by a stall of the loop, or a late
 # sample answered in its grace, finds the bucket full and leaves it short by the delay.
-# Refilled at exactly our rate, nothing gave that back: after one stall of 11-15 ms, every
-# sample of a 50 Hz stream waited 4-6 ms for its token for the rest of the flight (on a
-# simulated clock; on the development machine, in 5 of 8 one-vehicle flights, 13-57 % of
-# the ticks ran at the bucket's time, 1-3 ms after their samples). A faster stream is held
-# to 51 Hz.
+# Refilled at exactly our rate, nothing gave that back: after one stall of 11 ms, 84 % of
+# a 50 Hz stream's samples waited for their tokens for the rest of the flight, 5.6 ms on
+# average, and after one of 15 ms all of them, 4.5 ms (on a simulated clock; on the
+# development machine, in 5 of 8 one-vehicle flights, 13-57 % of the ticks ran at the
+# bucket's time, 1-3 ms after their samples). A faster stream is held to 51 Hz.
 REFILL = 1.02
 MIN_GAP = 0.75  # × the period: a sample is answered no sooner after the last answered one
 GRACE_S = 0.003  # a locked vehicle's deadline: at least this long after a period without one
@@ -190,7 +190,8 @@ class Ticker:
         tokens = self._refilled(slot, now)
         if not too_soon and tokens < ANSWER_TOKENS:  # a stream faster than ours: this one
             # is ticked as soon as the period allows, not at the deadline (47 Hz, not 50)
-            slot.deadline_s = min(slot.deadline_s, now + (ANSWER_TOKENS - tokens) * self.step_s)
+            wait_s = (ANSWER_TOKENS - tokens) * self.step_s / REFILL  # until it has them
+            slot.deadline_s = min(slot.deadline_s, now + wait_s)
             self._schedule(now)
             return
         if too_soon:

@@ -1235,6 +1235,8 @@ class VehicleAgent:
             )
         if self.phase != Phase.IDLE:
             raise FlightRefused(f"{self.name}: cannot take off while {self.phase}")
+        if self.preparing is not None:
+            raise FlightRefused(f"{self.name}: already taking off ({self._preparing_text()})")
         if not 0.0 < altitude_m <= self.config.safety.ceiling_m:
             raise FlightRefused(
                 f"{self.name}: take-off altitude {altitude_m} m must be in "
@@ -1272,6 +1274,7 @@ class VehicleAgent:
         self.shaper = None  # the last flight's heading is not this one's
         self._start_flight_log(f"takeoff to {altitude_m} m")
         generation = self._flights
+        self.preparing = (altitude_m, READY)  # before any wait: a second take-off is refused
         try:
             try:
                 await self._prepare(altitude_m, generation)
@@ -1304,10 +1307,9 @@ class VehicleAgent:
         parameters checked, its hover thrust known; then the pre-stream."""
         dialect = self.dialect
         timeout_s = self.config.flight.ready_timeout_s
-        self.preparing = (altitude_m, READY)
         if self.config.service.idle_stream_hz:  # on the ground at the idle rate: asked now,
             self._ask_for_streams(self.config.service.stream_hz)  # measured before the pre-stream
-        why = dialect.not_ready(self.telemetry) or (None if self._has_position() else "no position")
+        why = self._not_ready_why()
         if why is not None:
             self._event("waiting_for_vehicle", why=why, timeout_s=timeout_s)
         await procedures.until_ready(self.commander, dialect, self.telemetry, timeout_s)
@@ -1334,7 +1336,7 @@ class VehicleAgent:
         if self.config.service.idle_stream_hz:
             self.preparing = (altitude_m, "asking for its streams at the flight's rate")
             await self._streams_for_flight(generation)
-        self.preparing = None
+        self.preparing = None  # streaming from here: the phase says what it does
         self._set_phase(Phase.PRESTREAM)
         await self._for_control_time(self.config.flight.prestream_s)
         self._still_ours(generation)
@@ -1612,15 +1614,18 @@ class VehicleAgent:
             "flight_log": None if self.flight is None else str(self.flight.directory),
         }
 
+    def _not_ready_why(self) -> str | None:
+        """Why the vehicle could not arm now (its autopilot's word), or ``None``."""
+        why = self.dialect.not_ready(self.telemetry)
+        return why or (None if self._has_position() else "no position")
+
     def _preparing_text(self) -> str | None:
         """What an accepted take-off is doing before its pre-stream: ``None`` otherwise."""
         if self.preparing is None:
             return None
         altitude_m, step = self.preparing
         if step == READY:
-            why = self.dialect.not_ready(self.telemetry) or (
-                None if self._has_position() else "no position"
-            )
+            why = self._not_ready_why()
             step = f"{READY} ({why})" if why else READY
         return f"take-off to {altitude_m:g} m: {step}"
 

@@ -239,11 +239,17 @@ def cpu_latency_holders() -> set[int]:
     """The processes that have /dev/cpu_dma_latency open: each one a PM QoS request."""
     from madrc_offboard import scheduling
 
+    def link(fd: Path) -> str | None:
+        try:
+            return os.readlink(fd)
+        except OSError:  # closed since it was listed (a status request's socket)
+            return None
+
     found = set()
     for fd_dir in Path("/proc").glob("[0-9]*/fd"):
         try:
-            links = [os.readlink(fd) for fd in fd_dir.iterdir()]
-        except OSError:
+            links = [link(fd) for fd in fd_dir.iterdir()]
+        except OSError:  # the process ended
             continue
         if str(scheduling.CPU_LATENCY) in links:
             found.add(int(fd_dir.parent.name))

@@ -407,13 +407,16 @@ def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tm
     # it, from 1 s after the climb's reference reached the hover point): within 5 cm of it
     flying = [r for r in fleet.control("v2") if r["phase"] == "flying"]
     hover_at = next(float(r["time_s"]) for r in flying if r["raw_d"] == flying[-1]["raw_d"])
+    window = [r for r in flying if float(r["time_s"]) > hover_at + 1.0]
     errors = [
         np.linalg.norm([float(r[f"meas_{a}"]) - float(r[f"raw_{a}"]) for a in "ned"])
-        for r in flying
-        if float(r["time_s"]) > hover_at + 1.0
+        for r in window
     ]
-    # the kill came 2 s into the hover (1 s into this window) and the land 4 s or more after
-    assert len(errors) > 200 and max(errors) < 0.05, (len(errors), max(errors))
+    # the kill came 2 s into the hover (1 s into this window) and the land 4 s or more
+    # after it: the window spans the kill and the restart, a row each tick of it
+    span_s = float(window[-1]["time_s"]) - float(window[0]["time_s"])
+    assert span_s > 4.5 and len(window) > 45 * span_s, (span_s, len(window))
+    assert max(errors) < 0.05, max(errors)
     # its setpoints, as the emulator received them: never a gap the failsafe would see
     # (500 ms), nor a doubled period at the median — the kill and the new worker's import
     # share the two cores with it (gaps to 40-60 ms may come then)

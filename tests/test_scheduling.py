@@ -156,12 +156,17 @@ def test_a_latency_held_is_the_kernels_while_the_process_lives_and_no_longer():
     assert cpu_latency_released(before) == before  # the request went with the process
 
 
+@pytest.mark.skipif(
+    os.geteuid() != 0 and _may_hold_cpu_latency(),
+    reason=f"this user may write {scheduling.CPU_LATENCY} and is not root: nothing refuses it",
+)
 def test_a_latency_refused_is_said_and_the_process_runs_on():
     out = _python(
         """
         import os
         from madrc_offboard import logs, scheduling
-        if os.geteuid() == 0:  # the device is root's, mode 0600
+        if os.geteuid() == 0:  # the device is root's, mode 0600: nobody may not write it
+            os.setgroups([])
             os.setgid(65534)
             os.setuid(65534)
         logs.configure()
@@ -190,9 +195,11 @@ def test_the_daemon_holds_the_latency_itself_and_its_workers_do_not(tmp_path):
         service = daemon.status()["service"]
         held = scheduling.cpu_latency_limit()
         holders = cpu_latency_holders()
+        human = daemon.cli("status").stdout
     finally:
         daemon.stop()
     assert service["cpu_latency"] == "0 µs asked, 0 µs kept", service
+    assert "; CPUs' wake-up latency: 0 µs asked, 0 µs kept)" in human.splitlines()[0], human
     assert held == 0
     assert daemon.process.pid in holders, holders
     assert not holders & {w["pid"] for w in service["workers"]}, (holders, service["workers"])

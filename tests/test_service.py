@@ -257,14 +257,15 @@ def test_fly_lands_on_sigterm(tmp_path, vehicles):
 def test_a_takeoff_being_prepared_says_what_it_waits_for(tmp_path, vehicles):
     """Accepted, a take-off stays in the phase idle until its pre-stream (readiness,
     parameters, stream rate: 12 s under load at M = 150, docs/fleet.md). `status` and
-    the CLI say what it waits for — here PX4 still starting, for 15 s — and nothing once
-    it is refused (4 s: flight.ready_timeout_s), nor once it streams."""
+    the CLI say what it waits for — here PX4 still starting, for 25 s — and nothing once
+    it is refused (6 s: flight.ready_timeout_s), nor once it streams. A second take-off
+    meanwhile is refused: two would prepare one vehicle."""
     scenario = tmp_path / "slow-estimator.yaml"
-    scenario.write_text("autopilot: {estimator_ready_s: 15.0, motor_start_s: 0}\n")
+    scenario.write_text("autopilot: {estimator_ready_s: 25.0, motor_start_s: 0}\n")
     booted = time.monotonic()
     alpha = vehicles("alpha", "--scenario", str(scenario), lockstep=False)
     daemon = Daemon(
-        tmp_path, {"alpha": alpha.port}, "flight: {ready_timeout_s: 4.0}\n", clock="realtime"
+        tmp_path, {"alpha": alpha.port}, "flight: {ready_timeout_s: 6.0}\n", clock="realtime"
     ).start()
     try:
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
@@ -278,10 +279,15 @@ def test_a_takeoff_being_prepared_says_what_it_waits_for(tmp_path, vehicles):
         ), waiting
         human = daemon.cli("status").stdout
         assert "alpha: idle (take-off to 1 m: waiting for the vehicle to be ready (it is" in human
+        again = daemon.cli("takeoff", "--alt", "2.0")
+        assert (
+            again.returncode == 3 and "alpha: already taking off (take-off to 1 m" in again.stderr
+        )
         daemon.wait(lambda: daemon.vehicle("alpha")["ending"] == "REFUSED", 20, "refused")
         refused = daemon.vehicle("alpha")
-        assert refused["preparing"] is None and "not ready to arm after 4 s" in refused["reason"]
-        time.sleep(max(0.0, booted + 16.0 - time.monotonic()))  # the estimator is up
+        assert refused["preparing"] is None and "not ready to arm after 6 s" in refused["reason"]
+        # the estimator up by then, or within the next take-off's 6 s wait for it
+        time.sleep(max(0.0, booted + 25.0 - time.monotonic()))
         assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
         daemon.wait(lambda: daemon.vehicle("alpha")["phase"] == "flying", 60, "flying")
         assert daemon.vehicle("alpha")["preparing"] is None

@@ -239,7 +239,8 @@ def test_a_stall_of_the_loop_does_not_hold_back_the_samples_after_it(stall_s):
     """One tick held up 11-15 ms (the machine's timer bursts; a VM's vCPU taken off its
     core), then the stream at our rate, ±2 ms: its samples are answered at once again
     within a second. With the bucket refilled at exactly our rate, the stall's delay
-    was never given back: every sample after it waited 4-6 ms for its token."""
+    was never given back: after 11 ms, 84 % of the samples after it waited for their
+    tokens (5.6 ms on average); after 15 ms, all of them (4.5 ms)."""
     ticks, arrivals = _fly(STEP_S, duration_s=8.0, jitter_s=0.002, busy_at=50, busy_s=stall_s)
     delays = _delays(ticks, arrivals[1:])
     assert delays[49] == pytest.approx(stall_s, abs=1e-9)  # the stall was there
