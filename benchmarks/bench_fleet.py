@@ -88,7 +88,10 @@ class Run:
         emulator_nice: int = 0,
         phase_groups: int | None = None,
         emulator_priority: int = 0,
+        lockstep: bool = False,
     ) -> None:
+        """``lockstep``: the emulator steps once every vehicle has answered (the service
+        then wants ``clock: vehicle``)."""
         self.vehicles = vehicles
         self.directory = directory
         self.names = [f"v{k + 1}" for k in range(vehicles)]
@@ -121,6 +124,7 @@ class Run:
                 "--timing-out",
                 str(self.timing_path),
                 *(["--phase-groups", str(phase_groups)] if phase_groups else []),
+                *(["--lockstep"] if lockstep else []),
             ],
             stderr=subprocess.DEVNULL,
             preexec_fn=lambda: _emulator_scheduling(emulator_nice, emulator_priority),

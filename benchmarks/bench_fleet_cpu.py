@@ -22,16 +22,11 @@ Prints figures; asserts nothing.
 from __future__ import annotations
 
 import argparse
-import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-from bench_fleet import _children, _cpu_s
-
-from madrc_offboard import control_socket
-from madrc_offboard.demo import free_udp_ports
+from bench_fleet import Run, _children, _cpu_s
 
 HOLD_S = 10.0
 # the tick budget's refusals are not what is measured here: one worker takes them all
@@ -39,73 +34,35 @@ SERVICE = "clock: vehicle, workers: 1, tick_late_ms: 20, tick_budget: 1.0"
 
 
 def _hover_and_measure(vehicles: int, directory: Path) -> dict:
-    base = free_udp_ports(vehicles)
-    socket = directory / "control.sock"
-    lines = [
-        f"service: {{control_socket: {socket}, log_dir: {directory / 'flights'}, {SERVICE}}}",
-        "vehicles:",
-    ]
-    for k in range(vehicles):
-        lines.append(
-            f'  - {{name: v{k + 1}, connect: "udpin:127.0.0.1:{base + k}", system_id: {k + 1}}}'
-        )
-    config = directory / "fleet.yaml"
-    config.write_text("\n".join(lines) + "\n")
-    run = [sys.executable, "-m", "madrc_offboard"]
-    lockstep = ["--vehicles", str(vehicles), "--lockstep", "--connect", f"udpout:127.0.0.1:{base}"]
-    emulator = subprocess.Popen(
-        [*run, "emulator", *lockstep],
-        stderr=subprocess.DEVNULL,
-    )
-    with (directory / "daemon.log").open("w") as daemon_log:
-        daemon = subprocess.Popen([*run, "serve", "--config", str(config)], stderr=daemon_log)
+    run = Run(vehicles, directory, SERVICE, lockstep=True)
 
-    def status() -> dict:
-        return control_socket.request(socket, {"command": "status"}, timeout_s=30.0)
-
-    def wait(predicate, timeout_s: float, what: str) -> None:
-        deadline = time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            try:
-                if predicate():
-                    return
-            except (OSError, control_socket.DaemonUnavailable):
-                pass
-            time.sleep(0.2)
-        raise RuntimeError(f"timed out: {what} (M = {vehicles})")
+    def ticks() -> int:
+        return sum(v["counters"]["ticks"] for v in run.status())
 
     try:
-        wait(lambda: all(v["link"] == "up" for v in status()["vehicles"]), 120, "links")
-        for k in range(vehicles):
-            answer = control_socket.request(
-                socket, {"command": "takeoff", "vehicle": f"v{k + 1}", "altitude_m": 1.0}, 30.0
-            )
+        run.wait(lambda: all(v["link"] == "up" for v in run.status()), 120, "links")
+        for name in run.names:
+            answer = run.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
             if not answer["ok"]:
-                raise RuntimeError(f"v{k + 1}: take-off refused: {answer['error']}")
-        wait(lambda: all(v["phase"] == "flying" for v in status()["vehicles"]), 180, "flying")
+                raise RuntimeError(f"{name}: take-off refused: {answer['error']}")
+        run.wait(lambda: all(v["phase"] == "flying" for v in run.status()), 180, "flying")
         time.sleep(3.0)  # the climb's end
-        pids = [daemon.pid, *_children(daemon.pid)]
-        ticks_before = sum(v["counters"]["ticks"] for v in status()["vehicles"])
-        daemon_before, emulator_before = _cpu_s(pids), _cpu_s([emulator.pid])
+        pids = [run.daemon.pid, *_children(run.daemon.pid)]
+        ticks_before = ticks()
+        daemon_before, emulator_before = _cpu_s(pids), _cpu_s([run.emulator.pid])
         started = time.monotonic()
         time.sleep(HOLD_S)
-        ticks = sum(v["counters"]["ticks"] for v in status()["vehicles"]) - ticks_before
+        ticked = ticks() - ticks_before
         wall_s = time.monotonic() - started
-        if ticks <= 0:
+        if ticked <= 0:
             raise RuntimeError(f"no tick in {wall_s:.1f} s (M = {vehicles}): lockstep stalled")
         return {
-            "ticks_per_s": ticks / wall_s,
-            "daemon_ms": 1000.0 * (_cpu_s(pids) - daemon_before) / ticks,
-            "emulator_ms": 1000.0 * (_cpu_s([emulator.pid]) - emulator_before) / ticks,
+            "ticks_per_s": ticked / wall_s,
+            "daemon_ms": 1000.0 * (_cpu_s(pids) - daemon_before) / ticked,
+            "emulator_ms": 1000.0 * (_cpu_s([run.emulator.pid]) - emulator_before) / ticked,
         }
     finally:
-        for process, patience_s in ((daemon, 60), (emulator, 30)):
-            process.terminate()
-            try:
-                process.wait(patience_s)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+        run.stop()
 
 
 def main() -> None:

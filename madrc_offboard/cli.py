@@ -271,7 +271,7 @@ def _format_status(answer: dict) -> list[str]:
         + ("" if latency == "not asked" else f"; CPUs' wake-up latency: {latency}")
         + ")"
     ]
-    for w in answer["service"].get("workers", []):
+    for w in service.get("workers", []):
         if not w.get("alive", True):
             lines.append(f"worker {w['worker']}: down ({', '.join(w['vehicles'])})")
             continue
