@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 
 import structlog
 
+from .bank import StateBank
 from .control import core, one
 from .flight_report import Recent
 from .supervisor import NOT_OURS
@@ -80,6 +81,8 @@ STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from
 # 40 µs a vehicle, where one core.step of the batch costs 260 µs for 2, 390 for 10, 1000
 # for 50 (with stack and take; warm, best of 5)
 FLOATS_BELOW = 10
+BANKS_KEPT = 64  # parameter sets whose states are kept stacked (``Ticker._bank``)
+CHUNK = 16  # a batch of more is answered in chunks, the longest waiting first (``_chunks``)
 # a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
 # idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing.
 # Each in its own period of the IDLE_PERIOD_S (the k-th vehicle added in period k mod 5):
@@ -140,6 +143,7 @@ class Ticker:
         self._soon = False
         self._gathering: set[int] | None = None  # this round's samples still awaited
         self._gather_timer: asyncio.TimerHandle | None = None
+        self._banks: dict[int, StateBank] = {}  # by id(params): a batch's states, stacked
 
     # --- membership -------------------------------------------------------------------
 
@@ -155,6 +159,8 @@ class Ticker:
 
     def remove(self, agent) -> None:
         self.slots.pop(id(agent), None)
+        for bank in self._banks.values():
+            bank.forget(agent)
         if not self.slots and self._timer is not None:
             self._timer.cancel()
             self._timer, self._timer_at = None, math.inf
@@ -315,26 +321,39 @@ class Ticker:
         """Each slot's tick, their core steps together; how many were late, and the
         most delayed one's wait (from its sample's arrival or its deadline).
 
-        The setpoints go out first, the log rows after them all (``SENT``). Fewer than
-        FLOATS_BELOW due, a vehicle whose step goes on floats is stepped and answered
-        as soon as its own tick has its arguments: the first one's setpoint does not wait
-        for the others' supervisors and references."""
-        waiting = []  # (slot, its steps, its core.step arguments)
+        The setpoints go out first, the log rows after them all (``SENT``). A batch of
+        more than CHUNK is answered in chunks (``_chunks``), the longest waiting first:
+        each chunk's setpoints go out before the next chunk's ticks begin."""
         sent = []  # (slot, its steps): the rest of its tick, after every setpoint is out
         late = 0
         lag = 0.0
-        one_by_one = len(due) < FLOATS_BELOW
+        waits = []
         for slot in due:
-            ours = slot.agent.phase not in NOT_OURS
             sample = slot.agent.telemetry.sample
             since = (
                 max(sample.arrived, slot.answer_at)
                 if slot.answer and sample is not None
                 else slot.deadline_s
             )
+            waits.append(now - since)
             lag = max(lag, now - since)
             # a vehicle on the ground is sent nothing: its watch a little late harms none
-            late += ours and now - since > self.late_s
+            late += slot.agent.phase not in NOT_OURS and now - since > self.late_s
+        for chunk in _chunks(due, waits):
+            self._answer(chunk, now, sent)
+        for slot, steps in sent:
+            _resumed(slot, steps, None)
+        return late, lag
+
+    def _answer(self, due: list[Slot], now: float, sent: list) -> None:
+        """The ticks of ``due`` up to their setpoints, which go out; what is left of each
+        (its log row) is put in ``sent``. Fewer than FLOATS_BELOW, a vehicle whose step
+        goes on floats is stepped and answered as soon as its own tick has its
+        arguments: the first one's setpoint does not wait for the others' supervisors
+        and references."""
+        waiting = []  # (slot, its steps, its core.step arguments)
+        one_by_one = len(due) < FLOATS_BELOW
+        for slot in due:
             self._advance(slot, now)
             steps = slot.agent.tick_steps(True, True)
             try:
@@ -353,14 +372,22 @@ class Ticker:
         for entry in waiting:  # one core step per parameter set (a guard's hold has its own)
             groups.setdefault(id(entry[2][0]), []).append(entry)
         for group in groups.values():
-            for (slot, steps, _), result in zip(group, _step_together(group), strict=True):
+            results = _step_together(group, self._bank(group[0][2][0]))
+            for (slot, steps, _), result in zip(group, results, strict=True):
                 if isinstance(result, Exception):
                     slot.agent.tick_failed(result)
                 elif _resumed(slot, steps, result):
                     sent.append((slot, steps))
-        for slot, steps in sent:
-            _resumed(slot, steps, None)
-        return late, lag
+
+    def _bank(self, params) -> StateBank:
+        """The bank of ``params``' states (parameter sets are one per vehicle base and
+        guard: a few)."""
+        bank = self._banks.get(id(params))
+        if bank is None or bank.params is not params:
+            if len(self._banks) >= BANKS_KEPT:
+                self._banks.clear()
+            bank = self._banks[id(params)] = StateBank(params)
+        return bank
 
     def _refilled(self, slot: Slot, now: float) -> float:
         """The slot's ticks in hand: REFILL a period, at most BURST — answered samples keep
@@ -416,6 +443,23 @@ class Ticker:
             slot.intervals.clear()
 
 
+def _chunks(due: list[Slot], waits: list[float]) -> list[list[Slot]]:
+    """``due`` as the batch answers it: whole up to CHUNK vehicles; beyond, the longest
+    waiting first, in chunks of nearly equal size, none smaller than FLOATS_BELOW (each
+    its own core step: 170 µs for 10 vehicles, 235 for 50, warm). A worker behind by a
+    period answered all of its 50 vehicles in one batch, every setpoint after all 50
+    supervisors and references: batch p99 15 ms, its vehicles' answers 23 ms at p99
+    (M = 100 in 5 phase groups)."""
+    count = len(due)
+    parts = min(-(-count // CHUNK), max(count // FLOATS_BELOW, 1))
+    if parts <= 1:
+        return [due]
+    order = sorted(range(count), key=waits.__getitem__, reverse=True)
+    return [
+        [due[i] for i in order[k * count // parts : (k + 1) * count // parts]] for k in range(parts)
+    ]
+
+
 def _resumed(slot: Slot, steps, value) -> bool:
     """A vehicle's tick (``steps``) resumed with ``value``: True where it yielded again
     (``SENT``: the rest waits); ended or failed, its agent is told so."""
@@ -451,15 +495,21 @@ def step_alone(call: tuple) -> tuple:
     return state, core.sent_and_logged(command, telemetry)[0]
 
 
-def _step_together(group: list) -> list:
+def _step_together(group: list, bank: StateBank | None = None) -> list:
     """The core steps of ``group`` (same parameters), in one call when there are several —
     FLOATS_BELOW or more where the steps would go on floats (``step_alone``): each
     vehicle's (state, floats) as ``step_alone`` gives them, or the exception its step
-    raised."""
+    raised. With ``bank``, the states are its rows (``bank.StateBank``), else stacked
+    and taken back."""
     calls = [call for _, _, call in group]
     on_floats = all(_float_gains(call) is not None for call in calls)
     if len(calls) == 1 or (on_floats and len(calls) < FLOATS_BELOW):
         return _step_together_alone(calls)
+    if bank is not None:
+        try:
+            return bank.step([slot.agent for slot, _, _ in group], calls)
+        except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
+            return _step_together_alone(calls)
     params = calls[0][0]
     excitations = [call[4] for call in calls]
     if all(e is None for e in excitations):

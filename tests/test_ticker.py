@@ -17,6 +17,7 @@ from madrc_offboard.config import controller_params, load_config
 from madrc_offboard.control import core
 from madrc_offboard.supervisor import Phase
 from madrc_offboard.ticker import (
+    CHUNK,
     FLOATS_BELOW,
     GRACE_S,
     GRACE_WINDOW,
@@ -434,6 +435,64 @@ def test_a_batchs_setpoints_all_go_out_before_its_log_rows(count):
         assert kinds == ["begun", "sent"] * count + ["logged"] * count
     else:  # every tick to its arguments, one core step, the setpoints, the rows
         assert kinds == ["begun"] * count + ["sent"] * count + ["logged"] * count
+
+
+def test_a_large_batch_is_answered_in_chunks_the_longest_waiting_first(monkeypatch):
+    """A worker behind answers more than CHUNK vehicles in chunks of at least FLOATS_BELOW,
+    each its own core step: the longest waiting chunk's setpoints go out before the next
+    chunk's ticks begin, and every log row waits for every setpoint."""
+    count = 2 * CHUNK + 8
+    events = []
+    calls = _core_calls(count)
+    sizes = []
+    step = core.step
+
+    def counted(params, state, *rest):
+        sizes.append(state.z1.shape[0])
+        return step(params, state, *rest)
+
+    class Stepped(_Vehicle):
+        def __init__(self, k: int) -> None:
+            super().__init__()
+            self.k = k
+
+        def tick_steps(self, use_sample: bool, send: bool):
+            events.append(("begun", self.k))
+            state, floats = yield calls[self.k]
+            expected_state, command, telemetry = step(*calls[self.k])  # this vehicle's own
+            np.testing.assert_allclose(state.z1, expected_state.z1, rtol=1e-9, atol=1e-12)
+            np.testing.assert_allclose(
+                floats, core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-12
+            )
+            events.append(("sent", self.k))
+            yield SENT
+            events.append(("logged", self.k))
+
+    vehicles = [Stepped(k) for k in range(count)]
+
+    async def run() -> None:
+        now = asyncio.get_running_loop().time()
+        ticker = Ticker(STEP_S)
+        for vehicle in vehicles:
+            ticker.add(vehicle)
+        for k, slot in enumerate(ticker.slots.values()):  # vehicle k's deadline k ms ago
+            slot.deadline_s = now - 0.001 * k
+        ticker._steps(list(ticker.slots.values()), now)
+
+    monkeypatch.setattr(core, "step", counted)
+    virtual_time.run(run())
+    parts = -(-count // CHUNK)
+    assert len(sizes) == parts and min(sizes) >= FLOATS_BELOW and sum(sizes) == count
+    kinds = [kind for kind, _ in events]
+    expected = []
+    longest_first = list(range(count - 1, -1, -1))
+    start = 0
+    for size in sizes:
+        chunk = longest_first[start : start + size]
+        expected += [("begun", k) for k in chunk] + [("sent", k) for k in chunk]
+        start += size
+    assert events[: 2 * count] == expected
+    assert kinds[2 * count :] == ["logged"] * count
 
 
 def test_a_vehicle_killed_between_its_sample_and_its_tick_waits_for_its_watch(monkeypatch):
