@@ -2,7 +2,9 @@
 
 No sockets and no clocks: every call gets the simulated time; messages in and
 out are pymavlink message objects (the shell in ``emulator.py`` decodes,
-encodes, delays and sends them). What it emulates, by flavour:
+encodes, delays and sends them) — but for ATTITUDE and LOCAL_POSITION_NED, which go
+out as ``wire.Fields`` (their class and field values), and the setpoints the shell
+hands in by their fields (``set_attitude_target``). What it emulates, by flavour:
 
 PX4 (default) — HEARTBEAT with ``custom_mode = main << 16 | sub << 24``; modes
 through MAV_CMD_DO_SET_MODE: OFFBOARD (refused unless setpoints have streamed
@@ -95,6 +97,7 @@ from madrc_offboard.mavlink import (
 
 from .plant import PlantParams, body_from_ned
 from .scenario import REFUSALS, Scenario
+from .wire import Fields
 
 G = 9.81
 LAND_DISARM_S = 0.5  # after touchdown in a land mode
@@ -169,6 +172,8 @@ FAILED = mavlink.MAV_RESULT_FAILED
 REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
+ATTITUDE = mavlink.MAVLink_attitude_message
+LOCAL_POSITION_NED = mavlink.MAVLink_local_position_ned_message
 STATUSTEXT_CHARS = 50  # STATUSTEXT.text
 MAX_PER_STEP = 4  # a stream faster than the plant's step sends at most this many a step
 # the commands answered IN_PROGRESS first when autopilot.in_progress_s asks for it
@@ -240,7 +245,7 @@ class Autopilot:
         self.first_armed_s: float | None = None
         self.positions_dropped = False  # a position dropout is on: lockstep goes by ATTITUDE
         self.has_flown = False
-        self.previous_attitude: np.ndarray | None = None
+        self.previous_attitude: list[float] | None = None  # roll, pitch, yaw (rad)
         a = self.settings = scenario.autopilot.resolved()  # the flavour's defaults filled in
         # the land detector: its verdict, since when, and since when its conditions hold
         self.landed = True
@@ -377,7 +382,7 @@ class Autopilot:
         if target not in (0, self.system_id):
             return []
         if kind == "SET_ATTITUDE_TARGET":
-            return self._setpoint(message, now_s)
+            return self._setpoint(message.type_mask, message.q, message.thrust, now_s)
         if kind in ("COMMAND_LONG", "COMMAND_INT"):
             if getattr(message, "target_component", 0) not in (0, self.component_id):
                 return []
@@ -420,13 +425,21 @@ class Autopilot:
             return [ack(IN_PROGRESS)]
         return final
 
-    def _setpoint(self, message, now_s: float) -> list:
-        q = [float(c) for c in message.q]
+    def set_attitude_target(
+        self, target_system: int, type_mask: int, q: list, thrust: float, now_s: float
+    ) -> list:
+        """``handle`` of a SET_ATTITUDE_TARGET given by its fields (``wire.setpoint_fields``:
+        the emulator's fast path, no message object)."""
+        if target_system not in (0, self.system_id):
+            return []
+        return self._setpoint(type_mask, q, thrust, now_s)
+
+    def _setpoint(self, mask: int, q: list, thrust: float, now_s: float) -> list:
+        q = [float(c) for c in q]
         norm = math.sqrt(sum(c * c for c in q)) if all(map(math.isfinite, q)) else math.nan
-        if not math.isfinite(message.thrust) or not (0.1 < norm < 10.0):
+        if not math.isfinite(thrust) or not (0.1 < norm < 10.0):
             self.counters["setpoints_refused"] += 1
             return []
-        mask = message.type_mask
         previous = self.setpoint
         if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE:
             roll, pitch, yaw = (
@@ -439,7 +452,7 @@ class Autopilot:
         if mask & mavlink.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE:
             thrust = previous.thrust if previous else 0.0
         else:
-            thrust = float(message.thrust)
+            thrust = float(thrust)
             if not 0.0 <= thrust <= 1.0:
                 self.counters["thrust_clipped"] += 1
                 thrust = min(max(thrust, 0.0), 1.0)
@@ -856,14 +869,16 @@ class Autopilot:
         self, message_id: int, now_s: float, view: VehicleView, rates=None, stamp_s=None
     ):
         boot_ms = round((now_s if stamp_s is None else stamp_s) * 1000) & 0xFFFFFFFF
-        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:  # the most frequent: first
+        # the two most frequent (50-100 Hz each, for every vehicle of a fleet) go out as
+        # their fields: framed without a pymavlink object (``wire.pack``)
+        if message_id == mavlink.MAVLINK_MSG_ID_ATTITUDE:
             rates = self._rates(view.attitude_rad) if rates is None else rates
-            return mavlink.MAVLink_attitude_message(boot_ms, *view.attitude_rad.tolist(), *rates)
+            return Fields(ATTITUDE, (boot_ms, *view.attitude_rad.tolist(), *rates))
         p, v, att = view.position_ned_m, view.velocity_ned_m_s, view.attitude_rad
         if self.height_bias_m:  # what its baro/EKF believes, not the truth
             p = p + np.array([0.0, 0.0, self.height_bias_m])
         if message_id == mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mavlink.MAVLink_local_position_ned_message(boot_ms, *p.tolist(), *v.tolist())
+            return Fields(LOCAL_POSITION_NED, (boot_ms, *p.tolist(), *v.tolist()))
         rates = self._rates(att) if rates is None else rates
         if message_id == mavlink.MAVLINK_MSG_ID_HEARTBEAT:
             return self.heartbeat()
@@ -914,9 +929,12 @@ class Autopilot:
         if self.previous_attitude is None:
             return 0.0, 0.0, 0.0
         step_s = self.plant_params.step_s
-        return tuple(
-            math.remainder(a - b, math.tau) / step_s
-            for a, b in zip(attitude.tolist(), self.previous_attitude.tolist(), strict=True)
+        roll, pitch, yaw = attitude.tolist()
+        roll_before, pitch_before, yaw_before = self.previous_attitude
+        return (
+            math.remainder(roll - roll_before, math.tau) / step_s,
+            math.remainder(pitch - pitch_before, math.tau) / step_s,
+            math.remainder(yaw - yaw_before, math.tau) / step_s,
         )
 
     def _in_dropout(self, windows, now_s: float) -> bool:
@@ -991,7 +1009,7 @@ class Autopilot:
                     stamp = now_s - (count - 1 - k) * interval
                     due.append(self._stream_message(message_id, now_s, view, rates, stamp))
             next_due_s[message_id] = max(due_s, now_s + 1e-6)
-        self.previous_attitude = view.attitude_rad.copy()
+        self.previous_attitude = view.attitude_rad.tolist()
         return due
 
 

@@ -35,7 +35,7 @@ does (ArduPilot on a link other than its USB port, PX4 ≥ v1.17 with a key). SE
 (msg 256) over the link installs a key as ArduPilot does: refused while armed (a
 STATUSTEXT says so), taken unsigned while the vehicle has no key, only signed with the
 current key once it has one; an all-zero key and timestamp switch signing off. The key
-lives as long as the process. The setpoint fast path (``wire.lone_setpoint``) is for
+lives as long as the process. The setpoint fast path (``wire.setpoint_fields``) is for
 unsigned vehicles only; a signed vehicle hands every datagram to pymavlink's checks.
 
 Timing. Each vehicle measures its controller from outside (``sim_bridge.timing``):
@@ -54,6 +54,7 @@ import dataclasses
 import errno
 import json
 import math
+import re
 import select
 import signal
 import socket
@@ -83,13 +84,13 @@ from madrc_offboard.signing import (
     verify_frame,
 )
 
-from . import plant
+from . import plant, wire
 from .autopilot import Actuation, Autopilot, VehicleView
 from .defaults import DEFAULT_CONNECT
 from .faults import FaultyChannel
 from .scenario import Scenario, plant_params
 from .timing import LinkTiming
-from .wire import lone_setpoint, pack
+from .wire import pack, setpoint_fields
 
 SETPOINT_ID = mavlink.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
 STATE_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
@@ -119,6 +120,16 @@ TRUTH_FIELDS = (
     "mode",
     "landed_state",
 )
+
+
+# a truth row as csv's default (excel) dialect writes it: what it quotes never comes here
+TRUTH_LINE = "%.3f" + ",%.6f" * 13 + ",%d,%s,%d\r\n"
+_CSV_PLAIN = re.compile(r"[\w.]+")
+
+
+def _csv_plain(text: str | None) -> bool:
+    """``text`` is written by csv as it is (no quotes): letters, digits, _ and . only."""
+    return isinstance(text, str) and _CSV_PLAIN.fullmatch(text) is not None
 
 
 @dataclass(frozen=True)
@@ -215,6 +226,8 @@ def datagram_message_ids(data: bytes) -> list[int]:
 
 
 def _batches(frames: list[bytes]) -> list[bytes]:
+    if sum(map(len, frames)) <= DATAGRAM_BYTES:  # a step's telemetry mostly: one datagram
+        return [b"".join(frames)]
     batches, current = [], b""
     for frame in frames:
         if current and len(current) + len(frame) > DATAGRAM_BYTES:
@@ -236,6 +249,14 @@ class TruthLog:
 
     def write(self, row: list) -> None:
         self.writer.writerow(row)
+        self._written()
+
+    def write_line(self, line: str) -> None:
+        """A row already formatted as ``csv`` would write it (``TRUTH_LINE``)."""
+        self.file.write(line)
+        self._written()
+
+    def _written(self) -> None:
         self.rows += 1
         if self.rows % self.steps_per_flush == 0:
             self.file.flush()
@@ -466,16 +487,18 @@ class Vehicle:
         self.autopilot.counters["malformed"] += 1
 
     def deliver(self, sim_s: float) -> None:
+        # a setpoint alone in its datagram (the stream a controller sends) skips
+        # pymavlink's byte-by-byte parser and its message object; anything else is
+        # judged by it — and everything, when the vehicle signs: the fast path checks
+        # no signature
+        fast = self.datagrams and self.signing is None
         for data in self.uplink.pop_due(sim_s):
-            # a setpoint alone in its datagram (the stream a controller sends) skips
-            # pymavlink's byte-by-byte parser; anything else is judged by it — and
-            # everything, when the vehicle signs: the fast path checks no signature
-            setpoint = lone_setpoint(data) if self.datagrams and self.signing is None else None
-            messages = (
-                [setpoint]
-                if setpoint is not None
-                else parse_datagram(self.connection.mav, data, self.datagrams)
-            )
+            setpoint = setpoint_fields(data) if fast else None
+            if setpoint is not None:
+                self.counters["messages_in"] += 1
+                self._handle(self.autopilot.set_attitude_target, setpoint, sim_s)
+                continue
+            messages = parse_datagram(self.connection.mav, data, self.datagrams)
             if messages is None:  # a hostile frame must not take the vehicle down
                 self._count_malformed()
                 continue
@@ -496,14 +519,20 @@ class Vehicle:
                 if message.get_type() == "SETUP_SIGNING":
                     self._setup_signing(message, sim_s)
                     continue
-                try:
-                    replies = self.autopilot.handle(message, sim_s, self.view)
-                except (ValueError, TypeError, OverflowError, AttributeError):
-                    self._count_malformed()
-                    continue
-                for reply in replies:
-                    self.send(reply, sim_s)
-        self.flush(sim_s)
+                self._handle(self.autopilot.handle, (message,), sim_s, self.view)
+        if self.downlink.holds_any:  # (mostly not: a setpoint has no reply)
+            self.flush(sim_s)
+
+    def _handle(self, handler, arguments: tuple, sim_s: float, *more) -> None:
+        """The autopilot's ``handler(*arguments, sim_s, *more)``, its replies sent; a
+        message it chokes on counts as malformed."""
+        try:
+            replies = handler(*arguments, sim_s, *more)
+        except (ValueError, TypeError, OverflowError, AttributeError):
+            self._count_malformed()
+            return
+        for reply in replies:
+            self.send(reply, sim_s)
 
     # --- one step, before and after the plant ------------------------------------------------
 
@@ -532,6 +561,27 @@ class Vehicle:
 
     def _write_truth(self, sim_s: float, state: plant.PlantState, index: int) -> None:
         a = self.actuation
+        mode = self.autopilot.mode_name
+        if wire.FAST and _csv_plain(mode):
+            # one %-format of the row, not csv's writer over 17 f-strings: 13.5 µs a
+            # vehicle-step measured, of a fleet's 40-50 µs, against ≈ 4 µs
+            self.truth.write_line(
+                TRUTH_LINE
+                % (
+                    sim_s,
+                    *state.position_ned_m[index].tolist(),
+                    *state.velocity_ned_m_s[index].tolist(),
+                    *state.attitude_rad[index].tolist(),
+                    a.roll_rad,
+                    a.pitch_rad,
+                    a.yaw_rad,
+                    a.thrust,
+                    int(self.autopilot.armed),
+                    mode,
+                    self.autopilot.landed_state(sim_s, self.view),
+                )
+            )
+            return
         self.truth.write(
             [
                 f"{sim_s:.3f}",
@@ -695,13 +745,16 @@ class Emulator:
         out = plant.observe(
             group.params, group.state, group.position_noise[group.noise_index, group.rows]
         )
-        for row, k in enumerate(group.members):
-            self.vehicles[k].view = VehicleView(
-                out.position_ned_m[row],
-                out.velocity_ned_m_s[row],
-                out.attitude_rad[row],
-                bool(out.on_ground[row]),
-            )
+        vehicles = self.vehicles
+        for k, position, velocity, attitude, on_ground in zip(
+            group.members,
+            out.position_ned_m,
+            out.velocity_ned_m_s,
+            out.attitude_rad,
+            out.on_ground.tolist(),
+            strict=True,
+        ):  # each a row of the group's arrays, as indexing gives it
+            vehicles[k].view = VehicleView(position, velocity, attitude, on_ground)
 
     def step(self, group: PhaseGroup | None = None) -> None:
         """One control period of ``group`` (None: every group, as in lockstep): its
@@ -711,9 +764,9 @@ class Emulator:
 
     def _step(self, group: PhaseGroup) -> None:
         count = len(group.members)
-        commands = np.empty((5, count))
+        actuations = []
         sim_s = group.sim_s
-        for row, k in enumerate(group.members):
+        for k in group.members:
             vehicle = self.vehicles[k]
             if vehicle.control(sim_s):
                 # each flight's noise starts afresh at arming, from the seed and the flight's
@@ -722,7 +775,9 @@ class Emulator:
                 vehicle.noise_rng = np.random.default_rng(vehicle.noise_seed.spawn(1)[0])
                 self._draw_noise(k)
             a = vehicle.actuation
-            commands[:, row] = (a.roll_rad, a.pitch_rad, a.yaw_rad, a.thrust, a.armed)
+            actuations.append((a.roll_rad, a.pitch_rad, a.yaw_rad, a.thrust, a.armed))
+        # one array of all the rows, not a column written per vehicle (≈ 1 µs each)
+        commands = np.array(actuations, dtype=float).reshape(count, 5).T
         command = plant.PlantCommand(
             commands[0], commands[1], commands[2], commands[3], commands[4] != 0.0
         )

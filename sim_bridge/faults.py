@@ -66,6 +66,11 @@ class FaultyChannel:
         """Datagrams are queued for later (latency, reordering): ``pop_due`` may release some."""
         return bool(self._queue)
 
+    @property
+    def holds_any(self) -> bool:
+        """Anything pushed and not popped yet: else ``pop_due`` returns nothing, whenever."""
+        return bool(self._ready or self._queue)
+
     def in_blackout(self, now_s: float) -> bool:
         return any(b.start_s <= now_s < b.start_s + b.duration_s for b in self.blackouts)
 
