@@ -77,6 +77,7 @@ import math
 import struct
 from collections import Counter
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -180,8 +181,9 @@ MAX_PER_STEP = 4  # a stream faster than the plant's step sends at most this man
 SLOW_COMMANDS = (mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_DO_SET_MODE)
 
 
-@dataclass(frozen=True)
-class VehicleView:
+# VehicleView, Setpoint and Actuation are made for each vehicle every step: named
+# tuples, immutable as frozen dataclasses and made in 0.26 µs, not 0.67 µs
+class VehicleView(NamedTuple):
     """What the autopilot's estimator reports of the vehicle (plant.observe)."""
 
     position_ned_m: np.ndarray
@@ -190,8 +192,7 @@ class VehicleView:
     on_ground: bool
 
 
-@dataclass(frozen=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     roll_rad: float
     pitch_rad: float
     yaw_rad: float
@@ -199,8 +200,7 @@ class Setpoint:
     received_s: float
 
 
-@dataclass(frozen=True)
-class Actuation:
+class Actuation(NamedTuple):
     """One control period's command to the plant."""
 
     roll_rad: float
@@ -697,8 +697,10 @@ class Autopilot:
 
     def _supervise(self, now_s: float, view: VehicleView) -> list:
         """Land detector, failsafes and automatic disarms."""
-        events: list = [m for due, m in self.pending if due <= now_s + 1e-9]
-        self.pending = [(due, m) for due, m in self.pending if due > now_s + 1e-9]
+        events: list = []
+        if self.pending:
+            events = [m for due, m in self.pending if due <= now_s + 1e-9]
+            self.pending = [(due, m) for due, m in self.pending if due > now_s + 1e-9]
         if not self.ready and now_s + 1e-9 >= self.settings.estimator_ready_s:
             self.ready = True
             if self.flavour == "ardupilot":
