@@ -563,8 +563,8 @@ class Vehicle:
         a = self.actuation
         mode = self.autopilot.mode_name
         if wire.FAST and _csv_plain(mode):
-            # one %-format of the row, not csv's writer over 17 f-strings: 13.5 µs a
-            # vehicle-step measured, of a fleet's 40-50 µs, against ≈ 4 µs
+            # one %-format of the row, not csv's writer over 17 f-strings: 6.5 µs a
+            # vehicle-step against 14.1 µs measured (in-process, M = 100)
             self.truth.write_line(
                 TRUTH_LINE
                 % (
