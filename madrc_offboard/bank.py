@@ -90,63 +90,65 @@ class StateBank:
 
 def _allocated(like, capacity: int):
     """A stacked dataclass of ``capacity`` rows shaped as ``like`` (N = 1), all zeros."""
-    values = {}
-    for name in core._field_names(type(like)):
-        value = getattr(like, name)
-        if value is None:
-            values[name] = None
-        elif type(value) is np.ndarray:
-            values[name] = np.zeros((capacity, *value.shape[1:]), dtype=value.dtype)
-        else:
-            values[name] = _allocated(value, capacity)
-    return core._made(type(like), values)
-
-
-def _put(stacked, row: int, state) -> None:
-    """Row ``row`` of ``stacked`` := ``state`` (N = 1), field by field."""
-    for name in core._field_names(type(stacked)):
-        target = getattr(stacked, name)
-        if target is None:
-            continue
-        if type(target) is np.ndarray:
-            target[row] = getattr(state, name)[0]
-        else:
-            _put(target, row, getattr(state, name))
-
-
-def _put_block(stacked, old, count: int) -> None:
-    for name in core._field_names(type(stacked)):
-        target = getattr(stacked, name)
-        if target is None:
-            continue
-        if type(target) is np.ndarray:
-            target[:count] = getattr(old, name)[:count]
-        else:
-            _put_block(target, getattr(old, name), count)
+    return _mapped(like, lambda value: np.zeros((capacity, *value.shape[1:]), value.dtype))
 
 
 def _gathered(stacked, rows: np.ndarray):
     """The rows ``rows`` of ``stacked``, copied (the step's input: the bank's own arrays
     are written after it)."""
-    values = {}
-    for name in core._field_names(type(stacked)):
-        value = getattr(stacked, name)
-        if value is None:
-            values[name] = None
-        elif type(value) is np.ndarray:
-            values[name] = value.take(rows, axis=0)
-        else:
-            values[name] = _gathered(value, rows)
-    return core._made(type(stacked), values)
+    return _mapped(stacked, lambda value: value.take(rows, axis=0))
+
+
+def _put(stacked, row: int, state) -> None:
+    """Row ``row`` of ``stacked`` := ``state`` (N = 1), field by field."""
+
+    def write(target, source):
+        target[row] = source[0]
+
+    _written(stacked, state, write)
+
+
+def _put_block(stacked, old, count: int) -> None:
+    """The first ``count`` rows of ``stacked`` := ``old``'s."""
+
+    def write(target, source):
+        target[:count] = source[:count]
+
+    _written(stacked, old, write)
 
 
 def _scatter(stacked, rows: np.ndarray, state) -> None:
     """Rows ``rows`` of ``stacked`` := ``state``'s (stacked in the same order)."""
-    for name in core._field_names(type(stacked)):
-        target = getattr(stacked, name)
-        if target is None:
-            continue
-        if type(target) is np.ndarray:
-            target[rows] = getattr(state, name)
+
+    def write(target, source):
+        target[rows] = source
+
+    _written(stacked, state, write)
+
+
+def _mapped(item, function):
+    """``item`` (a dataclass of arrays, nested ones stacked too) with ``function`` of each
+    array in its place; None stays None."""
+    values = {}
+    for name in core._field_names(type(item)):
+        value = getattr(item, name)
+        if value is None:
+            values[name] = None
+        elif type(value) is np.ndarray:
+            values[name] = function(value)
         else:
-            _scatter(target, rows, getattr(state, name))
+            values[name] = _mapped(value, function)
+    return core._made(type(item), values)
+
+
+def _written(target, source, write) -> None:
+    """``write(target's array, source's array)`` for each field of ``target``, nested
+    ones too."""
+    for name in core._field_names(type(target)):
+        value = getattr(target, name)
+        if value is None:
+            continue
+        if type(value) is np.ndarray:
+            write(value, getattr(source, name))
+        else:
+            _written(value, getattr(source, name), write)

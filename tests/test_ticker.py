@@ -398,6 +398,28 @@ def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):
         np.testing.assert_allclose(result[1], core.sent_and_logged(command, telemetry)[0])
 
 
+class _Stepped(_Vehicle):
+    """Vehicle ``k`` whose tick yields ``calls[k]`` (its core.step arguments), holds what
+    comes back equal to its own core step's, and notes in ``events`` when it began, was
+    sent and was logged."""
+
+    def __init__(self, k: int, calls: list, events: list, step=core.step) -> None:
+        super().__init__()
+        self.k, self.calls, self.events, self.step = k, calls, events, step
+
+    def tick_steps(self, use_sample: bool, send: bool):
+        self.events.append(("begun", self.k))
+        state, floats = yield self.calls[self.k]
+        expected_state, command, telemetry = self.step(*self.calls[self.k])
+        np.testing.assert_allclose(state.z1, expected_state.z1, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(
+            floats, core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-12
+        )
+        self.events.append(("sent", self.k))
+        yield SENT
+        self.events.append(("logged", self.k))
+
+
 @pytest.mark.parametrize("count", [3, FLOATS_BELOW + 2])
 def test_a_batchs_setpoints_all_go_out_before_its_log_rows(count):
     """A vehicle's tick yields SENT once its setpoint is out, and the batch's log rows
@@ -405,21 +427,7 @@ def test_a_batchs_setpoints_all_go_out_before_its_log_rows(count):
     answered as soon as its own tick has its arguments, before the next one's begins."""
     events = []
     calls = _core_calls(count)
-
-    class Stepped(_Vehicle):
-        def __init__(self, k: int) -> None:
-            super().__init__()
-            self.k = k
-
-        def tick_steps(self, use_sample: bool, send: bool):
-            events.append(("begun", self.k))
-            state, floats = yield calls[self.k]
-            assert len(floats) == 29 and state.z1.shape == (1, 3)
-            events.append(("sent", self.k))
-            yield SENT
-            events.append(("logged", self.k))
-
-    vehicles = [Stepped(k) for k in range(count)]
+    vehicles = [_Stepped(k, calls, events) for k in range(count)]
 
     async def run() -> None:
         ticker = Ticker(STEP_S)
@@ -451,24 +459,7 @@ def test_a_large_batch_is_answered_in_chunks_the_longest_waiting_first(monkeypat
         sizes.append(state.z1.shape[0])
         return step(params, state, *rest)
 
-    class Stepped(_Vehicle):
-        def __init__(self, k: int) -> None:
-            super().__init__()
-            self.k = k
-
-        def tick_steps(self, use_sample: bool, send: bool):
-            events.append(("begun", self.k))
-            state, floats = yield calls[self.k]
-            expected_state, command, telemetry = step(*calls[self.k])  # this vehicle's own
-            np.testing.assert_allclose(state.z1, expected_state.z1, rtol=1e-9, atol=1e-12)
-            np.testing.assert_allclose(
-                floats, core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-12
-            )
-            events.append(("sent", self.k))
-            yield SENT
-            events.append(("logged", self.k))
-
-    vehicles = [Stepped(k) for k in range(count)]
+    vehicles = [_Stepped(k, calls, events) for k in range(count)]
 
     async def run() -> None:
         now = asyncio.get_running_loop().time()
