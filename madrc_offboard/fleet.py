@@ -162,6 +162,7 @@ class Fleet:
             "largest_batch": stats.largest,
             "batch_ms": percentiles(stats.batch_ms),
             "lag_ms": percentiles(stats.lag_ms),
+            "batch_step_fallbacks": stats.step_fallbacks,
             "scheduling": scheduling.status(),
             **self.budget.figures(),
         }

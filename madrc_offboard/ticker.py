@@ -77,11 +77,12 @@ GRACE_MARGIN_S = 0.001
 MAX_GRACE = 0.5  # × the period: a sample lost is replaced at most 30 ms after the last
 EARLY_S = 0.001  # a deadline this close is ticked with the batch being run: one call
 STALLED_PERIODS = 5  # a free-running deadline this far behind starts again from now
-# fewer vehicles than this in a batch are stepped one by one on floats (control.one):
-# 40 µs a vehicle, where one core.step of the batch costs 260 µs for 2, 390 for 10, 1000
-# for 50 (with stack and take; warm, best of 5)
+# fewer vehicles than this in a batch are stepped one by one on floats (control.one),
+# each answered as soon as its own arguments are ready: 34 µs a vehicle, where one
+# core.step of a batch kept in a bank (``bank.StateBank``) costs 43 µs a vehicle for 6,
+# 33 for 8, 26 for 10, 8 for 50 (bench_tick.py, warm, best of 7)
 FLOATS_BELOW = 10
-BANKS_KEPT = 64  # parameter sets whose states are kept stacked (``Ticker._bank``)
+BANKS_KEPT = 64  # parameter sets with their states kept stacked, as control.one's gains
 CHUNK = 16  # a batch of more is answered in chunks, the longest waiting first (``_chunks``)
 # a vehicle we send nothing to (on the ground, foreign, released) is watched at 10 Hz: an
 # idle fleet of 150 would otherwise cost most of a core in supervisors that say nothing.
@@ -126,6 +127,8 @@ class BatchStats:
     # sample's arrival or its deadline): the worker's own view of its timing
     batch_ms: Recent = field(default_factory=lambda: Recent(3000))
     lag_ms: Recent = field(default_factory=lambda: Recent(3000))
+    # a batch's one core step that raised, its vehicles then stepped one by one
+    step_fallbacks: int = 0
 
 
 class Ticker:
@@ -372,7 +375,7 @@ class Ticker:
         for entry in waiting:  # one core step per parameter set (a guard's hold has its own)
             groups.setdefault(id(entry[2][0]), []).append(entry)
         for group in groups.values():
-            results = _step_together(group, self._bank(group[0][2][0]))
+            results = _step_together(group, self)
             for (slot, steps, _), result in zip(group, results, strict=True):
                 if isinstance(result, Exception):
                     slot.agent.tick_failed(result)
@@ -380,14 +383,22 @@ class Ticker:
                     sent.append((slot, steps))
 
     def _bank(self, params) -> StateBank:
-        """The bank of ``params``' states (parameter sets are one per vehicle base and
-        guard: a few)."""
+        """The bank of ``params``' states, for a batch's one core step (parameter sets
+        are one per vehicle base and guard: a few). A bank holds its ``params``: the id
+        is not another's while it is kept."""
         bank = self._banks.get(id(params))
-        if bank is None or bank.params is not params:
+        if bank is None:
             if len(self._banks) >= BANKS_KEPT:
                 self._banks.clear()
             bank = self._banks[id(params)] = StateBank(params)
         return bank
+
+    def step_failed(self, error: Exception, vehicles: int) -> None:
+        """A batch's one core step raised: its vehicles are stepped one by one (the one
+        whose inputs broke it gets its error). Counted; said the first time."""
+        self.stats.step_fallbacks += 1
+        if self.stats.step_fallbacks == 1:
+            log.warning("batch_step_failed", error=repr(error), vehicles=vehicles)
 
     def _refilled(self, slot: Slot, now: float) -> float:
         """The slot's ticks in hand: REFILL a period, at most BURST — answered samples keep
@@ -495,20 +506,21 @@ def step_alone(call: tuple) -> tuple:
     return state, core.sent_and_logged(command, telemetry)[0]
 
 
-def _step_together(group: list, bank: StateBank | None = None) -> list:
+def _step_together(group: list, ticker: Ticker | None = None) -> list:
     """The core steps of ``group`` (same parameters), in one call when there are several —
     FLOATS_BELOW or more where the steps would go on floats (``step_alone``): each
     vehicle's (state, floats) as ``step_alone`` gives them, or the exception its step
-    raised. With ``bank``, the states are its rows (``bank.StateBank``), else stacked
-    and taken back."""
+    raised. With ``ticker``, the states are the rows of its bank for the parameters
+    (``Ticker._bank``), else stacked and taken back."""
     calls = [call for _, _, call in group]
     on_floats = all(_float_gains(call) is not None for call in calls)
     if len(calls) == 1 or (on_floats and len(calls) < FLOATS_BELOW):
         return _step_together_alone(calls)
-    if bank is not None:
+    if ticker is not None:
         try:
-            return bank.step([slot.agent for slot, _, _ in group], calls)
-        except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
+            return ticker._bank(calls[0][0]).step([slot.agent for slot, _, _ in group], calls)
+        except Exception as error:  # one vehicle's inputs broke it: find it, spare the others
+            ticker.step_failed(error, len(calls))
             return _step_together_alone(calls)
     params = calls[0][0]
     excitations = [call[4] for call in calls]

@@ -490,9 +490,10 @@ class Vehicle:
         # a setpoint alone in its datagram (the stream a controller sends) skips
         # pymavlink's byte-by-byte parser and its message object; anything else is
         # judged by it — and everything, when the vehicle signs: the fast path checks
-        # no signature
-        fast = self.datagrams and self.signing is None
+        # no signature. Asked for each datagram: a SETUP_SIGNING earlier in the same
+        # delivery may have given the vehicle a key
         for data in self.uplink.pop_due(sim_s):
+            fast = self.datagrams and self.signing is None
             setpoint = setpoint_fields(data) if fast else None
             if setpoint is not None:
                 self.counters["messages_in"] += 1

@@ -5,6 +5,7 @@ itself between them, to the rounding of ``core.step`` alone."""
 from dataclasses import replace
 
 import numpy as np
+import pytest
 
 from madrc_offboard.bank import INITIAL_ROWS, StateBank
 from madrc_offboard.config import controller_params, load_config
@@ -47,6 +48,7 @@ def test_each_vehicle_is_stepped_from_what_it_holds_across_batches_and_growth():
     keys = [object() for _ in range(INITIAL_ROWS + 5)]
     held = {}  # key → the state the vehicle holds (the bank's view, or its own)
     alone = {}  # key → the same vehicle stepped alone by core.step
+    steps = kept_views = 0
     for tick in range(40):
         count = INITIAL_ROWS - 1 if tick < 10 else len(keys)
         for k in range(count):
@@ -69,7 +71,14 @@ def test_each_vehicle_is_stepped_from_what_it_holds_across_batches_and_growth():
             batch = [k for k in batch if k != 4]
         calls = [(PARAMS, held[keys[k]], *_inputs(k, tick), None) for k in batch]
         before = {k: held[keys[k]] for k in batch}
+        was_view = {
+            k: id(keys[k]) in bank.rows and before[k] is bank.views[bank.rows[id(keys[k])]]
+            for k in batch
+        }
+        capacity = len(bank.views)
         results = bank.step([keys[k] for k in batch], calls)
+        steps += len(batch)
+        grown = len(bank.views) != capacity  # every view made anew
         for k, call, (state, floats) in zip(batch, calls, results, strict=True):
             expected, command, telemetry = core.step(PARAMS, alone[keys[k]], call[2], call[3], None)
             np.testing.assert_allclose(
@@ -77,35 +86,37 @@ def test_each_vehicle_is_stepped_from_what_it_holds_across_batches_and_growth():
             )
             for got, want in zip(_leaves(state), _leaves(expected), strict=True):
                 np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)
-            if before[k] is bank.views[bank.rows[id(keys[k])]]:
+            if was_view[k] and not grown:
                 assert state is before[k]  # the same view, its values the new ones
+                kept_views += 1
             held[keys[k]] = state
             alone[keys[k]] = expected
     assert len(bank.views) >= len(keys)
+    # all but each vehicle's first step here, the steps after the growth and after a
+    # vehicle's own state: stepped in place, the same view handed back
+    assert kept_views >= steps - 2 * len(keys) - 4, (kept_views, steps)
 
 
 def test_a_batch_whose_step_raises_leaves_each_vehicles_state_as_it_held_it():
-    """A vehicle's broken inputs make the batch's step raise (the ticker then steps each
-    alone): the others' rows still hold the states they held, and step on from them."""
+    """Inputs that make the batch's core step raise (the ticker then steps each alone):
+    every row still holds the state its vehicle held, and the next batch steps on from
+    it as ``core.step`` alone does."""
     bank = StateBank(PARAMS)
     keys = [object() for _ in range(3)]
     states = [core.initial_state(PARAMS, np.array([[0.1 * k, 0.0, -1.0]])) for k in range(3)]
     first = bank.step(keys, [(PARAMS, states[k], *_inputs(k, 0), None) for k in range(3)])
     held = [state for state, _ in first]
+    alone = [core.step(PARAMS, states[k], *_inputs(k, 0), None)[0] for k in range(3)]
     kept = [[leaf.copy() for leaf in _leaves(state)] for state in held]
-    broken = [(PARAMS, held[k], *_inputs(k, 1), None) for k in range(3)]
-    broken[1] = (
-        PARAMS,
-        held[1],
-        broken[1][2],
-        core.Measurement(np.zeros((1, 2)), np.ones(1, bool)),
-    )
-    try:
-        bank.step(keys, [(*call, None) if len(call) == 4 else call for call in broken])
-    except Exception:
-        pass
-    else:
-        raise AssertionError("a measurement of the wrong shape did not raise")
+    bad = core.Measurement(np.zeros((1, 2)), np.ones(1, bool))  # stacks, then cannot step
+    broken = [(PARAMS, held[k], _inputs(k, 1)[0], bad, None) for k in range(3)]
+    with pytest.raises(ValueError):
+        bank.step(keys, broken)
     for state, leaves in zip(held, kept, strict=True):
         for got, want in zip(_leaves(state), leaves, strict=True):
             np.testing.assert_array_equal(got, want)
+    results = bank.step(keys, [(PARAMS, held[k], *_inputs(k, 2), None) for k in range(3)])
+    for k, (state, _) in enumerate(results):
+        expected = core.step(PARAMS, alone[k], *_inputs(k, 2), None)[0]
+        for got, want in zip(_leaves(state), _leaves(expected), strict=True):
+            np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12)

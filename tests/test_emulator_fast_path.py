@@ -259,3 +259,36 @@ def test_a_fleet_flies_the_same_bytes_on_the_fast_and_the_slow_path(tmp_path, mo
     assert summary["autopilot"]["setpoints"] > count * (steps - 100)  # answered throughout
     armed = [row.split(b",")[14] for row in fast["truth"]["truth-1.csv"].splitlines()[1:]]
     assert armed[-1] == b"1"
+
+
+def test_a_setpoint_after_a_key_in_the_same_delivery_is_judged_with_the_key(tmp_path):
+    """SETUP_SIGNING (taken unsigned: the vehicle has no key yet) and an unsigned setpoint
+    behind it, read in one turn: the setpoint is parsed with the new key's check and
+    refused, as pymavlink's path refuses it — not taken by the fast path, which checks
+    no signature."""
+    pilot = _Pilot(1, "px4")
+    options = EmulatorOptions(connect=f"udpout:127.0.0.1:{pilot.base_port}", vehicles=1)
+    emulator = Emulator(parse_scenario(SCENARIOS["px4"]), options)
+    try:
+        (vehicle,) = emulator.vehicles
+        vehicle.send(vehicle.autopilot.heartbeat(), emulator.sim_s)
+        vehicle.flush(emulator.sim_s)
+        for _ in range(100):  # the vehicle's address, from its heartbeat
+            pilot.turn()
+            if pilot.peers[0] is not None:
+                break
+        key = bytes(range(1, 33))
+        pilot._send(0, pilot.mav.setup_signing_encode(1, 1, key, 1_000_000))
+        q = [1.0, 0.0, 0.0, 0.0]
+        pilot._send(0, pilot.mav.set_attitude_target_encode(1, 1, 1, 0b111, q, 0, 0, 0, 0.3))
+        for _ in range(100):  # both datagrams waiting, then one read takes them
+            if select.select([vehicle.fd], [], [], 0.01)[0]:
+                break
+        emulator._take([vehicle.fd])
+        assert vehicle.counters["setup_signing"] == 1
+        assert vehicle.signing is not None
+        assert vehicle.autopilot.setpoint is None, "an unsigned setpoint was taken after the key"
+    finally:
+        emulator.poller.close()
+        vehicle.close()
+        pilot.close()

@@ -446,9 +446,10 @@ def test_a_forged_future_timestamp_does_not_lock_out_the_vehicle():
 
 def test_the_emulators_fast_framing_steps_aside_when_it_signs():
     """sim_bridge.wire: ``pack`` hands a signing vehicle's frames to pymavlink (signed, and
-    taken by a receiver with the key), ``lone_setpoint`` never decodes a signed frame —
-    the emulator then parses it with the signature check."""
-    from sim_bridge.wire import lone_setpoint
+    taken by a receiver with the key), ``lone_setpoint`` and ``setpoint_fields`` (the
+    emulator's fast path) never decode a signed frame — the emulator then parses it with
+    the signature check."""
+    from sim_bridge.wire import lone_setpoint, setpoint_fields
     from sim_bridge.wire import pack as wire_pack
 
     key = os.urandom(32)
@@ -464,7 +465,9 @@ def test_the_emulators_fast_framing_steps_aside_when_it_signs():
     controller = forger(255, 190, key)
     setpoint = mavlink.MAVLink_set_attitude_target_message(1, 1, 1, 7, [1, 0, 0, 0], 0, 0, 0, 0.5)
     assert lone_setpoint(pack(controller, setpoint)) is None
+    assert setpoint_fields(pack(forger(255, 190, key), setpoint)) is None
     assert lone_setpoint(pack(forger(255, 190), setpoint)) is not None  # unsigned: fast
+    assert setpoint_fields(pack(forger(255, 190), setpoint)) is not None
 
 
 def test_timestamp_never_goes_back_across_a_restart(tmp_path, monkeypatch):

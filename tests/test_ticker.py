@@ -8,6 +8,7 @@ deadline look like a doubled period. The daemon on the real clock is test_fleet.
 
 import asyncio
 from dataclasses import dataclass, replace
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -377,6 +378,42 @@ def test_a_batchs_core_steps_are_each_vehicles_own_and_a_broken_one_spares_the_o
         )
         np.testing.assert_allclose(result[0].z1, expected_state.z1, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(result[0].history, expected_state.history, rtol=1e-9)
+
+
+def test_a_broken_batch_in_the_bank_spares_the_others_and_is_counted():
+    """The worker's batches keep their states in a bank (``Ticker._bank``): a vehicle whose
+    inputs make the batch's step raise gets its error, the others their own steps, and
+    the fallback is counted for ``status``."""
+    count = FLOATS_BELOW + 2
+    calls = _core_calls(count)
+    params, state, reference, _, _ = calls[1]
+    calls[1] = (
+        params,
+        state,
+        reference,
+        core.Measurement(np.zeros((1, 2)), np.ones(1, bool)),
+        None,
+    )
+    slots = [SimpleNamespace(agent=object()) for _ in range(count)]
+    ticker = Ticker(STEP_S)
+    results = _step_together(
+        [(slot, None, call) for slot, call in zip(slots, calls, strict=True)], ticker
+    )
+    assert isinstance(results[1], Exception)
+    assert ticker.stats.step_fallbacks == 1
+    for k, (call, result) in enumerate(zip(calls, results, strict=True)):
+        if k != 1:
+            _, command, telemetry = core.step(*call)
+            np.testing.assert_allclose(
+                result[1], core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-12
+            )
+    good = [
+        (slot, None, call)
+        for k, (slot, call) in enumerate(zip(slots, calls, strict=True))
+        if k != 1
+    ]
+    assert not any(isinstance(r, Exception) for r in _step_together(good, ticker))
+    assert ticker.stats.step_fallbacks == 1
 
 
 def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):

@@ -709,6 +709,9 @@ def step(
 # its own; a worker serving many steps them together: ``stack`` the inputs along the
 # vehicle axis, one ``step``, then ``take`` each vehicle's rows back. Any of these
 # dataclasses (state, reference, measurement, excitation, command, telemetry) works.
+# The worker's shell keeps the states stacked between its batches instead
+# (``madrc_offboard.bank``: each vehicle's state a ``take`` view of its row, rewritten
+# in place after each step); the references and measurements it still stacks.
 
 
 def stack(items: list):
