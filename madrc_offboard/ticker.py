@@ -27,9 +27,11 @@ sample of a round waits up to GATHER_S for the others expected within GATHER_S o
 (a fleet behind one emulator or router arrives as a burst; a lone vehicle waits for
 nothing), and every vehicle due then is in the batch. Each vehicle's
 ``tick_steps`` runs up to its core step; the steps of FLOATS_BELOW or more vehicles
-sharing parameters are stacked into one ``core.step`` (the core is vectorised: 100
-vehicles cost about as much as 2 alone), fewer are stepped one by one on floats
-(``control.one``), and each vehicle's state and floats go back to finish its tick.
+sharing parameters are one ``core.step`` on their states kept stacked between batches
+(``bank.StateBank``; the core is vectorised: 100 vehicles cost about as much as 2
+alone), fewer are stepped one by one on floats (``control.one``), and each vehicle's
+state and floats go back to finish its tick. A batch of more than CHUNK is answered in
+chunks, the longest waiting first.
 Each batch's cost is measured (``TickBudget``, the daemon's tick budget).
 """
 
@@ -455,9 +457,10 @@ class Ticker:
 
 
 def _chunks(due: list[Slot], waits: list[float]) -> list[list[Slot]]:
-    """``due`` as the batch answers it: whole up to CHUNK vehicles; beyond, the longest
-    waiting first, in chunks of nearly equal size, none smaller than FLOATS_BELOW (each
-    its own core step: 170 µs for 10 vehicles, 235 for 50, warm). A worker behind by a
+    """``due`` as the batch answers it: whole up to CHUNK vehicles (and up to twice
+    FLOATS_BELOW less one: a second chunk would be smaller); beyond, the longest waiting
+    first, in chunks of nearly equal size, none smaller than FLOATS_BELOW (each its own
+    ``core.step``: 180 µs for 10 vehicles, 235 for 50, warm). A worker behind by a
     period answered all of its 50 vehicles in one batch, every setpoint after all 50
     supervisors and references: batch p99 15 ms, its vehicles' answers 23 ms at p99
     (M = 100 in 5 phase groups)."""
