@@ -509,40 +509,20 @@ def step_alone(call: tuple) -> tuple:
     return state, core.sent_and_logged(command, telemetry)[0]
 
 
-def _step_together(group: list, ticker: Ticker | None = None) -> list:
+def _step_together(group: list, ticker: Ticker) -> list:
     """The core steps of ``group`` (same parameters), in one call when there are several —
-    FLOATS_BELOW or more where the steps would go on floats (``step_alone``): each
-    vehicle's (state, floats) as ``step_alone`` gives them, or the exception its step
-    raised. With ``ticker``, the states are the rows of its bank for the parameters
-    (``Ticker._bank``), else stacked and taken back."""
+    FLOATS_BELOW or more where the steps would go on floats (``step_alone``) — on the
+    rows of ``ticker``'s bank for the parameters (``Ticker._bank``): each vehicle's
+    (state, floats) as ``step_alone`` gives them, or the exception its step raised."""
     calls = [call for _, _, call in group]
     on_floats = all(_float_gains(call) is not None for call in calls)
     if len(calls) == 1 or (on_floats and len(calls) < FLOATS_BELOW):
         return _step_together_alone(calls)
-    if ticker is not None:
-        try:
-            return ticker._bank(calls[0][0]).step([slot.agent for slot, _, _ in group], calls)
-        except Exception as error:  # one vehicle's inputs broke it: find it, spare the others
-            ticker.step_failed(error, len(calls))
-            return _step_together_alone(calls)
-    params = calls[0][0]
-    excitations = [call[4] for call in calls]
-    if all(e is None for e in excitations):
-        excitation = None
-    else:
-        excitation = core.stack([core.no_excitation(1) if e is None else e for e in excitations])
     try:
-        state, command, telemetry = core.step(
-            params,
-            core.stack([call[1] for call in calls]),
-            core.stack([call[2] for call in calls]),
-            core.stack([call[3] for call in calls]),
-            excitation,
-        )
-        rows = core.sent_and_logged(command, telemetry)
-    except Exception:  # one vehicle's inputs broke the batch: find it, spare the others
+        return ticker._bank(calls[0][0]).step([slot.agent for slot, _, _ in group], calls)
+    except Exception as error:  # one vehicle's inputs broke it: find it, spare the others
+        ticker.step_failed(error, len(calls))
         return _step_together_alone(calls)
-    return [(core.take(state, i), rows[i]) for i in range(len(calls))]
 
 
 def _step_together_alone(calls: list) -> list:

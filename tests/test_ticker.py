@@ -353,11 +353,17 @@ def _core_calls(count: int, **changes) -> list[tuple]:
     return calls
 
 
+def _batch(calls: list) -> list:
+    """``calls`` as a batch's (slot, steps, call) entries, each slot its own vehicle."""
+    return [(SimpleNamespace(agent=object()), None, call) for call in calls]
+
+
 @pytest.mark.parametrize("count", [3, FLOATS_BELOW + 2])
 def test_a_batchs_core_steps_are_each_vehicles_own_and_a_broken_one_spares_the_others(count):
-    """One by one on floats below FLOATS_BELOW, one core.step above: either way each
-    vehicle gets its own step's result, and a vehicle whose inputs raise gets its error
-    while the others fly on."""
+    """One by one on floats below FLOATS_BELOW, one core.step on the worker's bank
+    (``Ticker._bank``) above: either way each vehicle gets its own step's result, and a
+    vehicle whose inputs raise gets its error while the others fly on; a bank's step
+    that fell back one by one is counted for ``status``."""
     calls = _core_calls(count)
     params, state, reference, _, _ = calls[1]
     calls[1] = (
@@ -367,53 +373,25 @@ def test_a_batchs_core_steps_are_each_vehicles_own_and_a_broken_one_spares_the_o
         core.Measurement(np.zeros((1, 2)), np.ones(1, bool)),
         None,
     )
-    results = _step_together([(None, None, call) for call in calls])
+    ticker = Ticker(STEP_S)
+    batch = _batch(calls)
+    results = _step_together(batch, ticker)
     assert isinstance(results[1], Exception)
+    fallbacks = int(count >= FLOATS_BELOW)
+    assert ticker.stats.step_fallbacks == fallbacks
     for k, (call, result) in enumerate(zip(calls, results, strict=True)):
         if k == 1:
             continue
         expected_state, command, telemetry = core.step(*call)
+        floats_atol = 1e-12 if fallbacks else 1e-9  # on floats: the core's rounding
         np.testing.assert_allclose(
-            result[1], core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-9
+            result[1], core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=floats_atol
         )
         np.testing.assert_allclose(result[0].z1, expected_state.z1, rtol=1e-9, atol=1e-12)
         np.testing.assert_allclose(result[0].history, expected_state.history, rtol=1e-9)
-
-
-def test_a_broken_batch_in_the_bank_spares_the_others_and_is_counted():
-    """The worker's batches keep their states in a bank (``Ticker._bank``): a vehicle whose
-    inputs make the batch's step raise gets its error, the others their own steps, and
-    the fallback is counted for ``status``."""
-    count = FLOATS_BELOW + 2
-    calls = _core_calls(count)
-    params, state, reference, _, _ = calls[1]
-    calls[1] = (
-        params,
-        state,
-        reference,
-        core.Measurement(np.zeros((1, 2)), np.ones(1, bool)),
-        None,
-    )
-    slots = [SimpleNamespace(agent=object()) for _ in range(count)]
-    ticker = Ticker(STEP_S)
-    results = _step_together(
-        [(slot, None, call) for slot, call in zip(slots, calls, strict=True)], ticker
-    )
-    assert isinstance(results[1], Exception)
-    assert ticker.stats.step_fallbacks == 1
-    for k, (call, result) in enumerate(zip(calls, results, strict=True)):
-        if k != 1:
-            _, command, telemetry = core.step(*call)
-            np.testing.assert_allclose(
-                result[1], core.sent_and_logged(command, telemetry)[0], rtol=1e-9, atol=1e-12
-            )
-    good = [
-        (slot, None, call)
-        for k, (slot, call) in enumerate(zip(slots, calls, strict=True))
-        if k != 1
-    ]
+    good = [entry for k, entry in enumerate(batch) if k != 1]
     assert not any(isinstance(r, Exception) for r in _step_together(good, ticker))
-    assert ticker.stats.step_fallbacks == 1
+    assert ticker.stats.step_fallbacks == fallbacks
 
 
 def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):
@@ -428,7 +406,7 @@ def test_a_small_batch_the_floats_do_not_serve_is_stepped_as_one(monkeypatch):
         return step(params, state, *rest)
 
     monkeypatch.setattr(core, "step", counted)
-    results = _step_together([(None, None, call) for call in calls])
+    results = _step_together(_batch(calls), Ticker(STEP_S))
     assert sizes == [3]
     for call, result in zip(calls, results, strict=True):
         _, command, telemetry = step(*call)
