@@ -149,7 +149,8 @@ def test_a_short_soak_has_no_unsafe_outcome(tmp_path):
     soak, and what it was put through."""
     result, violations = soak.run_soak(seed=3, minutes=2.0, out=tmp_path / "soak")
     print(soak.table(result))
-    assert all(not found for found in violations.values()), violations
+    bad = [f"{name}: {v}" for name, found in violations.items() for v in found]
+    assert not bad, "\n".join(bad)
     assert result["unsafe_outcomes"] == 0
     assert result["simulated_s"] >= 118.0
     assert result["flights"] >= 4 and result["endings"].get("LANDED", 0) >= 1
