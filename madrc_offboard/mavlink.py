@@ -205,37 +205,49 @@ def _decoder(message_id: int) -> tuple | None:
     return _decoders[message_id]
 
 
+def frame_values(data: bytes, start: int = 0) -> tuple | None:
+    """(end, decoder, payload values) of the frame at ``data[start:]`` when it is a
+    whole, unsigned MAVLink 2 frame of a known kind with a good CRC (``_decoder``'s
+    tuple; the values unpacked in the wire's order, the trailing zeros MAVLink 2 drops
+    put back), else None. The one reader of a frame's header and CRC: ``decode_frames``
+    builds messages on it, the emulator's ``wire.setpoint_fields`` takes the values."""
+    size = len(data)
+    if size - start < 12 or data[start] != 0xFD or data[start + 2] != 0 or mcrf4xx is None:
+        return None
+    length = data[start + 1]
+    end = start + 12 + length
+    if end > size:
+        return None
+    decoder = _decoder(data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16)
+    if decoder is None:
+        return None
+    kind, crc_extra, payload_size, _ = decoder
+    if mcrf4xx(data[start + 1 : end - 2] + crc_extra, 0xFFFF) != data[end - 2] | data[end - 1] << 8:
+        return None
+    payload = data[start + 10 : end - 2]
+    if length < payload_size:
+        payload += bytes(payload_size - length)
+    return end, decoder, kind.unpacker.unpack(payload[:payload_size])
+
+
 def decode_frames(data: bytes) -> list | None:
     """The messages of a datagram of whole, unsigned MAVLink 2 frames of known kinds with
-    good CRCs, decoded to what pymavlink's parser gives (fields, header, buffer, CRC);
-    None for anything else — a signed, truncated, corrupted or unknown frame, MAVLink 1,
-    a stray byte — which the caller hands to pymavlink, so that what is odd is judged
-    exactly as before. pymavlink's byte-by-byte parser costs ≈ 25 µs a frame; this, one
-    ``struct`` call and fastcrc's CRC-16/MCRF4XX (X.25, the one pymavlink uses).
-    tests/test_mavlink.py checks it against pymavlink on every message kind."""
+    good CRCs (``frame_values``), decoded to what pymavlink's parser gives (fields,
+    header, buffer, CRC); None for anything else — a signed, truncated, corrupted or
+    unknown frame, MAVLink 1, a stray byte — which the caller hands to pymavlink, so that
+    what is odd is judged exactly as before. pymavlink's byte-by-byte parser costs
+    ≈ 25 µs a frame; this, one ``struct`` call and fastcrc's CRC-16/MCRF4XX (X.25, the
+    one pymavlink uses). tests/test_mavlink.py checks it against pymavlink on every
+    message kind."""
     if mcrf4xx is None:
         return None
     messages = []
     start, size = 0, len(data)
     while start < size:
-        if size - start < 12 or data[start] != 0xFD or data[start + 2] != 0:
+        found = frame_values(data, start)
+        if found is None:
             return None
-        length = data[start + 1]
-        end = start + 12 + length
-        if end > size:
-            return None
-        message_id = data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
-        decoder = _decoder(message_id)
-        if decoder is None:
-            return None
-        kind, crc_extra, payload_size, fields = decoder
-        crc = data[end - 2] | data[end - 1] << 8
-        if mcrf4xx(data[start + 1 : end - 2] + crc_extra, 0xFFFF) != crc:
-            return None
-        payload = data[start + 10 : end - 2]
-        if length < payload_size:  # MAVLink 2 drops trailing zeros
-            payload += bytes(payload_size - length)
-        values = kind.unpacker.unpack(payload[:payload_size])
+        end, (kind, _, _, fields), values = found
         arguments = []
         for first, count in fields:
             value = values[first]
@@ -252,12 +264,12 @@ def decode_frames(data: bytes) -> list | None:
         message._signed = False
         message._msgbuf = bytearray(frame)
         message._payload = frame[6:-2]
-        message._crc = crc
+        message._crc = data[end - 2] | data[end - 1] << 8
         message._header = mavlink.MAVLink_header(
-            message_id,
+            kind.id,
             0,
             data[start + 3],
-            length,
+            end - start - 12,
             data[start + 4],
             data[start + 5],
             data[start + 6],

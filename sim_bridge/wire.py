@@ -29,12 +29,10 @@ from __future__ import annotations
 
 import operator
 
-from madrc_offboard.mavlink import decode_frames, frame_v2, mavlink, mcrf4xx
+from madrc_offboard.mavlink import decode_frames, frame_v2, frame_values, mavlink, mcrf4xx
 from madrc_offboard.mavlink import pack as pymavlink_pack
 
 SETPOINT = mavlink.MAVLink_set_attitude_target_message
-SETPOINT_CRC_EXTRA = bytes((SETPOINT.crc_extra,))
-SETPOINT_SIZE = SETPOINT.unpacker.size
 # False: every message is built and framed by pymavlink, every datagram decoded by its
 # parser, and the truth is written by ``csv`` — the slow path the fast one is tested against
 FAST = True
@@ -103,25 +101,12 @@ def lone_setpoint(data: bytes) -> SETPOINT | None:
 
 def setpoint_fields(data: bytes) -> tuple | None:
     """(target_system, type_mask, q, thrust) of the SET_ATTITUDE_TARGET that ``data`` is,
-    alone and intact — the datagrams ``lone_setpoint`` decodes — or None; without the
-    message object and its header (≈ 5 µs a setpoint of ≈ 9 µs decoded and handled)."""
-    size = len(data)
-    if (
-        not FAST
-        or mcrf4xx is None
-        or size < 12
-        or data[0] != 0xFD
-        or data[2] != 0
-        or size != 12 + data[1]
-        or data[7] != SETPOINT.id
-        or data[8]
-        or data[9]
-        or mcrf4xx(data[1:-2] + SETPOINT_CRC_EXTRA, 0xFFFF) != data[-2] | data[-1] << 8
-    ):
+    alone and intact — the datagrams ``lone_setpoint`` decodes, read by the same
+    ``frame_values`` — or None; without the message object and its header (≈ 5 µs a
+    setpoint of ≈ 9 µs decoded and handled)."""
+    found = frame_values(data) if FAST else None
+    if found is None or found[0] != len(data) or found[1][0] is not SETPOINT:
         return None
-    payload = data[10:-2]
-    if len(payload) < SETPOINT_SIZE:  # MAVLink 2 drops trailing zeros
-        payload += bytes(SETPOINT_SIZE - len(payload))
     # time_boot_ms, q[4], body rates[3], thrust, target_system, target_component, type_mask
-    values = SETPOINT.unpacker.unpack(payload[:SETPOINT_SIZE])
+    values = found[2]
     return values[9], values[11], list(values[1:5]), values[8]
