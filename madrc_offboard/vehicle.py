@@ -66,8 +66,9 @@ STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, 
 STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it was asked
 FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
-# a stale hold's hover thrust: the core's, low-passed over this (a gust of 1-2 s moves it
-# by a sixth to a third of what it moved the core's; a wrong prior is learned in 10-15 s) …
+# a stale hold's hover thrust: the core's, low-passed over this from the end of the
+# take-off's climb (a gust of 1-2 s moves it by a sixth to a third of what it moved the
+# core's) …
 STEADY_HOVER_TAU_S = 5.0
 HOLD_BRAKE_M_S2 = 1.0  # … and the vertical velocity it began with braked at this, blind
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
@@ -1423,6 +1424,9 @@ class VehicleAgent:
             await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
             raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
+        # the climb has learnt the vehicle's hover thrust: the low-pass starts from it, not
+        # from the prior (ArduCopter SITL, a position lost 3 s after: 33 cm of climb in 2 s)
+        self.steady_hover_thrust = self._hover_thrust()
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
 
     def check_mission_start(self, mission: Mission) -> None:

@@ -71,7 +71,7 @@ def test_a_stale_hold_neither_climbs_nor_sinks_after_a_gust(tmp_path, gust):
     push that stays on is still held against. Measured here: the gust ending, 2.79 m of
     climb in the 1.8 s blind with the core's hover thrust held (the soak's two PX4
     vehicles: 2.3 and 4.4 m in 2 s), 1.24 m with the steady one; the push staying on,
-    +0.03 and -0.12 m. What is left is the 0.3 s flown on the model before the hold
+    +0.03 and -0.01 m. What is left is the 0.3 s flown on the model before the hold
     (safety.stale_position_s) and the gust's share of the low-pass."""
     ends = gust.startswith("ends")
     start_s, duration_s = (LOST_S - GUST_FOR_S, GUST_FOR_S) if ends else (0.0, 1000.0)
