@@ -66,11 +66,7 @@ STREAM_RATE_OFF = 0.1  # the position stream this far off the rate asked: said, 
 STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it was asked
 FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
-# a stale hold's hover thrust: the core's, low-passed over this from the end of the
-# take-off's climb (a gust of 1-2 s moves it by a sixth to a third of what it moved the
-# core's) …
-STEADY_HOVER_TAU_S = 5.0
-HOLD_BRAKE_M_S2 = 1.0  # … and the vertical velocity it began with braked at this, blind
+HOLD_BRAKE_M_S2 = 1.0  # a stale hold brakes the vertical velocity it began with at this, blind
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 READY = "waiting for the vehicle to be ready"  # a take-off's first step (status: preparing)
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
@@ -143,15 +139,6 @@ def link_signing(config: Config, link_config: VehicleLinkConfig) -> Signing | No
             f"vehicles[{index}].signing_key", link_config.signing_key, error.reason
         ) from None
     return Signing(key, config.security.signing, index, TimestampStore(timestamp_path(path)))
-
-
-def steady_hover_thrust(previous: float | None, hover_thrust: float, step_s: float) -> float:
-    """The hover thrust (MAVLink, 0..1) a stale hold falls back on: the core's of each
-    fresh tick, low-passed with time constant STEADY_HOVER_TAU_S (first order, step
-    ``step_s`` s)."""
-    if previous is None or not math.isfinite(previous):
-        return hover_thrust
-    return previous + (hover_thrust - previous) * min(step_s / STEADY_HOVER_TAU_S, 1.0)
 
 
 class VehicleAgent:
@@ -241,9 +228,8 @@ class VehicleAgent:
         self.touchdown_at_s = 0.0
         self.touchdown_thrust = 0.0
         self.phase_before_stale = Phase.FLYING
-        # the hover thrust a stale hold holds (``_stale_hold_thrust``), and the vertical
-        # velocity it brakes: (vehicle clock at the hold's start, down velocity m/s)
-        self.steady_hover_thrust: float | None = None
+        # the vertical velocity a stale hold brakes (``_stale_hold_thrust``): the vehicle
+        # clock at the hold's start, and the down velocity then (m/s)
         self._hold_entry = (0.0, 0.0)
         self.latencies_ms = Recent(TIMING_WINDOW)
         self.periods_ms = Recent(TIMING_WINDOW)
@@ -848,23 +834,16 @@ class VehicleAgent:
                 np.array([self._specific(thrust)]),
             )
             return 0.0, 0.0, shaped.yaw_rad, thrust, estimates, None
-        if fresh:
-            self.steady_hover_thrust = steady_hover_thrust(
-                self.steady_hover_thrust, self._hover_thrust(), self.step_s
-            )
         return (*floats[:4], estimates, floats[4:8])
 
     def _stale_hold_thrust(self) -> float:
-        """MAVLink thrust of a stale hold: the steady hover thrust (``steady_hover_thrust``,
-        not the core's of this tick: that one holds a gust's compensation after the gust
-        has gone), less or more HOLD_BRAKE_M_S2 until the vertical velocity the hold
-        began with is braked, by the model alone.
-
-        Measured (soak, seed 1): a position lost 0.05 s after a 1.6 m/s² downward gust
-        ended, and the core's hover thrust held for 2 s, climbed two PX4 vehicles from
-        2 m to 4.3 and 6.4 m (the fence's ceiling: 4 m) before the autopilot's landing."""
+        """MAVLink thrust of a stale hold: the hover thrust the core has learnt, less or
+        more HOLD_BRAKE_M_S2 until the vertical velocity the hold began with (the ESO's)
+        is braked, by the model alone. Held at hover alone, a position lost in the
+        take-off's climb went on climbing at its 0.5 m/s for the whole hold (the soak,
+        seed 1: 1.5 m in 1.8 s blind); tests/test_stale_hold.py."""
         started_s, down_m_s = self._hold_entry
-        specific = self._specific(self.steady_hover_thrust or self._hover_thrust())
+        specific = self._specific(self._hover_thrust())
         if self.clock_s - started_s < abs(down_m_s) / HOLD_BRAKE_M_S2:
             # climbing (down < 0): less thrust, the down acceleration grows by the brake's
             specific += math.copysign(HOLD_BRAKE_M_S2, down_m_s)
@@ -1406,7 +1385,6 @@ class VehicleAgent:
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
         self.state = self._initial_state(start, self._hover_thrust(), float(self.attitude[2]))
-        self.steady_hover_thrust = self._hover_thrust()
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
@@ -1424,9 +1402,6 @@ class VehicleAgent:
             await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
             raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
-        # the climb has learnt the vehicle's hover thrust: the low-pass starts from it, not
-        # from the prior (ArduCopter SITL, a position lost 3 s after: 33 cm of climb in 2 s)
-        self.steady_hover_thrust = self._hover_thrust()
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
 
     def check_mission_start(self, mission: Mission) -> None:

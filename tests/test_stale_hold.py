@@ -58,56 +58,80 @@ def test_a_landing_asked_during_a_stale_hold_lands_when_the_position_is_back(tmp
     assert {r["mode"] for r in airborne} == {"OFFBOARD"}  # landed by us, not the failsafe
 
 
-# a 1.6 m/s² push down for 1.5 s (the soak's gust, seed 1), the position lost for 1.8 s
-# as it ends; or a push on since boot, which the hover of 10 s and more has learned.
-# Simulated time since boot: the take-off is airborne by 10 s
-LOST_S, LOST_FOR_S, GUST_FOR_S = 21.5, 1.8, 1.5
+# from the first arming: the take-off to 3 m climbs at 0.5 m/s from about 2 s to 8 s; the
+# position lost at 4.5 s for 1.8 s
+CLIMB_LOST_S, LOST_FOR_S = 4.5, 1.8
 
 
-@pytest.mark.parametrize("gust", ["ends as the position is lost", "stays on"])
-def test_a_stale_hold_neither_climbs_nor_sinks_after_a_gust(tmp_path, gust):
-    """The hold's thrust is the steady hover thrust: most of a gust's compensation that
-    the core had when the position was lost is not held after the gust has gone, while a
-    push that stays on is still held against. Measured here: the gust ending, 2.79 m of
-    climb in the 1.8 s blind with the core's hover thrust held (the soak's two PX4
-    vehicles: 2.3 and 4.4 m in 2 s), 1.24 m with the steady one; the push staying on,
-    +0.03 and -0.01 m. What is left is the 0.3 s flown on the model before the hold
-    (safety.stale_position_s) and the gust's share of the low-pass."""
-    ends = gust.startswith("ends")
-    start_s, duration_s = (LOST_S - GUST_FOR_S, GUST_FOR_S) if ends else (0.0, 1000.0)
-    scenario = tmp_path / "gust.yaml"
-    scenario.write_text(
-        "disturbance:\n"
-        f"  gusts: [{{start_s: {start_s}, duration_s: {duration_s}, "
-        "accel_ned_m_s2: [0.0, 0.0, 1.6]}]\n"
-        f"autopilot:\n  position_dropouts: [{{start_s: {LOST_S}, duration_s: {LOST_FOR_S}}}]\n"
-    )
+def _blind_flight(tmp_path, scenario_text: str, altitude_m: float, lost_s, after_s: float):
+    """A take-off to ``altitude_m`` with ``scenario_text``; the truth's (time, height) rows
+    and the daemon's events, once the vehicle has landed after the position came back at
+    ``lost_s() + LOST_FOR_S`` (``lost_s``: from the truth so far)."""
+    scenario = tmp_path / "blind.yaml"
+    scenario.write_text(scenario_text)
     alpha = Emulator(tmp_path, "alpha", "--scenario", str(scenario))
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
     try:
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
-        assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
-        daemon.wait(
-            lambda: any(
-                float(r["time_s"]) > LOST_S + LOST_FOR_S + 1.0 for r in alpha.truth_so_far()
-            ),
-            90,
-            "the position back",
-        )
+        assert daemon.cli("takeoff", "--alt", str(altitude_m)).returncode == 0
+        daemon.wait_phase("alpha", "flying", 60)
+
+        def back() -> bool:
+            rows = alpha.truth_so_far()
+            lost = lost_s(rows)
+            return lost is not None and float(rows[-2]["time_s"]) > lost + LOST_FOR_S + after_s
+
+        daemon.wait(back, 90, "the position back")
         assert daemon.cli("land").returncode == 0
         daemon.wait_phase("alpha", "idle", 60)
     finally:
         daemon.stop()
         alpha.stop()
-    truth = alpha.truth
-    rows = [(float(r["time_s"]), -float(r["down_m"])) for r in truth]
-    before = [up for t, up in rows if LOST_S - GUST_FOR_S - 1.0 <= t < LOST_S - GUST_FOR_S]
-    assert before and min(before) > 0.8, "not hovering before the gust"
-    at_loss = next(up for t, up in rows if t >= LOST_S)
-    blind = [up - at_loss for t, up in rows if LOST_S <= t <= LOST_S + LOST_FOR_S]
-    print(f"gust {gust}: {min(blind):+.3f} .. {max(blind):+.3f} m while blind")
-    phases = [e["phase"] for e in daemon.events() if e.get("event") == "phase"]
-    assert "stale_hold" in phases
-    if ends:
-        assert max(blind) < 1.6, max(blind)
-    assert min(blind) > -0.3, min(blind)
+    rows = alpha.truth
+    return rows, [(float(r["time_s"]), -float(r["down_m"])) for r in rows], daemon.events()
+
+
+def _armed_at(rows) -> float | None:
+    return next((float(r["time_s"]) for r in rows if r.get("armed") == "1"), None)
+
+
+def test_a_position_lost_in_the_climb_is_braked(tmp_path):
+    """The hold brakes the vertical velocity it began with (the ESO's), at 1 m/s², on the
+    model alone: held at hover alone, the climb went on at its 0.5 m/s for the whole hold
+    (measured here: 0.71 m in the 1.8 s blind, braked 0.24 m; the soak of seed 1: 1.5 m)."""
+    text = (
+        "autopilot:\n  dropouts_from: arming\n"
+        f"  position_dropouts: [{{start_s: {CLIMB_LOST_S}, duration_s: {LOST_FOR_S}}}]\n"
+    )
+
+    def lost_s(rows):
+        armed = _armed_at(rows)
+        return None if armed is None else armed + CLIMB_LOST_S
+
+    rows, heights, events = _blind_flight(tmp_path, text, 3.0, lost_s, 1.0)
+    lost = lost_s(rows)
+    at_loss = next(up for t, up in heights if t >= lost)
+    blind = [up - at_loss for t, up in heights if lost <= t <= lost + LOST_FOR_S]
+    print(f"lost in the climb at {at_loss:.2f} m: {min(blind):+.3f} .. {max(blind):+.3f} m blind")
+    assert 0.5 < at_loss < 2.5, at_loss  # in the climb, not before nor after it
+    assert "stale_hold" in [e["phase"] for e in events if e.get("event") == "phase"]
+    assert max(blind) < 0.5 and min(blind) > -0.2, (min(blind), max(blind))
+
+
+def test_a_stale_hold_holds_against_a_steady_push(tmp_path):
+    """A 1.6 m/s² push down since boot, the hover learnt (κ): the hold holds the core's
+    hover thrust, which has it (measured here: up 0.06-0.07 m at most in the 1.8 s blind)."""
+    lost_at = 30.0  # since boot: the take-off is hovering by 10-20 s (a loaded machine)
+    text = (
+        "disturbance:\n  gusts: [{start_s: 0.0, duration_s: 1000.0, "
+        "accel_ned_m_s2: [0.0, 0.0, 1.6]}]\n"
+        f"autopilot:\n  position_dropouts: [{{start_s: {lost_at}, duration_s: {LOST_FOR_S}}}]\n"
+    )
+    _, heights, events = _blind_flight(tmp_path, text, 1.0, lambda rows: lost_at, 1.0)
+    before = [up for t, up in heights if lost_at - 2.0 <= t < lost_at]
+    assert before and min(before) > 0.8, "not hovering before the position was lost"
+    at_loss = next(up for t, up in heights if t >= lost_at)
+    blind = [up - at_loss for t, up in heights if lost_at <= t <= lost_at + LOST_FOR_S]
+    print(f"a steady push: {min(blind):+.3f} .. {max(blind):+.3f} m blind")
+    assert "stale_hold" in [e["phase"] for e in events if e.get("event") == "phase"]
+    assert max(abs(x) for x in blind) < 0.2, (min(blind), max(blind))
