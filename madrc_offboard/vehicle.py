@@ -844,9 +844,13 @@ class VehicleAgent:
         seed 1: 1.5 m in 1.8 s blind); tests/test_stale_hold.py."""
         started_s, down_m_s = self._hold_entry
         specific = self._specific(self._hover_thrust())
-        if self.clock_s - started_s < abs(down_m_s) / HOLD_BRAKE_M_S2:
-            # climbing (down < 0): less thrust, the down acceleration grows by the brake's
-            specific += math.copysign(HOLD_BRAKE_M_S2, down_m_s)
+        unbraked_m_s = abs(down_m_s) - HOLD_BRAKE_M_S2 * (self.clock_s - started_s)
+        if unbraked_m_s > 0.0:
+            # climbing (down < 0): less thrust, the down acceleration grows by the brake's;
+            # the last tick brakes what is left (a whole tick's brake of 0.02 m/s, held
+            # for the 2 s of a hold, is 4 cm: ArduCopter SITL's stale scenario)
+            brake = min(HOLD_BRAKE_M_S2, unbraked_m_s / self.step_s)
+            specific += math.copysign(brake, down_m_s)
         return float(self.params.thrust_model.mavlink_thrust(np.array(specific)))
 
     def _log_row(self, now, fresh, sample, roll, pitch, yaw, thrust, estimates, latency) -> None:

@@ -98,7 +98,7 @@ def _armed_at(rows) -> float | None:
 def test_a_position_lost_in_the_climb_is_braked(tmp_path):
     """The hold brakes the vertical velocity it began with (the ESO's), at 1 m/s², on the
     model alone: held at hover alone, the climb went on at its 0.5 m/s for the whole hold
-    (measured here: 0.71 m in the 1.8 s blind, braked 0.24 m; the soak of seed 1: 1.5 m)."""
+    (measured here: 0.71 m in the 1.8 s blind, braked 0.24-0.26 m; the soak of seed 1: 1.5 m)."""
     text = (
         "autopilot:\n  dropouts_from: arming\n"
         f"  position_dropouts: [{{start_s: {CLIMB_LOST_S}, duration_s: {LOST_FOR_S}}}]\n"
