@@ -109,6 +109,17 @@ class Action:
     fields: dict = field(default_factory=dict)
 
 
+# a position lost while the core's hover thrust is this far (a fraction) off its steady
+# value goes to the autopilot's landing at once, not to a blind hold: the soak (seed 1)
+# lost two PX4 vehicles' positions 0.05 s after a 1.6 m/s² downward gust ended, and the
+# hold, holding the gust's compensation, climbed them from 2 m to 4.3-6.4 m (ceiling
+# 4 m) in 2 s (tests/test_stale_hold.py's copy: 14 % off, 2.79 m in 1.8 s). A vehicle
+# whose thrust effectiveness is still being learnt, 4 s after its climb, is 1-2 % off;
+# PX4 SIH's stale scenario, 7 % (handed over at once: 64 cm of height lost against 81 cm
+# after the 2 s hold)
+HOVER_IN_FLUX = 0.05
+
+
 @dataclass(frozen=True)
 class Situation:
     """One tick as the supervisor sees it. Time is ``clock_s``, control time (ticks × h);
@@ -132,6 +143,9 @@ class Situation:
     # (roll, pitch) in rad of the last setpoint the core flew, None when it flies none
     command_tilt_rad: tuple[float, float] | None = None
     in_our_mode: bool = False  # the vehicle's mode is our offboard mode (OFFBOARD, GUIDED_NOGPS)
+    # the core's hover thrust off its steady value (a 5 s low-pass), a fraction of it: a
+    # disturbance being compensated (a gust), which a blind hold would go on compensating
+    hover_thrust_change: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -206,6 +220,17 @@ def supervise(
         return watch, ()
     age = s.position_age_s
     if age > safety.stale_position_s:
+        if s.phase != Phase.STALE_HOLD and abs(s.hover_thrust_change) > HOVER_IN_FLUX:
+            # the hold's thrust would be a gust's compensation, held after the gust is gone
+            reason = (
+                f"no position for {age:.1f} s while the hover thrust was "
+                f"{100.0 * s.hover_thrust_change:+.0f} % off its steady value (a gust): "
+                "the autopilot lands it"
+            )
+            return watch, (
+                Action(Do.HAND_OVER),
+                Action(Do.FINISH, Ending.POSITION_LOST, reason, release=True),
+            )
         if s.phase != Phase.STALE_HOLD:
             return watch, (Action(Do.STALE_HOLD, fields={"age_s": round(age, 3)}),)
         if age > safety.stale_land_s:

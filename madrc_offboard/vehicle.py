@@ -67,6 +67,7 @@ STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it w
 FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 HOLD_BRAKE_M_S2 = 1.0  # a stale hold brakes the vertical velocity it began with at this, blind
+STEADY_HOVER_TAU_S = 5.0  # the thrust effectiveness's steady value: the core's κ, low-passed
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 READY = "waiting for the vehicle to be ready"  # a take-off's first step (status: preparing)
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
@@ -231,6 +232,9 @@ class VehicleAgent:
         # the vertical velocity a stale hold brakes (``_stale_hold_thrust``): the vehicle
         # clock at the hold's start, and the down velocity then (m/s)
         self._hold_entry = (0.0, 0.0)
+        # the core's κ low-passed (STEADY_HOVER_TAU_S), from the end of the take-off's
+        # climb: what a gust moves the hover thrust off (``Situation.hover_thrust_change``)
+        self.steady_effectiveness: float | None = None
         self.latencies_ms = Recent(TIMING_WINDOW)
         self.periods_ms = Recent(TIMING_WINDOW)
         self.last_tick = None
@@ -834,6 +838,13 @@ class VehicleAgent:
                 np.array([self._specific(thrust)]),
             )
             return 0.0, 0.0, shaped.yaw_rad, thrust, estimates, None
+        steady = self.steady_effectiveness
+        if fresh and steady is not None:
+            effectiveness = float(self.state.thrust_effectiveness[0])
+            if math.isfinite(effectiveness):
+                self.steady_effectiveness = steady + (effectiveness - steady) * min(
+                    self.step_s / STEADY_HOVER_TAU_S, 1.0
+                )
         return (*floats[:4], estimates, floats[4:8])
 
     def _stale_hold_thrust(self) -> float:
@@ -1003,7 +1014,21 @@ class VehicleAgent:
             if self.phase == Phase.FLYING and self.state is not None
             else None,
             in_our_mode=self._in_our_mode(),
+            hover_thrust_change=(
+                self._hover_thrust_change()
+                if self.clock_s - self.sample_clock_s > self.config.safety.stale_position_s
+                else 0.0  # asked of a stale position only
+            ),
         )
+
+    def _hover_thrust_change(self) -> float:
+        """The core's hover thrust (the modelled U1/m, g/κ) off its steady value, a
+        fraction of it: 0 before the take-off's climb is over, or without a core."""
+        steady = self.steady_effectiveness
+        if steady is None or self.state is None:
+            return 0.0
+        change = steady / float(self.state.thrust_effectiveness[0]) - 1.0
+        return change if math.isfinite(change) else 0.0
 
     def _supervise(self, now: float) -> None:
         situation = self._situation(now)
@@ -1389,6 +1414,7 @@ class VehicleAgent:
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
         self.state = self._initial_state(start, self._hover_thrust(), float(self.attitude[2]))
+        self.steady_effectiveness = None  # until the climb has learnt the hover thrust
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
@@ -1406,6 +1432,7 @@ class VehicleAgent:
             await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
             raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
+        self.steady_effectiveness = float(self.state.thrust_effectiveness[0])
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
 
     def check_mission_start(self, mission: Mission) -> None:

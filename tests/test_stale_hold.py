@@ -63,10 +63,13 @@ def test_a_landing_asked_during_a_stale_hold_lands_when_the_position_is_back(tmp
 CLIMB_LOST_S, LOST_FOR_S = 4.5, 1.8
 
 
-def _blind_flight(tmp_path, scenario_text: str, altitude_m: float, lost_s, after_s: float):
+def _blind_flight(
+    tmp_path, scenario_text: str, altitude_m: float, lost_s, after_s: float, land: bool = True
+):
     """A take-off to ``altitude_m`` with ``scenario_text``; the truth's (time, height) rows
-    and the daemon's events, once the vehicle has landed after the position came back at
-    ``lost_s() + LOST_FOR_S`` (``lost_s``: from the truth so far)."""
+    and the daemon's events, once the vehicle has landed (``land``: by us, else by the
+    autopilot) after the position came back at ``lost_s() + LOST_FOR_S`` (``lost_s``: from
+    the truth so far)."""
     scenario = tmp_path / "blind.yaml"
     scenario.write_text(scenario_text)
     alpha = Emulator(tmp_path, "alpha", "--scenario", str(scenario))
@@ -82,7 +85,8 @@ def _blind_flight(tmp_path, scenario_text: str, altitude_m: float, lost_s, after
             return lost is not None and float(rows[-2]["time_s"]) > lost + LOST_FOR_S + after_s
 
         daemon.wait(back, 90, "the position back")
-        assert daemon.cli("land").returncode == 0
+        if land:
+            assert daemon.cli("land").returncode == 0
         daemon.wait_phase("alpha", "idle", 60)
     finally:
         daemon.stop()
@@ -135,3 +139,27 @@ def test_a_stale_hold_holds_against_a_steady_push(tmp_path):
     print(f"a steady push: {min(blind):+.3f} .. {max(blind):+.3f} m blind")
     assert "stale_hold" in [e["phase"] for e in events if e.get("event") == "phase"]
     assert max(abs(x) for x in blind) < 0.2, (min(blind), max(blind))
+
+
+def test_a_position_lost_as_a_gust_ends_goes_to_the_autopilot(tmp_path):
+    """A 1.6 m/s² push down for 1.5 s (the soak's gust, seed 1), the position lost as it
+    ends: the core's hover thrust is off its steady value, and a blind hold would go on
+    compensating the gust — held, this climbed 2.79 m in the 1.8 s blind (the soak's
+    two PX4 vehicles: 2.3 and 4.4 m in 2 s, past the 4 m ceiling). The autopilot's
+    landing has it instead."""
+    lost_at, gust_s = 30.0, 1.5  # since boot: hovering by 10-20 s (a loaded machine)
+    text = (
+        f"disturbance:\n  gusts: [{{start_s: {lost_at - gust_s}, duration_s: {gust_s}, "
+        "accel_ned_m_s2: [0.0, 0.0, 1.6]}]\n"
+        f"autopilot:\n  position_dropouts: [{{start_s: {lost_at}, duration_s: {LOST_FOR_S}}}]\n"
+    )
+    _, heights, events = _blind_flight(tmp_path, text, 1.0, lambda rows: lost_at, 1.0, False)
+    before = [up for t, up in heights if lost_at - gust_s - 1.0 <= t < lost_at - gust_s]
+    assert before and min(before) > 0.8, "not hovering before the gust"
+    at_loss = next(up for t, up in heights if t >= lost_at)
+    blind = [up - at_loss for t, up in heights if lost_at <= t <= lost_at + LOST_FOR_S]
+    print(f"lost as a gust ends: {min(blind):+.3f} .. {max(blind):+.3f} m blind")
+    (ended,) = [e for e in events if e.get("event") == "flight_ended"]
+    assert ended["ending"] == "POSITION_LOST" and "off its steady value" in ended["reason"]
+    assert "stale_hold" not in [e["phase"] for e in events if e.get("event") == "phase"]
+    assert max(blind) < 0.5, max(blind)

@@ -9,6 +9,7 @@ import pytest
 from madrc_offboard.config import load_config
 from madrc_offboard.mavlink import mavlink
 from madrc_offboard.supervisor import (
+    HOVER_IN_FLUX,
     Do,
     Ending,
     Phase,
@@ -82,6 +83,21 @@ def test_a_stale_position_holds_then_hands_over_then_resumes():
     late = replace(holding, position_age_s=SAFETY.stale_land_s + 0.02)
     assert _do(late) == [(Do.HAND_OVER, None), (Do.FINISH, Ending.POSITION_LOST)]
     assert _do(replace(holding, position_age_s=0.0)) == [(Do.RESUME, None)]
+
+
+def test_a_position_lost_while_a_gust_is_compensated_goes_to_the_autopilot():
+    """Not a blind hold on a hover thrust off its steady value: that is a gust's
+    compensation, which the hold would go on giving after the gust has gone."""
+    lost = _flying(position_age_s=SAFETY.stale_position_s + 0.02)
+    for change in (HOVER_IN_FLUX + 0.01, -HOVER_IN_FLUX - 0.01):
+        gusty = replace(lost, hover_thrust_change=change)
+        assert _do(gusty) == [(Do.HAND_OVER, None), (Do.FINISH, Ending.POSITION_LOST)]
+        reason = supervise(gusty, Watch(), SAFETY, FLIGHT)[1][1].reason
+        assert "off its steady value" in reason and f"{100 * change:+.0f} %" in reason
+    # a κ still being learnt is held; so is a position that is only late
+    assert _do(replace(lost, hover_thrust_change=HOVER_IN_FLUX - 0.01)) == [(Do.STALE_HOLD, None)]
+    late = _flying(position_age_s=SAFETY.stale_position_s - 0.02, hover_thrust_change=0.5)
+    assert _do(late) == []
 
 
 def test_the_geofence_holds_then_lands():
