@@ -232,8 +232,9 @@ class VehicleAgent:
         # the vertical velocity a stale hold brakes (``_stale_hold_thrust``): the vehicle
         # clock at the hold's start, and the down velocity then (m/s)
         self._hold_entry = (0.0, 0.0)
-        # the core's κ low-passed (STEADY_HOVER_TAU_S), from the end of the take-off's
-        # climb: what a gust moves the hover thrust off (``Situation.hover_thrust_change``)
+        # the core's κ low-passed (STEADY_HOVER_TAU_S), from the take-off's prior and again
+        # from the end of its climb: what a gust moves the hover thrust off
+        # (``Situation.hover_thrust_change``)
         self.steady_effectiveness: float | None = None
         self.latencies_ms = Recent(TIMING_WINDOW)
         self.periods_ms = Recent(TIMING_WINDOW)
@@ -1023,7 +1024,7 @@ class VehicleAgent:
 
     def _hover_thrust_change(self) -> float:
         """The core's hover thrust (the modelled U1/m, g/κ) off its steady value, a
-        fraction of it: 0 before the take-off's climb is over, or without a core."""
+        fraction of it: 0 before a take-off, or without a core."""
         steady = self.steady_effectiveness
         if steady is None or self.state is None:
             return 0.0
@@ -1414,7 +1415,8 @@ class VehicleAgent:
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
         self.state = self._initial_state(start, self._hover_thrust(), float(self.attitude[2]))
-        self.steady_effectiveness = None  # until the climb has learnt the hover thrust
+        # from the prior, and again from what the climb has learnt once it is over
+        self.steady_effectiveness = float(self.state.thrust_effectiveness[0])
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
