@@ -1026,9 +1026,11 @@ class VehicleAgent:
         """The core's hover thrust (the modelled U1/m, g/κ) off its steady value, a
         fraction of it: 0 before a take-off, or without a core."""
         steady = self.steady_effectiveness
-        if steady is None or self.state is None:
+        state = self.state
+        effectiveness = math.nan if state is None else float(state.thrust_effectiveness[0])
+        if steady is None or not effectiveness > 0.0:
             return 0.0
-        change = steady / float(self.state.thrust_effectiveness[0]) - 1.0
+        change = steady / effectiveness - 1.0
         return change if math.isfinite(change) else 0.0
 
     def _supervise(self, now: float) -> None:
