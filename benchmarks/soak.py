@@ -1322,6 +1322,29 @@ def check_hostile(record: Record, found: Findings) -> list[str]:
     return out
 
 
+def check_logs(record: Record, found: Findings) -> list[str]:
+    """Every line of each daemon's log is one JSON object: a line that is not was lost to
+    every reader of the log. While the daemon's processes wrote an event and its newline
+    in two writes, two events shared a line now and then (42 lines in 114 logs of this
+    soak), and the checks here missed those events."""
+    out = []
+    for life in record.lifetimes:
+        with contextlib.suppress(OSError):
+            lines = life.log_path.read_text(errors="replace").splitlines()
+            broken = []
+            for line in lines:
+                try:
+                    json.loads(line)
+                except ValueError:
+                    broken.append(line)
+            if broken:
+                out.append(
+                    f"daemon {life.index}: {len(broken)} of {len(lines)} log lines not JSON, "
+                    f"the first: {broken[0][:160]!r}"
+                )
+    return out
+
+
 CHECKS = {
     "fence": check_fence,
     "touchdown": check_touchdowns,
@@ -1333,6 +1356,7 @@ CHECKS = {
     "memory": check_memory,
     "descriptors": check_descriptors,
     "hostile": check_hostile,
+    "logs": check_logs,
 }
 # the checks whose violation is an unsafe outcome for a vehicle (the others: the service's)
 UNSAFE = ("fence", "touchdown", "tilt", "flyaway", "end_state")

@@ -25,6 +25,9 @@ def configure(level: str = "info") -> None:
             renderer,
         ],
         wrapper_class=structlog.make_filtering_bound_logger(logging.getLevelName(level.upper())),
-        logger_factory=structlog.PrintLoggerFactory(file=sys.stderr),
+        # an event and its newline in one write: the main process and its workers share
+        # this stderr, and print()'s two writes let another's event in between (1 096 of
+        # 12 000 lines were not JSON, from 4 processes: tests/test_logs.py)
+        logger_factory=structlog.WriteLoggerFactory(file=sys.stderr),
         cache_logger_on_first_use=False,
     )
