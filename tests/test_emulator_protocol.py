@@ -39,7 +39,9 @@ def _airborne(c: ScriptedClient, flavour: str, down_m: float = -2.0) -> None:
 def test_hostile_input_is_dropped_and_counted(client):
     c = client
     rng = random.Random(7)
-    with emulator(c.port, "--speed", "10") as run:
+    # 2× real time, not 10×: OFFBOARD asks for a stream with no gap of 0.5 s simulated,
+    # which at 10× a client held up 50 ms by a loaded machine breaks (CI on a78950b)
+    with emulator(c.port, "--speed", "2") as run:
         c.wait(lambda: c.heartbeat() is not None, 10)
         good = _frame(c, mavlink.MAVLink_command_long_message(1, 1, 31337, 0, 0, 0, 0, 0, 0, 0, 0))
         bad_crc = bytearray(good)
