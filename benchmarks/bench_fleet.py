@@ -343,6 +343,8 @@ def report(result: dict) -> None:
     period_p99 = max(t["setpoint_period_ms"]["p99"] or 0.0 for t in timing)
     gap = max(t["max_gap_ms"] or 0.0 for t in timing)
     gaps = sum(t["gaps_over_40ms"] for t in timing)
+    # in which no state waited 40 ms: the emulator was held too (sim_bridge/timing.py)
+    unasked = sum(t["gaps_over_40ms_unasked"] for t in timing)
     scores = result["scores"].values()
     held = sum(_meets(s) for s in scores)
 
@@ -355,7 +357,8 @@ def report(result: dict) -> None:
         f"CPU/vehicle {100 * result['cpu_per_vehicle']:5.2f} % of a core "
         f"(emulator {100 * result['emulator_cpu']:.0f} %)  "
         f"latency p50 {latency_p50:5.2f} ms, worst p99 {latency_p99:5.2f} ms  "
-        f"period worst p99 {period_p99:5.2f} ms  longest gap {gap:5.1f} ms ({gaps} > 40 ms)  "
+        f"period worst p99 {period_p99:5.2f} ms  longest gap {gap:5.1f} ms ({gaps} > 40 ms, "
+        f"{unasked} of them with the emulator held too)  "
         f"ramp limits held {held}/{len(result['scores'])} "
         f"(worst SSE {worst('sse_cm'):.2f} cm, settle {worst('settle_after_moving_s'):.2f} s, "
         f"overshoot {worst('overshoot_cm'):.2f} cm)",

@@ -1045,15 +1045,28 @@ class Truth:
         return [(float(self.t[i]), float(self.v[max(0, i - 3) : i, 2].max())) for i in arrivals]
 
 
-def daemon_events(life: Lifetime) -> list[dict]:
-    events = []
+@dataclass
+class DaemonLog:
+    events: list[dict]  # every line that is one JSON object, in order
+    lines: int
+    broken: list[str]  # the lines that are not: lost to every reader of the log
+
+
+def daemon_log(life: Lifetime) -> DaemonLog:
+    log = DaemonLog([], 0, [])
     with contextlib.suppress(OSError):
-        for line in life.log_path.read_text(errors="replace").splitlines():
-            with contextlib.suppress(ValueError):
+        lines = life.log_path.read_text(errors="replace").splitlines()
+        log.lines = len(lines)
+        for line in lines:
+            try:
                 event = json.loads(line)
-                if isinstance(event, dict):
-                    events.append(event)
-    return events
+            except ValueError:
+                event = None
+            if isinstance(event, dict):
+                log.events.append(event)
+            else:
+                log.broken.append(line)
+    return log
 
 
 @dataclass
@@ -1061,6 +1074,7 @@ class Findings:
     truths: dict[str, Truth]
     events: dict[int, list[dict]]  # lifetime → its events
     metas: dict[Path, dict]
+    logs: dict[int, DaemonLog] = field(default_factory=dict)  # lifetime → its log
 
 
 def gather(record: Record) -> Findings:
@@ -1073,7 +1087,8 @@ def gather(record: Record) -> Findings:
     for meta in sorted((record.out / "flights").glob("*/meta.json")):
         with contextlib.suppress(OSError, ValueError):
             metas[meta.parent] = json.loads(meta.read_text())
-    return Findings(truths, {life.index: daemon_events(life) for life in record.lifetimes}, metas)
+    logs = {life.index: daemon_log(life) for life in record.lifetimes}
+    return Findings(truths, {k: log.events for k, log in logs.items()}, metas, logs)
 
 
 SERVICE_ERRORS = ("loop_crashed", "request_crashed", "task_failed", "worker_given_up")
@@ -1328,20 +1343,12 @@ def check_logs(record: Record, found: Findings) -> list[str]:
     in two writes, two events shared a line now and then (42 lines in 114 logs of this
     soak), and the checks here missed those events."""
     out = []
-    for life in record.lifetimes:
-        with contextlib.suppress(OSError):
-            lines = life.log_path.read_text(errors="replace").splitlines()
-            broken = []
-            for line in lines:
-                try:
-                    json.loads(line)
-                except ValueError:
-                    broken.append(line)
-            if broken:
-                out.append(
-                    f"daemon {life.index}: {len(broken)} of {len(lines)} log lines not JSON, "
-                    f"the first: {broken[0][:160]!r}"
-                )
+    for index, log in found.logs.items():
+        if log.broken:
+            out.append(
+                f"daemon {index}: {len(log.broken)} of {log.lines} log lines not JSON, "
+                f"the first: {log.broken[0][:160]!r}"
+            )
     return out
 
 

@@ -15,7 +15,14 @@ over the whole run, so a 30-minute fleet flight does not grow memory.
   controller is engaged. The gap before the first setpoint and after the last is
   not a period; a gap over ``ENGAGED_NS`` ends an engagement and is not counted
   either, so a period is at most 0.5 s. ``gaps_over_40ms`` counts the periods
-  over two 20 ms control periods.
+  over two 20 ms control periods; ``max_gap_end_unix_s`` is when the longest one
+  ended (the arrival of the setpoint after it), to find its cause in the logs.
+  ``gaps_over_40ms_unasked`` counts those in which no state waited 40 ms: this side
+  sent none for most of the gap either, so the machine held both sides at once (a
+  controller with a deadline ticks without states). A daemon that does not answer
+  leaves a state waiting, and so does a machine's stall that catches one in flight:
+  freezing the processes' cgroup for 50-200 ms every 3-10 s made 20 gaps over 40 ms
+  in 2 fleet tests, 18 of them unasked.
 """
 
 from __future__ import annotations
@@ -79,6 +86,8 @@ class LinkTiming:
         self.unanswered = 0
         self.last_setpoint_ns: int | None = None
         self.gaps_over_40ms = 0
+        self.max_gap_end_ns: int | None = None
+        self.gaps_over_40ms_unasked = 0
 
     def state_sent(self, departure_ns: int) -> None:
         self.states_sent += 1
@@ -89,6 +98,7 @@ class LinkTiming:
 
     def setpoint_arrived(self, arrival_ns: int) -> None:
         last = self.last_setpoint_ns
+        asked = bool(self.pending_ns) and arrival_ns - self.pending_ns[0] > GAP_NS
         if last is None or arrival_ns - last > ENGAGED_NS:
             # the first setpoint of an engagement answers no state: the controller was not
             # streaming while they went out (a take-off's first setpoint came up to 0.5 s
@@ -108,9 +118,12 @@ class LinkTiming:
         gap_ns = arrival_ns - last
         if gap_ns > ENGAGED_NS:  # the end of one engagement and the start of the next
             return
+        if gap_ns / 1e6 > self.period.max:
+            self.max_gap_end_ns = arrival_ns
         self.period.add(max(gap_ns, 0) / 1e6)
         if gap_ns > GAP_NS:
             self.gaps_over_40ms += 1
+            self.gaps_over_40ms_unasked += not asked
 
     def summary(self) -> dict:
         period = self.period.summary()
@@ -121,6 +134,10 @@ class LinkTiming:
             "setpoint_period_ms": period,
             "max_gap_ms": period["max"],
             "gaps_over_40ms": self.gaps_over_40ms,
+            "gaps_over_40ms_unasked": self.gaps_over_40ms_unasked,
+            "max_gap_end_unix_s": None
+            if self.max_gap_end_ns is None
+            else self.max_gap_end_ns / 1e9,
             "states_sent": self.states_sent,
             "unanswered": self.unanswered + len(self.pending_ns),
         }

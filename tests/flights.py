@@ -27,6 +27,11 @@ def read_csv(path: Path) -> list[dict]:
         return list(csv.DictReader(handle))
 
 
+def armed_at(truth: list[dict]) -> float | None:
+    """Vehicle time (s) of the emulator's first armed truth row; None if it never armed."""
+    return next((float(r["time_s"]) for r in truth if r.get("armed") == "1"), None)
+
+
 @dataclass
 class Flight:
     returncode: int

@@ -262,7 +262,23 @@ def test_gaps_over_40_ms_are_counted_and_half_a_second_ends_an_engagement():
     summary = timing.summary()
     assert summary["setpoint_period_ms"]["count"] == 5
     assert summary["gaps_over_40ms"] == 1 and summary["max_gap_ms"] == 60.0
+    assert summary["max_gap_end_unix_s"] == 0.1  # the setpoint that ended the 60 ms gap
+    assert summary["gaps_over_40ms_unasked"] == 1  # no state was sent in it
     assert summary["clock"] == "recv"
+
+
+def test_a_gap_in_which_a_state_waited_is_the_controllers():
+    """A gap over 40 ms with a state waiting over 40 ms of it is the controller's (it did
+    not answer); one in which the states stopped too is the machine's, holding both."""
+    timing = LinkTiming(1, kernel_stamps=True)
+    timing.setpoint_arrived(0)
+    timing.state_sent(2 * MS)
+    timing.setpoint_arrived(80 * MS)  # 80 ms gap, a state waited 78 ms: asked
+    timing.state_sent(200 * MS)
+    timing.setpoint_arrived(210 * MS)  # 130 ms gap, the state came 10 ms before its end
+    summary = timing.summary()
+    assert summary["gaps_over_40ms"] == 2 and summary["gaps_over_40ms_unasked"] == 1
+    assert summary["max_gap_ms"] == 130.0 and summary["max_gap_end_unix_s"] == 0.21
 
 
 def test_the_sample_ring_keeps_memory_bounded():

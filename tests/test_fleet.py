@@ -19,6 +19,12 @@ from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
 
 UNIT_RAMP = load_mission(EXECUTABLE.parents[2] / "madrc_offboard" / "missions" / "unit-ramp.yaml")
+# The longest setpoint gap a test allows. The vehicle's failsafe sees 500 ms (PX4's offboard
+# loss, the emulator's). A CI VM has held every process at once: in stop 24's run v1's
+# setpoints and the emulator's states to it stopped together for 165 ms (its latency max
+# 18 ms: no state waited), another vehicle's setpoints for 191 ms, and the ramp limits held.
+# Such stalls are the machine's; gaps over 40 ms on a quiet one are bench_fleet.py's figure.
+MAX_GAP_MS = 300.0
 
 
 class Fleet:
@@ -118,14 +124,15 @@ def test_a_fleet_flies_the_ramp_together(tmp_path):
         endings = [v["ending"] for v in fleet.status()]
     finally:
         timing = fleet.stop()
+    loads = [
+        {k: w[k] for k in ("largest_batch", "overruns", "late_ticks", "load", "lag_ms", "batch_ms")}
+        for w in workers
+    ]
     # every vehicle landed of its own flight: none shed by a sustained overrun. A transient
     # overrun second is counted by design (budget.py), and a VM's timer bursts (time.sleep
     # up to 9 ms late at p99) can make one: how often is bench_fleet.py's figure, not a test's
     assert endings == ["LANDED"] * 6, endings
-    assert all(w["largest_batch"] >= 2 for w in workers), [
-        {k: w[k] for k in ("largest_batch", "overruns", "late_ticks", "load", "lag_ms", "batch_ms")}
-        for w in workers
-    ]
+    assert all(w["largest_batch"] >= 2 for w in workers), loads
     figures = [_ramp_figures(fleet, k) for k in range(6)]
     settles = [f["settle_after_moving_s"] for f in figures]
     for k in range(6):
@@ -143,12 +150,12 @@ def test_a_fleet_flies_the_ramp_together(tmp_path):
     # On a 2-core VM shared by the emulator and two workers the scheduler holds a worker
     # past a period now and then (gaps of 36-42 ms; a CI VM's timers have come back 15 ms
     # late in bursts): how often is bench_fleet.py's figure on a quiet machine, not a
-    # test's. 500 ms without a setpoint is PX4's offboard loss.
+    # test's. MAX_GAP_MS: a gap no failsafe sees, and the machine's stalls.
     for t in timing:
         periods = t["setpoint_period_ms"]
-        assert periods["count"] > 500 and 18.0 < periods["p50"] < 22.0, timing
-        assert t["max_gap_ms"] < 150.0, timing
-        assert t["gaps_over_40ms"] <= 0.03 * periods["count"], timing
+        assert periods["count"] > 500 and 18.0 < periods["p50"] < 22.0, (timing, loads)
+        assert t["max_gap_ms"] < MAX_GAP_MS, (timing, loads)
+        assert t["gaps_over_40ms"] <= 0.03 * periods["count"], (timing, loads)
 
 
 def test_lost_samples_keep_the_period_and_the_rest_are_answered_at_once(tmp_path):
@@ -418,9 +425,9 @@ def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tm
     assert span_s > 4.5 and len(window) > 45 * span_s, (span_s, len(window))
     assert max(errors) < 0.05, max(errors)
     # its setpoints, as the emulator received them: never a gap the failsafe would see
-    # (500 ms), nor a doubled period at the median — the kill and the new worker's import
-    # share the two cores with it (gaps to 40-60 ms may come then)
-    assert timing[1]["max_gap_ms"] < 150.0, timing[1]
+    # (MAX_GAP_MS), nor a doubled period at the median — the kill and the new worker's
+    # import share the two cores with it (gaps to 40-60 ms may come then)
+    assert timing[1]["max_gap_ms"] < MAX_GAP_MS, timing[1]
     assert 18.0 < timing[1]["setpoint_period_ms"]["p50"] < 22.0, timing[1]
     v1 = fleet.truth(0)  # v1's setpoints stopped: its autopilot landed it
     assert {r["mode"] for r in v1} & {"AUTO.LAND", "AUTO.LOITER"}, {r["mode"] for r in v1}

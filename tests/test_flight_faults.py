@@ -10,7 +10,7 @@ import json
 
 import numpy as np
 import pytest
-from flights import fly_mission, move_start, score, truth_arrays
+from flights import armed_at, fly_mission, move_start, score, truth_arrays
 
 RAMP = """takeoff_altitude: 1.0
 segments:
@@ -29,10 +29,6 @@ QUIET = "noise: {position_m: 0.0, attitude_rad: 0.0}\n"
 
 def _mode_rows(flight, start_s: float, end_s: float) -> list[dict]:
     return [r for r in flight.truth if start_s <= float(r["time_s"]) < end_s]
-
-
-def _armed_at(flight) -> float:
-    return next(float(r["time_s"]) for r in flight.truth if r["armed"] == "1")
 
 
 def _tilt_deg(flight, start_s: float, end_s: float) -> float:
@@ -71,7 +67,7 @@ def test_a_position_dropout_freezes_the_mission_and_resumes_from_the_vehicle(tmp
         "  position_dropouts: [{start_s: 3.5, duration_s: 1.5}]\n",
     )
     assert flight.returncode == 0, flight.stderr
-    dropout_s = _armed_at(flight) + 3.5
+    dropout_s = armed_at(flight.truth) + 3.5
     back_s = dropout_s + 1.5
     phases = [r["phase"] for r in flight.control]
     assert "stale_hold" in phases
@@ -105,7 +101,7 @@ def test_a_position_dropout_while_landing_lands(tmp_path):
     )
     assert flight.returncode == 0, flight.stderr
     landing_s = flight.phase_start("landing")
-    dropout_s = _armed_at(flight) + 7.0
+    dropout_s = armed_at(flight.truth) + 7.0
     assert landing_s < dropout_s, (landing_s, dropout_s)
     phases = [r["phase"] for r in flight.control]
     held = phases.index("stale_hold")
@@ -126,7 +122,7 @@ def test_the_stale_hold_holds_a_vehicle_with_a_weak_thrust_map(tmp_path):
         "  position_dropouts: [{start_s: 9.0, duration_s: 1.5}]\n",
     )
     assert flight.returncode == 0, flight.stderr
-    start = _armed_at(flight) + 9.0
+    start = armed_at(flight.truth) + 9.0
     t, p, _, _ = truth_arrays(flight)
     held = (t >= start + 0.3) & (t < start + 1.5)  # after stale_position_s: level at hover
     assert {r["phase"] for r in flight.control if r["phase"] == "stale_hold"}

@@ -46,6 +46,20 @@ def _findings(**truths):
     return soak.Findings(truths, {}, {})
 
 
+def test_a_log_line_that_is_not_one_json_object_is_a_violation(tmp_path):
+    """Two events on one line (two processes' writes interleaved) are lost to every reader:
+    the log's reader keeps the events it can and the check names the broken lines."""
+    path = tmp_path / "daemon-0.log"
+    path.write_text('{"event": "a"}\n{"event": "b"}{"event": "c"}\n[1]\n{"event": "d"}\n')
+    record = _record(tmp_path, lifetimes=[soak.Lifetime(0, None, path, 0.0)])
+    found = soak.gather(record)
+    assert [e["event"] for e in found.events[0]] == ["a", "d"]
+    (violation,) = soak.check_logs(record, found)
+    assert violation.startswith("daemon 0: 2 of 4 log lines not JSON"), violation
+    path.write_text('{"event": "a"}\n')
+    assert soak.check_logs(record, soak.gather(record)) == []
+
+
 def test_a_landing_passes_and_a_fall_is_a_crash(tmp_path):
     record = _record(tmp_path)
     landing = _truth([-0.02, -0.01, 0.0, 0.0], vd_m_s=[0.5, 0.5, 0.0, 0.0])

@@ -6,6 +6,7 @@ down, and the daemon waited for its bound (SIGTERM: then the autopilot landed it
 import time
 
 import pytest
+from flights import armed_at
 from services import Daemon, Emulator
 
 from madrc_offboard import control_socket
@@ -95,10 +96,6 @@ def _blind_flight(
     return rows, [(float(r["time_s"]), -float(r["down_m"])) for r in rows], daemon.events()
 
 
-def _armed_at(rows) -> float | None:
-    return next((float(r["time_s"]) for r in rows if r.get("armed") == "1"), None)
-
-
 def test_a_position_lost_in_the_climb_is_braked(tmp_path):
     """The hold brakes the vertical velocity it began with (the ESO's), at 1 m/s², on the
     model alone: held at hover alone, the climb went on at its 0.5 m/s for the whole hold
@@ -109,7 +106,7 @@ def test_a_position_lost_in_the_climb_is_braked(tmp_path):
     )
 
     def lost_s(rows):
-        armed = _armed_at(rows)
+        armed = armed_at(rows)
         return None if armed is None else armed + CLIMB_LOST_S
 
     rows, heights, events = _blind_flight(tmp_path, text, 3.0, lost_s, 1.0)
