@@ -8,7 +8,9 @@ together. Printed per M:
   flight, in % of a core, and the emulator's, for all its vehicles;
 - the outside view, from the emulator (kernel receive stamps): position sent →
   setpoint received, p50 over all vehicles' samples and the worst vehicle's p99;
-  the setpoint period's worst p99; the longest gap and the gaps over 40 ms;
+  the setpoint period's worst p99; the longest gap and the gaps over 40 ms, and how
+  many of them no state waited in (the emulator was held too: the machine's stall,
+  sim_bridge/timing.py); the hypervisor's steal of CPU time over the run;
 - how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
   5 cm, from each vehicle's ground truth) and the worst of each figure.
 The take-offs are asked one by one: what the tick budget refuses is asked again once
@@ -62,6 +64,14 @@ def _cpu_s(pids: list[int]) -> float:
             continue
         total += (int(fields[11]) + int(fields[12])) / TICKS_PER_S
     return total
+
+
+def _steal_s() -> float:
+    """The CPU time the hypervisor took from this VM, all CPUs (/proc/stat's steal)."""
+    try:
+        return int(Path("/proc/stat").read_text().split()[8]) / TICKS_PER_S
+    except (OSError, IndexError, ValueError):
+        return float("nan")
 
 
 def _children(pid: int) -> list[int]:
@@ -236,6 +246,7 @@ def fly(
         if keep:
             tmp = Path(keep) / f"M{vehicles}"
             tmp.mkdir(parents=True, exist_ok=True)
+        steal_before, started = _steal_s(), time.monotonic()
         run = Run(vehicles, Path(tmp), service, emulator_nice, phase_groups, emulator_priority)
         refused: list[str] = []
         mid_ramp: dict = {"workers": [], "cpu_latency": None}  # the service status then
@@ -312,6 +323,7 @@ def fly(
             emulator_cpu = (_cpu_s([run.emulator.pid]) - emulator_before) / wall
         finally:
             timing = run.stop()
+        steal = (_steal_s() - steal_before, time.monotonic() - started)
         scores = {name: _score(run, k, name) for k, name in enumerate(run.names) if name in flying}
         return {
             "vehicles": vehicles,
@@ -325,6 +337,7 @@ def fly(
             "cpu_latency": mid_ramp["cpu_latency"],
             "hovering": len(hovering),
             "missions_refused": missions_refused,
+            "steal": steal,
         }
 
 
@@ -365,6 +378,10 @@ def report(result: dict) -> None:
         flush=True,
     )
     print(f"       the CPUs' wake-up latency (service.cpu_latency_us): {result['cpu_latency']}")
+    steal_s, over_s = result["steal"]
+    print(
+        f"       the hypervisor's steal: {1000 * steal_s:.0f} ms of CPU in the run's {over_s:.0f} s"
+    )
     for w in result["workers"]:
         print(
             f"       worker {w['worker']}: {len(w['vehicles'])} vehicles, load {w['load']:.0%} "

@@ -194,6 +194,41 @@ def test_lost_samples_keep_the_period_and_the_rest_are_answered_at_once(tmp_path
     assert timing[0]["setpoint_period_ms"]["p50"] < 22.0
 
 
+def test_a_vehicle_gone_silent_alone_is_ticked_on_its_deadline(tmp_path):
+    """The emulator stopped (SIGSTOP) for 200 ms, three times in a hover — under the stale
+    hold's 0.3 s: the daemon ticks every period on its deadline, without a sample. So a
+    setpoint gap in which the vehicle sent no state either (sim_bridge/timing.py's
+    unasked gaps, bench_fleet.py's "with the emulator held too") is the machine holding
+    both processes, not the daemon waiting for its samples."""
+    fleet = Fleet(tmp_path, 1, service="workers: 1").start()
+    try:
+        assert fleet.ask({"command": "takeoff", "altitude_m": 1.0})["ok"]
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "flying", 90)
+        time.sleep(2.0)
+        for _ in range(3):
+            os.kill(fleet.emulator.pid, signal.SIGSTOP)
+            time.sleep(0.2)
+            os.kill(fleet.emulator.pid, signal.SIGCONT)
+            time.sleep(1.0)
+        assert fleet.ask({"command": "land"})["ok"]
+        fleet.daemon.wait(lambda: fleet.status()[0]["phase"] == "idle", 60)
+    finally:
+        fleet.stop()
+    rows = [r for r in fleet.control("v1") if r["phase"] == "flying" and r["period_ms"]]
+    silences, run = [], []  # runs of ticks without a fresh sample
+    for row in rows:
+        if row["fresh"] == "0":
+            run.append(float(row["period_ms"]))
+        elif run:
+            silences.append(run)
+            run = []
+    # 200 ms is 10 periods: a silence of 6 ticks or more is a stop (a late sample makes 1)
+    stops = [s for s in silences if len(s) >= 6]
+    assert len(stops) == 3, [len(s) for s in silences]
+    for periods in stops:  # each period ticked on its deadline, not waited through
+        assert len(periods) <= 12 and np.median(periods) < 23.0, periods
+
+
 def test_vehicles_on_the_ground_stream_at_the_idle_rate(tmp_path):
     """service.idle_stream_hz: a vehicle on the ground streams its position at 10 Hz (a
     fleet's idle vehicles cost their datagrams); a take-off asks for 50 Hz first, the
