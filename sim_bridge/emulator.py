@@ -877,8 +877,14 @@ class Emulator:
                     self._wait(group_next[g] - now)
                     continue
                 self.step(self.groups[g])
-                # late by over a step (a stall, or leaving lockstep): no catch-up burst
-                group_next[g] = max(group_next[g] + period, time.perf_counter() - period)
+                # late by over a step (a stall, or leaving lockstep): no catch-up burst —
+                # the periods missed are skipped whole, so the group keeps its phase (set
+                # to a step before now, every group of a fleet stopped 200 ms had stepped
+                # in one burst ever after)
+                group_next[g] += period
+                behind_s = time.perf_counter() - period - group_next[g]
+                if behind_s > 0:
+                    group_next[g] += period * math.ceil(behind_s / period)
                 next_step = min(group_next)
         finally:
             self.poller.close()

@@ -7,8 +7,10 @@ the fast framing of the emulator's hot path (``sim_bridge.wire``) against pymavl
 from __future__ import annotations
 
 import json
+import os
 import random
 import select
+import signal
 import socket
 import subprocess
 import time
@@ -195,6 +197,31 @@ def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
     assert run.process.returncode == 0, run.stderr
     for phase, expected in zip(phases, expected_ms, strict=True):
         # circular distance within the period: a burst's order puts some just before 20
+        assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
+
+
+def test_phase_groups_keep_their_phases_after_a_stall():
+    """The emulator stopped (SIGSTOP) 200 ms, as a machine's stall holds it: each group
+    skips the periods it missed and keeps its phase (before, the groups stepped in one
+    burst ever after: phases [0, 0.6, 0.1, 0.7] ms for [0, 10, 0, 10])."""
+    clients = _consecutive_clients(4)
+    try:
+        flags = ("--vehicles", "4", "--phase-groups", "2")
+        with emulator(clients[0].port, *flags) as run:
+            for k, c in enumerate(clients):
+                c.target_system = k + 1
+                c.wait(lambda c=c: c.heartbeat() is not None, 10)
+            for c in clients:
+                assert c.set_rate(POSITION, 50) == ACCEPTED
+            os.kill(run.process.pid, signal.SIGSTOP)
+            time.sleep(0.2)
+            os.kill(run.process.pid, signal.SIGCONT)
+            phases = _position_phases_ms(clients, 1.5)
+    finally:
+        for c in clients:
+            c.close()
+    assert run.process.returncode == 0, run.stderr
+    for phase, expected in zip(phases, [0, 10, 0, 10], strict=True):
         assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
 
 

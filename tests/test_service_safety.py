@@ -459,7 +459,14 @@ def test_a_vehicle_whose_hand_over_a_blackout_swallowed_is_landed_when_it_return
         *("--blackout", f"{SHORT_DROPOUT_S}:8"),
         lockstep=False,
     )
-    daemon = Daemon(tmp_path, {"alpha": alpha.port}, clock="realtime").start()
+    # the blackout starts on a heartbeat's second (simulated time from boot): the last
+    # heartbeat is 1 s older than the last position, and with the default link_lost_s
+    # (3 s) the link was lost 20 ms after the position's stale_land_s (2 s) — a race that
+    # a stall of the emulator's steps between the two decided once for LINK_LOST (a
+    # fresh-clone CI under a cgroup freezer). The heartbeat's loss at 5 s leaves 2 s.
+    daemon = Daemon(
+        tmp_path, {"alpha": alpha.port}, "safety: {link_lost_s: 5.0}\n", clock="realtime"
+    ).start()
     try:
         daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20, "link")
         assert daemon.cli("takeoff", "--alt", "1.0").returncode == 0
