@@ -460,10 +460,11 @@ def test_a_vehicle_whose_hand_over_a_blackout_swallowed_is_landed_when_it_return
         lockstep=False,
     )
     # the blackout starts on a heartbeat's second (simulated time from boot): the last
-    # heartbeat is 1 s older than the last position, and with the default link_lost_s
-    # (3 s) the link was lost 20 ms after the position's stale_land_s (2 s) — a race that
-    # a stall of the emulator's steps between the two decided once for LINK_LOST (a
-    # fresh-clone CI under a cgroup freezer). The heartbeat's loss at 5 s leaves 2 s.
+    # heartbeat is about 1 s older than the last position. With the default link_lost_s
+    # (3 s) the link is lost some 50 ms after the position's stale_land_s (2 s): in one
+    # run the flight ended POSITION_LOST at 13.21 s, and heartbeats came at .26 s of each
+    # second. A stall of the emulator's steps between the two decided that race once for
+    # LINK_LOST (a fresh-clone CI under a cgroup freezer). A 5 s link loss leaves 2 s.
     daemon = Daemon(
         tmp_path, {"alpha": alpha.port}, "safety: {link_lost_s: 5.0}\n", clock="realtime"
     ).start()
