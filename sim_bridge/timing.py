@@ -21,8 +21,8 @@ over the whole run, so a 30-minute fleet flight does not grow memory.
   sent none for most of the gap either, so the machine held both sides at once (a
   controller with a deadline ticks without states). A daemon that does not answer
   leaves a state waiting, and so does a machine's stall that catches one in flight:
-  freezing the processes' cgroup for 50-200 ms every 3-10 s made 20 gaps over 40 ms
-  in 2 fleet tests, 18 of them unasked.
+  freezing the processes' cgroup for 50-200 ms every 3-10 s made 28 gaps over 40 ms
+  in 2 fleet tests, 26 of them unasked.
 """
 
 from __future__ import annotations
