@@ -294,9 +294,10 @@ def test_gaps_over_40_ms_are_counted_and_half_a_second_ends_an_engagement():
     assert summary["clock"] == "recv"
 
 
-def test_a_gap_in_which_a_state_waited_is_the_controllers():
-    """A gap over 40 ms with a state waiting over 40 ms of it is the controller's (it did
-    not answer); one in which the states stopped too is the machine's, holding both."""
+def test_a_gap_in_which_a_state_waited_is_asked():
+    """A gap over 40 ms with a state waiting over 40 ms of it is asked: the controller did
+    not answer (or a stall of the machine caught that state in flight). One in which the
+    states stopped too is unasked: the machine held both sides."""
     timing = LinkTiming(1, kernel_stamps=True)
     timing.setpoint_arrived(0)
     timing.state_sent(2 * MS)
