@@ -176,11 +176,10 @@ def _position_phases_ms(clients: list[ScriptedClient], seconds: float) -> list[f
     return phases
 
 
-@pytest.mark.parametrize(("groups", "expected_ms"), [(2, [0, 10, 0, 10]), (1, [0, 0, 0, 0])])
-def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
-    """Vehicle k steps in group k mod G, each group 1/G of a period after the one before
-    (PX4 SITL's instances, processes of their own, stream at phases of their own);
-    --phase-groups 1 sends every vehicle's position in one burst."""
+def _phases_in_groups(groups: int, expected_ms: list[float], stall_s: float = 0.0) -> None:
+    """Four vehicles in ``groups`` phase groups at 50 Hz, the emulator stopped (SIGSTOP)
+    for ``stall_s`` first: each vehicle's position arrives at its expected phase (ms
+    after vehicle 1's, within the period)."""
     clients = _consecutive_clients(4)
     try:
         flags = ("--vehicles", "4", "--phase-groups", str(groups))
@@ -190,6 +189,10 @@ def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
                 c.wait(lambda c=c: c.heartbeat() is not None, 10)
             for c in clients:
                 assert c.set_rate(POSITION, 50) == ACCEPTED
+            if stall_s:
+                os.kill(run.process.pid, signal.SIGSTOP)
+                time.sleep(stall_s)
+                os.kill(run.process.pid, signal.SIGCONT)
             phases = _position_phases_ms(clients, 1.5)
     finally:
         for c in clients:
@@ -200,29 +203,19 @@ def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
         assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
 
 
+@pytest.mark.parametrize(("groups", "expected_ms"), [(2, [0, 10, 0, 10]), (1, [0, 0, 0, 0])])
+def test_a_fleet_steps_in_phase_groups(groups, expected_ms):
+    """Vehicle k steps in group k mod G, each group 1/G of a period after the one before
+    (PX4 SITL's instances, processes of their own, stream at phases of their own);
+    --phase-groups 1 sends every vehicle's position in one burst."""
+    _phases_in_groups(groups, expected_ms)
+
+
 def test_phase_groups_keep_their_phases_after_a_stall():
     """The emulator stopped (SIGSTOP) 200 ms, as a machine's stall holds it: each group
     skips the periods it missed and keeps its phase (before, the groups stepped in one
     burst ever after: phases [0, 0.6, 0.1, 0.7] ms for [0, 10, 0, 10])."""
-    clients = _consecutive_clients(4)
-    try:
-        flags = ("--vehicles", "4", "--phase-groups", "2")
-        with emulator(clients[0].port, *flags) as run:
-            for k, c in enumerate(clients):
-                c.target_system = k + 1
-                c.wait(lambda c=c: c.heartbeat() is not None, 10)
-            for c in clients:
-                assert c.set_rate(POSITION, 50) == ACCEPTED
-            os.kill(run.process.pid, signal.SIGSTOP)
-            time.sleep(0.2)
-            os.kill(run.process.pid, signal.SIGCONT)
-            phases = _position_phases_ms(clients, 1.5)
-    finally:
-        for c in clients:
-            c.close()
-    assert run.process.returncode == 0, run.stderr
-    for phase, expected in zip(phases, [0, 10, 0, 10], strict=True):
-        assert min(abs(phase - expected), 20.0 - abs(phase - expected)) < 3.0, phases
+    _phases_in_groups(2, [0, 10, 0, 10], stall_s=0.2)
 
 
 def test_one_vehicle_timing_is_a_dict_with_sane_real_time_figures(client, tmp_path):
