@@ -1072,9 +1072,13 @@ def daemon_log(life: Lifetime) -> DaemonLog:
 @dataclass
 class Findings:
     truths: dict[str, Truth]
-    events: dict[int, list[dict]]  # lifetime → its events
+    logs: dict[int, DaemonLog]  # lifetime → its daemon's log
     metas: dict[Path, dict]
-    logs: dict[int, DaemonLog] = field(default_factory=dict)  # lifetime → its log
+
+    @property
+    def events(self) -> dict[int, list[dict]]:
+        """Lifetime → the events of its log."""
+        return {index: log.events for index, log in self.logs.items()}
 
 
 def gather(record: Record) -> Findings:
@@ -1087,8 +1091,7 @@ def gather(record: Record) -> Findings:
     for meta in sorted((record.out / "flights").glob("*/meta.json")):
         with contextlib.suppress(OSError, ValueError):
             metas[meta.parent] = json.loads(meta.read_text())
-    logs = {life.index: daemon_log(life) for life in record.lifetimes}
-    return Findings(truths, {k: log.events for k, log in logs.items()}, metas, logs)
+    return Findings(truths, {life.index: daemon_log(life) for life in record.lifetimes}, metas)
 
 
 SERVICE_ERRORS = ("loop_crashed", "request_crashed", "task_failed", "worker_given_up")

@@ -72,7 +72,7 @@ def main() -> int:
     log = arguments.log.open("a") if arguments.log else None
     stalls = 0
     try:
-        while process.poll() is None:
+        while True:
             try:
                 process.wait(timeout=rng.uniform(3.0, 10.0))
                 break
