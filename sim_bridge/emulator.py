@@ -876,6 +876,11 @@ class Emulator:
                 if now < group_next[g]:
                     self._wait(group_next[g] - now)
                     continue
+                # due already: what arrived meanwhile is read first, as an autopilot's own
+                # receive thread would have. Read only while waiting, an emulator held
+                # behind (its CPU taken by SCHED_RR workers) stepped 0.6 s of its vehicles
+                # on their last setpoint and failed 56 of 100 to PX4's offboard loss
+                self._take(self.poller.wait(0.0))
                 self.step(self.groups[g])
                 # late by over a step (a stall, or leaving lockstep): no catch-up burst —
                 # the periods missed are skipped whole, so the group keeps its phase (set

@@ -84,6 +84,25 @@ def test_hostile_input_is_dropped_and_counted(client):
     assert run.process.returncode == 0
 
 
+def test_an_emulator_behind_its_clock_still_reads_what_it_is_sent(client):
+    """An emulator that cannot keep up (here its clock 10⁵× real time, so every step is
+    due before the last one ends) reads its sockets between steps, as a SITL's receive
+    thread does. It had read them only while waiting for a step: held behind by SCHED_RR
+    workers, it flew 56 of 100 vehicles 0.6 s on their last setpoint, into PX4's offboard
+    loss, though every setpoint had arrived in time."""
+    c = client
+    with emulator(c.port, "--speed", "100000") as run:
+        c.wait(lambda: c.heartbeat() is not None, 10)
+        version = mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION
+        assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, version, timeout_s=5) == ACCEPTED
+        for _ in range(20):
+            c.send_setpoint(0.0, 0.0, 0.0, HOVER_THRUST)
+        c.wait(lambda: "AUTOPILOT_VERSION" in c.latest, 5)
+        sent_s = c.sim_s
+        c.wait(lambda: c.sim_s > sent_s + 1.0, 10)  # the simulation went on meanwhile
+    assert run.summary["uplink"]["offered"] >= 21, run.summary["uplink"]
+
+
 def test_protocol_details(client):
     c = client
     with emulator(c.port, "--speed", "10"):
