@@ -10,7 +10,8 @@ together. Printed per M:
   setpoint received, p50 over all vehicles' samples and the worst vehicle's p99;
   the setpoint period's worst p99; the longest gap and the gaps over 40 ms, and how
   many of them no state waited in (the emulator was held too: the machine's stall,
-  sim_bridge/timing.py); the hypervisor's steal of CPU time over the run;
+  sim_bridge/timing.py); the hypervisor's steal of CPU time over the run, and the
+  control periods the emulator skipped, held behind its clock (its summary);
 - how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
   5 cm, from each vehicle's ground truth) and the worst of each figure.
 The take-offs are asked one by one: what the tick budget refuses is asked again once
@@ -136,7 +137,7 @@ class Run:
                 *(["--phase-groups", str(phase_groups)] if phase_groups else []),
                 *(["--lockstep"] if lockstep else []),
             ],
-            stderr=subprocess.DEVNULL,
+            stderr=(directory / "emulator.log").open("w"),
             preexec_fn=lambda: _emulator_scheduling(emulator_nice, emulator_priority),
         )
         self.daemon = subprocess.Popen(
@@ -176,6 +177,13 @@ class Run:
         self.emulator.wait(60)
         timing = json.loads(self.timing_path.read_text())
         return timing if isinstance(timing, list) else [timing]
+
+    def emulator_summary(self) -> dict:
+        """The emulator's summary at exit (its last stderr line), {} if it wrote none."""
+        for line in reversed((self.directory / "emulator.log").read_text().splitlines()):
+            if '"emulator_stopped"' in line:
+                return json.loads(line)
+        return {}
 
     def truth(self, k: int) -> list[dict]:
         path = self.directory / (f"truth-{k + 1}.csv" if self.vehicles > 1 else "truth.csv")
@@ -324,6 +332,7 @@ def fly(
         finally:
             timing = run.stop()
         steal = (_steal_s() - steal_before, time.monotonic() - started)
+        skipped = run.emulator_summary().get("periods_skipped")
         scores = {name: _score(run, k, name) for k, name in enumerate(run.names) if name in flying}
         return {
             "vehicles": vehicles,
@@ -338,6 +347,7 @@ def fly(
             "hovering": len(hovering),
             "missions_refused": missions_refused,
             "steal": steal,
+            "emulator_skipped": skipped,
         }
 
 
@@ -380,7 +390,9 @@ def report(result: dict) -> None:
     print(f"       the CPUs' wake-up latency (service.cpu_latency_us): {result['cpu_latency']}")
     steal_s, over_s = result["steal"]
     print(
-        f"       the hypervisor's steal: {1000 * steal_s:.0f} ms of CPU in the run's {over_s:.0f} s"
+        f"       the hypervisor's steal: {1000 * steal_s:.0f} ms of CPU in the run's "
+        f"{over_s:.0f} s; the emulator skipped {result['emulator_skipped']} periods "
+        "(held behind its clock)"
     )
     for w in result["workers"]:
         print(

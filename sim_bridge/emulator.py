@@ -690,6 +690,9 @@ class Emulator:
             self._draw_noise(k)
         self.stop_requested = False
         self.idle_s = 0.0  # wall time spent waiting for the link
+        # control periods a group skipped whole, late by more than a step (real time):
+        # the emulator held behind its clock (a stall, its CPU taken), not the client
+        self.periods_skipped = 0
         for group in self.groups:
             self._observe(group)
         self.poller = _Poller([v.fd for v in self.vehicles])
@@ -889,7 +892,9 @@ class Emulator:
                 group_next[g] += period
                 behind_s = time.perf_counter() - period - group_next[g]
                 if behind_s > 0:
-                    group_next[g] += period * math.ceil(behind_s / period)
+                    skipped = math.ceil(behind_s / period)
+                    group_next[g] += period * skipped
+                    self.periods_skipped += skipped
                 next_step = min(group_next)
         finally:
             self.poller.close()
@@ -933,6 +938,7 @@ class Emulator:
             else None,
             # the CPU it used (busy_speed_x's busy time also counts being descheduled)
             "cpu_s": round(cpu_s, 3),
+            "periods_skipped": self.periods_skipped,
             **totals,
         }
         if fleet:

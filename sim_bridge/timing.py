@@ -17,12 +17,13 @@ over the whole run, so a 30-minute fleet flight does not grow memory.
   either, so a period is at most 0.5 s. ``gaps_over_40ms`` counts the periods
   over two 20 ms control periods; ``max_gap_end_unix_s`` is when the longest one
   ended (the arrival of the setpoint after it), to find its cause in the logs.
-  ``gaps_over_40ms_unasked`` counts those in which no state waited 40 ms: this side
-  sent none for most of the gap either, so the machine held both sides at once (a
-  controller with a deadline ticks without states). A daemon that does not answer
-  leaves a state waiting, and so does a machine's stall that catches one in flight:
-  freezing the processes' cgroup for 50-200 ms every 3-10 s made 28 gaps over 40 ms
-  in 2 fleet tests, 26 of them unasked.
+  ``gaps_over_40ms_unasked`` counts those in which this side was silent for over 40 ms
+  too (the longest span without a state sent, from the setpoint before the gap to the
+  one that ended it): the machine held both sides at once, since a controller with a
+  deadline ticks without states. A daemon that does not answer leaves its states coming
+  a period apart: its gap is asked. (First, 5cab3ff, a gap was asked when a state had
+  waited 40 ms in it; a controller held 45-60 ms while the states kept coming leaves
+  none waiting that long, so a daemon's own gaps under 60 ms were counted unasked.)
 """
 
 from __future__ import annotations
@@ -98,7 +99,7 @@ class LinkTiming:
 
     def setpoint_arrived(self, arrival_ns: int) -> None:
         last = self.last_setpoint_ns
-        asked = bool(self.pending_ns) and arrival_ns - self.pending_ns[0] > GAP_NS
+        silent_ns = 0 if last is None else _longest_silence_ns(last, self.pending_ns, arrival_ns)
         if last is None or arrival_ns - last > ENGAGED_NS:
             # the first setpoint of an engagement answers no state: the controller was not
             # streaming while they went out (a take-off's first setpoint came up to 0.5 s
@@ -123,7 +124,7 @@ class LinkTiming:
         self.period.add(max(gap_ns, 0) / 1e6)
         if gap_ns > GAP_NS:
             self.gaps_over_40ms += 1
-            self.gaps_over_40ms_unasked += not asked
+            self.gaps_over_40ms_unasked += silent_ns > GAP_NS
 
     def summary(self) -> dict:
         period = self.period.summary()
@@ -141,3 +142,15 @@ class LinkTiming:
             "states_sent": self.states_sent,
             "unanswered": self.unanswered + len(self.pending_ns),
         }
+
+
+def _longest_silence_ns(last_ns: int, departures_ns: list[int], arrival_ns: int) -> int:
+    """The longest span from ``last_ns`` to ``arrival_ns`` with no state sent, the states
+    sent in it being ``departures_ns`` (in the order sent; one sent before ``last_ns``
+    starts no span)."""
+    longest, previous = 0, last_ns
+    for departure_ns in departures_ns:
+        if departure_ns > previous:
+            longest = max(longest, departure_ns - previous)
+            previous = departure_ns
+    return max(longest, arrival_ns - previous)

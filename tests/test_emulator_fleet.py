@@ -287,19 +287,23 @@ def test_gaps_over_40_ms_are_counted_and_half_a_second_ends_an_engagement():
     assert summary["clock"] == "recv"
 
 
-def test_a_gap_in_which_a_state_waited_is_asked():
-    """A gap over 40 ms with a state waiting over 40 ms of it is asked: the controller did
-    not answer (or a stall of the machine caught that state in flight). One in which the
-    states stopped too is unasked: the machine held both sides."""
+def test_a_gap_in_which_the_states_kept_coming_is_asked():
+    """A gap over 40 ms in which the states kept coming a period apart is asked: the
+    controller did not answer. One in which this side sent nothing for over 40 ms is
+    unasked, the machine having held both sides — also when a state was caught in flight
+    before it."""
     timing = LinkTiming(1, kernel_stamps=True)
     timing.setpoint_arrived(0)
-    timing.state_sent(2 * MS)
-    timing.setpoint_arrived(80 * MS)  # 80 ms gap, a state waited 78 ms: asked
-    timing.state_sent(200 * MS)
-    timing.setpoint_arrived(210 * MS)  # 130 ms gap, the state came 10 ms before its end
+    for t in (10, 30, 50):
+        timing.state_sent(t * MS)
+    timing.setpoint_arrived(55 * MS)  # 55 ms gap, no state waited 40 ms of it: asked
+    timing.state_sent(57 * MS)
+    timing.setpoint_arrived(135 * MS)  # 80 ms gap: a state, then none for 78 ms: unasked
+    timing.state_sent(255 * MS)
+    timing.setpoint_arrived(265 * MS)  # 130 ms gap, nothing sent for 120 ms of it: unasked
     summary = timing.summary()
-    assert summary["gaps_over_40ms"] == 2 and summary["gaps_over_40ms_unasked"] == 1
-    assert summary["max_gap_ms"] == 130.0 and summary["max_gap_end_unix_s"] == 0.21
+    assert summary["gaps_over_40ms"] == 3 and summary["gaps_over_40ms_unasked"] == 2
+    assert summary["max_gap_ms"] == 130.0 and summary["max_gap_end_unix_s"] == 0.265
 
 
 def test_the_sample_ring_keeps_memory_bounded():

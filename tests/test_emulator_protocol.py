@@ -101,6 +101,7 @@ def test_an_emulator_behind_its_clock_still_reads_what_it_is_sent(client):
         sent_s = c.sim_s
         c.wait(lambda: c.sim_s > sent_s + 1.0, 10)  # the simulation went on meanwhile
     assert run.summary["uplink"]["offered"] >= 21, run.summary["uplink"]
+    assert run.summary["periods_skipped"] > 0  # it was behind: the periods it could not step
 
 
 def test_protocol_details(client):
