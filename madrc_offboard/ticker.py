@@ -149,6 +149,7 @@ class Ticker:
         self._gathering: set[int] | None = None  # this round's samples still awaited
         self._gather_timer: asyncio.TimerHandle | None = None
         self._banks: dict[int, StateBank] = {}  # by id(params): a batch's states, stacked
+        self._running = False  # in a batch: ``run_due`` from within a tick runs nothing
 
     # --- membership -------------------------------------------------------------------
 
@@ -247,6 +248,19 @@ class Ticker:
             self._soon = True
             self._loop.call_soon(self._run)
 
+    def run_due(self) -> None:
+        """The batch due now, run before the caller's own work: work outside the ticks
+        that one turn of the loop may bring in a pile (a fleet's flights ending together,
+        each closing its log) calls this first. Left to the loop, a batch due meanwhile
+        waits behind the whole pile: at a fleet's touchdown 25 flights a worker ended
+        within 40 ms, about 1 ms each, and their vehicles' setpoints stopped 45-54 ms."""
+        if self._running or self._loop is None:
+            return
+        now = self._loop.time()
+        gathered = self._gathering is not None and self._gather_timer.when() <= now
+        if self._soon or gathered or self._timer_at <= now + EARLY_S:
+            self._run()
+
     # --- when ---------------------------------------------------------------------------
 
     @staticmethod
@@ -271,6 +285,7 @@ class Ticker:
     # --- the batch ------------------------------------------------------------------------
 
     def _run(self) -> None:
+        self._running = True
         self._soon = False
         if self._gathering is not None:  # a deadline came first: the round is this batch
             self._gathering = None
@@ -296,6 +311,7 @@ class Ticker:
             for slot in list(self.slots.values()):
                 slot.agent.fail(f"the tick loop crashed: {error!r}")
         finally:
+            self._running = False
             self._schedule(self._loop.time())
 
     def _tick(self, ours: list[Slot], idle: list[Slot], now: float) -> None:

@@ -1168,6 +1168,10 @@ class VehicleAgent:
     def _finish(self, ending: Ending, reason: str, release: bool = False) -> None:
         if self.phase in (Phase.IDLE, Phase.RELEASED) and self.flight is None and self.ending:
             return  # finished already
+        # a fleet's flights end together, each closing its log (~1 ms): the ticks due
+        # meanwhile go first, on the state before this end (Ticker.run_due; from within a
+        # tick it runs nothing)
+        self.ticker.run_due()
         if self.ending is None or ending in (
             Ending.KILLED,
             Ending.LINK_LOST,
@@ -1318,6 +1322,7 @@ class VehicleAgent:
         """Ready, pre-stream, mode, arm, spool up and climb to ``altitude_m``; returns
         hovering."""
         self.check_takeoff(altitude_m)
+        self.ticker.run_due()  # a fleet's take-offs come together, each opening its log
         self.ending, self.ending_reason = None, ""
         self.watch = Watch()
         self.oscillation_peak = {"reversals": 0, "tilt_rms_deg": 0.0}

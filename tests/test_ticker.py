@@ -251,6 +251,49 @@ def test_a_stall_of_the_loop_does_not_hold_back_the_samples_after_it(stall_s):
     assert after.mean() < 0.0005, after.mean()
 
 
+@pytest.mark.parametrize("ask_first", [False, True])
+def test_a_pile_of_work_in_one_turn_waits_for_a_tick_due_if_it_runs_due_ones_first(ask_first):
+    """30 pieces of other work, 2 ms each, all ready in one turn of the loop (a fleet's
+    flights ending together, each closing its log), 5 ms after a sample: left to the
+    loop, the vehicle's next tick waits behind the whole pile — its period 66 ms. Each
+    piece that asks the ticker to run what is due first (``Ticker.run_due``) keeps it
+    within a piece of its deadline."""
+    vehicle = _Vehicle()
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        ticker = Ticker(STEP_S)
+        ticker.add(vehicle)
+        start = loop.time() + 0.1
+
+        def arrive() -> None:
+            vehicle.telemetry.sample = _Sample(loop.time())
+            ticker.sample_arrived(vehicle)
+
+        def piece() -> None:
+            if ask_first:
+                ticker.run_due()
+            loop.spend(0.002)
+
+        def pile() -> None:
+            for _ in range(30):
+                loop.call_soon(piece)
+
+        for index in range(20):
+            loop.call_at(start + index * STEP_S, arrive)
+        loop.call_at(start + 5 * STEP_S + 0.005, pile)
+        await asyncio.sleep(0.1 + 20 * STEP_S)
+        ticker.remove(vehicle)
+
+    virtual_time.run(run())
+    longest_s = np.diff([t for t, _ in vehicle.ticks]).max()
+    if ask_first:
+        # the samples wait unread behind the pile: the deadline ticks, a piece late at most
+        assert longest_s <= STEP_S + GRACE_S + 0.002 + 1e-9, longest_s
+    else:
+        assert longest_s >= 0.060, longest_s
+
+
 def test_the_vehicles_on_the_ground_are_watched_in_turn_at_10_hz():
     """Idle vehicles are watched at IDLE_PERIOD_S each, in their own period of it, not all
     at once: 65 watched together joined every fifth batch of the ones flying, whose
