@@ -8,9 +8,9 @@ together. Printed per M:
   flight, in % of a core, and the emulator's, for all its vehicles;
 - the outside view, from the emulator (kernel receive stamps): position sent →
   setpoint received, p50 over all vehicles' samples and the worst vehicle's p99;
-  the setpoint period's worst p99; the longest gap and the gaps over 40 ms, and how
-  many of them no state waited in (the emulator was held too: the machine's stall,
-  sim_bridge/timing.py); the hypervisor's steal of CPU time over the run, and the
+  the setpoint period's worst p99; the longest gap and the gaps over 40 ms, and in how
+  many of them the emulator sent no state for 40 ms either (it was held too: the
+  machine's stall, sim_bridge/timing.py); the hypervisor's steal of CPU time over the run, and the
   control periods the emulator skipped, held behind its clock (its summary);
 - how many vehicles met the ramp limits (SSE ≤ 1 cm, settle ≤ 2.5 s, overshoot ≤
   5 cm, from each vehicle's ground truth) and the worst of each figure.
@@ -366,7 +366,7 @@ def report(result: dict) -> None:
     period_p99 = max(t["setpoint_period_ms"]["p99"] or 0.0 for t in timing)
     gap = max(t["max_gap_ms"] or 0.0 for t in timing)
     gaps = sum(t["gaps_over_40ms"] for t in timing)
-    # in which no state waited 40 ms: the emulator was held too (sim_bridge/timing.py)
+    # in which the emulator sent no state for 40 ms: it was held too (sim_bridge/timing.py)
     unasked = sum(t["gaps_over_40ms_unasked"] for t in timing)
     scores = result["scores"].values()
     held = sum(_meets(s) for s in scores)

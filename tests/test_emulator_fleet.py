@@ -296,7 +296,7 @@ def test_a_gap_in_which_the_states_kept_coming_is_asked():
     timing.setpoint_arrived(0)
     for t in (10, 30, 50):
         timing.state_sent(t * MS)
-    timing.setpoint_arrived(55 * MS)  # 55 ms gap, no state waited 40 ms of it: asked
+    timing.setpoint_arrived(55 * MS)  # 55 ms gap, the states 20 ms apart: asked
     timing.state_sent(57 * MS)
     timing.setpoint_arrived(135 * MS)  # 80 ms gap: a state, then none for 78 ms: unasked
     timing.state_sent(255 * MS)
