@@ -1165,13 +1165,18 @@ class VehicleAgent:
         if self._handover is None or self._handover.done():
             self._handover = asyncio.create_task(hand_over(), name=f"{self.name}-hand-over")
 
-    def _finish(self, ending: Ending, reason: str, release: bool = False) -> None:
+    def _finish(
+        self, ending: Ending, reason: str, release: bool = False, ticks_first: bool = True
+    ) -> None:
+        """``ticks_first=False`` after a disarm just sent (a kill, a refused take-off):
+        this vehicle's own tick must not send it a setpoint after that."""
         if self.phase in (Phase.IDLE, Phase.RELEASED) and self.flight is None and self.ending:
             return  # finished already
-        # a fleet's flights end together, each closing its log (~1 ms): the ticks due
-        # meanwhile go first, on the state before this end (Ticker.run_due; from within a
-        # tick it runs nothing)
-        self.ticker.run_due()
+        if ticks_first:
+            # a fleet's flights end together, each closing its log (~1 ms): the ticks due
+            # meanwhile go first, on the state before this end (Ticker.run_due; from
+            # within a tick it runs nothing)
+            self.ticker.run_due()
         if self.ending is None or ending in (
             Ending.KILLED,
             Ending.LINK_LOST,
@@ -1341,7 +1346,7 @@ class VehicleAgent:
             if self.phase in (Phase.PRESTREAM, Phase.SPOOL_UP):
                 if self.armed:  # never leave it armed on the ground after a refusal
                     self.commander.send_now(procedures.DISARM)
-                self._finish(Ending.REFUSED, str(error) or "cancelled")
+                self._finish(Ending.REFUSED, str(error) or "cancelled", ticks_first=False)
             elif self.phase == Phase.IDLE and self.ending is None:
                 self.ending, self.ending_reason = Ending.REFUSED, str(error) or "cancelled"
                 self._end_flight_log()
@@ -1630,7 +1635,7 @@ class VehicleAgent:
         """Forced disarm at once (MAV_CMD_COMPONENT_ARM_DISARM, param2 = 21196)."""
         # sent before the flight log is closed (file I/O), then resent until it shows
         self.commander.send_now(procedures.FORCED_DISARM)
-        self._finish(Ending.KILLED, "kill: forced disarm", release=True)
+        self._finish(Ending.KILLED, "kill: forced disarm", release=True, ticks_first=False)
         await procedures.force_disarm(self.commander, self.telemetry)
         self._set_phase(Phase.IDLE)
 

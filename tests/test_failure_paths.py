@@ -167,6 +167,55 @@ def test_a_kill_during_the_take_off_is_not_undone(tmp_path):
     assert all(r["armed"] == "0" for r in emulator.truth)
 
 
+def test_a_kill_sends_its_vehicle_no_setpoint_after_the_forced_disarm(tmp_path):
+    """A kill when the vehicle's tick is due (its sample just in): the forced disarm goes
+    out and no setpoint after it. A flight's end runs the ticks due first
+    (``Ticker.run_due``), but a kill's must not: its own tick would have sent one more
+    setpoint after the disarm."""
+    emulator = Emulator(tmp_path, "alpha")
+    wire: list[str] = []
+
+    async def run():
+        config = parse_config(
+            f'vehicles: [{{name: alpha, connect: "udpin:127.0.0.1:{emulator.port}"}}]\n'
+        )
+        agent = VehicleAgent(config.vehicles[0], config, None)  # the wall clock's ticker
+        await _connected(agent)
+        try:
+            takeoff = asyncio.create_task(agent.takeoff(1.0))
+            await wait_until(lambda: agent.phase == Phase.PRESTREAM, 20, "the pre-stream")
+            send_now, setpoint = agent.commander.send_now, agent.link.attitude_target
+
+            def command(spec):
+                wire.append(spec.name)
+                return send_now(spec)
+
+            def attitude_target(*args):
+                wire.append("setpoint")
+                return setpoint(*args)
+
+            agent.commander.send_now, agent.link.attitude_target = command, attitude_target
+            loop = asyncio.get_running_loop()
+            slot = agent.ticker.slots[id(agent)]
+            slot.deadline_s = slot.answer_at = loop.time()  # due (sample or not), not yet run
+            agent.ticker._schedule(loop.time())
+            await agent.kill()  # no turn of the loop before its disarm and flight's end
+            with pytest.raises(FlightRefused):
+                await takeoff
+            await asyncio.sleep(0.5)
+        finally:
+            await agent.stop()
+        return agent
+
+    try:
+        agent = asyncio.run(asyncio.wait_for(run(), 90))
+    finally:
+        emulator.stop()
+    assert agent.ending == Ending.KILLED
+    assert "KILL" in wire, wire
+    assert "setpoint" not in wire[wire.index("KILL") :], wire
+
+
 def test_a_mission_waiting_on_a_crashed_loop_ends(tmp_path, monkeypatch):
     """A mission in flight when the tick loop dies: its wait ends with the flight (the
     waits are woken by the ticks, and the flight's end wakes them too) — not after the
