@@ -34,6 +34,15 @@ async def _connected(agent: VehicleAgent) -> None:
     )
 
 
+def _flown(emulator: Emulator, run) -> VehicleAgent:
+    """``run()``'s agent, within 90 s; the emulator stopped after it whatever happened
+    (also when the flight's assertions fail: no emulator left behind)."""
+    try:
+        return asyncio.run(asyncio.wait_for(run(), 90))
+    finally:
+        emulator.stop()
+
+
 def _broken(*args, **kwargs):
     raise RuntimeError("a bug in the core")
 
@@ -159,10 +168,7 @@ def test_a_kill_during_the_take_off_is_not_undone(tmp_path):
             await agent.stop()
         return agent
 
-    try:
-        agent = asyncio.run(asyncio.wait_for(run(), 90))
-    finally:
-        emulator.stop()  # also when the flight's assertions fail: no emulator left behind
+    agent = _flown(emulator, run)
     assert agent.ending == Ending.KILLED
     assert all(r["armed"] == "0" for r in emulator.truth)
 
@@ -207,10 +213,7 @@ def test_a_kill_sends_its_vehicle_no_setpoint_after_the_forced_disarm(tmp_path):
             await agent.stop()
         return agent
 
-    try:
-        agent = asyncio.run(asyncio.wait_for(run(), 90))
-    finally:
-        emulator.stop()
+    agent = _flown(emulator, run)
     assert agent.ending == Ending.KILLED
     assert "KILL" in wire, wire
     assert "setpoint" not in wire[wire.index("KILL") :], wire
@@ -237,8 +240,5 @@ def test_a_mission_waiting_on_a_crashed_loop_ends(tmp_path, monkeypatch):
             await agent.stop()
         return agent
 
-    try:
-        agent = asyncio.run(asyncio.wait_for(run(), 90))
-    finally:
-        emulator.stop()
+    agent = _flown(emulator, run)
     assert agent.ending == Ending.FAILED
