@@ -19,9 +19,9 @@ from madrc_offboard.mission import parse_mission
 from madrc_offboard.vehicle import Ending, FlightRefused, Phase, VehicleAgent
 
 
-def _agent(emulator: Emulator) -> VehicleAgent:
+def _agent(emulator: Emulator, clock: str = "vehicle") -> VehicleAgent:
     config = parse_config(
-        "service: {clock: vehicle}\n"
+        f"service: {{clock: {clock}}}\n"
         f'vehicles: [{{name: alpha, connect: "udpin:127.0.0.1:{emulator.port}"}}]\n'
     )
     return VehicleAgent(config.vehicles[0], config, None)
@@ -182,10 +182,7 @@ def test_a_kill_sends_its_vehicle_no_setpoint_after_the_forced_disarm(tmp_path):
     wire: list[str] = []
 
     async def run():
-        config = parse_config(
-            f'vehicles: [{{name: alpha, connect: "udpin:127.0.0.1:{emulator.port}"}}]\n'
-        )
-        agent = VehicleAgent(config.vehicles[0], config, None)  # the wall clock's ticker
+        agent = _agent(emulator, clock="realtime")  # ticked by the real-time ticker
         await _connected(agent)
         try:
             takeoff = asyncio.create_task(agent.takeoff(1.0))
