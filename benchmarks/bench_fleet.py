@@ -250,6 +250,8 @@ def fly(
     emulator_priority: int = 0,
 ) -> dict:
     keep = os.environ.get("BENCH_FLEET_KEEP")  # a directory to keep the logs in
+    if keep:
+        Path(keep).mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(prefix="bench-fleet-", dir=keep) as tmp:
         if keep:
             tmp = Path(keep) / f"M{vehicles}"

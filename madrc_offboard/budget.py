@@ -327,7 +327,7 @@ class TickBudget:
         """Refuse (FlightRefused) ``more`` take-offs beside ``committed`` vehicles, of
         ``on_the_ground`` vehicles on the ground (the ``more`` among them)."""
         if self.overrun:
-            raise FlightRefused(self._overrun_reason())
+            raise FlightRefused(self.overrun_reason())
         leaving = min(more / on_the_ground, 1.0) if on_the_ground else 0.0
         load = self.projected_load(committed + more, leaving)
         if load > self.budget:
@@ -386,9 +386,9 @@ class TickBudget:
 
     def check_mission(self) -> None:
         if self.overrun:
-            raise FlightRefused(self._overrun_reason())
+            raise FlightRefused(self.overrun_reason())
 
-    def _overrun_reason(self) -> str:
+    def overrun_reason(self) -> str:
         cause = (
             f"; its ticks are late with {self.spare_cores:.2f} cores idle on the machine"
             if self.cause == "late" and self.spare_cores is not None

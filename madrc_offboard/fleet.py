@@ -227,7 +227,13 @@ class Fleet:
                 log.error("tick_overrun_landing", vehicle=newest.name, **verdict.fields)
                 if newest.mission_active:
                     newest.stop_mission()
-                self._spawn(newest, newest.land())
+                self._spawn(
+                    newest,
+                    newest.land(
+                        reason=f"landed by the tick budget, the newest first: "
+                        f"{self.budget.overrun_reason()}"
+                    ),
+                )
 
     async def _first_machine_measurement(self) -> None:
         """Before the budget's first second, the machine's idle CPU and the vehicles on
@@ -342,7 +348,7 @@ class Fleet:
                         raise FlightRefused(f"{agent.name}: not in the air ({agent.phase})")
                 if not dry_run:
                     for agent in targets:
-                        self._spawn(agent, agent.land())
+                        self._spawn(agent, agent.land(reason="asked to land"))
                 return {"ok": True, "landing": [a.name for a in targets]}
         except (FlightRefused, ConfigError) as error:
             return {"ok": False, "error": str(error)}

@@ -219,6 +219,7 @@ class VehicleAgent:
         self.flying_since_s: float | None = None
         self.ending: Ending | None = None
         self.ending_reason = ""
+        self.landing_reason = ""  # why the landing flying now began, if it was not asked
         # a take-off accepted and not yet streaming: (altitude_m, its step), for status —
         # the phase is still idle, and under load this lasted 12 s (docs/fleet.md)
         self.preparing: tuple[float, str] | None = None
@@ -1445,9 +1446,18 @@ class VehicleAgent:
         if self.guard_holding:
             await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
-            raise FlightRefused(f"{self.name}: take-off ended: {self.ending_reason}")
+            raise FlightRefused(f"{self.name}: take-off ended: {self._why_not_flying()}")
         self.steady_effectiveness = float(self.state.thrust_effectiveness[0])
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
+
+    def _why_not_flying(self) -> str:
+        """Why a take-off climb or a mission ended without its end: the flight's, or a landing
+        begun meanwhile (the operator's, the tick budget's: an empty reason said nothing)."""
+        if self.ending_reason:
+            return self.ending_reason
+        if self.phase in (Phase.LANDING, Phase.TOUCHDOWN):
+            return f"landing ({self.landing_reason})" if self.landing_reason else "landing"
+        return str(self.phase)
 
     def check_mission_start(self, mission: Mission) -> None:
         """FlightRefused, with the reason, when ``mission`` cannot start now; else nothing
@@ -1495,7 +1505,7 @@ class VehicleAgent:
         elif self.guard_holding:  # landed by the guard, whether the mission lands or not
             await self._land_after_guard("mission")
         elif self.phase not in (Phase.FLYING,):
-            raise FlightRefused(f"{self.name}: mission ended: {self.ending_reason}")
+            raise FlightRefused(f"{self.name}: mission ended: {self._why_not_flying()}")
 
     def stop_mission(self) -> None:
         if not self.airborne:
@@ -1524,10 +1534,13 @@ class VehicleAgent:
             self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
         )
         self.watch = replace(self.watch, touchdown_since_s=None)
+        self.landing_reason = fields.get("reason", "")
         self._set_phase(Phase.LANDING, **fields)
 
-    async def land(self) -> None:
-        """Land with our controller, detect touchdown, disarm; returns on the ground."""
+    async def land(self, reason: str = "") -> None:
+        """Land with our controller, detect touchdown, disarm; returns on the ground.
+        ``reason``: why, if not asked (the landing's phase event, and the error of a
+        take-off it ends)."""
         if self.phase == Phase.STALE_HOLD:
             # no position to land on: the landing begins once it is back (``_resume``), and
             # the autopilot's own landing takes over if it is not (stale_land_s)
@@ -1543,7 +1556,7 @@ class VehicleAgent:
             )
         if self.phase == Phase.FLYING:
             self.mission_active = False
-            self._begin_landing()
+            self._begin_landing(**({"reason": reason} if reason else {}))
         await self.until_landed()
 
     async def land_within(self, bound_s: float) -> None:

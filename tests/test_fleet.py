@@ -398,6 +398,13 @@ def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
     assert any(e["event"] == "tick_overrun" for e in events)
     shed = next(e for e in events if e["event"] == "tick_overrun_landing")
     assert shed["vehicle"] == "v1" and shed["budget"] == 0.05 and shed["load"] > 0.05
+    landing = next(e for e in events if e["event"] == "phase" and e["phase"] == "landing")
+    assert landing["reason"].startswith(
+        "landed by the tick budget, the newest first: the daemon is overrun ("
+    ), landing
+    # shed in its climb, its take-off fails saying so (before: "take-off ended: ")
+    for failed in (e for e in events if e["event"] == "request_failed"):
+        assert failed["error"].startswith("v1: take-off ended: landing (landed by the tick")
     assert ending == "LANDED", ending
     assert fleet.truth(0)[-1]["armed"] == "0" and float(fleet.truth(0)[-1]["down_m"]) == 0.0
     assert all(r["armed"] == "0" for r in fleet.truth(1))

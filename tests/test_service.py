@@ -120,6 +120,37 @@ def test_two_vehicles_in_one_daemon(tmp_path, vehicles):
     assert _on_ground_disarmed(alpha.truth) and _on_ground_disarmed(bravo.truth)
 
 
+def test_a_landing_asked_in_the_take_off_climb_ends_the_take_off_saying_why(tmp_path, vehicles):
+    """`land` while the take-off still climbs: the vehicle lands, and the take-off (its
+    request, run on in the daemon) fails naming the landing. Before, its error was
+    "take-off ended: " with nothing after it (the flight had not ended: it was landing),
+    as when the tick budget landed the newest take-off of a fleet."""
+    alpha = vehicles("alpha")
+    daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
+    try:
+        daemon.wait(lambda: daemon.vehicle("alpha")["link"] == "up", 20)
+        assert daemon.cli("takeoff", "--alt", "4.0").returncode == 0
+        daemon.wait(  # 0.5 m/s: the climb to 4 m takes 8 s of the vehicle's time
+            lambda: (
+                daemon.vehicle("alpha")["phase"] == "flying"
+                and daemon.vehicle("alpha")["position_ned_m"][2] < -0.3
+            ),
+            60,
+            "climbing",
+        )
+        assert daemon.cli("land").returncode == 0
+        daemon.wait_phase("alpha", "idle", 60)
+    finally:
+        assert daemon.stop() == 0
+    assert _on_ground_disarmed(alpha.truth)
+    assert min(float(r["down_m"]) for r in alpha.truth) > -3.0  # landed before its hover
+    events = daemon.events()
+    landing = next(e for e in events if e.get("event") == "phase" and e["phase"] == "landing")
+    assert landing["reason"] == "asked to land", landing
+    failed = [e for e in events if e.get("event") == "request_failed"]
+    assert [e["error"] for e in failed] == ["alpha: take-off ended: landing (asked to land)"]
+
+
 def test_sigterm_lands_then_exits(tmp_path, vehicles):
     alpha = vehicles("alpha")
     daemon = Daemon(tmp_path, {"alpha": alpha.port}).start()
