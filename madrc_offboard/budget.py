@@ -54,6 +54,12 @@ from dataclasses import dataclass, field
 from .commands import FlightRefused
 
 PRIOR_TICK_S = 0.0004  # CPU per flying vehicle-tick before any is measured: decode, tick, log
+# control.one.step of a hovering vehicle, warm, on the machine and in the hour whose
+# flying ticks PRIOR_TICK_S covers (benchmarks/bench_tick.py: 33.8 µs; ticks 0.21-0.31 ms)
+NOMINAL_STEP_S = 35e-6
+MAX_PRIOR_SCALE = (
+    3.0  # the slowest hour seen ran it at 2x: past 3x, a calibration held off its core
+)
 MIN_TICK_S = 0.00002  # the learnt cost's floor: what a tick cannot cost less than
 LEARNED_AFTER_S = 3  # seconds with vehicles flying before their measured cost counts
 SMOOTHING = 0.3  # of each second's figures into the running ones
@@ -74,6 +80,19 @@ BURST_SHARE = 0.8
 ANSWER_QUANTILE = 0.99  # of a second's batches' answer times: the one a take-off is judged on
 
 
+def prior_tick_s(step_s: float | None) -> float:
+    """The cost of a flying vehicle-tick before any is measured: PRIOR_TICK_S, scaled by
+    how much slower than NOMINAL_STEP_S this machine ran the core's float step when the
+    worker started (``step_s``, s; None: not measured), never below PRIOR_TICK_S. A
+    flying tick costs about ten such steps whatever the hour (0.21-0.31 ms against
+    34 µs; 0.65 ms against 68 µs in a slow hour), and take-offs asked together are
+    judged on the prior alone: at the bare 0.40 ms, in that slow hour, 15 of 50 were
+    accepted on two workers, their ticks went late, and two were landed again."""
+    if step_s is None or not math.isfinite(step_s) or step_s <= 0.0:
+        return PRIOR_TICK_S
+    return PRIOR_TICK_S * min(max(step_s / NOMINAL_STEP_S, 1.0), MAX_PRIOR_SCALE)
+
+
 @dataclass(frozen=True)
 class Verdict:
     transient: bool = False  # this second was an overrun
@@ -82,7 +101,10 @@ class Verdict:
 
 
 class TickBudget:
-    def __init__(self, service, rate_hz: float, workers: int = 1) -> None:
+    def __init__(
+        self, service, rate_hz: float, workers: int = 1, step_s: float | None = None
+    ) -> None:
+        """``step_s``: the core's float step on this machine (``prior_tick_s``)."""
         self.budget = service.tick_budget  # share of one core
         self.late_s = service.tick_late_ms / 1000.0
         self.rate_hz = rate_hz
@@ -100,7 +122,8 @@ class TickBudget:
         self.idle_load: float | None = None  # with no vehicle committed, less the ground's
         self.ground_load: float | None = None  # the vehicles on the ground's, smoothed
         self.watch_load = 0.0  # … of it, their watch's (run after a batch's setpoints)
-        self.tick_s = PRIOR_TICK_S
+        self.step_s = step_s
+        self.tick_s = prior_tick_s(step_s)
         self.flying_for = 0
         self.shed = 0  # vehicles landed for it (counted by the caller)
         self.sustained = False  # a sustained overrun, not yet recovered from
@@ -408,6 +431,8 @@ class TickBudget:
             "ground_load": None if self.ground_load is None else round(self.ground_load, 3),
             "watch_load": round(self.watch_load, 3),
             "tick_ms": round(1000 * self.tick_s, 3),
+            "tick_learned": self.learned,
+            "step_us": None if self.step_s is None else round(1e6 * self.step_s, 1),
             "capacity": self.capacity(),
             "answer_ms": None if self.answer_s is None else round(1000 * self.answer_s, 3),
             "overruns": self.overruns,

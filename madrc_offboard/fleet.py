@@ -16,11 +16,13 @@ import math
 import time
 from pathlib import Path
 
+import numpy as np
 import structlog
 
 from . import scheduling
 from .budget import SETTLE_S, TickBudget
 from .config import Config, VehicleLinkConfig
+from .control import core, one
 from .errors import ConfigError
 from .flight_report import percentiles
 from .mission import mission_from_json
@@ -47,6 +49,28 @@ def machine_cpu() -> tuple[int, int, int] | None:
     fields = [int(v) for v in lines[0].split()[1:9]]  # user … steal (guest is in user)
     cpus = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
     return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
+
+
+def float_step_s(params, runs: int = 5, steps: int = 20) -> float | None:
+    """This machine's ``control.one.step`` for a vehicle hovering, warm: the best of
+    ``runs`` runs of ``steps`` (s a step; a run held off its core counts for nothing);
+    None where the parameters do not step on floats. The tick budget's prior
+    (``budget.prior_tick_s``): 2-3 ms of work as a worker starts."""
+    gains = one.gains(params)
+    if gains is None:
+        return None
+    position = np.array([[0.0, 0.0, -1.0]])
+    state = core.initial_state(params, position)
+    reference = core.Reference(position, np.zeros(1), np.zeros((1, 3)), np.zeros((1, 3)))
+    measurement = core.Measurement(position, np.ones(1, bool), np.zeros((1, 3)))
+    one.step(params, gains, state, reference, measurement)  # its first call's costs
+    best = math.inf
+    for _ in range(runs):
+        started = time.perf_counter()
+        for _ in range(steps):
+            one.step(params, gains, state, reference, measurement)
+        best = min(best, (time.perf_counter() - started) / steps)
+    return best
 
 
 def spare_cores(before, after) -> float | None:
@@ -90,7 +114,9 @@ class Fleet:
         }
         for agent in self.agents.values():
             agent.on_tick = on_tick
-        self.budget = TickBudget(config.service, config.controller.rate_hz, workers)
+        self.budget = TickBudget(
+            config.service, config.controller.rate_hz, workers, float_step_s(shared.base)
+        )
         self.ticker.on_batch = self.budget.batch
         self.ticker.late_s = config.service.tick_late_ms / 1000.0
         self.stopping = False

@@ -7,12 +7,15 @@ import pytest
 from madrc_offboard.budget import (
     BURST_SHARE,
     MACHINE_SHARE,
+    MAX_PRIOR_SCALE,
     MIN_TICK_S,
+    NOMINAL_STEP_S,
     PRIOR_TICK_S,
     RECOVERED_S,
     SUSTAINED_S,
     WARMUP_S,
     TickBudget,
+    prior_tick_s,
 )
 from madrc_offboard.commands import FlightRefused
 from madrc_offboard.config import parse_config
@@ -49,6 +52,35 @@ def test_a_takeoff_is_refused_past_the_budget_with_the_figures():
     budget.check_takeoff(fits - 1, 1)
     with pytest.raises(FlightRefused, match=r"cannot serve \d+ vehicles at 50 Hz.*before any"):
         budget.check_takeoff(fits, 1)
+
+
+def test_the_prior_follows_the_machines_speed_and_never_drops_below_its_floor():
+    """A machine that runs the core's float step twice as slowly as NOMINAL_STEP_S is
+    judged at twice the prior before any tick is measured; a faster one, or none measured,
+    at the prior; a calibration held off its core (100×) at MAX_PRIOR_SCALE of it."""
+    assert prior_tick_s(2 * NOMINAL_STEP_S) == pytest.approx(2 * PRIOR_TICK_S)
+    assert prior_tick_s(0.5 * NOMINAL_STEP_S) == PRIOR_TICK_S
+    assert prior_tick_s(100 * NOMINAL_STEP_S) == pytest.approx(MAX_PRIOR_SCALE * PRIOR_TICK_S)
+    for unmeasured in (None, math.nan, math.inf, 0.0, -1.0):
+        assert prior_tick_s(unmeasured) == PRIOR_TICK_S, unmeasured
+
+
+def test_a_slow_machine_takes_fewer_takeoffs_before_any_tick_is_measured():
+    """Take-offs asked together are judged on the prior: on a machine stepping at twice
+    NOMINAL_STEP_S, half as many fit the burst (the slow hour: 15 of 50 accepted at the
+    bare prior on two workers, their ticks late, two landed again)."""
+    config = parse_config("service: {tick_late_ms: 5}\n")
+    fast = TickBudget(config.service, 50.0, step_s=NOMINAL_STEP_S)
+    slow = TickBudget(config.service, 50.0, step_s=2 * NOMINAL_STEP_S)
+    for budget in (fast, slow):
+        _seconds(budget, 5, 0.0, 0)
+    assert fast.capacity() == int(BURST_SHARE * 0.005 / PRIOR_TICK_S + 1e-9) == 10
+    assert slow.capacity() == 5
+    slow.check_takeoff(4, 1)
+    with pytest.raises(FlightRefused, match=r"0\.80 ms a tick each, before any is measured"):
+        slow.check_takeoff(5, 1)
+    figures = slow.figures()
+    assert figures["step_us"] == pytest.approx(70.0) and not figures["tick_learned"]
 
 
 def test_the_cost_is_learnt_from_the_load_above_idle():

@@ -11,9 +11,11 @@ import subprocess
 import time
 
 import numpy as np
+import pytest
 from flights import EXECUTABLE, read_csv
 from services import Daemon
 
+from madrc_offboard.budget import prior_tick_s
 from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
@@ -347,6 +349,7 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
     idle load's share of a period), three are not."""
     fleet = Fleet(tmp_path, 3, service="workers: 1, tick_late_ms: 1.4").start()
     try:
+        before = fleet.daemon.status()["service"]["workers"][0]
         refused = fleet.daemon.cli("takeoff", "--alt", "1.0")
         status = fleet.status()
         one = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
@@ -360,6 +363,12 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
     assert answers and int(answers[1]) < 3, refused.stderr
     assert all(v["phase"] == "idle" for v in status)
     assert one["ok"], one
+    # judged on the prior, as the worker measured this machine's float step at its start
+    assert before["step_us"] > 0 and not before["tick_learned"], before
+    prior_ms = 1000 * prior_tick_s(before["step_us"] / 1e6)
+    assert before["tick_ms"] == pytest.approx(prior_ms, rel=0.01), before
+    said = re.search(r"\(([\d.]+) ms a tick each, before any is measured", refused.stderr)
+    assert said and float(said[1]) == pytest.approx(prior_ms, abs=0.006), refused.stderr
 
 
 def test_a_sustained_overrun_lands_the_vehicle_and_stops_new_ones(tmp_path):
