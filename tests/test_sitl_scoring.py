@@ -86,6 +86,16 @@ def test_takeoff_move_and_touchdown(scorer, recording):
     assert disarm == pytest.approx(20.5)
 
 
+def test_a_touchdown_the_position_does_not_show_is_the_land_detectors(scorer, recording):
+    """The autopilot's own "Landing detected" after a time, for a landing its drifted
+    height estimate does not show; none before that time, none without the text."""
+    statustext = recording["statustext"]
+    assert scorer.land_detected_after(statustext, 5.0) == pytest.approx(19.6)
+    assert scorer.land_detected_after(statustext, 19.6) is None
+    silent = {"arrival_s": np.array([19.5]), "text": np.array(["Disarming denied: not landed"])}
+    assert scorer.land_detected_after(silent, 5.0) is None
+
+
 def test_refused_disarms_and_heading(scorer, recording):
     refused = scorer.refused_disarms(recording["statustext"], recording["acks"])
     assert refused["statustext"] == 1 and refused["acks_seen"] == 1

@@ -176,6 +176,22 @@ def first_disarm_after(heartbeat: dict, after_s: float) -> float | None:
     return None
 
 
+# the autopilot's own land detector, in its words (PX4's commander)
+LAND_DETECTED_TEXTS = ("landing detected",)
+
+
+def land_detected_after(statustext: dict, after_s: float) -> float | None:
+    """Arrival (s) of the first STATUSTEXT after ``after_s`` in which the autopilot says
+    its land detector found the ground (LAND_DETECTED_TEXTS), or None. Where the
+    autopilot's height estimate has drifted, its position stream shows no touchdown
+    though the vehicle is down: PX4 SIH's stale scenario disarmed "by landing" with its
+    estimate still 0.77 m above the ground it took off from."""
+    for t, text in zip(statustext.get("arrival_s", []), statustext.get("text", []), strict=True):
+        if float(t) > after_s and any(w in str(text).lower() for w in LAND_DETECTED_TEXTS):
+            return float(t)
+    return None
+
+
 def refused_disarms(statustext: dict, acks: dict | None = None) -> dict:
     """STATUSTEXTs that refuse a disarm ("Disarm…denied", "…not landed"), and the
     COMMAND_ACKs of MAV_CMD_COMPONENT_ARM_DISARM (400) refused that this link saw."""
