@@ -137,6 +137,13 @@ class TickBudget:
         self.answer_s: float | None = None
         self.answer_vehicles = 0
 
+    def calibrate(self, step_s: float | None) -> None:
+        """The core's float step on this machine, timed again: the prior follows it until a
+        tick is learnt (``prior_tick_s``)."""
+        self.step_s = step_s
+        if not self.learned:
+            self.tick_s = prior_tick_s(step_s)
+
     def batch(self, ticks: int, core_ticks: int, late: int, answer_s: float | None = None) -> None:
         """A batch of ``ticks``, ``core_ticks`` of them of vehicles we fly, ``late`` of
         them late; ``answer_s``: when the last of its vehicles we fly was answered, after

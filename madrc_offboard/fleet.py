@@ -51,6 +51,9 @@ def machine_cpu() -> tuple[int, int, int] | None:
     return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
 
 
+RECALIBRATE_S = 10.0  # the prior's step, timed again at a take-off at most this often
+
+
 def float_step_s(params, runs: int = 5, steps: int = 20) -> float | None:
     """This machine's ``control.one.step`` for a vehicle hovering, warm: the best of
     ``runs`` runs of ``steps`` (s a step; a run held off its core counts for nothing);
@@ -114,6 +117,8 @@ class Fleet:
         }
         for agent in self.agents.values():
             agent.on_tick = on_tick
+        self._base_params = shared.base
+        self._calibrated_at = time.monotonic()
         self.budget = TickBudget(
             config.service, config.controller.rate_hz, workers, float_step_s(shared.base)
         )
@@ -200,6 +205,18 @@ class Fleet:
         return [
             a for a in self.agents.values() if a.phase not in NOT_OURS or a.name in self._taking_off
         ]
+
+    def _calibrate_prior(self) -> None:
+        """A take-off judged on the prior is judged on this machine's speed now: the
+        core's float step timed again (2-8 ms of work), at most once in RECALIBRATE_S,
+        while no tick is learnt yet and the worker flies nothing (the timing holds its
+        loop: no vehicle of its own waits on it). A daemon started at boot timed it
+        beside everything else starting."""
+        now = time.monotonic()
+        if self.budget.learned or now - self._calibrated_at < RECALIBRATE_S or self._committed():
+            return
+        self._calibrated_at = now
+        self.budget.calibrate(float_step_s(self._base_params))
 
     def _ground_spent_s(self, before: dict) -> tuple[float, float]:
         """The time spent on the vehicles on the ground since ``before`` was last updated
@@ -327,6 +344,7 @@ class Fleet:
                 unmeasured = self.budget.spare_cores is None or self.budget.ground_load is None
                 if unmeasured and self._budget_task is not None:
                     await self._first_machine_measurement()
+                self._calibrate_prior()
                 committed = len(self._committed())
                 self.budget.check_takeoff(committed, len(targets), len(self.agents) - committed)
                 if any(agent.name in self._taking_off for agent in targets):

@@ -81,6 +81,18 @@ def test_a_slow_machine_takes_fewer_takeoffs_before_any_tick_is_measured():
         slow.check_takeoff(5, 1)
     figures = slow.figures()
     assert figures["step_us"] == pytest.approx(70.0) and not figures["tick_learned"]
+    slow.calibrate(NOMINAL_STEP_S)  # timed again at a take-off: the machine is fast now
+    assert slow.capacity() == 10 and slow.figures()["step_us"] == pytest.approx(35.0)
+
+
+def test_a_tick_learnt_is_not_replaced_by_a_calibration():
+    budget = _budget(0.8)
+    _seconds(budget, 5, 0.02, 0)
+    _seconds(budget, 30, 0.02 + 10 * 50 * 0.001, 10)  # 10 vehicles at 1 ms a tick
+    budget.calibrate(3 * NOMINAL_STEP_S)
+    figures = budget.figures()
+    assert figures["tick_learned"] and figures["tick_ms"] == pytest.approx(1.0, rel=0.05)
+    assert figures["step_us"] == pytest.approx(105.0)
 
 
 def test_the_cost_is_learnt_from_the_load_above_idle():

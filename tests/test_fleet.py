@@ -15,7 +15,10 @@ import pytest
 from flights import EXECUTABLE, read_csv
 from services import Daemon
 
+from madrc_offboard import budget
+from madrc_offboard import fleet as fleet_module
 from madrc_offboard.budget import prior_tick_s
+from madrc_offboard.config import parse_config
 from madrc_offboard.demo import free_udp_ports
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
@@ -485,3 +488,31 @@ def test_a_worker_killed_in_real_time_leaves_the_other_workers_vehicle_flying(tm
     assert v1[-1]["armed"] == "0" and float(v1[-1]["down_m"]) == 0.0
     died = next(e for e in fleet.daemon.events() if e["event"] == "worker_died")
     assert died["worker"] == 0 and died["died"] == "killed by signal 9"
+
+
+def test_a_takeoff_times_the_machine_again_while_nothing_flies(tmp_path, monkeypatch):
+    """The fleet's shell (no link opened): a take-off judged on the prior times the
+    core's float step again, at most once in RECALIBRATE_S, and not while a vehicle of
+    the worker flies (the timing holds its loop) nor once a tick is learnt."""
+    config = parse_config('vehicles: [{name: alpha, connect: "udpin:127.0.0.1:14999"}]\n')
+    timed = []
+    monkeypatch.setattr(
+        fleet_module, "float_step_s", lambda params: timed.append(1) or 2 * budget.NOMINAL_STEP_S
+    )
+    clock = [1000.0]
+    monkeypatch.setattr(fleet_module.time, "monotonic", lambda: clock[0])
+    fleet = fleet_module.Fleet([(0, config.vehicles[0])], config, tmp_path)
+    assert len(timed) == 1 and fleet.budget.tick_s == pytest.approx(2 * budget.PRIOR_TICK_S)
+    fleet._calibrate_prior()  # within RECALIBRATE_S of the last timing
+    assert len(timed) == 1
+    clock[0] += fleet_module.RECALIBRATE_S
+    monkeypatch.setattr(fleet, "_committed", lambda: [fleet.agents["alpha"]])
+    fleet._calibrate_prior()  # one flies
+    assert len(timed) == 1
+    monkeypatch.setattr(fleet, "_committed", lambda: [])
+    fleet._calibrate_prior()
+    assert len(timed) == 2
+    clock[0] += fleet_module.RECALIBRATE_S
+    fleet.budget.learned = True
+    fleet._calibrate_prior()
+    assert len(timed) == 2
