@@ -47,6 +47,7 @@ import numpy as np
 
 from madrc_offboard import control_socket, scheduling
 from madrc_offboard.demo import free_udp_ports
+from madrc_offboard.fleet import cpu_jiffies
 from madrc_offboard.flight_report import score_move
 from madrc_offboard.mission import load_mission, mission_to_json
 
@@ -69,10 +70,8 @@ def _cpu_s(pids: list[int]) -> float:
 
 def _steal_s() -> float:
     """The CPU time the hypervisor took from this VM, all CPUs (/proc/stat's steal)."""
-    try:
-        return int(Path("/proc/stat").read_text().split()[8]) / TICKS_PER_S
-    except (OSError, IndexError, ValueError):
-        return float("nan")
+    read = cpu_jiffies()
+    return float("nan") if read is None else read[0][7] / TICKS_PER_S
 
 
 def _children(pid: int) -> list[int]:

@@ -37,17 +37,28 @@ BUDGET_EVERY_S = 1.0
 FIRST_MEASUREMENT_S = 0.25
 
 
-def machine_cpu() -> tuple[int, int, int] | None:
-    """/proc/stat's idle and total jiffies over all CPUs, and how many CPUs; None where
-    there is no /proc. A niced process's CPU is not counted as idle: an emulator under
-    ``nice`` is still a fleet that must keep its real time."""
+def cpu_jiffies() -> tuple[list[int], int] | None:
+    """/proc/stat's first line, all CPUs: user, nice, system, idle, iowait, irq,
+    softirq, steal (jiffies; guest is in user), and how many CPUs; None where there is
+    no /proc."""
     try:
         with open("/proc/stat") as stat:
             lines = stat.read().splitlines()
     except OSError:
         return None
-    fields = [int(v) for v in lines[0].split()[1:9]]  # user … steal (guest is in user)
+    fields = [int(v) for v in lines[0].split()[1:9]]
     cpus = sum(1 for line in lines if line.startswith("cpu") and line[3:4].isdigit())
+    return fields, cpus
+
+
+def machine_cpu() -> tuple[int, int, int] | None:
+    """/proc/stat's idle and total jiffies over all CPUs, and how many CPUs; None where
+    there is no /proc. A niced process's CPU is not counted as idle: an emulator under
+    ``nice`` is still a fleet that must keep its real time."""
+    read = cpu_jiffies()
+    if read is None:
+        return None
+    fields, cpus = read
     return fields[3] + fields[4], sum(fields), cpus  # idle + iowait
 
 
