@@ -57,9 +57,8 @@ PRIOR_TICK_S = 0.0004  # CPU per flying vehicle-tick before any is measured: dec
 # control.one.step of a hovering vehicle, warm, on the machine and in the hour whose
 # flying ticks PRIOR_TICK_S covers (benchmarks/bench_tick.py: 33.8 µs; ticks 0.21-0.31 ms)
 NOMINAL_STEP_S = 35e-6
-MAX_PRIOR_SCALE = (
-    3.0  # the slowest hour seen ran it at 2x: past 3x, a calibration held off its core
-)
+# the slowest hour seen ran that step at 2x: past 3x, a timing held off its core
+MAX_PRIOR_SCALE = 3.0
 MIN_TICK_S = 0.00002  # the learnt cost's floor: what a tick cannot cost less than
 LEARNED_AFTER_S = 3  # seconds with vehicles flying before their measured cost counts
 SMOOTHING = 0.3  # of each second's figures into the running ones
@@ -83,7 +82,8 @@ ANSWER_QUANTILE = 0.99  # of a second's batches' answer times: the one a take-of
 def prior_tick_s(step_s: float | None) -> float:
     """The cost of a flying vehicle-tick before any is measured: PRIOR_TICK_S, scaled by
     how much slower than NOMINAL_STEP_S this machine ran the core's float step when the
-    worker started (``step_s``, s; None: not measured), never below PRIOR_TICK_S. A
+    worker last timed it (``step_s``, s; None: not measured), at most MAX_PRIOR_SCALE
+    times and never below PRIOR_TICK_S. A
     flying tick costs about ten such steps whatever the hour (0.21-0.31 ms against
     34 µs; 0.65 ms against 68 µs in a slow hour), and take-offs asked together are
     judged on the prior alone: at the bare 0.40 ms, in that slow hour, 15 of 50 were

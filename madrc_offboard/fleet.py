@@ -69,7 +69,8 @@ def float_step_s(params, runs: int = 5, steps: int = 20) -> float | None:
     """This machine's ``control.one.step`` for a vehicle hovering, warm: the best of
     ``runs`` runs of ``steps`` (s a step; a run held off its core counts for nothing);
     None where the parameters do not step on floats. The tick budget's prior
-    (``budget.prior_tick_s``): 2-3 ms of work as a worker starts."""
+    (``budget.prior_tick_s``): 3-8 ms of work, as a worker starts and at a take-off
+    (``Fleet._calibrate_prior``)."""
     gains = one.gains(params)
     if gains is None:
         return None
@@ -219,7 +220,7 @@ class Fleet:
 
     def _calibrate_prior(self) -> None:
         """A take-off judged on the prior is judged on this machine's speed now: the
-        core's float step timed again (2-8 ms of work), at most once in RECALIBRATE_S,
+        core's float step timed again (3-8 ms of work), at most once in RECALIBRATE_S,
         while no tick is learnt yet and the worker flies nothing (the timing holds its
         loop: no vehicle of its own waits on it). A daemon started at boot timed it
         beside everything else starting."""

@@ -219,7 +219,7 @@ class VehicleAgent:
         self.flying_since_s: float | None = None
         self.ending: Ending | None = None
         self.ending_reason = ""
-        self.landing_reason = ""  # why the landing flying now began, if it was not asked
+        self.landing_reason = ""  # why the landing under way began, where it was said
         # a take-off accepted and not yet streaming: (altitude_m, its step), for status —
         # the phase is still idle, and under load this lasted 12 s (docs/fleet.md)
         self.preparing: tuple[float, str] | None = None

@@ -528,8 +528,9 @@ def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmwar
     figures["refused_disarms"] = refusals
     down_s = figures.get("touchdown_arrival_s")
     figures["touchdown_seen_by"] = None if down_s is None else "position"
-    if down_s is None:  # the estimate shows none: the autopilot's land detector may
-        down_s = scorer.land_detected_after(load["statustext"], figures["armed_arrival_s"])
+    armed_s = figures.get("armed_arrival_s")
+    if down_s is None and armed_s is not None:  # none in the estimate: the land detector's
+        down_s = scorer.land_detected_after(load["statustext"], armed_s)
         figures["touchdown_seen_by"] = None if down_s is None else "land detector"
     disarm_s = scorer.first_disarm_after(heartbeat, down_s) if down_s is not None else None
     landed = down_s is not None and disarm_s is not None
