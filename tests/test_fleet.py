@@ -352,8 +352,10 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
     idle load's share of a period), three are not."""
     fleet = Fleet(tmp_path, 3, service="workers: 1, tick_late_ms: 1.4").start()
     try:
-        before = fleet.daemon.status()["service"]["workers"][0]
         refused = fleet.daemon.cli("takeoff", "--alt", "1.0")
+        # the worker's figures as the refusal judged them (a take-off may time the step
+        # again: once more than fleet.RECALIBRATE_S after the worker's start)
+        judged = fleet.daemon.status()["service"]["workers"][0]
         status = fleet.status()
         one = fleet.ask({"command": "takeoff", "vehicle": "v1", "altitude_m": 1.0})
     finally:
@@ -366,10 +368,10 @@ def test_takeoffs_that_could_not_be_answered_in_time_are_refused(tmp_path):
     assert answers and int(answers[1]) < 3, refused.stderr
     assert all(v["phase"] == "idle" for v in status)
     assert one["ok"], one
-    # judged on the prior, as the worker measured this machine's float step at its start
-    assert before["step_us"] > 0 and not before["tick_learned"], before
-    prior_ms = 1000 * prior_tick_s(before["step_us"] / 1e6)
-    assert before["tick_ms"] == pytest.approx(prior_ms, rel=0.01), before
+    # judged on the prior, from this machine's float step as the worker timed it
+    assert judged["step_us"] > 0 and not judged["tick_learned"], judged
+    prior_ms = 1000 * prior_tick_s(judged["step_us"] / 1e6)
+    assert judged["tick_ms"] == pytest.approx(prior_ms, rel=0.01), judged
     said = re.search(r"\(([\d.]+) ms a tick each, before any is measured", refused.stderr)
     assert said and float(said[1]) == pytest.approx(prior_ms, abs=0.006), refused.stderr
 
