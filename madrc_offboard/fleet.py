@@ -218,14 +218,15 @@ class Fleet:
             a for a in self.agents.values() if a.phase not in NOT_OURS or a.name in self._taking_off
         ]
 
-    def _calibrate_prior(self) -> None:
+    def _calibrate_prior(self, committed: int) -> None:
         """A take-off judged on the prior is judged on this machine's speed now: the
         core's float step timed again (3-8 ms of work), at most once in RECALIBRATE_S,
         while no tick is learnt yet and the worker flies nothing (the timing holds its
-        loop: no vehicle of its own waits on it). A daemon started at boot timed it
-        beside everything else starting."""
+        loop: no vehicle of its own waits on it; ``committed``: how many it flies or has
+        agreed to fly). A daemon started at boot timed it beside everything else
+        starting."""
         now = time.monotonic()
-        if self.budget.learned or now - self._calibrated_at < RECALIBRATE_S or self._committed():
+        if self.budget.learned or now - self._calibrated_at < RECALIBRATE_S or committed:
             return
         self._calibrated_at = now
         self.budget.calibrate(float_step_s(self._base_params))
@@ -356,8 +357,8 @@ class Fleet:
                 unmeasured = self.budget.spare_cores is None or self.budget.ground_load is None
                 if unmeasured and self._budget_task is not None:
                     await self._first_machine_measurement()
-                self._calibrate_prior()
                 committed = len(self._committed())
+                self._calibrate_prior(committed)
                 self.budget.check_takeoff(committed, len(targets), len(self.agents) - committed)
                 if any(agent.name in self._taking_off for agent in targets):
                     # accepted, and its task not begun (or accepted during the wait above):

@@ -1515,7 +1515,7 @@ class VehicleAgent:
         self.shaper.stop()
         self._event("mission_stopped", was_running=was)
 
-    def _begin_landing(self, **fields) -> None:
+    def _begin_landing(self, reason: str = "") -> None:
         """Brake, then straight down — on into the ground until touchdown is seen, so that
         a height estimate that has drifted (PX4's barometer) still ends in touchdown.
         What the core has learned of the hover thrust (its κ, when it estimates one) is
@@ -1534,8 +1534,8 @@ class VehicleAgent:
             self.ground_down_m + LANDING_BELOW_GROUND_M, self.config.flight.land_speed_m_s
         )
         self.watch = replace(self.watch, touchdown_since_s=None)
-        self.landing_reason = fields.get("reason", "")
-        self._set_phase(Phase.LANDING, **fields)
+        self.landing_reason = reason
+        self._set_phase(Phase.LANDING, **({"reason": reason} if reason else {}))
 
     async def land(self, reason: str = "") -> None:
         """Land with our controller, detect touchdown, disarm; returns on the ground.
@@ -1556,7 +1556,7 @@ class VehicleAgent:
             )
         if self.phase == Phase.FLYING:
             self.mission_active = False
-            self._begin_landing(**({"reason": reason} if reason else {}))
+            self._begin_landing(reason)
         await self.until_landed()
 
     async def land_within(self, bound_s: float) -> None:

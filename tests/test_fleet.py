@@ -505,16 +505,14 @@ def test_a_takeoff_times_the_machine_again_while_nothing_flies(tmp_path, monkeyp
     monkeypatch.setattr(fleet_module.time, "monotonic", lambda: clock[0])
     fleet = fleet_module.Fleet([(0, config.vehicles[0])], config, tmp_path)
     assert len(timed) == 1 and fleet.budget.tick_s == pytest.approx(2 * budget.PRIOR_TICK_S)
-    fleet._calibrate_prior()  # within RECALIBRATE_S of the last timing
+    fleet._calibrate_prior(0)  # within RECALIBRATE_S of the last timing
     assert len(timed) == 1
     clock[0] += fleet_module.RECALIBRATE_S
-    monkeypatch.setattr(fleet, "_committed", lambda: [fleet.agents["alpha"]])
-    fleet._calibrate_prior()  # one flies
+    fleet._calibrate_prior(1)  # one flies
     assert len(timed) == 1
-    monkeypatch.setattr(fleet, "_committed", lambda: [])
-    fleet._calibrate_prior()
+    fleet._calibrate_prior(0)
     assert len(timed) == 2
     clock[0] += fleet_module.RECALIBRATE_S
     fleet.budget.learned = True
-    fleet._calibrate_prior()
+    fleet._calibrate_prior(0)
     assert len(timed) == 2

@@ -526,12 +526,11 @@ def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmwar
     figures = scorer.score_flight(position, heartbeat, TARGET_M, goal, move_s)
     refusals = scorer.refused_disarms(load["statustext"], load["acks"])
     figures["refused_disarms"] = refusals
-    down_s = figures.get("touchdown_arrival_s")
-    figures["touchdown_seen_by"] = None if down_s is None else "position"
+    down_s, seen_by = figures.get("touchdown_arrival_s"), "position"
     armed_s = figures.get("armed_arrival_s")
     if down_s is None and armed_s is not None:  # none in the estimate: the land detector's
-        down_s = scorer.land_detected_after(load["statustext"], armed_s)
-        figures["touchdown_seen_by"] = None if down_s is None else "land detector"
+        down_s, seen_by = scorer.land_detected_after(load["statustext"], armed_s), "land detector"
+    figures["touchdown_seen_by"] = None if down_s is None else seen_by
     disarm_s = scorer.first_disarm_after(heartbeat, down_s) if down_s is not None else None
     landed = down_s is not None and disarm_s is not None
     if landed:
