@@ -535,7 +535,8 @@ class FlightConfig:
     land_detect_s: float = param(
         4.0,
         "s",
-        "after the idle ramp: wait this long for the autopilot's land detector before disarming",
+        "after the idle ramp: wait this long for the autopilot's land detector before disarming "
+        "(ArduPilot: at most 2 s — its detector agrees by then in GUIDED_NOGPS, or never)",
         "issue 7",
         0.0,
         30.0,

@@ -1578,7 +1578,8 @@ class VehicleAgent:
     async def _disarm_after_touchdown(self) -> None:
         """The idle ramp, then the disarm once the autopilot's land detector agrees (see
         ``procedures.disarm_on_ground``). A detector that has not agreed in
-        flight.land_detect_s: the autopilot's own landing mode, on the ground, disarms
+        flight.land_detect_s (or its dialect's shorter bound: ArduPilot's agrees within
+        2 s in GUIDED_NOGPS or not at all): the autopilot's own landing mode, on the ground, disarms
         when it does — a landing all the same, if within DISARM_PATIENCE_S. Refused for
         DISARM_PATIENCE_S, or not disarmed by then: NOT_DISARMED, its landing mode has it.
         Anything else that ends the touchdown (kill, lost link) cancels this; a stalled
@@ -1594,11 +1595,14 @@ class VehicleAgent:
     async def _disarm_steps(self) -> None:
         flight = self.config.flight
         await self._for_control_time(flight.idle_ramp_s)
+        land_detect_s = flight.land_detect_s
+        if self.dialect.land_detect_s is not None:  # it agrees by then, or not in our mode
+            land_detect_s = min(land_detect_s, self.dialect.land_detect_s)
         outcome, refusals = await procedures.disarm_on_ground(
             self.commander,
             self.telemetry,
             lambda: self.clock_s,
-            flight.land_detect_s,
+            land_detect_s,
             DISARM_PATIENCE_S,
             self.log.bind(phase=str(self.phase)),
         )
@@ -1606,9 +1610,9 @@ class VehicleAgent:
         if outcome is procedures.Disarm.NOT_DETECTED:
             # its own landing mode disarms once its detector agrees (ArduPilot's LAND on
             # the ground at once, PX4's AUTO.LAND after "Landing detected")
-            self._event("land_detector_slow", level="warning", waited_s=flight.land_detect_s)
+            self._event("land_detector_slow", level="warning", waited_s=land_detect_s)
             self._autopilot_land()
-            remaining_s = max(DISARM_PATIENCE_S - flight.land_detect_s, 0.0)
+            remaining_s = max(DISARM_PATIENCE_S - land_detect_s, 0.0)
             end_s = self.clock_s + remaining_s
             await self._until(
                 lambda: not self.armed or self.clock_s >= end_s,

@@ -681,6 +681,7 @@ class Autopilot:
             view.on_ground
             and self.applied_thrust <= a.land_detect_thrust_max + 1e-9
             and abs(float(view.velocity_ned_m_s[2])) < 1.0
+            and (a.guided_land_detector or self.mode_name != "GUIDED_NOGPS")
         )
         if not low:
             self.low_since_s = None

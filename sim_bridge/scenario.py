@@ -300,6 +300,16 @@ class AutopilotScenario:
         0.0,
         60.0,
     )
+    guided_land_detector: bool = param(
+        True,
+        "-",
+        "ArduPilot: its land detector can agree in GUIDED_NOGPS. false: it never does "
+        "there, only once the mode changes (LAND agrees as usual) — ArduCopter's "
+        "THROTTLE_MIX_AT_MIN stays false in GUIDED_NOGPS with thrust when its position "
+        "controller's desired climb rate was left at 0 or above at the take-off "
+        "(land_detector.cpp update_throttle_mix): 1 of 4 vehicles of a fleet",
+        "ArduCopter SITL 4.7.0-dev (its LDET log)",
+    )
     land_detect_thrust_max: float | None = param(
         None,
         "-",

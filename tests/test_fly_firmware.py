@@ -69,13 +69,41 @@ def test_ardupilot_streams_and_land_detector(tmp_path):
     flight = fly_mission(tmp_path, HOP, *ARDUPILOT, scenario="autopilot: {motor_start_s: 0}\n")
     _landed(flight)
     _no_refused_disarm(flight)
+    after_s = _disarmed_after_ground_contact_s(flight)
+    print(f"ardupilot: disarmed {after_s:.2f} s after ground contact")
+    assert after_s <= 6.0
+
+
+def _disarmed_after_ground_contact_s(flight) -> float:
     t = np.array([float(r["time_s"]) for r in flight.truth])
     down = np.array([float(r["down_m"]) for r in flight.truth])
     lifted = int(np.argmax(down < -0.1))
     grounded = lifted + int(np.argmax(down[lifted:] >= 0.0))
     disarmed = next(i for i in range(grounded, len(t)) if flight.truth[i]["armed"] == "0")
-    print(f"ardupilot: disarmed {t[disarmed] - t[grounded]:.2f} s after ground contact")
-    assert t[disarmed] - t[grounded] <= 6.0
+    return float(t[disarmed] - t[grounded])
+
+
+def test_ardupilot_land_detector_that_never_agrees_in_guided_nogps(tmp_path):
+    """ArduCopter SITL, one vehicle of a fleet of four: its land detector never said
+    ON_GROUND in GUIDED_NOGPS (THROTTLE_MIX_AT_MIN false all flight, its LDET log) and
+    agreed 1.0 s after LAND. The ArduPilot dialect waits 2 s for it, not
+    flight.land_detect_s (4 s): LAND has it then, and the vehicle is disarmed within
+    the scorer's 5 s of ground contact (the emulator: 2 s + LAND's 1.05 s + its disarm)."""
+    flight = fly_mission(
+        tmp_path,
+        HOP,
+        *ARDUPILOT,
+        scenario="autopilot: {motor_start_s: 0, guided_land_detector: false}\n",
+    )
+    _landed(flight)
+    _no_refused_disarm(flight)
+    assert "its landing mode disarmed it" in flight.stdout, flight.stdout
+    assert "LAND" in [r["mode"] for r in flight.truth]
+    slow = [line for line in flight.stderr.splitlines() if '"land_detector_slow"' in line]
+    assert len(slow) == 1 and '"waited_s": 2.0' in slow[0], slow
+    after_s = _disarmed_after_ground_contact_s(flight)
+    print(f"ardupilot, its detector off in GUIDED_NOGPS: disarmed {after_s:.2f} s after contact")
+    assert after_s <= 5.0
 
 
 def test_px4_slow_land_detector_gets_no_disarm_it_would_refuse(tmp_path):

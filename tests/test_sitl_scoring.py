@@ -132,3 +132,46 @@ def test_identification_box(scorer, recording):
     north, east, down = figures["excursion_n_e_d_m"]
     assert north == pytest.approx(1.0, abs=0.01) and east == 0.0
     assert down == pytest.approx(0.1, abs=0.01)
+
+
+def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
+    """`--scenario fleet-kill`'s judging on two copies of the synthetic flight: v1 (the
+    worker that lived) gets the ramp's checks under its own name, v2 (the killed
+    worker's) is judged as an orphan — its autopilot's landing mode 1 s after the kill,
+    disarmed; a second restart of the worker would fail the run."""
+    spec = importlib.util.spec_from_file_location("sitl_test", HERE / "sitl_test.py")
+    harness = importlib.util.module_from_spec(spec)
+    sys.modules["sitl_test"] = harness  # its dataclasses look their module up
+    spec.loader.exec_module(harness)
+    run = tmp_path / "run"
+    for name in ("v1", "v2"):
+        (run / name).mkdir(parents=True)
+        for recorded in scorer.RECORDINGS:
+            source = tmp_path / f"{recorded}.csv"
+            if not source.exists():
+                _write(source, scorer.ATTITUDE_FIELDS, [])
+            (run / name / f"{recorded}.csv").write_text(source.read_text())
+    beats = scorer.load_csv(run / "v2" / "heartbeat.csv")
+    rows = [
+        [a, 9 if a > 13.0 else 0, 0, 4, int(armed)]
+        for a, armed in zip(beats["arrival_s"], beats["armed"], strict=True)
+    ]
+    _write(run / "v2" / "heartbeat.csv", scorer.HEARTBEAT_FIELDS, rows)
+    observed = {
+        "kill_s": 12.5,
+        "killed_worker": {"pid": 1, "vehicles": ["v2"]},
+        "worker_events": [{"event": "worker_died"}, {"event": "worker_restarted"}],
+        "endings": {"v1": ["LANDED", "touched down and disarmed"], "v2": [None, None]},
+    }
+    judged = harness.judge_fleet("fleet-kill", observed, run, harness.FIRMWARES["ardupilot"])
+    checks = {c["figure"]: c for c in judged["checks"]}
+    assert checks["worker restarted"]["ok"] is True
+    assert checks["v1: takeoff overshoot (cm)"]["ok"] is False  # 8 cm
+    assert checks["v1: SSE (cm)"]["ok"] is True and checks["v1: ending"]["ok"] is True
+    assert "v2: SSE (cm)" not in checks
+    assert checks["v2: orphan landed and disarmed"]["ok"] is True
+    assert checks["v2: kill to the autopilot's landing (s)"]["value"] == pytest.approx(1.0)
+    assert checks["v2: kill to disarm (s)"]["value"] == pytest.approx(8.0)
+    observed["worker_events"].append({"event": "worker_restarted"})
+    judged = harness.judge_fleet("fleet-kill", observed, run, harness.FIRMWARES["ardupilot"])
+    assert {c["figure"]: c for c in judged["checks"]}["worker restarted"]["ok"] is False

@@ -45,6 +45,10 @@ class Dialect:
     idle_thrust: float
     # after arming, how long its motors ignore the thrust we send (s): the climb waits
     motor_start_s: float = 0.0
+    # after the idle ramp, the longest its land detector takes to say ON_GROUND when it
+    # will say it in our mode (s); past it, its landing mode has the vehicle. None: as
+    # long as flight.land_detect_s
+    land_detect_s: float | None = None
 
 
 # What both autopilots are asked for (DESIGN.md: MAVLink behaviour)

@@ -57,8 +57,14 @@ from relay import Relay  # noqa: E402
 from madrc_offboard.demo import stop_process  # noqa: E402
 
 SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
-# opt-in (--scenario identify, or --bring-up): `identify --connect`'s flight and fit
-EXTRA_SCENARIOS = ("identify",)
+# opt-in (--scenario identify, or --bring-up): `identify --connect`'s flight and fit;
+# a fleet of --vehicles SITL instances behind one `serve` (issue 9)
+FLEET_SCENARIOS = ("fleet", "fleet-kill")
+EXTRA_SCENARIOS = ("identify", *FLEET_SCENARIOS)
+FLEET_VEHICLES = 4  # --vehicles' default: two a worker
+FLEET_WORKERS = 2
+FLEET_HOVER_S = 3.0  # all hovering, their ticks measured, before the missions are asked
+FLEET_KILL_AFTER_S = 2.0  # into the missions' first hold (3 s): the ramps come after it
 IDENTIFY_TIMEOUT_S = 420  # the flight (≤ 2 min armed) after the readiness wait, then the fit
 BRING_UP_FLIGHTS = ("ramp", "diagonal")  # flown on tune's output after identify
 TUNE_TIMEOUT_S = 1800  # tune's default budget takes 1–4 min on 2 cores
@@ -111,6 +117,7 @@ class Firmware:
     hold_mode: tuple[int, int]  # DO_SET_MODE custom main (and sub) of the take-over
     hold_custom_mode: int  # … as HEARTBEAT.custom_mode shows it
     setup: dict = field(default_factory=dict)  # parameters the site sets once
+    land_custom_mode: int = 0  # HEARTBEAT.custom_mode of the autopilot's own landing
 
     def tree(self) -> Path | None:
         value = os.environ.get(self.variable)
@@ -124,19 +131,22 @@ class Firmware:
             return f"no {tree / self.binary}"
         return None
 
-    def start(self, run_dir: Path) -> subprocess.Popen:
+    def start(self, run_dir: Path, instance: int = 0) -> subprocess.Popen:
+        """The SITL, instance ``instance`` of a fleet (system id ``instance`` + 1, ports
+        of its own, as PX4's ``-i`` and ArduPilot's ``-I`` give them)."""
         tree, work = self.tree(), run_dir / "work"
         work.mkdir()
         console = (run_dir / "sitl.log").open("w")
         if self.name == "px4":
             etc = tree / "build/px4_sitl_default/etc"
-            command = [str(tree / self.binary), "-d", "-w", str(work), str(etc)]
+            command = [str(tree / self.binary), "-i", str(instance), "-d", "-w", str(work)]
+            command.append(str(etc))
             env = {**os.environ, "PX4_SIM_MODEL": "sihsim_quadx", "PX4_SIMULATOR": "sihsim"}
             cwd = tree
         else:
             parm = tree / "Tools/autotest/default_params/copter.parm"
             command = [str(tree / self.binary), "--model", "quad", "--speedup", "1"]
-            command += ["--defaults", str(parm), "-I0"]
+            command += ["--defaults", str(parm), f"-I{instance}", "--sysid", str(instance + 1)]
             env, cwd = dict(os.environ), work
         return subprocess.Popen(
             command,
@@ -147,6 +157,14 @@ class Firmware:
             stderr=subprocess.STDOUT,
             start_new_session=True,
         )
+
+    def fleet_links(self, instance: int) -> tuple[str, str]:
+        """(the harness's link, the daemon's) to instance ``instance`` of a fleet. PX4's
+        GCS links all send to 14550 until they hear from someone: the harness speaks to
+        each instance's own port, which it then answers."""
+        if self.name == "px4":
+            return f"udpout:127.0.0.1:{18570 + instance}", f"udpin:127.0.0.1:{14540 + instance}"
+        return f"tcp:127.0.0.1:{5760 + 10 * instance}", f"tcp:127.0.0.1:{5762 + 10 * instance}"
 
     def land(self, recorder: scorer.Recorder) -> None:
         """The other GCS lands it: PX4 MAV_CMD_NAV_LAND, ArduPilot mode LAND (9)."""
@@ -167,6 +185,7 @@ FIRMWARES = {
         "udpin:127.0.0.1:14540",
         (4, 3),  # AUTO.LOITER
         (4 << 16) | (3 << 24),
+        land_custom_mode=(4 << 16) | (6 << 24),  # AUTO.LAND
     ),
     "ardupilot": Firmware(
         "ardupilot",
@@ -179,6 +198,7 @@ FIRMWARES = {
         (5, 0),  # LOITER
         5,
         {"GUID_OPTIONS": 8},  # `fly` refuses without it (DESIGN.md)
+        land_custom_mode=9,  # LAND
     ),
 }
 
@@ -292,11 +312,7 @@ class Run:
                 stop_process(process, 30.0)
             if self.recorder is not None:
                 self.recorder.close()
-            try:
-                os.killpg(sitl.pid, signal.SIGTERM)
-                sitl.wait(timeout=10)
-            except (ProcessLookupError, subprocess.TimeoutExpired):
-                os.killpg(sitl.pid, signal.SIGKILL)
+            stop_sitl(sitl)
         return self.observed
 
     def install_signing(self) -> None:
@@ -452,6 +468,190 @@ class Run:
             self.observed["serve_exit"] = "killed after 90 s"
 
 
+def daemon_events(path: Path, *names: str) -> list[dict]:
+    """The daemon's JSON log lines whose event is one of ``names``, in order."""
+    events = []
+    if not path.exists():
+        return events
+    for line in path.read_text().splitlines():
+        try:
+            event = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(event, dict) and event.get("event") in names:
+            events.append(event)
+    return events
+
+
+class FleetRun(Run):
+    """A fleet (issue 9) on the real firmware: ``--vehicles`` SITL instances, system ids
+    1..N, each with its own ports and its own recorder (``vN/``); one ``serve`` with
+    FLEET_WORKERS workers flies them all through its control socket — the take-offs
+    together, the unit ramp for all once all hover, each landing at its mission's end.
+    ``fleet-kill``: worker 0 SIGKILLed FLEET_KILL_AFTER_S into the missions; the other
+    worker's vehicles must fly their ramps as if nothing happened, the killed worker's
+    are its restarted self's orphans (their autopilots land them)."""
+
+    def __init__(self, firmware: Firmware, scenario: str, run_dir: Path, count: int) -> None:
+        super().__init__(firmware, scenario, run_dir)
+        self.count = count
+        self.names = [f"v{i + 1}" for i in range(count)]
+        self.recorders: list[scorer.Recorder] = []
+        self.socket = run_dir / "control.sock"
+
+    def ask(self, request: dict) -> dict:
+        from madrc_offboard import control_socket
+
+        return control_socket.request(self.socket, request, timeout_s=30.0)
+
+    def vehicles(self) -> dict[str, dict]:
+        return {v["name"]: v for v in self.ask({"command": "status"})["vehicles"]}
+
+    def until(self, predicate, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                if predicate():
+                    return True
+            except (OSError, KeyError, ValueError):
+                pass  # the daemon starting, or a worker restarting
+            time.sleep(0.5)
+        return False
+
+    def execute(self) -> dict:
+        subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+        subprocess.run(["mount", "-t", "tmpfs", "tmpfs", "/tmp"], check=True)
+        sitls = []
+        try:
+            for i, name in enumerate(self.names):
+                (self.dir / name).mkdir()
+                sitls.append(self.firmware.start(self.dir / name, i))
+            for i, name in enumerate(self.names):
+                url = self.firmware.fleet_links(i)[0]
+                self.recorders.append(scorer.Recorder(url, self.dir / name, self.t0))
+            for name, recorder in zip(self.names, self.recorders, strict=True):
+                if not recorder.heard.wait(60.0):
+                    self.observed["error"] = f"{name}: no HEARTBEAT from its SITL within 60 s"
+                    return self.observed
+                for parameter, value in self.firmware.setup.items():
+                    if not recorder.set_param(parameter, value):
+                        self.observed[f"{name}: set {parameter}"] = "not confirmed"
+            self.observed["heard_s"] = self.now()
+            self.fly_fleet()
+        except Exception as error:  # reported as the run's error
+            self.observed["error"] = f"harness: {error!r}"
+        finally:
+            for process in self.children:
+                stop_process(process, 90.0)
+            for recorder in self.recorders:
+                recorder.close()
+            for sitl in sitls:
+                stop_sitl(sitl)
+        return self.observed
+
+    def site(self) -> Path:
+        """The site's configuration (--config) with the fleet's service and vehicles."""
+        import yaml
+
+        user = site_config()
+        data = (yaml.safe_load(Path(user[1]).read_text()) if user else None) or {}
+        data["service"] = {
+            **(data.get("service") or {}),
+            "control_socket": str(self.socket),
+            "log_dir": str(self.dir / "logs"),
+            "workers": FLEET_WORKERS,
+        }
+        data["vehicles"] = [
+            {"name": name, "connect": self.firmware.fleet_links(i)[1], "system_id": i + 1}
+            for i, name in enumerate(self.names)
+        ]
+        path = self.dir / "site.yaml"
+        path.write_text(yaml.safe_dump(data, sort_keys=False))
+        return path
+
+    def fly_fleet(self) -> None:
+        from madrc_offboard.mission import load_mission, mission_to_json
+
+        serve = self.cli("serve", "--config", str(self.site()), name="serve")
+        observed = self.observed
+        if not self.until(lambda: self.ask({"command": "status"})["ok"], 60.0):
+            observed["error"] = "serve did not answer on its socket within 60 s"
+            return
+        if not self.until(
+            lambda: all(v["link"] == "up" for v in self.vehicles().values()), FLY_TIMEOUT_S
+        ):
+            observed["error"] = "not every vehicle's link came up"
+            return
+        observed["links_up_s"] = self.now()
+        # every vehicle's take-off, asked again while its autopilot is not ready (its
+        # EKF, its GPS): an operator's retries, as `fly` waits for readiness itself
+        attempts: list = []
+        deadline = time.monotonic() + FLY_TIMEOUT_S
+        hovering: set[str] = set()
+        while time.monotonic() < deadline and serve.poll() is None:
+            events = daemon_events(self.dir / "serve.stderr", "hovering")
+            hovering = {e["vehicle"] for e in events}
+            if hovering == set(self.names):
+                break
+            for name, v in self.vehicles().items():
+                if v["phase"] == "idle" and not v["preparing"] and not v["armed"]:
+                    answer = self.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
+                    attempts.append([self.now(), name, answer.get("ok"), answer.get("error")])
+            time.sleep(5.0)
+        observed["takeoff_attempts"] = attempts
+        observed["hovering"] = sorted(hovering)
+        if hovering != set(self.names):
+            observed["error"] = f"hovering: {sorted(hovering)} of {self.names}"
+            return
+        time.sleep(FLEET_HOVER_S)
+        workers = self.ask({"command": "status"})["service"]["workers"]
+        observed["workers"] = {str(w["worker"]): w["vehicles"] for w in workers}
+        mission = mission_to_json(load_mission(ROOT / "madrc_offboard/missions/unit-ramp.yaml"))
+        observed["missions_asked_s"] = self.now()
+        answers = {
+            name: self.ask({"command": "mission_start", "vehicle": name, "mission": mission})
+            for name in self.names
+        }
+        observed["missions"] = {n: a.get("ok") or a.get("error") for n, a in answers.items()}
+        if self.scenario == "fleet-kill":
+            time.sleep(FLEET_KILL_AFTER_S)
+            killed = workers[0]
+            observed["kill_s"] = self.now()
+            os.kill(killed["pid"], signal.SIGKILL)
+            observed["killed_worker"] = {"pid": killed["pid"], "vehicles": killed["vehicles"]}
+        landed = self.until(
+            lambda: all(v["phase"] == "idle" and not v["armed"] for v in self.vehicles().values()),
+            120.0,
+        )
+        observed["all_landed_s"] = self.now() if landed else None
+        time.sleep(2.0)
+        observed["endings"] = {n: [v["ending"], v["reason"]] for n, v in self.vehicles().items()}
+        observed["worker_events"] = [
+            {k: e.get(k) for k in ("event", "worker", "why", "vehicles", "vehicle", "mode")}
+            for e in daemon_events(
+                self.dir / "serve.stderr",
+                "worker_died",
+                "worker_restarted",
+                "worker_given_up",
+                "orphan_landing",
+            )
+        ]
+        serve.send_signal(signal.SIGTERM)
+        try:
+            observed["serve_exit"] = serve.wait(timeout=90)
+        except subprocess.TimeoutExpired:
+            serve.kill()
+            observed["serve_exit"] = "killed after 90 s"
+
+
+def stop_sitl(sitl: subprocess.Popen) -> None:
+    try:
+        os.killpg(sitl.pid, signal.SIGTERM)
+        sitl.wait(timeout=10)
+    except (ProcessLookupError, subprocess.TimeoutExpired):
+        os.killpg(sitl.pid, signal.SIGKILL)
+
+
 # ---- judging a run from its recordings -------------------------------------------------
 
 
@@ -526,31 +726,13 @@ def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmwar
     figures = scorer.score_flight(position, heartbeat, TARGET_M, goal, move_s)
     refusals = scorer.refused_disarms(load["statustext"], load["acks"])
     figures["refused_disarms"] = refusals
-    down_s, seen_by = figures.get("touchdown_arrival_s"), "position"
-    armed_s = figures.get("armed_arrival_s")
-    if down_s is None and armed_s is not None:  # none in the estimate: the land detector's
-        down_s, seen_by = scorer.land_detected_after(load["statustext"], armed_s), "land detector"
-    figures["touchdown_seen_by"] = None if down_s is None else seen_by
-    disarm_s = scorer.first_disarm_after(heartbeat, down_s) if down_s is not None else None
+    down_s, disarm_s = landing(figures, load)
     landed = down_s is not None and disarm_s is not None
     if landed:
         info(checks, "touchdown seen by", figures["touchdown_seen_by"])
     if scenario in ("ramp", "diagonal"):
-        take = figures["takeoff"]
-        o, h = take["overshoot_cm"], take["hover_reached_s"]
-        check(checks, "takeoff overshoot (cm)", o, within(o, "takeoff overshoot (cm)"))
-        check(checks, "hover reached (s)", h, within(h, "hover reached (s)"))
-        move = figures.get("move")
-        if move is None:
-            check(checks, "move", "not flown", False, "flown")
-        elif scenario == "ramp":
-            for name, key in (
-                ("SSE (cm)", "sse_cm"),
-                ("settle after moving (s)", "settle_after_moving_s"),
-                ("move overshoot (cm)", "overshoot_cm"),
-            ):
-                check(checks, name, move[key], within(move[key], name))
-        else:
+        move = takeoff_and_move_checks(checks, figures, scenario == "ramp")
+        if move is not None and scenario == "diagonal":
             x = move["cross_track_max_cm"]
             check(checks, "cross-track (cm)", x, within(x, "cross-track (cm)"))
             attitude = load["attitude"]
@@ -560,11 +742,7 @@ def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmwar
                 last = (attitude["arrival_s"] > end - 1.0) & (attitude["arrival_s"] <= end)
                 error = scorer.heading_error_deg(attitude["yaw"][last], 45.0)
                 check(checks, "heading error (deg)", error, error <= 5.0, "≤ 5")
-        gap = None if not landed else round(disarm_s - down_s, 2)
-        check(checks, "touchdown to disarm (s)", gap, within(gap, "touchdown to disarm (s)"))
-        info(checks, "peak height (m)", take["peak_m"])
-        n = refusals["statustext"] + refusals["acks_seen"]
-        check(checks, "refused disarms", n, n == 0, "0")
+        landing_checks(checks, figures, down_s, disarm_s)
         check(checks, "fly exit", code, code == 0, EXPECTED_EXIT[scenario][1])
     elif scenario == "sigterm":
         after = observed.get("signal_s")
@@ -605,6 +783,159 @@ def judge_flight(scenario: str, observed: dict, run_dir: Path, firmware: Firmwar
     return {"figures": figures, "checks": checks}
 
 
+def judge_fleet(scenario: str, observed: dict, run_dir: Path, firmware: Firmware) -> dict:
+    """Each vehicle of a fleet from its own recordings: the unit ramp's figures for every
+    vehicle flown to its end; under ``fleet-kill``, the killed worker's vehicles were
+    its orphans — landed and disarmed by their autopilots — and the others' ramps are
+    judged as any. The daemon's own answer and period (each flight's control.csv) are
+    shown beside them."""
+    checks: list = []
+    figures: dict = {}
+    if observed.get("error"):
+        check(checks, "run", observed["error"], False)
+    killed = set((observed.get("killed_worker") or {}).get("vehicles", []))
+    kill_s = observed.get("kill_s")
+    if scenario == "fleet-kill":
+        check(checks, "worker 0 killed mid-mission", kill_s, kill_s is not None, "yes")
+        events = [e["event"] for e in observed.get("worker_events", [])]
+        restarted = events.count("worker_restarted")
+        check(checks, "worker restarted", restarted, restarted == 1, "once")
+    goal, move_s = MOVES["ramp"]
+    endings = observed.get("endings", {})
+    for name in sorted(endings or observed.get("hovering", []), key=lambda n: int(n[1:])):
+        load = {n: scorer.load_csv(run_dir / name / f"{n}.csv") for n in scorer.RECORDINGS}
+        flight = scorer.score_flight(load["position"], load["heartbeat"], TARGET_M, goal, move_s)
+        flight["refused_disarms"] = scorer.refused_disarms(load["statustext"], load["acks"])
+        down_s, disarm_s = landing(flight, load)
+        flight["daemon"] = loop_figures(run_dir / "logs", name)
+        figures[name] = flight
+        prefix = f"{name}: "
+        if name in killed and kill_s is not None:
+            disarm = scorer.first_disarm_after(load["heartbeat"], kill_s)
+            ok = disarm is not None and down_s is not None
+            check(checks, prefix + "orphan landed and disarmed", ok, ok, "yes")
+            land_s = first_mode_after(load["heartbeat"], firmware.land_custom_mode, kill_s)
+            if land_s is not None:
+                flight["kill_to_land_mode_s"] = round(land_s - kill_s, 2)
+                flight["until_land_mode"] = scorer.drift_after(
+                    load["position"], kill_s, land_s - kill_s
+                )
+                info(
+                    checks,
+                    prefix + "kill to the autopilot's landing (s)",
+                    flight["kill_to_land_mode_s"],
+                )
+                info(
+                    checks,
+                    prefix + "drift until then (cm)",
+                    flight["until_land_mode"]["horizontal_cm"],
+                )
+            if disarm is not None:
+                info(checks, prefix + "kill to disarm (s)", round(disarm - kill_s, 2))
+            continue
+        takeoff_and_move_checks(checks, flight, True, prefix)
+        landing_checks(checks, flight, down_s, disarm_s, prefix)
+        ending = (endings.get(name) or [None])[0]
+        check(checks, prefix + "ending", ending, ending == "LANDED", "LANDED")
+        daemon = flight["daemon"]
+        if daemon:
+            info(checks, prefix + "daemon latency p50 / p99 (ms)", daemon["latency_p50_p99_ms"])
+            info(checks, prefix + "longest setpoint period (ms)", daemon["period_max_ms"])
+    return {"figures": figures, "checks": checks}
+
+
+def loop_figures(log_root: Path, name: str) -> dict | None:
+    """The daemon's answers and setpoint periods while flying (its last flight of
+    ``name``'s control.csv): latency p50 / p99 and the longest period, ms."""
+    import csv
+
+    import numpy as np
+
+    logs = sorted(log_root.glob(f"{name}-*/control.csv"))
+    if not logs:
+        return None
+    with logs[-1].open(newline="") as handle:
+        rows = [r for r in csv.DictReader(handle) if r["phase"] == "flying"]
+    latency = [float(r["latency_ms"]) for r in rows if r["latency_ms"]]
+    periods = [float(r["period_ms"]) for r in rows if r["period_ms"]]
+    if not latency or not periods:
+        return None
+    return {
+        "latency_p50_p99_ms": [round(float(np.percentile(latency, q)), 3) for q in (50, 99)],
+        "period_max_ms": round(max(periods), 1),
+        "flying_ticks": len(rows),
+    }
+
+
+def first_mode_after(heartbeat: dict, custom_mode: int, after_s: float) -> float | None:
+    """Arrival time of the first HEARTBEAT after ``after_s`` in ``custom_mode``, or None."""
+    t, modes = heartbeat["arrival_s"], heartbeat["custom_mode"]
+    found = [float(a) for a, m in zip(t, modes, strict=True) if a > after_s and m == custom_mode]
+    return found[0] if found else None
+
+
+def landing(figures: dict, load: dict) -> tuple[float | None, float | None]:
+    """(touchdown, disarm) arrival times after the first arming, None where not seen. The
+    touchdown is the position's, or where it shows none (PX4's estimate can drift 0.8 m
+    in a landing) the autopilot's land detector's; ``figures`` records which."""
+    down_s, seen_by = figures.get("touchdown_arrival_s"), "position"
+    armed_s = figures.get("armed_arrival_s")
+    if down_s is None and armed_s is not None:
+        down_s, seen_by = scorer.land_detected_after(load["statustext"], armed_s), "land detector"
+    figures["touchdown_seen_by"] = None if down_s is None else seen_by
+    disarm_s = scorer.first_disarm_after(load["heartbeat"], down_s) if down_s is not None else None
+    return down_s, disarm_s
+
+
+def takeoff_and_move_checks(
+    checks: list, figures: dict, ramp: bool, prefix: str = ""
+) -> dict | None:
+    """The take-off's checks, and the ramp's (``ramp``) once it was flown: its move."""
+    take = figures["takeoff"]
+    o, h = take["overshoot_cm"], take["hover_reached_s"]
+    check(
+        checks,
+        prefix + "takeoff overshoot (cm)",
+        o,
+        within(o, "takeoff overshoot (cm)"),
+        limit_of("takeoff overshoot (cm)"),
+    )
+    check(
+        checks,
+        prefix + "hover reached (s)",
+        h,
+        within(h, "hover reached (s)"),
+        limit_of("hover reached (s)"),
+    )
+    move = figures.get("move")
+    if move is None:
+        check(checks, prefix + "move", "not flown", False, "flown")
+    elif ramp:
+        for name, key in (
+            ("SSE (cm)", "sse_cm"),
+            ("settle after moving (s)", "settle_after_moving_s"),
+            ("move overshoot (cm)", "overshoot_cm"),
+        ):
+            check(checks, prefix + name, move[key], within(move[key], name), limit_of(name))
+    return move
+
+
+def landing_checks(
+    checks: list, figures: dict, down_s: float | None, disarm_s: float | None, prefix: str = ""
+) -> None:
+    """A flight's end: touchdown to disarm, the peak height, no disarm refused."""
+    gap = None if down_s is None or disarm_s is None else round(disarm_s - down_s, 2)
+    name = "touchdown to disarm (s)"
+    check(checks, prefix + name, gap, within(gap, name), limit_of(name))
+    info(checks, prefix + "peak height (m)", figures["takeoff"]["peak_m"])
+    n = figures["refused_disarms"]["statustext"] + figures["refused_disarms"]["acks_seen"]
+    check(checks, prefix + "refused disarms", n, n == 0, "0")
+
+
+def limit_of(name: str) -> str:
+    return f"≤ {LIMITS[name]:g}"
+
+
 def setpoints_after(log_root: Path, wall_s: float) -> int | None:
     """SET_ATTITUDE_TARGETs `fly` sent after ``wall_s`` (its own flight.tlog), or None."""
     from pymavlink import mavutil
@@ -627,11 +958,15 @@ def site_config() -> tuple[str, ...]:
 
 def run_one(firmware_name: str, scenario: str, run_dir: Path) -> int:
     firmware = FIRMWARES[firmware_name]
-    run = Run(firmware, scenario, run_dir)
+    fleet = scenario in FLEET_SCENARIOS
+    if fleet:
+        run = FleetRun(firmware, scenario, run_dir, int(os.environ["SITL_FLEET_VEHICLES"]))
+    else:
+        run = Run(firmware, scenario, run_dir)
     observed = run.execute()
     observed["wall0"] = run.wall0
     result = {"firmware": firmware_name, "scenario": scenario, "observed": observed}
-    result.update(judge(scenario, observed, run_dir, firmware))
+    result.update((judge_fleet if fleet else judge)(scenario, observed, run_dir, firmware))
     (run_dir / "result.json").write_text(json.dumps(result, indent=2, default=str) + "\n")
     return 0
 
@@ -670,10 +1005,18 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="install a fresh key (keys new, keys install) and fly with security.signing: required",
     )
+    parser.add_argument(
+        "--vehicles",
+        type=int,
+        default=FLEET_VEHICLES,
+        metavar="N",
+        help=f"SITL instances of the fleet scenarios (default {FLEET_VEHICLES})",
+    )
     parser.add_argument("--run-one", nargs=2, metavar=("FIRMWARE", "SCENARIO"), help="internal")
     args = parser.parse_args(argv)
     out = Path(args.out).resolve()
     os.environ["SITL_FLY_AFTER_S"] = str(args.fly_after)  # for the runs, re-executed
+    os.environ["SITL_FLEET_VEHICLES"] = str(args.vehicles)
     if args.config:
         os.environ["SITL_CONFIG"] = str(Path(args.config).resolve())
     if args.signing:
