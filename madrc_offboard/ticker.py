@@ -24,8 +24,9 @@ When a vehicle ticks (``service.clock: realtime``):
 
 The vehicles whose samples are due together are ticked in one batch: the first
 sample of a round waits up to GATHER_S for the others expected within GATHER_S of it
-(a fleet behind one emulator or router arrives as a burst; a lone vehicle waits for
-nothing), and every vehicle due then is in the batch. Each vehicle's
+when they are FLOATS_BELOW or more (a fleet behind one emulator or router arrives as a
+burst; fewer, or a lone vehicle, wait for nothing), and every vehicle due then is in
+the batch. Each vehicle's
 ``tick_steps`` runs up to its core step; the steps of FLOATS_BELOW or more vehicles
 sharing parameters are one ``core.step`` on their states kept stacked between batches
 (``bank.StateBank``; the core is vectorised: 100 vehicles cost about as much as 2
@@ -232,12 +233,18 @@ class Ticker:
         else:
             # the other vehicles whose samples are due about now (a fleet behind one
             # emulator or router sends them in a burst): one batch, at most GATHER_S later
-            self._gathering = {
+            # — if they are enough for one core step to serve them (FLOATS_BELOW). Fewer
+            # are stepped one by one anyway, and vehicles on clocks of their own (SITL
+            # instances, real vehicles) come up to their jitter off their expected time:
+            # six ArduCopter SITLs were answered p99 3.7–3.9 ms with the wait, 1.1–1.8
+            # ms without
+            gathering = {
                 key
                 for key, other in self.slots.items()
                 if not other.answer and abs(other.expected_s - now) <= GATHER_S
             }
-            if self._gathering:
+            if len(gathering) + 1 >= FLOATS_BELOW:
+                self._gathering = gathering
                 self._gather_timer = self._loop.call_at(now + GATHER_S, self._run_soon)
                 return
         self._run_soon()

@@ -138,7 +138,8 @@ def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
     """`--scenario fleet-kill`'s judging on two copies of the synthetic flight: v1 (the
     worker that lived) gets the ramp's checks under its own name, v2 (the killed
     worker's) is judged as an orphan — its autopilot's landing mode 1 s after the kill,
-    disarmed; a second restart of the worker would fail the run."""
+    disarmed; v3, refused by the tick budget, is shown with its reason and not judged;
+    a second restart of the worker would fail the run."""
     spec = importlib.util.spec_from_file_location("sitl_test", HERE / "sitl_test.py")
     harness = importlib.util.module_from_spec(spec)
     sys.modules["sitl_test"] = harness  # its dataclasses look their module up
@@ -162,10 +163,15 @@ def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
         "killed_worker": {"pid": 1, "vehicles": ["v2"]},
         "worker_events": [{"event": "worker_died"}, {"event": "worker_restarted"}],
         "endings": {"v1": ["LANDED", "touched down and disarmed"], "v2": [None, None]},
+        "hovering": ["v1", "v2"],
+        "takeoffs_refused": {"v3": "this worker cannot answer 2 vehicles within …"},
     }
     judged = harness.judge_fleet("fleet-kill", observed, run, harness.FIRMWARES["ardupilot"])
     checks = {c["figure"]: c for c in judged["checks"]}
     assert checks["worker restarted"]["ok"] is True
+    assert checks["vehicles flown"]["value"] == "2 of 3" and checks["vehicles flown"]["ok"]
+    assert checks["v3: take-off refused"]["ok"] is None  # the budget's word, shown
+    assert "v3: SSE (cm)" not in checks
     assert checks["v1: takeoff overshoot (cm)"]["ok"] is False  # 8 cm
     assert checks["v1: SSE (cm)"]["ok"] is True and checks["v1: ending"]["ok"] is True
     assert "v2: SSE (cm)" not in checks

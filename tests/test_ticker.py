@@ -145,6 +145,51 @@ def test_each_sample_of_a_stream_at_our_rate_is_answered_at_once():
     assert np.diff([t for t, _ in flying]) == pytest.approx(STEP_S, abs=1e-9)
 
 
+def _fleet_delays(count: int, late_s: float) -> list[float]:
+    """``count`` vehicles at our rate, each sample of vehicle k 0.5·k/count ms after
+    vehicle 0's, vehicle 1's 30th ``late_s`` later than that: how long after its arrival
+    vehicle 0's 30th sample was taken by a tick."""
+    vehicles = [_Vehicle() for _ in range(count)]
+    taken: list[float] = []
+
+    async def run() -> None:
+        loop = asyncio.get_running_loop()
+        ticker = Ticker(STEP_S)
+        for vehicle in vehicles:
+            ticker.add(vehicle)
+        start = loop.time() + 0.1
+
+        def arrive(k: int) -> None:
+            vehicles[k].telemetry.sample = _Sample(loop.time())
+            ticker.sample_arrived(vehicles[k])
+
+        for index in range(40):
+            for k in range(count):
+                delay = 0.0005 * k / count + (late_s if (k, index) == (1, 30) else 0.0)
+                loop.call_at(start + index * STEP_S + delay, arrive, k)
+        await asyncio.sleep(0.1 + 40 * STEP_S)
+        arrived = start + 30 * STEP_S
+        taken.extend(t - arrived for t, fresh in vehicles[0].ticks if fresh and t >= arrived)
+
+    virtual_time.run(run())
+    return taken[0]
+
+
+@pytest.mark.parametrize("count", [2, FLOATS_BELOW - 1, FLOATS_BELOW])
+def test_a_round_waits_for_the_others_only_when_a_core_step_would_serve_them(count):
+    """Vehicles due together, one of them 1.9 ms late this time (jitter: SITL instances
+    and real vehicles on clocks of their own). Fewer than FLOATS_BELOW are stepped one
+    by one on floats anyway: the first sample is answered at once, not after the late
+    one (six ArduCopter SITLs behind one daemon, two A/B pairs: answered p99 3.94 / 3.68
+    ms with the wait, 1.12 / 1.79 ms without). FLOATS_BELOW or more make one core step:
+    the round waits for them, at most GATHER_S."""
+    delay_s = _fleet_delays(count, late_s=0.0019)
+    if count < FLOATS_BELOW:
+        assert delay_s < 1e-9
+    else:
+        assert delay_s == pytest.approx(0.0019 + 0.0005 / count, abs=1e-9)
+
+
 def test_a_jittered_stream_at_our_rate_is_answered_at_once_and_keeps_50_hz():
     """PX4's stamps: samples 16-24 ms apart around a 20 ms grid (each ±2 ms off it).
     A sample later than the deadline (a period and GRACE_S after the last) has had its
