@@ -176,7 +176,7 @@ def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
     assert checks["v1: SSE (cm)"]["ok"] is True and checks["v1: ending"]["ok"] is True
     assert "v2: SSE (cm)" not in checks
     assert checks["v2: orphan landed and disarmed"]["ok"] is True
-    assert checks["v2: kill to the autopilot's landing (s)"]["value"] == pytest.approx(1.0)
+    assert checks["v2: kill to the autopilot's mode (s)"]["value"] == "1.0 (LAND)"
     assert checks["v2: kill to disarm (s)"]["value"] == pytest.approx(8.0)
     observed["worker_events"].append({"event": "worker_restarted"})
     judged = harness.judge_fleet("fleet-kill", observed, run, harness.FIRMWARES["ardupilot"])

@@ -60,10 +60,11 @@ DIALECT = Dialect(
     # still on the ground, and the take-off overshot by 56 cm.
     motor_start_s=2.5,
     # LAND_DETECTOR_TRIGGER_SEC (1 s) of its conditions, and EXTENDED_SYS_STATE at 10 Hz:
-    # 1.0–1.1 s after the idle ramp in a fleet of four ArduCopter SITLs. Or never in
-    # GUIDED_NOGPS: THROTTLE_MIX_AT_MIN needs a descent demanded of its position
-    # controller, which thrust setpoints leave where the take-off left it (at 0 or
-    # above: 1 vehicle of the 4, in ArduCopter's LDET log) — only a mode change ends
-    # that, and LAND then agreed in 1.0 s and disarmed 0.5 s later
+    # 1.0–1.1 s after the idle ramp on ArduCopter SITL. Or never in GUIDED_NOGPS:
+    # THROTTLE_MIX_AT_MIN needs a descent demanded of its position controller, whose
+    # desired climb rate thrust setpoints leave at the vertical velocity estimated when
+    # the take-off began (init_U_controller): at 0 or above, in 15 of 72 touchdowns of a
+    # fleet (its LDET log). Only a mode change ends that: LAND then agreed in 1.0 s and
+    # disarmed 0.5 s later
     land_detect_s=2.0,
 )

@@ -54,6 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 import scorer  # noqa: E402
 from relay import Relay  # noqa: E402
 
+from madrc_offboard.autopilots import dialect_for  # noqa: E402
 from madrc_offboard.demo import stop_process  # noqa: E402
 
 SCENARIOS = ("ramp", "diagonal", "sigterm", "kill", "stale", "takeover")
@@ -64,6 +65,7 @@ EXTRA_SCENARIOS = ("identify", *FLEET_SCENARIOS)
 FLEET_VEHICLES = 4  # --vehicles' default: two a worker
 FLEET_WORKERS = 2
 FLEET_HOVER_S = 3.0  # all hovering, their ticks measured, before the missions are asked
+FLEET_TAKEOFF_ROUNDS = 3  # take-offs refused are asked again once the others hover
 FLEET_KILL_AFTER_S = 2.0  # into the missions' first hold (3 s): the ramps come after it
 IDENTIFY_TIMEOUT_S = 420  # the flight (≤ 2 min armed) after the readiness wait, then the fit
 BRING_UP_FLIGHTS = ("ramp", "diagonal")  # flown on tune's output after identify
@@ -117,7 +119,6 @@ class Firmware:
     hold_mode: tuple[int, int]  # DO_SET_MODE custom main (and sub) of the take-over
     hold_custom_mode: int  # … as HEARTBEAT.custom_mode shows it
     setup: dict = field(default_factory=dict)  # parameters the site sets once
-    land_custom_mode: int = 0  # HEARTBEAT.custom_mode of the autopilot's own landing
 
     def tree(self) -> Path | None:
         value = os.environ.get(self.variable)
@@ -185,7 +186,6 @@ FIRMWARES = {
         "udpin:127.0.0.1:14540",
         (4, 3),  # AUTO.LOITER
         (4 << 16) | (3 << 24),
-        land_custom_mode=(4 << 16) | (6 << 24),  # AUTO.LAND
     ),
     "ardupilot": Firmware(
         "ardupilot",
@@ -198,7 +198,6 @@ FIRMWARES = {
         (5, 0),  # LOITER
         5,
         {"GUID_OPTIONS": 8},  # `fly` refuses without it (DESIGN.md)
-        land_custom_mode=9,  # LAND
     ),
 }
 
@@ -487,7 +486,8 @@ class FleetRun(Run):
     """A fleet (issue 9) on the real firmware: ``--vehicles`` SITL instances, system ids
     1..N, each with its own ports and its own recorder (``vN/``); one ``serve`` with
     FLEET_WORKERS workers flies them all through its control socket — the take-offs
-    together, the unit ramp for all once all hover, each landing at its mission's end.
+    together (those the tick budget refuses asked again once the others hover), the unit
+    ramp for all those hovering, each landing at its mission's end.
     ``fleet-kill``: worker 0 SIGKILLed FLEET_KILL_AFTER_S into the missions; the other
     worker's vehicles must fly their ramps as if nothing happened, the killed worker's
     are its restarted self's orphans (their autopilots land them)."""
@@ -583,26 +583,37 @@ class FleetRun(Run):
             observed["error"] = "not every vehicle's link came up"
             return
         observed["links_up_s"] = self.now()
-        # every vehicle's take-off asked once, as an operator would: the daemon waits for
-        # each autopilot's readiness itself (its EKF, its GPS: flight.ready_timeout_s),
-        # and what the tick budget cannot serve it refuses at once, saying why
+        # every vehicle's take-off asked, as an operator would: the daemon waits for each
+        # autopilot's readiness itself (its EKF, its GPS: flight.ready_timeout_s), and
+        # what the tick budget cannot serve it refuses at once, saying why. Those refused
+        # are asked again once the others hover and their answers are measured (the
+        # first round is judged on the budget's prior), until a round takes none
         refused = {}
-        for name in self.names:
-            answer = self.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
-            if not answer.get("ok"):
-                refused[name] = answer.get("error")
+        asking = list(self.names)
+        for _ in range(FLEET_TAKEOFF_ROUNDS):
+            refused = {}
+            for name in asking:
+                answer = self.ask({"command": "takeoff", "vehicle": name, "altitude_m": 1.0})
+                if not answer.get("ok"):
+                    refused[name] = answer.get("error")
+            accepted = set(asking) - set(refused)
+
+            def settled(accepted=accepted) -> bool:  # each hovering, or ended otherwise
+                events = daemon_events(self.dir / "serve.stderr", "hovering")
+                hovering = {e["vehicle"] for e in events}
+                vehicles = self.vehicles()
+                return all(
+                    name in hovering
+                    or (vehicles[name]["phase"] == "idle" and vehicles[name]["ending"])
+                    for name in accepted
+                )
+
+            self.until(settled, FLY_TIMEOUT_S)
+            if not refused or not accepted:
+                break
+            time.sleep(FLEET_HOVER_S)  # their ticks measured
+            asking = list(refused)
         observed["takeoffs_refused"] = refused
-        accepted = set(self.names) - set(refused)
-
-        def settled() -> bool:  # each accepted take-off hovering, or ended otherwise
-            hovering = {e["vehicle"] for e in daemon_events(self.dir / "serve.stderr", "hovering")}
-            vehicles = self.vehicles()
-            return all(
-                name in hovering or (vehicles[name]["phase"] == "idle" and vehicles[name]["ending"])
-                for name in accepted
-            )
-
-        self.until(settled, FLY_TIMEOUT_S)
         hovering = {e["vehicle"] for e in daemon_events(self.dir / "serve.stderr", "hovering")}
         observed["hovering"] = sorted(hovering, key=lambda n: int(n[1:]))
         if not hovering:
@@ -825,21 +836,25 @@ def judge_fleet(scenario: str, observed: dict, run_dir: Path, firmware: Firmware
             disarm = scorer.first_disarm_after(load["heartbeat"], kill_s)
             ok = disarm is not None and down_s is not None
             check(checks, prefix + "orphan landed and disarmed", ok, ok, "yes")
-            land_s = first_mode_after(load["heartbeat"], firmware.land_custom_mode, kill_s)
-            if land_s is not None:
-                flight["kill_to_land_mode_s"] = round(land_s - kill_s, 2)
-                flight["until_land_mode"] = scorer.drift_after(
-                    load["position"], kill_s, land_s - kill_s
+            # the autopilot's own mode after ours: its landing, handed over by the
+            # restarted worker (the orphan rule), or its offboard-loss failsafe's choice
+            change = first_mode_change_after(load["heartbeat"], kill_s)
+            if change is not None:
+                at_s, custom_mode = change
+                flight["kill_to_mode_change_s"] = round(at_s - kill_s, 2)
+                flight["mode_after_kill"] = dialect_for(firmware.name).mode_name(custom_mode)
+                flight["until_mode_change"] = scorer.drift_after(
+                    load["position"], kill_s, at_s - kill_s
                 )
                 info(
                     checks,
-                    prefix + "kill to the autopilot's landing (s)",
-                    flight["kill_to_land_mode_s"],
+                    prefix + "kill to the autopilot's mode (s)",
+                    f"{flight['kill_to_mode_change_s']} ({flight['mode_after_kill']})",
                 )
                 info(
                     checks,
                     prefix + "drift until then (cm)",
-                    flight["until_land_mode"]["horizontal_cm"],
+                    flight["until_mode_change"]["horizontal_cm"],
                 )
             if disarm is not None:
                 info(checks, prefix + "kill to disarm (s)", round(disarm - kill_s, 2))
@@ -878,11 +893,17 @@ def loop_figures(log_root: Path, name: str) -> dict | None:
     }
 
 
-def first_mode_after(heartbeat: dict, custom_mode: int, after_s: float) -> float | None:
-    """Arrival time of the first HEARTBEAT after ``after_s`` in ``custom_mode``, or None."""
+def first_mode_change_after(heartbeat: dict, after_s: float) -> tuple[float, int] | None:
+    """(arrival time, custom_mode) of the first HEARTBEAT after ``after_s`` in another
+    mode than the last one before it, or None."""
     t, modes = heartbeat["arrival_s"], heartbeat["custom_mode"]
-    found = [float(a) for a, m in zip(t, modes, strict=True) if a > after_s and m == custom_mode]
-    return found[0] if found else None
+    before = modes[t <= after_s]
+    if not before.size:
+        return None
+    for arrival, mode in zip(t, modes, strict=True):
+        if arrival > after_s and mode != before[-1]:
+            return float(arrival), int(mode)
+    return None
 
 
 def landing(figures: dict, load: dict) -> tuple[float | None, float | None]:
