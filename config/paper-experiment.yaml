@@ -123,7 +123,7 @@ flight:  # How a flight is begun and ended.
   land_speed_m_s: 0.5  # descent speed of the landing [m/s] [0.05, 3.0]; -
   touchdown_s: 0.5  # on the ground this long before disarming [s] [0.0, 10.0]; -
   idle_ramp_s: 0.2  # after touchdown: thrust ramp down to the autopilot's idle [s] [0.0, 5.0]; issue 7
-  land_detect_s: 4.0  # after the idle ramp: wait this long for the autopilot's land detector before disarming (ArduPilot: at most 2 s — its detector agrees by then in GUIDED_NOGPS, or never) [s] [0.0, 30.0]; issue 7
+  land_detect_s: 4.0  # after the idle ramp: wait this long for the autopilot's land detector before disarming (ArduPilot: at most 1.5 s — its detector agrees by then in GUIDED_NOGPS, or never) [s] [0.0, 30.0]; issue 7
   ready_timeout_s: 120.0  # take-off: wait this long for the autopilot to be ready to arm (estimator, pre-arm checks) [s] [1.0, 600.0]; issue 7
   yaw_rate_deg_s: 45.0  # fastest heading change asked [deg/s] [1.0, 360.0]; -
 safety:  # What the service does when things go wrong.

@@ -536,7 +536,7 @@ class FlightConfig:
         4.0,
         "s",
         "after the idle ramp: wait this long for the autopilot's land detector before disarming "
-        "(ArduPilot: at most 2 s — its detector agrees by then in GUIDED_NOGPS, or never)",
+        "(ArduPilot: at most 1.5 s — its detector agrees by then in GUIDED_NOGPS, or never)",
         "issue 7",
         0.0,
         30.0,

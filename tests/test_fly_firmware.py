@@ -86,9 +86,9 @@ def _disarmed_after_ground_contact_s(flight) -> float:
 def test_ardupilot_land_detector_that_never_agrees_in_guided_nogps(tmp_path):
     """ArduCopter SITL, 15 of 72 touchdowns in fleets: its land detector never said
     ON_GROUND in GUIDED_NOGPS (THROTTLE_MIX_AT_MIN false all flight, its LDET log) and
-    agreed 1.0 s after LAND. The ArduPilot dialect waits 2 s for it, not
+    agreed 1.0 s after LAND. The ArduPilot dialect waits 1.5 s for it, not
     flight.land_detect_s (4 s): LAND has it then, and the vehicle is disarmed within
-    the scorer's 5 s of ground contact (the emulator: 2 s + LAND's 1.05 s + its disarm)."""
+    the scorer's 5 s of ground contact (the emulator: 1.5 s + LAND's 1.05 s + its disarm)."""
     flight = fly_mission(
         tmp_path,
         HOP,
@@ -100,7 +100,7 @@ def test_ardupilot_land_detector_that_never_agrees_in_guided_nogps(tmp_path):
     assert "its landing mode disarmed it" in flight.stdout, flight.stdout
     assert "LAND" in [r["mode"] for r in flight.truth]
     slow = [line for line in flight.stderr.splitlines() if '"land_detector_slow"' in line]
-    assert len(slow) == 1 and '"waited_s": 2.0' in slow[0], slow
+    assert len(slow) == 1 and '"waited_s": 1.5' in slow[0], slow
     after_s = _disarmed_after_ground_contact_s(flight)
     print(f"ardupilot, its detector off in GUIDED_NOGPS: disarmed {after_s:.2f} s after contact")
     assert after_s <= 5.0

@@ -60,11 +60,12 @@ DIALECT = Dialect(
     # still on the ground, and the take-off overshot by 56 cm.
     motor_start_s=2.5,
     # LAND_DETECTOR_TRIGGER_SEC (1 s) of its conditions, and EXTENDED_SYS_STATE at 10 Hz:
-    # 1.0–1.1 s after the idle ramp on ArduCopter SITL. Or never in GUIDED_NOGPS:
+    # disarmed 1.02–1.12 s after the idle ramp in 63 touchdowns of ArduCopter SITL
+    # fleets. Or never in GUIDED_NOGPS:
     # THROTTLE_MIX_AT_MIN needs a descent demanded of its position controller, whose
     # desired climb rate thrust setpoints leave at the vertical velocity estimated when
     # the take-off began (init_U_controller): at 0 or above, in 15 of 72 touchdowns of a
     # fleet (its LDET log). Only a mode change ends that: LAND then agreed in 1.0 s and
     # disarmed 0.5 s later
-    land_detect_s=2.0,
+    land_detect_s=1.5,
 )
