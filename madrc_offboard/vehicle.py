@@ -1581,8 +1581,8 @@ class VehicleAgent:
         flight.land_detect_s (or its dialect's shorter bound: ArduPilot's agrees within
         1.5 s in GUIDED_NOGPS or not at all): the autopilot's own landing mode, on the
         ground, disarms when it does — a landing all the same, if within
-        DISARM_PATIENCE_S. Refused for
-        DISARM_PATIENCE_S, or not disarmed by then: NOT_DISARMED, its landing mode has it.
+        DISARM_PATIENCE_S. Refused for DISARM_PATIENCE_S, or not disarmed by then:
+        NOT_DISARMED, its landing mode has it.
         Anything else that ends the touchdown (kill, lost link) cancels this; a stalled
         control loop, or a bug of ours, hands it over too — never left in TOUCHDOWN."""
         try:

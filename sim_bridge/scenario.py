@@ -307,7 +307,7 @@ class AutopilotScenario:
         "there, only once the mode changes (LAND agrees as usual) — ArduCopter's "
         "THROTTLE_MIX_AT_MIN stays false in GUIDED_NOGPS with thrust when its position "
         "controller's desired climb rate was left at 0 or above at the take-off "
-        "(land_detector.cpp update_throttle_mix): 15 of 72 touchdowns of a SITL fleet",
+        "(land_detector.cpp update_throttle_mix): 21 of 84 touchdowns of SITL fleets",
         "ArduCopter SITL 4.7.0-dev (its LDET log)",
     )
     land_detect_thrust_max: float | None = param(

@@ -84,7 +84,7 @@ def _disarmed_after_ground_contact_s(flight) -> float:
 
 
 def test_ardupilot_land_detector_that_never_agrees_in_guided_nogps(tmp_path):
-    """ArduCopter SITL, 15 of 72 touchdowns in fleets: its land detector never said
+    """ArduCopter SITL, 21 of 84 touchdowns in fleets: its land detector never said
     ON_GROUND in GUIDED_NOGPS (THROTTLE_MIX_AT_MIN false all flight, its LDET log) and
     agreed 1.0 s after LAND. The ArduPilot dialect waits 1.5 s for it, not
     flight.land_detect_s (4 s): LAND has it then, and the vehicle is disarmed within

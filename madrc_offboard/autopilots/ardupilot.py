@@ -61,11 +61,10 @@ DIALECT = Dialect(
     motor_start_s=2.5,
     # LAND_DETECTOR_TRIGGER_SEC (1 s) of its conditions, and EXTENDED_SYS_STATE at 10 Hz:
     # disarmed 1.02–1.12 s after the idle ramp in 63 touchdowns of ArduCopter SITL
-    # fleets. Or never in GUIDED_NOGPS:
+    # fleets. Or never in GUIDED_NOGPS (21 of those 84 touchdowns, its LDET log):
     # THROTTLE_MIX_AT_MIN needs a descent demanded of its position controller, whose
     # desired climb rate thrust setpoints leave at the vertical velocity estimated when
-    # the take-off began (init_U_controller): at 0 or above, in 15 of 72 touchdowns of a
-    # fleet (its LDET log). Only a mode change ends that: LAND then agreed in 1.0 s and
-    # disarmed 0.5 s later
+    # the take-off began (init_U_controller), and that was 0 or above. Only a mode change
+    # ends it: LAND then agreed in 1.0 s and disarmed 0.5 s later
     land_detect_s=1.5,
 )
