@@ -139,7 +139,7 @@ def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
     worker that lived) gets the ramp's checks under its own name, v2 (the killed
     worker's) is judged as an orphan — its autopilot's landing mode 1 s after the kill,
     disarmed; v3, refused by the tick budget, is shown with its reason and not judged;
-    a second restart of the worker would fail the run."""
+    a second restart of the worker would fail the run, and any death a `fleet` run."""
     spec = importlib.util.spec_from_file_location("sitl_test", HERE / "sitl_test.py")
     harness = importlib.util.module_from_spec(spec)
     sys.modules["sitl_test"] = harness  # its dataclasses look their module up
@@ -181,3 +181,6 @@ def test_a_fleet_is_judged_vehicle_by_vehicle(scorer, recording, tmp_path):
     observed["worker_events"].append({"event": "worker_restarted"})
     judged = harness.judge_fleet("fleet-kill", observed, run, harness.FIRMWARES["ardupilot"])
     assert {c["figure"]: c for c in judged["checks"]}["worker restarted"]["ok"] is False
+    # without a kill asked for (`fleet`), a worker's death fails the run
+    judged = harness.judge_fleet("fleet", observed, run, harness.FIRMWARES["ardupilot"])
+    assert {c["figure"]: c for c in judged["checks"]}["workers died"]["ok"] is False

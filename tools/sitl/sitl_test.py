@@ -811,11 +811,14 @@ def judge_fleet(scenario: str, observed: dict, run_dir: Path, firmware: Firmware
         check(checks, "run", observed["error"], False)
     killed = set((observed.get("killed_worker") or {}).get("vehicles", []))
     kill_s = observed.get("kill_s")
+    events = [e["event"] for e in observed.get("worker_events", [])]
     if scenario == "fleet-kill":
         check(checks, "worker 0 killed mid-mission", kill_s, kill_s is not None, "yes")
-        events = [e["event"] for e in observed.get("worker_events", [])]
         restarted = events.count("worker_restarted")
         check(checks, "worker restarted", restarted, restarted == 1, "once")
+    else:
+        died = events.count("worker_died")
+        check(checks, "workers died", died, died == 0, "0")
     refused = observed.get("takeoffs_refused", {})
     flown = observed.get("hovering", [])
     count = len(flown) + len(refused)
