@@ -120,19 +120,6 @@ def _unwrap(command_yaw: float, yaw: float) -> float:
     return yaw + (command_yaw - yaw + math.pi) % TWO_PI - math.pi
 
 
-def _acceleration(roll, pitch, yaw, specific, effectiveness, gravity, drag, velocity):
-    """core._actuator_model (attitude.actuator_acceleration, horizontal axes at κ·U1/m)
-    less the known drag: (a_N, a_E, a_D) in m/s²."""
-    cr, sr = math.cos(roll), math.sin(roll)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    return (
-        -specific * (cr * sp * cy + sr * sy) * effectiveness - drag * velocity[0],
-        -specific * (cr * sp * sy - sr * cy) * effectiveness - drag * velocity[1],
-        gravity - specific * cr * cp - drag * velocity[2],
-    )
-
-
 def step(params, gains_: Gains, state, reference, measurement):
     """``core.step`` for one vehicle (N = 1), or None where it must take the tick
     (a raw reference, an input or a result that is not finite): (the next
@@ -158,33 +145,37 @@ def step(params, gains_: Gains, state, reference, measurement):
         measured = measurement.attitude_rad[0].tolist()
         if bool(measurement.fresh[0]) and all(map(math.isfinite, measured)):
             attitude = measured
-    # Eq. 8 over the horizon (predictor.predicted_inputs), step by step
-    steps = params.max_horizon_steps - 1
-    attitudes = [attitude]
-    for i in range(1, steps + 1):
-        previous = attitudes[-1]
-        sent = history[max(n_l - i, 0)]
-        attitudes.append(
-            [
-                a1 * previous[0] + a2 * sent[0],
-                a1 * previous[1] + a2 * sent[1],
-                a1 * previous[2] + a2 * _unwrap(sent[2], previous[2]),
-            ]
-        )
-    thrusts = [history[max(n_u - 1 - i, 0)][3] for i in range(steps + 1)]
     z1, z2, z3 = state.z1[0].tolist(), state.z2[0].tolist(), state.z3[0].tolist()
+    thrust_now = history[max(n_u - 1, 0)][3]
     if params.estimate_thrust_effectiveness:  # core.thrust_effectiveness
-        vertical = thrusts[0] * math.cos(attitude[0]) * math.cos(attitude[1])
+        vertical = thrust_now * math.cos(attitude[0]) * math.cos(attitude[1])
         effectiveness = 1.0 - z3[2] / max(vertical, 1e-6)
         effectiveness = min(max(effectiveness, EFFECTIVENESS_RANGE[0]), EFFECTIVENESS_RANGE[1])
     else:
         effectiveness = 1.0
     drag = params.drag_per_s
-    accels = [
-        _acceleration(a[0], a[1], a[2], f, effectiveness, g, drag, z2)
-        for a, f in zip(attitudes, thrusts, strict=True)
-    ]
-    accel_now = accels[0]
+    # Eq. 8 over the horizon (predictor.predicted_inputs), step by step, and each
+    # attitude's acceleration (core._actuator_model, attitude.actuator_acceleration:
+    # horizontal axes at κ·U1/m, less the known drag), in one loop: as two lists and 8
+    # calls the tick took 71 µs, 64 µs so (best of 7, alternated in one process)
+    drag_n, drag_e, drag_d = drag * z2[0], drag * z2[1], drag * z2[2]
+    accel_n, accel_e, accel_d = [], [], []
+    roll_i, pitch_i, yaw_i = attitude
+    for i in range(params.max_horizon_steps):
+        if i:
+            sent = history[max(n_l - i, 0)]
+            roll_i = a1 * roll_i + a2 * sent[0]
+            pitch_i = a1 * pitch_i + a2 * sent[1]
+            yaw_i = a1 * yaw_i + a2 * (yaw_i + (sent[2] - yaw_i + math.pi) % TWO_PI - math.pi)
+        specific_i = history[max(n_u - 1 - i, 0)][3]
+        cr, sr = math.cos(roll_i), math.sin(roll_i)
+        cp, sp = math.cos(pitch_i), math.sin(pitch_i)
+        cy, sy = math.cos(yaw_i), math.sin(yaw_i)
+        accel_n.append(-specific_i * (cr * sp * cy + sr * sy) * effectiveness - drag_n)
+        accel_e.append(-specific_i * (cr * sp * sy - sr * cy) * effectiveness - drag_e)
+        accel_d.append(g - specific_i * cr * cp - drag_d)
+    accels = (accel_n, accel_e, accel_d)
+    accel_now = (accel_n[0], accel_e[0], accel_d[0])
 
     # 2. Eq. 13: the ESO's step with the sample (none: the model alone).
     position = measurement.position_ned_m[0].tolist()
@@ -205,9 +196,10 @@ def step(params, gains_: Gains, state, reference, measurement):
         horizon = gains_.horizon[axis]
         velocity, position_sum, accel_sum = new_z2[axis], 0.0, 0.0
         velocity_i = velocity
+        along = accels[axis]
         for i in range(1, horizon):
             position_sum += velocity_i
-            accel_sum += accels[i][axis]
+            accel_sum += along[i]
             velocity_i = velocity + h * (i * new_z3[axis] + accel_sum)
         predicted_position.append(new_z1[axis] + h * position_sum if horizon > 1 else new_z1[axis])
         predicted_velocity.append(velocity_i)
