@@ -145,7 +145,7 @@ def test_each_sample_of_a_stream_at_our_rate_is_answered_at_once():
     assert np.diff([t for t, _ in flying]) == pytest.approx(STEP_S, abs=1e-9)
 
 
-def _fleet_delays(count: int, late_s: float) -> list[float]:
+def _fleet_delays(count: int, late_s: float) -> float:
     """``count`` vehicles at our rate, each sample of vehicle k 0.5·k/count ms after
     vehicle 0's, vehicle 1's 30th ``late_s`` later than that: how long after its arrival
     vehicle 0's 30th sample was taken by a tick."""
