@@ -111,6 +111,9 @@ def test_mode_held_and_drift(scorer, recording):
     }
     assert scorer.mode_held_s(heartbeat, 5, 2.5) == pytest.approx(6.0)
     assert scorer.mode_held_s(heartbeat, 4, 2.5) == 0.0
+    assert scorer.first_mode_change_after(heartbeat, 1.5) == (3.0, 5)
+    assert scorer.first_mode_change_after(heartbeat, 3.5) == (9.0, 9)
+    assert scorer.first_mode_change_after(heartbeat, 0.5) is None  # nothing before it
     drift = scorer.drift_after(recording["position"], 10.0, 0.5)
     assert drift["horizontal_cm"] == pytest.approx(50.0, abs=2.1)
 

@@ -287,6 +287,19 @@ def mode_held_s(heartbeat: dict, custom_mode: int, at_s: float) -> float:
     return round(float(end - t[first]), 2)
 
 
+def first_mode_change_after(heartbeat: dict, after_s: float) -> tuple[float, int] | None:
+    """(arrival time, custom_mode) of the first HEARTBEAT after ``after_s`` in another
+    mode than the last one before it, or None."""
+    t, modes = heartbeat["arrival_s"], heartbeat["custom_mode"]
+    before = modes[t <= after_s]
+    if not before.size:
+        return None
+    for arrival, mode in zip(t, modes, strict=True):
+        if arrival > after_s and mode != before[-1]:
+            return float(arrival), int(mode)
+    return None
+
+
 # ---- the link -------------------------------------------------------------------------
 
 

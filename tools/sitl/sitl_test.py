@@ -287,10 +287,7 @@ class Run:
         time.sleep(2.0)
 
     def execute(self) -> dict:
-        subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
-        # a private /tmp (the run's own mount namespace): PX4 keeps its instance lock and
-        # socket there (/tmp/px4_lock-0), so a second PX4 on the machine refuses to start
-        subprocess.run(["mount", "-t", "tmpfs", "tmpfs", "/tmp"], check=True)
+        namespace_up()
         sitl = self.firmware.start(self.dir)
         try:
             self.recorder = scorer.Recorder(self.firmware.scorer_url, self.dir, self.t0)
@@ -421,15 +418,7 @@ class Run:
 
     def scenario_kill(self) -> None:
         r = self.recorder
-        config = self.dir / "site.yaml"
-        user = site_config()
-        config.write_text(
-            (Path(user[1]).read_text() + "\n" if user else "") + "service:\n"
-            f"  control_socket: {self.dir / 'control.sock'}\n"
-            f"  log_dir: {self.dir / 'logs'}\n"
-            "vehicles:\n"
-            f"  - name: sitl\n    connect: {self.firmware.fly_url}\n"
-        )
+        config = serve_site(self.dir, [{"name": "sitl", "connect": self.firmware.fly_url}])
         serve = self.cli("serve", "--config", str(config), name="serve")
         site = ("--config", str(config))
         attempts = []
@@ -519,8 +508,7 @@ class FleetRun(Run):
         return False
 
     def execute(self) -> dict:
-        subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
-        subprocess.run(["mount", "-t", "tmpfs", "tmpfs", "/tmp"], check=True)
+        namespace_up()
         sitls = []
         try:
             for i, name in enumerate(self.names):
@@ -549,30 +537,15 @@ class FleetRun(Run):
                 stop_sitl(sitl)
         return self.observed
 
-    def site(self) -> Path:
-        """The site's configuration (--config) with the fleet's service and vehicles."""
-        import yaml
-
-        user = site_config()
-        data = (yaml.safe_load(Path(user[1]).read_text()) if user else None) or {}
-        data["service"] = {
-            **(data.get("service") or {}),
-            "control_socket": str(self.socket),
-            "log_dir": str(self.dir / "logs"),
-            "workers": FLEET_WORKERS,
-        }
-        data["vehicles"] = [
-            {"name": name, "connect": self.firmware.fleet_links(i)[1], "system_id": i + 1}
-            for i, name in enumerate(self.names)
-        ]
-        path = self.dir / "site.yaml"
-        path.write_text(yaml.safe_dump(data, sort_keys=False))
-        return path
-
     def fly_fleet(self) -> None:
         from madrc_offboard.mission import load_mission, mission_to_json
 
-        serve = self.cli("serve", "--config", str(self.site()), name="serve")
+        vehicles = [
+            {"name": name, "connect": self.firmware.fleet_links(i)[1], "system_id": i + 1}
+            for i, name in enumerate(self.names)
+        ]
+        site = serve_site(self.dir, vehicles, workers=FLEET_WORKERS)
+        serve = self.cli("serve", "--config", str(site), name="serve")
         observed = self.observed
         if not self.until(lambda: self.ask({"command": "status"})["ok"], 60.0):
             observed["error"] = "serve did not answer on its socket within 60 s"
@@ -658,6 +631,33 @@ class FleetRun(Run):
         except subprocess.TimeoutExpired:
             serve.kill()
             observed["serve_exit"] = "killed after 90 s"
+
+
+def namespace_up() -> None:
+    """In the run's own namespaces: loopback up, and a private /tmp — PX4 keeps its
+    instance lock and socket there (/tmp/px4_lock-0), so a second PX4 on the machine
+    refuses to start."""
+    subprocess.run(["ip", "link", "set", "lo", "up"], check=True)
+    subprocess.run(["mount", "-t", "tmpfs", "tmpfs", "/tmp"], check=True)
+
+
+def serve_site(directory: Path, vehicles: list[dict], **service) -> Path:
+    """``serve``'s configuration in ``directory``: the site's (--config) with its control
+    socket and logs in the run, ``service`` beside them, and ``vehicles``."""
+    import yaml
+
+    user = site_config()
+    data = (yaml.safe_load(Path(user[1]).read_text()) if user else None) or {}
+    data["service"] = {
+        **(data.get("service") or {}),
+        "control_socket": str(directory / "control.sock"),
+        "log_dir": str(directory / "logs"),
+        **service,
+    }
+    data["vehicles"] = vehicles
+    path = directory / "site.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
 
 
 def stop_sitl(sitl: subprocess.Popen) -> None:
@@ -841,7 +841,7 @@ def judge_fleet(scenario: str, observed: dict, run_dir: Path, firmware: Firmware
             check(checks, prefix + "orphan landed and disarmed", ok, ok, "yes")
             # the autopilot's own mode after ours: its landing, handed over by the
             # restarted worker (the orphan rule), or its offboard-loss failsafe's choice
-            change = first_mode_change_after(load["heartbeat"], kill_s)
+            change = scorer.first_mode_change_after(load["heartbeat"], kill_s)
             if change is not None:
                 at_s, custom_mode = change
                 flight["kill_to_mode_change_s"] = round(at_s - kill_s, 2)
@@ -894,19 +894,6 @@ def loop_figures(log_root: Path, name: str) -> dict | None:
         "period_max_ms": round(max(periods), 1),
         "flying_ticks": len(rows),
     }
-
-
-def first_mode_change_after(heartbeat: dict, after_s: float) -> tuple[float, int] | None:
-    """(arrival time, custom_mode) of the first HEARTBEAT after ``after_s`` in another
-    mode than the last one before it, or None."""
-    t, modes = heartbeat["arrival_s"], heartbeat["custom_mode"]
-    before = modes[t <= after_s]
-    if not before.size:
-        return None
-    for arrival, mode in zip(t, modes, strict=True):
-        if arrival > after_s and mode != before[-1]:
-            return float(arrival), int(mode)
-    return None
 
 
 def landing(figures: dict, load: dict) -> tuple[float | None, float | None]:
