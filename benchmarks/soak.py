@@ -1451,6 +1451,89 @@ def figures(record: Record, found: Findings, violations: dict[str, list[str]]) -
     }
 
 
+# --- what an unsafe moment looked like --------------------------------------------------
+
+MOMENT_BEFORE_S = 3.0  # of the truth and of the daemon's control.csv before the moment
+MOMENT_EVERY_S = 0.1
+
+
+def unsafe_moments(found: Findings) -> list[tuple[str, float, str]]:
+    """(vehicle, simulated time, what) of each crash-like moment in the truth: a hard
+    touchdown, a tilt past the limit, a fly-away."""
+    out = []
+    for name, truth in found.truths.items():
+        out += [
+            (name, t, f"touchdown {v:.2f} m/s")
+            for t, v in truth.touchdowns()
+            if v > CRASH_TOUCHDOWN_M_S
+        ]
+        tilted = np.flatnonzero(np.degrees(truth.tilt_rad) > CRASH_TILT_DEG)
+        if tilted.size:
+            out.append((name, float(truth.t[tilted[0]]), "tilt"))
+        fast = np.flatnonzero(np.linalg.norm(truth.v[:, :2], axis=1) > FLYAWAY_SPEED_M_S)
+        if fast.size:
+            out.append((name, float(truth.t[fast[0]]), "fly-away"))
+    return out
+
+
+def _rows_between(path: Path, column: str, low: float, high: float) -> list[dict]:
+    """The CSV rows whose ``column`` is in [low, high], one every MOMENT_EVERY_S, and the
+    two rows either side of each change of its ``phase``, ``mode`` or ``armed`` column."""
+    out, shown, before, last = [], -math.inf, None, None
+    with contextlib.suppress(OSError), path.open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            try:
+                t = float(row[column])
+            except (KeyError, TypeError, ValueError):
+                continue
+            what = (row.get("phase"), row.get("mode"), row.get("armed"))
+            changed = before is not None and what != before
+            if low <= t <= high and (t - shown >= MOMENT_EVERY_S - 1e-6 or changed):
+                if changed and last is not None and (not out or out[-1] is not last):
+                    out.append(last)
+                out.append(row)
+                shown = t
+            before, last = what, row
+    return out
+
+
+def explain(record: Record, found: Findings) -> str:
+    """For each unsafe moment: the vehicle's truth and what the daemon's flight log
+    (control.csv, on the vehicle's clock) had it doing in the seconds before — so that a
+    failure seen once (a CI run) says its cause."""
+    blocks = []
+    truth_columns = ("time_s", "down_m", "vd_m_s", "cmd_thrust", "armed", "mode")
+    control_columns = (
+        "vehicle_time_s",
+        "phase",
+        "fresh",
+        "meas_d",
+        "td_d",
+        "eso_d",
+        "eso_vd",
+        "cmd_thrust",
+    )
+    for name, t, what in unsafe_moments(found):
+        low, high = t - MOMENT_BEFORE_S, t + 0.2
+        slot = next(s for s in record.slots if s.name == name)
+        lines = [
+            f"{name} ({slot.flavour}, system id {slot.system_id}): {what} at {t:.2f} s",
+            "  truth: " + " ".join(truth_columns),
+        ]
+        truth_path = record.out / f"truth-{slot.system_id}.csv"
+        for row in _rows_between(truth_path, "time_s", low, high):
+            lines.append("    " + " ".join(str(row.get(c, "")) for c in truth_columns))
+        for control in sorted((record.out / "flights").glob(f"{name}-*/control.csv")):
+            rows = _rows_between(control, "vehicle_time_s", low, high)
+            if rows:
+                lines.append(f"  daemon, {control.parent.name}: " + " ".join(control_columns))
+                lines += [
+                    "    " + " ".join(str(r.get(c, "")) for c in control_columns) for r in rows
+                ]
+        blocks.append("\n".join(lines))
+    return "\n\n".join(blocks)
+
+
 def judge(record: Record) -> tuple[dict, dict[str, list[str]]]:
     found = gather(record)
     violations = {name: check(record, found) for name, check in CHECKS.items()}
@@ -1484,6 +1567,9 @@ def run_soak(
     (out / "result.json").write_text(
         json.dumps({"figures": result, "violations": violations}, indent=2, default=str) + "\n"
     )
+    moments = explain(record, gather(record))
+    if moments:
+        (out / "moments.txt").write_text(moments + "\n")
     return result, violations
 
 
@@ -1511,6 +1597,8 @@ def main(argv: list[str] | None = None) -> int:
         args.seed, args.minutes, args.out, args.speed, args.max_wall, args.known_hazards
     )
     print(table(result))
+    if (args.out / "moments.txt").exists():
+        print((args.out / "moments.txt").read_text())
     bad = [(name, v) for name, found in violations.items() for v in found]
     for name, v in bad:
         print(f"VIOLATION {name}: {v}")

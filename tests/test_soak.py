@@ -69,6 +69,41 @@ def test_a_landing_passes_and_a_fall_is_a_crash(tmp_path):
     assert "hit the ground at 2.20 m/s" in crash
 
 
+def test_a_hard_touchdown_is_explained_by_the_truth_and_the_daemon_s_log(tmp_path):
+    """A failure seen once (a CI run) must say its cause: the moment's truth rows and the
+    rows of the daemon's control.csv on the vehicle's clock before it, with the phase."""
+    t = np.arange(400) * soak.STEP_S
+    down = np.where(t < 7.0, -0.3, np.minimum(-0.3 + 0.5 * 9.81 * (t - 7.0) ** 2, 0.0))
+    rows = ["time_s,down_m,vd_m_s,cmd_thrust,armed,mode,landed_state"]
+    rows += [
+        f"{a:.3f},{d:.5f},{9.81 * max(a - 7.0, 0.0):.3f},0.4,1,GUIDED_NOGPS,2"
+        for a, d in zip(t, down, strict=True)
+    ]
+    (tmp_path / "truth-1.csv").write_text("\n".join(rows) + "\n")
+    flight = tmp_path / "flights" / "v1-20261217T000000Z"
+    flight.mkdir(parents=True)
+    control = ["vehicle_time_s,phase,fresh,meas_d,cmd_thrust"]
+    control += [f"{a:.3f},{'flying' if a < 7.0 else 'touchdown'},1,-0.3,0.4" for a in t]
+    (flight / "control.csv").write_text("\n".join(control) + "\n")
+    truth = soak.Truth(
+        t,
+        np.column_stack([0 * t, 0 * t, down]),
+        np.column_stack([0 * t, 0 * t, np.gradient(down, t)]),
+        0 * t,
+        np.ones(t.size, dtype=bool),
+        np.full(t.size, "GUIDED_NOGPS"),
+    )
+    record = _record(tmp_path)
+    text = soak.explain(record, _findings(v1=truth))
+    (moment,) = soak.unsafe_moments(_findings(v1=truth))
+    assert moment[0] == "v1" and 7.2 < moment[1] < 7.3, moment
+    assert text.startswith("v1 (px4, system id 1): touchdown 2.")
+    assert "daemon, v1-20261217T000000Z" in text
+    # the phase change is shown, whatever the decimation
+    assert "7.000 touchdown" in text and "6.980 flying" in text
+    assert soak.explain(record, _findings(v1=_truth([-1.0, -0.5, 0.0], [0.5, 0.5, 0.0]))) == ""
+
+
 def test_the_fence_the_tilt_and_a_fly_away_are_caught(tmp_path):
     record = _record(tmp_path)
     edge = soak.GEOFENCE_MAX_NED_M[0]
@@ -163,6 +198,9 @@ def test_a_short_soak_has_no_unsafe_outcome(tmp_path):
     soak, and what it was put through."""
     result, violations = soak.run_soak(seed=3, minutes=2.0, out=tmp_path / "soak")
     print(soak.table(result))
+    moments = tmp_path / "soak" / "moments.txt"
+    if moments.exists():  # what the daemon did before each unsafe moment: its cause
+        print(moments.read_text())
     bad = [f"{name}: {v}" for name, found in violations.items() for v in found]
     assert not bad, "\n".join(bad)
     assert result["unsafe_outcomes"] == 0
