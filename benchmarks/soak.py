@@ -1593,6 +1593,9 @@ def main(argv: list[str] | None = None) -> int:
         help="also fly the manoeuvres whose unsafe outcome is known and not fixed (blip)",
     )
     args = parser.parse_args(argv)
+    # a SIGTERM (a CI timeout, `kill`) unwinds as Ctrl-C does: Soak.run's finally stops
+    # the daemon and the emulators, which were left running, flying on, without it
+    signal.signal(signal.SIGTERM, lambda number, frame: sys.exit(128 + number))
     result, violations = run_soak(
         args.seed, args.minutes, args.out, args.speed, args.max_wall, args.known_hazards
     )
