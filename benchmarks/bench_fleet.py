@@ -81,6 +81,16 @@ def _children(pid: int) -> list[int]:
         return []
 
 
+def emulator_command(vehicles: int, base_port: int, truth: Path, timing: Path, *extra: str):
+    """``emulator --vehicles M`` towards consecutive ports from ``base_port``, its truth
+    and its timing (the outside view) written to those files."""
+    return [
+        sys.executable, "-m", "madrc_offboard", "emulator", "--vehicles", str(vehicles),
+        "--connect", f"udpout:127.0.0.1:{base_port}", "--truth", str(truth),
+        "--timing-out", str(timing), *extra,
+    ]  # fmt: skip
+
+
 def _emulator_scheduling(nice: int, priority: int) -> None:
     """The emulator's process, before it runs: ``nice``, and SCHED_RR ``priority`` (0: the
     default policy)."""
@@ -120,22 +130,14 @@ class Run:
         config.write_text("\n".join(lines) + "\n")
         self.timing_path = directory / "timing.json"
         self.emulator = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "madrc_offboard",
-                "emulator",
-                "--vehicles",
-                str(vehicles),
-                "--connect",
-                f"udpout:127.0.0.1:{base}",
-                "--truth",
-                str(directory / "truth.csv"),
-                "--timing-out",
-                str(self.timing_path),
+            emulator_command(
+                vehicles,
+                base,
+                directory / "truth.csv",
+                self.timing_path,
                 *(["--phase-groups", str(phase_groups)] if phase_groups else []),
                 *(["--lockstep"] if lockstep else []),
-            ],
+            ),
             stderr=(directory / "emulator.log").open("w"),
             preexec_fn=lambda: _emulator_scheduling(emulator_nice, emulator_priority),
         )

@@ -36,6 +36,7 @@ MISSION = ROOT / "madrc_offboard" / "missions" / "unit-ramp.yaml"
 PX4_OFFBOARD = 6  # PX4's main mode number for OFFBOARD
 HOVER_THRUST = 0.42  # the emulator's PX4 vehicle: MPC_THR_HOVER
 GRAVITY = 9.81
+HOVER_AT = (0.0, 0.0, -1.0)  # the naive pilot's hover, NED m
 
 
 def _emulator(port: int, timing: Path) -> subprocess.Popen:
@@ -74,68 +75,62 @@ def _quaternion(roll: float, pitch: float, yaw: float) -> list[float]:
     ]
 
 
+def naive_law(position, velocity) -> tuple[float, float, float]:
+    """The naive pilot's P-P law to a 1 m hover: roll, pitch (rad) and thrust."""
+    kp, kv = 1.5, 3.0  # position → velocity → acceleration (the P-P cascade)
+    accel = [kv * (kp * (t - p) - v) for t, p, v in zip(HOVER_AT, position, velocity, strict=True)]
+    specific = GRAVITY - accel[2]
+    roll = max(-0.35, min(0.35, accel[1] / GRAVITY))
+    pitch = max(-0.35, min(0.35, -accel[0] / GRAVITY))
+    return roll, pitch, max(0.05, min(0.9, HOVER_THRUST * specific / GRAVITY))
+
+
+def answer(link, message) -> None:
+    """A LOCAL_POSITION_NED answered on its pymavlink ``link`` at once (``naive_law``)."""
+    roll, pitch, thrust = naive_law(
+        (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
+    )
+    link.mav.set_attitude_target_send(
+        message.time_boot_ms,
+        link.target_system,
+        link.target_component,
+        0b00000111,
+        _quaternion(roll, pitch, 0.0),
+        0.0,
+        0.0,
+        0.0,
+        thrust,
+    )
+
+
+def command_long(link, number: int, *params: float) -> None:
+    """COMMAND_LONG ``number`` on a pymavlink ``link``, its params padded to seven."""
+    values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+    link.mav.command_long_send(link.target_system, link.target_component, number, 0, *values)
+
+
+def offboard_and_arm(link, mav) -> None:
+    """OFFBOARD (PX4's main mode), then the arming: after setpoints have streamed."""
+    command_long(link, mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_OFFBOARD)
+    command_long(link, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+
+
 def naive_pilot(port: int, seconds: float) -> None:
     """The naive pilot: each position answered at once with a P-P attitude and thrust."""
     from pymavlink import mavutil  # after madrc_offboard's import has chosen MAVLink 2
 
     link = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255)
     link.wait_heartbeat(timeout=30)
-    target = (0.0, 0.0, -1.0)
-    kp, kv = 1.5, 3.0  # position → velocity → acceleration (the P-P cascade)
     started = time.monotonic()
     armed_at = None
     while time.monotonic() - started < seconds + 6.0:
         message = link.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=1.0)
         if message is None:
             continue
-        position = (message.x, message.y, message.z)
-        velocity = (message.vx, message.vy, message.vz)
-        accel = [
-            kv * (kp * (t - p) - v) for t, p, v in zip(target, position, velocity, strict=True)
-        ]
-        specific = GRAVITY - accel[2]
-        roll = max(-0.35, min(0.35, accel[1] / GRAVITY))
-        pitch = max(-0.35, min(0.35, -accel[0] / GRAVITY))
-        thrust = max(0.05, min(0.9, HOVER_THRUST * specific / GRAVITY))
-        link.mav.set_attitude_target_send(
-            message.time_boot_ms,
-            link.target_system,
-            link.target_component,
-            0b00000111,
-            _quaternion(roll, pitch, 0.0),
-            0.0,
-            0.0,
-            0.0,
-            thrust,
-        )
+        answer(link, message)
         now = time.monotonic()
         if armed_at is None and now - started > 1.5:  # setpoints streamed first: OFFBOARD
-            link.mav.command_long_send(
-                link.target_system,
-                link.target_component,
-                mavutil.mavlink.MAV_CMD_DO_SET_MODE,
-                0,
-                mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                PX4_OFFBOARD,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
-            link.mav.command_long_send(
-                link.target_system,
-                link.target_component,
-                mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
-                0,
-                1,
-                0,
-                0,
-                0,
-                0,
-                0,
-                0,
-            )
+            offboard_and_arm(link, mavutil.mavlink)
             armed_at = now
     link.close()
 

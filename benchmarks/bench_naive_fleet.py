@@ -35,87 +35,97 @@ import selectors
 import signal
 import socket
 import subprocess
-import sys
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
-from bench_fleet import _cpu_s
-from bench_naive import GRAVITY, HOVER_THRUST, PX4_OFFBOARD, _quaternion
+from bench_fleet import _cpu_s, emulator_command
+from bench_naive import (
+    PX4_OFFBOARD,
+    _quaternion,
+    answer,
+    command_long,
+    naive_law,
+    offboard_and_arm,
+)
 from soak import last_row
 
 from madrc_offboard.demo import free_udp_ports
+from madrc_offboard.mavlink import mavlink
 
-HOVER_AT = (0.0, 0.0, -1.0)  # NED m
+POSITION_ID = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
+HEARTBEAT_ID = mavlink.MAVLINK_MSG_ID_HEARTBEAT
+POSITION_US = 20_000  # the position asked for at 50 Hz, as the daemon asks for it
+
 ARM_AFTER_S = 1.5  # of setpoints streamed before OFFBOARD and the arming (PX4's rule)
+SETTLE_S = 8.0  # after the last vehicle armed: its climb, then the hover measured
 
 
-def _law(position, velocity) -> tuple[float, float, float]:
-    """``bench_naive.naive_pilot``'s P-P law to a 1 m hover: roll, pitch (rad), thrust."""
-    kp, kv = 1.5, 3.0  # position → velocity → acceleration
-    accel = [kv * (kp * (t - p) - v) for t, p, v in zip(HOVER_AT, position, velocity, strict=True)]
-    specific = GRAVITY - accel[2]
-    roll = max(-0.35, min(0.35, accel[1] / GRAVITY))
-    pitch = max(-0.35, min(0.35, -accel[0] / GRAVITY))
-    return roll, pitch, max(0.05, min(0.9, HOVER_THRUST * specific / GRAVITY))
+class Window:
+    """The hover measured: from SETTLE_S after the last of ``vehicles`` armed, ``seconds``
+    long; this process's CPU over it, a vehicle-tick at 50 Hz."""
+
+    def __init__(self, vehicles: int, seconds: float) -> None:
+        self.vehicles, self.seconds = vehicles, seconds
+        self.armed, self.last_armed_s = 0, 0.0
+        self.started_s = time.monotonic()
+        self.from_s: float | None = None
+        self.cpu_from_s = 0.0
+
+    def arming(self) -> None:
+        self.armed += 1
+        self.last_armed_s = time.monotonic()
+
+    def over(self) -> bool:
+        now = time.monotonic()
+        settled = self.armed == self.vehicles and now - self.last_armed_s > SETTLE_S
+        if self.from_s is None and settled:
+            self.from_s, self.cpu_from_s = now, _cpu_s([os.getpid()])
+        timed_out = now - self.started_s > self.seconds + 60.0  # a vehicle that never armed
+        return timed_out or (self.from_s is not None and now - self.from_s >= self.seconds)
+
+    def cpu_per_tick_s(self) -> float:
+        """-1: the window never began (a vehicle did not arm)."""
+        if self.from_s is None:
+            return -1.0
+        ticks = self.vehicles * 50.0 * (time.monotonic() - self.from_s)
+        return (_cpu_s([os.getpid()]) - self.cpu_from_s) / ticks
 
 
 def _fly(ports: list[int], seconds: float, ready, cpu) -> None:
     """One pymavlink pilot process: its vehicles' links in one loop, each sample answered
-    at once."""
+    at once (``bench_naive.answer``)."""
     from pymavlink import mavutil  # after madrc_offboard's import has chosen MAVLink 2
 
+    mav = mavutil.mavlink
     links = [mavutil.mavlink_connection(f"udpin:127.0.0.1:{p}", source_system=255) for p in ports]
     selector = selectors.DefaultSelector()
     for link in links:
         link.port.setblocking(False)
         selector.register(link.port, selectors.EVENT_READ, link)
     ready.set()
-    first_sample: dict[int, float] = {}
-    armed: set[int] = set()
-    asked: set[int] = set()
-    started = time.monotonic()
-    hover_from = None
-    cpu_from = 0.0
-    while time.monotonic() - started < seconds + 15.0:
-        now = time.monotonic()
-        if hover_from is None and len(armed) == len(links) and now - max(first_sample.values()) > 8:
-            hover_from, cpu_from = now, _cpu_s([os.getpid()])
-        if hover_from is not None and now - hover_from >= seconds:
-            break
+    window = Window(len(links), seconds)
+    first_sample_s: dict[int, float] = {}
+    asked, armed = set(), set()
+    while not window.over():
         for key, _ in selector.select(timeout=0.5):
             link = key.data
-            while True:
-                message = link.recv_msg()
-                if message is None:
-                    break
+            while (message := link.recv_msg()) is not None:
                 if message.get_type() != "LOCAL_POSITION_NED":
                     if id(link) not in asked and link.target_system:
-                        _stream_at_50_hz(link, mavutil.mavlink)
-                        asked.add(id(link))
+                        asked.add(id(link))  # the vehicle's default rate is slower
+                        command_long(
+                            link, mav.MAV_CMD_SET_MESSAGE_INTERVAL, POSITION_ID, POSITION_US
+                        )
                     continue
-                roll, pitch, thrust = _law(
-                    (message.x, message.y, message.z), (message.vx, message.vy, message.vz)
-                )
-                link.mav.set_attitude_target_send(
-                    message.time_boot_ms,
-                    link.target_system,
-                    link.target_component,
-                    0b00000111,
-                    _quaternion(roll, pitch, 0.0),
-                    0.0,
-                    0.0,
-                    0.0,
-                    thrust,
-                )
-                index = id(link)
-                first_sample.setdefault(index, time.monotonic())
-                if index not in armed and time.monotonic() - first_sample[index] > ARM_AFTER_S:
-                    _offboard_and_arm(link, mavutil.mavlink)
-                    armed.add(index)
-    ticks_s = len(links) * 50.0 * seconds
-    cpu.value = (_cpu_s([os.getpid()]) - cpu_from) / ticks_s if hover_from is not None else -1.0
+                answer(link, message)
+                first = first_sample_s.setdefault(id(link), time.monotonic())
+                if id(link) not in armed and time.monotonic() - first > ARM_AFTER_S:
+                    offboard_and_arm(link, mav)
+                    armed.add(id(link))
+                    window.arming()
+    cpu.value = window.cpu_per_tick_s()
     for link in links:
         link.close()
 
@@ -127,8 +137,6 @@ def _fly_raw(ports: list[int], seconds: float, ready, cpu) -> None:
     answered with the daemon's own framing (``mavlink.attitude_target_frame``)."""
     from madrc_offboard.mavlink import attitude_target_frame, frame_values, mavlink, pack
 
-    position_id = mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED
-    heartbeat_id = mavlink.MAVLINK_MSG_ID_HEARTBEAT
     vehicles = []
     selector = selectors.DefaultSelector()
     for port in ports:
@@ -137,27 +145,40 @@ def _fly_raw(ports: list[int], seconds: float, ready, cpu) -> None:
         sock.setblocking(False)
         mav = mavlink.MAVLink(None, srcSystem=255, srcComponent=0)
         mav.WIRE_PROTOCOL_VERSION = "2.0"
-        vehicle = {"sock": sock, "mav": mav, "target": None, "address": None, "first": None}
+        vehicle = {"sock": sock, "mav": mav, "target": None, "address": None}
+        vehicle |= {"first_s": None, "armed": False}
         vehicles.append(vehicle)
         selector.register(sock, selectors.EVENT_READ, vehicle)
     ready.set()
 
     def command(vehicle, number: int, *params: float) -> None:
-        system, component = vehicle["target"]
-        message = mavlink.MAVLink_command_long_message(
-            system, component, number, 0, *(list(params) + [0.0] * 7)[:7]
-        )
+        values = (*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)[:7]
+        message = mavlink.MAVLink_command_long_message(*vehicle["target"], number, 0, *values)
         vehicle["sock"].sendto(pack(vehicle["mav"], message), vehicle["address"])
 
-    started = time.monotonic()
-    hover_from, cpu_from, armed = None, 0.0, 0
-    while time.monotonic() - started < seconds + 15.0:
+    def answer_raw(vehicle, values, address) -> None:
+        roll, pitch, thrust = naive_law(values[1:4], values[4:7])
+        frame = attitude_target_frame(
+            vehicle["mav"], values[0], *vehicle["target"], 0b00000111,
+            _quaternion(roll, pitch, 0.0), thrust,
+        )  # fmt: skip
+        vehicle["sock"].sendto(frame, address)
         now = time.monotonic()
-        firsts = [v["first"] for v in vehicles]
-        if hover_from is None and armed == len(vehicles) and now - max(firsts) > 8:
-            hover_from, cpu_from = now, _cpu_s([os.getpid()])
-        if hover_from is not None and now - hover_from >= seconds:
-            break
+        if vehicle["first_s"] is None:
+            vehicle["first_s"] = now
+        elif not vehicle["armed"] and now - vehicle["first_s"] > ARM_AFTER_S:
+            command(
+                vehicle,
+                mavlink.MAV_CMD_DO_SET_MODE,
+                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                PX4_OFFBOARD,
+            )
+            command(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
+            vehicle["armed"] = True
+            window.arming()
+
+    window = Window(len(vehicles), seconds)
+    while not window.over():
         for key, _ in selector.select(timeout=0.5):
             vehicle = key.data
             while True:
@@ -169,90 +190,18 @@ def _fly_raw(ports: list[int], seconds: float, ready, cpu) -> None:
                 while (found := frame_values(data, start)) is not None:
                     end, _, values = found
                     message_id = data[start + 7] | data[start + 8] << 8
-                    if vehicle["target"] is None and message_id == heartbeat_id:
+                    if vehicle["target"] is None and message_id == HEARTBEAT_ID:
                         vehicle["target"] = (data[start + 5], data[start + 6])
                         vehicle["address"] = address
-                        command(vehicle, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, position_id, 20000)
-                    elif message_id == position_id and vehicle["target"] is not None:
-                        roll, pitch, thrust = _law(values[1:4], values[4:7])
-                        system, component = vehicle["target"]
-                        frame = attitude_target_frame(
-                            vehicle["mav"],
-                            values[0],
-                            system,
-                            component,
-                            0b00000111,
-                            _quaternion(roll, pitch, 0.0),
-                            thrust,
+                        command(
+                            vehicle, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, POSITION_ID, POSITION_US
                         )
-                        vehicle["sock"].sendto(frame, address)
-                        if vehicle["first"] is None:
-                            vehicle["first"] = time.monotonic()
-                        elif (
-                            vehicle["first"] > 0
-                            and time.monotonic() - vehicle["first"] > ARM_AFTER_S
-                        ):
-                            command(
-                                vehicle,
-                                mavlink.MAV_CMD_DO_SET_MODE,
-                                mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                PX4_OFFBOARD,
-                            )
-                            command(vehicle, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
-                            vehicle["first"] = -vehicle["first"]  # asked: the sign says so
-                            armed += 1
+                    elif message_id == POSITION_ID and vehicle["target"] is not None:
+                        answer_raw(vehicle, values, address)
                     start = end
-    ticks_s = len(vehicles) * 50.0 * seconds
-    cpu.value = (_cpu_s([os.getpid()]) - cpu_from) / ticks_s if hover_from is not None else -1.0
+    cpu.value = window.cpu_per_tick_s()
     for vehicle in vehicles:
         vehicle["sock"].close()
-
-
-def _stream_at_50_hz(link, mav) -> None:
-    """LOCAL_POSITION_NED at 50 Hz (SET_MESSAGE_INTERVAL), as the daemon asks for it: the
-    vehicle's default rate is slower."""
-    link.mav.command_long_send(
-        link.target_system,
-        link.target_component,
-        mav.MAV_CMD_SET_MESSAGE_INTERVAL,
-        0,
-        mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-        20000,
-        0,
-        0,
-        0,
-        0,
-        0,
-    )
-
-
-def _offboard_and_arm(link, mav) -> None:
-    link.mav.command_long_send(
-        link.target_system,
-        link.target_component,
-        mav.MAV_CMD_DO_SET_MODE,
-        0,
-        mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-        PX4_OFFBOARD,
-        0,
-        0,
-        0,
-        0,
-        0,
-    )
-    link.mav.command_long_send(
-        link.target_system,
-        link.target_component,
-        mav.MAV_CMD_COMPONENT_ARM_DISARM,
-        0,
-        1,
-        0,
-        0,
-        0,
-        0,
-        0,
-        0,
-    )
 
 
 PILOTS = {"pymavlink": _fly, "raw": _fly_raw}
@@ -261,8 +210,8 @@ PILOTS = {"pymavlink": _fly, "raw": _fly_raw}
 def run(vehicles: int, processes: int, seconds: float, directory: Path, pilot: str) -> dict:
     base = free_udp_ports(vehicles)
     timing_path = directory / f"timing-{vehicles}.json"
-    processes = min(processes, vehicles)
-    shares = [list(range(base + k, base + vehicles, processes)) for k in range(processes)]
+    count = min(processes, vehicles)
+    shares = [list(range(base + k, base + vehicles, count)) for k in range(count)]
     context = multiprocessing.get_context("spawn")
     readies = [context.Event() for _ in shares]
     cpus = [context.Value("d", -1.0) for _ in shares]
@@ -270,36 +219,23 @@ def run(vehicles: int, processes: int, seconds: float, directory: Path, pilot: s
         context.Process(target=PILOTS[pilot], args=(share, seconds, ready, cpu))
         for share, ready, cpu in zip(shares, readies, cpus, strict=True)
     ]
-    for pilot in pilots:
-        pilot.start()
+    for process in pilots:
+        process.start()
     for ready in readies:
         ready.wait(60)
     emulator = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "madrc_offboard",
-            "emulator",
-            "--vehicles",
-            str(vehicles),
-            "--connect",
-            f"udpout:127.0.0.1:{base}",
-            "--timing-out",
-            str(timing_path),
-            "--truth",
-            str(directory / f"truth-{vehicles}.csv"),
-        ],
+        emulator_command(vehicles, base, directory / f"truth-{vehicles}.csv", timing_path),
         stderr=subprocess.DEVNULL,
     )
     try:
-        for pilot in pilots:
-            pilot.join(seconds + 120)
+        for process in pilots:
+            process.join(seconds + 120)
     finally:
         emulator.send_signal(signal.SIGINT)
         emulator.wait(60)
-        for pilot in pilots:
-            if pilot.is_alive():
-                pilot.kill()
+        for process in pilots:
+            if process.is_alive():
+                process.kill()
     timing = json.loads(timing_path.read_text())
     timing = timing if isinstance(timing, list) else [timing]
     flown = [t for t in timing if t["latency_ms"]["count"]]
