@@ -104,8 +104,8 @@ def _fly(ports: list[int], seconds: float, ready, cpu) -> None:
     for link in links:
         link.port.setblocking(False)
         selector.register(link.port, selectors.EVENT_READ, link)
-    ready.set()
     window = Window(len(links), seconds)
+    ready.set()
     first_sample_s: dict[int, float] = {}
     asked, armed = set(), set()
     while not window.over():
@@ -149,6 +149,7 @@ def _fly_raw(ports: list[int], seconds: float, ready, cpu) -> None:
         vehicle |= {"first_s": None, "armed": False}
         vehicles.append(vehicle)
         selector.register(sock, selectors.EVENT_READ, vehicle)
+    window = Window(len(vehicles), seconds)
     ready.set()
 
     def command(vehicle, number: int, *params: float) -> None:
@@ -177,7 +178,6 @@ def _fly_raw(ports: list[int], seconds: float, ready, cpu) -> None:
             vehicle["armed"] = True
             window.arming()
 
-    window = Window(len(vehicles), seconds)
     while not window.over():
         for key, _ in selector.select(timeout=0.5):
             vehicle = key.data
