@@ -1497,6 +1497,17 @@ def _rows_between(path: Path, column: str, low: float, high: float) -> list[dict
     return out
 
 
+def _last_time_before(path: Path, column: str, t: float) -> float | None:
+    """The last ``column`` of the CSV's rows that is at most ``t`` (None: no such row)."""
+    last = None
+    with contextlib.suppress(OSError), path.open(newline="") as handle:
+        for row in csv.DictReader(handle):
+            with contextlib.suppress(KeyError, TypeError, ValueError):
+                if (value := float(row[column])) <= t:
+                    last = value
+    return last
+
+
 def explain(record: Record, found: Findings) -> str:
     """For each unsafe moment: the vehicle's truth and what the daemon's flight log
     (control.csv, on the vehicle's clock) had it doing in the seconds before — so that a
@@ -1523,13 +1534,31 @@ def explain(record: Record, found: Findings) -> str:
         truth_path = record.out / f"truth-{slot.system_id}.csv"
         for row in _rows_between(truth_path, "time_s", low, high):
             lines.append("    " + " ".join(str(row.get(c, "")) for c in truth_columns))
+        shown = False
+        before: tuple[float, Path] | None = None  # the last flight that ended before ``low``
         for control in sorted((record.out / "flights").glob(f"{name}-*/control.csv")):
             rows = _rows_between(control, "vehicle_time_s", low, high)
             if rows:
+                shown = True
                 lines.append(f"  daemon, {control.parent.name}: " + " ".join(control_columns))
                 lines += [
                     "    " + " ".join(str(r.get(c, "")) for c in control_columns) for r in rows
                 ]
+                continue
+            ended_s = _last_time_before(control, "vehicle_time_s", t)
+            if ended_s is not None and (before is None or ended_s > before[0]):
+                before = (ended_s, control.parent)
+        if not shown and before is not None:  # released before the moment: how it ended
+            meta = found.metas.get(before[1], {})
+            how = (
+                f"{meta['ending']} ({meta.get('reason', '')})"
+                if meta.get("ending")
+                else "no ending in its meta.json (its daemon was killed first)"
+            )
+            lines.append(
+                f"  daemon: its last flight before, {before[1].name}, ended at "
+                f"{before[0]:.2f} s: {how}"
+            )
         blocks.append("\n".join(lines))
     return "\n\n".join(blocks)
 

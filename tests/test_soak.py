@@ -102,6 +102,15 @@ def test_a_hard_touchdown_is_explained_by_the_truth_and_the_daemon_s_log(tmp_pat
     # the phase change is shown, whatever the decimation
     assert "7.000 touchdown" in text and "6.980 flying" in text
     assert soak.explain(record, _findings(v1=_truth([-1.0, -0.5, 0.0], [0.5, 0.5, 0.0]))) == ""
+    # a flight that ended before the moment (the vehicle released): how it ended is said
+    (flight / "control.csv").write_text("\n".join(control[:200]) + "\n")  # to 3.96 s
+    metas = {flight: {"ending": "PILOT_TOOK_OVER", "reason": "the vehicle left our mode"}}
+    text = soak.explain(record, soak.Findings({"v1": truth}, {}, metas))
+    assert "daemon, " not in text
+    assert (
+        "its last flight before, v1-20261217T000000Z, ended at 3.96 s: PILOT_TOOK_OVER "
+        "(the vehicle left our mode)" in text
+    ), text
 
 
 def test_the_fence_the_tilt_and_a_fly_away_are_caught(tmp_path):
