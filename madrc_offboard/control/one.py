@@ -166,7 +166,7 @@ def step(params, gains_: Gains, state, reference, measurement):
             sent = history[max(n_l - i, 0)]
             roll_i = a1 * roll_i + a2 * sent[0]
             pitch_i = a1 * pitch_i + a2 * sent[1]
-            yaw_i = a1 * yaw_i + a2 * (yaw_i + (sent[2] - yaw_i + math.pi) % TWO_PI - math.pi)
+            yaw_i = a1 * yaw_i + a2 * _unwrap(sent[2], yaw_i)
         specific_i = history[max(n_u - 1 - i, 0)][3]
         cr, sr = math.cos(roll_i), math.sin(roll_i)
         cp, sp = math.cos(pitch_i), math.sin(pitch_i)
