@@ -9,7 +9,8 @@ the code that would use it. Meanwhile the loop runs a 50 Hz controller tick, as
 the daemon does. Prints figures; asserts nothing. `make bench` runs it.
 
 Then the receive path's own cost (issue 10: signing), in-process: datagrams are queued on
-the link's socket in bursts of 200 and ``VehicleLink._readable`` drains them; the time
+the link's socket in bursts of 200 and ``VehicleLink._readable`` drains them (called
+again while the socket is readable: a read stops at a position); the time
 it takes, per datagram, for a link without a key (``off``), with a key and every frame
 signed, and with a key refusing unsigned frames (an attacker's flood).
 """
@@ -130,6 +131,7 @@ async def _measure(mode: str) -> np.ndarray:
 
 async def _receive_cost(case: str) -> float:
     """µs of ``_readable`` per LOCAL_POSITION_NED datagram: ``off``, ``signed``, ``refused``."""
+    import select
     import socket
 
     key = bytes(range(32))
@@ -164,7 +166,10 @@ async def _receive_cost(case: str) -> float:
             out.sendto(frame, ("127.0.0.1", port))
         await asyncio.sleep(0.005)
         started = time.thread_time()  # CPU time: what other processes do not count
-        link._readable()
+        # as the loop would: a read stops at a position (its tick is due), and the socket,
+        # still readable, is read again — one select a call, as the loop's epoll
+        while select.select([link.connection.fd], [], [], 0)[0]:
+            link._readable()
         bursts.append(time.thread_time() - started)
     out.close()
     link.close()

@@ -82,6 +82,12 @@ STAMP_BUFFER = socket.CMSG_SPACE(16)  # one struct timespec
 TIMESPEC = struct.Struct("@qq")
 
 
+# a datagram read this soon after it arrived has nothing of its vehicle's 50 Hz stream
+# behind it; one that waited longer (the process was held) may: the socket is drained,
+# and the tick answers the newest sample
+DRAINED_WITHIN_S = 0.005
+
+
 def _arrival(ancillary) -> float:
     """When a datagram arrived, on the monotonic clock: the kernel's receive stamp
     (SO_TIMESTAMPNS, CLOCK_REALTIME) where there is one, so that a sample that waited in
@@ -218,8 +224,16 @@ class VehicleLink:
             if address is not None and not self._from_vehicle(address, messages, arrived):
                 self.counters["foreign_datagrams"] += 1
                 continue
+            sample = False
             for message in messages:
-                self._dispatch(message, arrived)
+                sample = self._dispatch(message, arrived) or sample
+            if sample and time.monotonic() - arrived < DRAINED_WITHIN_S:
+                # a position read as it came: its tick runs on the loop's next turn,
+                # before anything queued behind it is read (the selector, level-triggered,
+                # reports the socket again). The drain's last read, the empty one, is off
+                # the sample's path — most often not made at all (a vehicle's period is
+                # one datagram): 1084 of a ramp's 2169 reads were that one (strace)
+                return
 
     def _from_vehicle(self, address, messages, arrived: float) -> bool:
         """UDP: only the vehicle's address is listened to, and only it is sent to.
@@ -256,35 +270,36 @@ class VehicleLink:
             and (self.target_component == 0 or message.get_srcComponent() == self.target_component)
         )
 
-    def _dispatch(self, message, arrived: float) -> None:
+    def _dispatch(self, message, arrived: float) -> bool:
         """Messages of the autopilot alone reach ``on_message``. Its system may hold other
         components (a gimbal, a camera, a companion computer, a second GCS) whose
         HEARTBEATs would otherwise read as the vehicle disarming or changing mode; what
-        they send is counted and dropped — their STATUSTEXTs excepted, for the log."""
+        they send is counted and dropped — their STATUSTEXTs excepted, for the log. True
+        where it handed on the vehicle's LOCAL_POSITION_NED (its sample)."""
         kind = message.get_type()
         if kind == "BAD_DATA":
             if self.signing is None or message.reason != INVALID_SIGNATURE:
                 self.counters["malformed"] += 1  # else counted by the signing already
-            return
+            return False
         if (
             self.signing is not None
             and not message.get_signed()
             and not self.signing.admit_unsigned(message)
         ):
-            return
+            return False
         source = message.get_srcSystem()
         if self.target_system == 0 or self.target_component == 0:
             if self._is_vehicle_heartbeat(message):
                 self.target_system = source
                 self.target_component = message.get_srcComponent()
             else:
-                return
+                return False
         if source != self.target_system:
             self.counters["other_systems"] += 1
-            return
+            return False
         if message.get_srcComponent() != self.target_component and kind != "STATUSTEXT":
             self.counters["other_components"] += 1
-            return
+            return False
         if self.tlog is not None and kind != "SETUP_SIGNING":  # a key stays out of logs
             frame = bytes(message.get_msgbuf())
             self.tlog.write(frame if self.signing is None else strip_signature(frame))
@@ -297,6 +312,7 @@ class VehicleLink:
             elif future is not None and not future.done():
                 future.set_result(message.result)
         self.on_message(message, arrived)
+        return kind == "LOCAL_POSITION_NED"
 
     def _ours(self, ack) -> bool:
         """An ACK for us: MAVLink 2 ACKs name the commander (0 where the sender did
