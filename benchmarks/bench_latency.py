@@ -10,8 +10,12 @@ unit ramp. Each answered sample is stamped at
   core_out   the core's step returned (``ticker.step_alone``)
   send_in    the setpoint is built (quaternion, thrust) and goes to pymavlink
   sent       sendto returned (and the tlog has it)
-and the figures are the medians and p99 of each stage, in ms. The outside view (the
-emulator's clock: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received) is
+and the figures are the medians and p99 of each stage, in ms. A second table times the
+parts inside the stages (each function's own calls while its sample is answered,
+summed: the first table's stages less these is the glue between them — the loop, the
+ticker's bookkeeping, the generator). Each part is wrapped, which costs about 1 µs a
+call: the flight is a little slower than unwrapped. The outside view (the emulator's
+clock: LOCAL_POSITION_NED written → SET_ATTITUDE_TARGET received) is
 ``bench_fleet.py``'s. Prints figures; asserts nothing.
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_latency.py [--cpu-latency-us 0]
@@ -30,8 +34,13 @@ from pathlib import Path
 
 import numpy as np
 from bench_wake import add_cpu_latency_option, hold_asked
+from pymavlink import mavutil
 
+from madrc_offboard import link as link_module
+from madrc_offboard import reference as reference_module
+from madrc_offboard import telemetry as telemetry_module
 from madrc_offboard import ticker as ticker_module
+from madrc_offboard import vehicle as vehicle_module
 from madrc_offboard.config import parse_config
 from madrc_offboard.demo import free_udp_port
 from madrc_offboard.link import VehicleLink
@@ -39,6 +48,21 @@ from madrc_offboard.mission import load_mission
 from madrc_offboard.vehicle import VehicleAgent
 
 STAGES = ("readable", "parsed", "tick", "core_in", "core_out", "send_in", "sent")
+# (stage, what is timed, where the function is looked up and replaced, its name there)
+PARTS = (
+    ("readable → parsed", "the arrival from its kernel stamp", "link", "_arrival"),
+    ("readable → parsed", "decode_frames", "link", "decode_frames"),
+    ("readable → parsed", "telemetry: checks, the sample", "telemetry", "Telemetry.on_message"),
+    ("readable → parsed", "the ticker told", "ticker", "Ticker.sample_arrived"),
+    ("tick → core_in", "the situation", "vehicle", "VehicleAgent._situation"),
+    ("tick → core_in", "the supervisor's rules", "vehicle", "supervise"),
+    ("tick → core_in", "the reference (Shaper.step)", "reference", "Shaper.step"),
+    ("tick → core_in", "the measured position", "vehicle", "VehicleAgent._measured_position"),
+    ("tick → core_in", "the measured attitude", "vehicle", "VehicleAgent._measured_attitude"),
+    ("send_in → sent", "the frame", "link", "attitude_target_frame"),
+    ("send_in → sent", "sendto (pymavlink's write)", "mavutil", "mavudp.write"),
+    ("both", "tlog rows (in and out)", "link", "Tlog.write"),
+)  # fmt: skip
 MISSION = Path(__file__).resolve().parents[1] / "madrc_offboard" / "missions" / "unit-ramp.yaml"
 
 
@@ -47,11 +71,15 @@ def _stamping():
     now = time.perf_counter
     stamps: dict[str, float] = {}
     rows: list[list[float]] = []
+    parts: dict[str, float] = {}  # this sample's parts so far (``_time_parts``)
+    parts_rows: list[dict] = []
+    _time_parts(parts)
 
     readable = VehicleLink._readable
 
     def stamped_readable(self):
         stamps.clear()
+        parts.clear()
         stamps["readable"] = now()
         readable(self)
         stamps.setdefault("parsed", now())
@@ -78,13 +106,46 @@ def _stamping():
         stamps["sent"] = now()
         if all(stage in stamps for stage in STAGES):
             rows.append([stamps[stage] for stage in STAGES])
+            parts_rows.append(dict(parts))
         stamps.clear()
+        parts.clear()
 
     VehicleLink._readable = stamped_readable
     ticker_module.Ticker._run = stamped_run
     ticker_module.step_alone = stamped_step
     VehicleLink.attitude_target = stamped_attitude_target
-    return rows
+    return rows, parts_rows
+
+
+def _timed(function, name: str, parts: dict):
+    now = time.perf_counter
+
+    def timed(*args, **kwargs):
+        started = now()
+        try:
+            return function(*args, **kwargs)
+        finally:
+            parts[name] = parts.get(name, 0.0) + now() - started
+
+    return timed
+
+
+def _time_parts(parts: dict) -> None:
+    """Wrap each of PARTS, adding its calls' durations to ``parts`` under its name."""
+    modules = {
+        "link": link_module,
+        "telemetry": telemetry_module,
+        "ticker": ticker_module,
+        "vehicle": vehicle_module,
+        "reference": reference_module,
+        "mavutil": mavutil,
+    }
+    for _, name, module, attribute in PARTS:
+        owner = modules[module]
+        *path, last = attribute.split(".")
+        for step in path:
+            owner = getattr(owner, step)
+        setattr(owner, last, _timed(getattr(owner, last), name, parts))
 
 
 async def _fly(port: int) -> None:
@@ -122,7 +183,7 @@ def main() -> None:
         stderr=subprocess.DEVNULL,
     )
     try:
-        rows = _stamping()
+        rows, parts_rows = _stamping()
         asyncio.run(_fly(port))
     finally:
         emulator.terminate()
@@ -138,6 +199,11 @@ def main() -> None:
     print(
         f"{'readable → sent':<22} {np.percentile(total, 50):8.3f} {np.percentile(total, 99):8.3f}"
     )
+    print(f"\n{'stage':<18} {'part':<38} {'p50 ms':>8} {'p99 ms':>8}")
+    for stage, name, _, _ in PARTS:
+        spans = 1000.0 * np.array([row.get(name, 0.0) for row in parts_rows])
+        p50, p99 = np.percentile(spans, 50), np.percentile(spans, 99)
+        print(f"{stage:<18} {name:<38} {p50:8.3f} {p99:8.3f}")
 
 
 if __name__ == "__main__":
