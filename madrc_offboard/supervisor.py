@@ -114,9 +114,10 @@ class Action:
 # lost two PX4 vehicles' positions 0.05 s after a 1.6 m/s² downward gust ended, and the
 # hold, holding the gust's compensation, climbed them from 2 m to 4.3-6.4 m (ceiling
 # 4 m) in 2 s (tests/test_stale_hold.py's copy: 14 % off, 2.79 m in 1.8 s). A vehicle
-# whose thrust effectiveness is still being learnt, 4 s after its climb, is 1-2 % off;
-# PX4 SIH's stale scenario, 7 % (handed over at once: 64 cm of height lost against 81 cm
-# after the 2 s hold)
+# whose thrust effectiveness is still being learnt, 4 s after its climb, is 1-2 % off.
+# The agent judges its recent hover thrust (over 1 s, vehicle.RECENT_HOVER_TAU_S), not
+# one tick's: PX4 SIH's κ swings ±4 % in a hover, and one tick 6-7 % off was handed over
+# at once; over 1 s that hover is 2.2 % off at most, and its stale scenario holds
 HOVER_IN_FLUX = 0.05
 
 
@@ -143,8 +144,9 @@ class Situation:
     # (roll, pitch) in rad of the last setpoint the core flew, None when it flies none
     command_tilt_rad: tuple[float, float] | None = None
     in_our_mode: bool = False  # the vehicle's mode is our offboard mode (OFFBOARD, GUIDED_NOGPS)
-    # the core's hover thrust off its steady value (a 5 s low-pass), a fraction of it: a
-    # disturbance being compensated (a gust), which a blind hold would go on compensating
+    # the core's recent hover thrust (a 1 s low-pass) off its steady value (5 s), a
+    # fraction of it: a disturbance being compensated (a gust), which a blind hold would
+    # go on compensating
     hover_thrust_change: float = 0.0
 
 

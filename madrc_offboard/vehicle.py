@@ -67,7 +67,17 @@ STREAM_RATE_SETTLE_S = 3.0  # … measured over the samples this long after it w
 FLIGHT_RATE_WAIT_S = 2.0  # a take-off's stream rate measured within this, asked twice at most
 HOVER_LEARNED_AFTER_S = 5.0  # a flight this long teaches the next take-off its hover thrust
 HOLD_BRAKE_M_S2 = 1.0  # a stale hold brakes the vertical velocity it began with at this, blind
-STEADY_HOVER_TAU_S = 5.0  # the thrust effectiveness's steady value: the core's κ, low-passed
+# the thrust effectiveness's steady value, the core's κ low-passed: what a stale hold
+# holds, and what a gust moves the recent value off
+STEADY_HOVER_TAU_S = 5.0
+# … and its recent value, over this: what the gust rule holds against the steady one.
+# The core's κ tick by tick follows its ESO's disturbance estimate, and that the
+# estimate's wander: in PX4 SIH's hover (EKF2 on its GPS) κ swung ±4 % every 2 s or so;
+# a position lost at a swing was handed over at once as a gust (the stale scenario: "-6 %
+# off its steady value"), and a hold begun at one held a thrust as far off. Over 1 s that
+# hover's swings are 2.2 % off at most, a 1.5 s gust of 1.6 m/s² 8 %
+# (tests/test_stale_hold.py)
+RECENT_HOVER_TAU_S = 1.0
 LOOP_FIGURES_EVERY_S = 1.0  # status's latency and period percentiles, refreshed this often
 READY = "waiting for the vehicle to be ready"  # a take-off's first step (status: preparing)
 # control.csv's numbers, as _log_row formats them (flightlog.CONTROL_FIELDS)
@@ -234,9 +244,10 @@ class VehicleAgent:
         # clock at the hold's start, and the down velocity then (m/s)
         self._hold_entry = (0.0, 0.0)
         # the core's κ low-passed (STEADY_HOVER_TAU_S), from the take-off's prior and again
-        # from the end of its climb: what a gust moves the hover thrust off
-        # (``Situation.hover_thrust_change``)
+        # from the end of its climb (the recent value then): what a gust moves the hover
+        # thrust off (``Situation.hover_thrust_change``)
         self.steady_effectiveness: float | None = None
+        self.recent_effectiveness: float | None = None  # … over RECENT_HOVER_TAU_S
         self.latencies_ms = Recent(TIMING_WINDOW)
         self.periods_ms = Recent(TIMING_WINDOW)
         self.last_tick = None
@@ -840,23 +851,40 @@ class VehicleAgent:
                 np.array([self._specific(thrust)]),
             )
             return 0.0, 0.0, shaped.yaw_rad, thrust, estimates, None
-        steady = self.steady_effectiveness
-        if fresh and steady is not None:
-            effectiveness = float(self.state.thrust_effectiveness[0])
-            if math.isfinite(effectiveness):
-                self.steady_effectiveness = steady + (effectiveness - steady) * min(
-                    self.step_s / STEADY_HOVER_TAU_S, 1.0
-                )
+        if fresh and self.steady_effectiveness is not None:
+            self._learn_hover(float(self.state.thrust_effectiveness[0]))
         return (*floats[:4], estimates, floats[4:8])
 
+    def _learn_hover(self, effectiveness: float) -> None:
+        """A fresh tick's κ into its steady and recent values (STEADY_HOVER_TAU_S,
+        RECENT_HOVER_TAU_S low-passes)."""
+        if not math.isfinite(effectiveness):
+            return
+        steady, recent = self.steady_effectiveness, self.recent_effectiveness
+        self.steady_effectiveness = steady + (effectiveness - steady) * min(
+            self.step_s / STEADY_HOVER_TAU_S, 1.0
+        )
+        self.recent_effectiveness = recent + (effectiveness - recent) * min(
+            self.step_s / RECENT_HOVER_TAU_S, 1.0
+        )
+
+    def _held_hover_thrust(self) -> float:
+        """MAVLink thrust that holds the vehicle at its steady κ (STEADY_HOVER_TAU_S): a
+        blind hold's, not one tick's noise; the core's own before a take-off."""
+        steady = self.steady_effectiveness
+        if steady is None or not steady > 0.0:
+            return self._hover_thrust()
+        return float(self.params.thrust_model.hover_thrust(np.array([steady]))[0])
+
     def _stale_hold_thrust(self) -> float:
-        """MAVLink thrust of a stale hold: the hover thrust the core has learnt, less or
-        more HOLD_BRAKE_M_S2 until the vertical velocity the hold began with (the ESO's)
-        is braked, by the model alone. Held at hover alone, a position lost in the
-        take-off's climb went on climbing at its 0.5 m/s for the whole hold (the soak,
-        seed 1: 1.5 m in 1.8 s blind); tests/test_stale_hold.py."""
+        """MAVLink thrust of a stale hold: the hover thrust the core has learnt (at its
+        steady κ, ``_held_hover_thrust``), less or more HOLD_BRAKE_M_S2 until the vertical
+        velocity the hold began with (the ESO's) is braked, by the model alone. Held at
+        hover alone, a position lost in the take-off's climb went on climbing at its 0.5
+        m/s for the whole hold (the soak, seed 1: 1.5 m in 1.8 s blind);
+        tests/test_stale_hold.py."""
         started_s, down_m_s = self._hold_entry
-        specific = self._specific(self._hover_thrust())
+        specific = self._specific(self._held_hover_thrust())
         unbraked_m_s = abs(down_m_s) - HOLD_BRAKE_M_S2 * (self.clock_s - started_s)
         if unbraked_m_s > 0.0:
             # climbing (down < 0): less thrust, the down acceleration grows by the brake's;
@@ -1024,14 +1052,12 @@ class VehicleAgent:
         )
 
     def _hover_thrust_change(self) -> float:
-        """The core's hover thrust (the modelled U1/m, g/κ) off its steady value, a
-        fraction of it: 0 before a take-off, or without a core."""
-        steady = self.steady_effectiveness
-        state = self.state
-        effectiveness = math.nan if state is None else float(state.thrust_effectiveness[0])
-        if steady is None or not effectiveness > 0.0:
+        """The core's recent hover thrust (the modelled U1/m, g/κ, over
+        RECENT_HOVER_TAU_S) off its steady value, a fraction of it: 0 before a take-off."""
+        steady, recent = self.steady_effectiveness, self.recent_effectiveness
+        if steady is None or recent is None or not recent > 0.0:
             return 0.0
-        change = steady / effectiveness - 1.0
+        change = steady / recent - 1.0
         return change if math.isfinite(change) else 0.0
 
     def _supervise(self, now: float) -> None:
@@ -1428,8 +1454,9 @@ class VehicleAgent:
             math.radians(self.config.flight.yaw_rate_deg_s),
         )
         self.state = self._initial_state(start, self._hover_thrust(), float(self.attitude[2]))
-        # from the prior, and again from what the climb has learnt once it is over
+        # the steady and recent κ from the take-off's prior (and again once it climbed)
         self.steady_effectiveness = float(self.state.thrust_effectiveness[0])
+        self.recent_effectiveness = self.steady_effectiveness
         target = start.copy()
         target[2] = self.ground_down_m - altitude_m
         self.shaper.line_to(target, self.config.flight.takeoff_speed_m_s)
@@ -1447,7 +1474,9 @@ class VehicleAgent:
             await self._land_after_guard("take-off")
         if self.phase != Phase.FLYING:
             raise FlightRefused(f"{self.name}: take-off ended: {self._why_not_flying()}")
-        self.steady_effectiveness = float(self.state.thrust_effectiveness[0])
+        # the steady value again from what the climb has learnt: its recent value, not
+        # one tick's
+        self.steady_effectiveness = self.recent_effectiveness
         self._event("hovering", position=np.round(self.sample.position_ned_m, 3).tolist())
 
     def _why_not_flying(self) -> str:

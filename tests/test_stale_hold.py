@@ -10,6 +10,9 @@ from flights import armed_at
 from services import Daemon, Emulator
 
 from madrc_offboard import control_socket
+from madrc_offboard.config import VehicleLinkConfig, load_config
+from madrc_offboard.supervisor import HOVER_IN_FLUX
+from madrc_offboard.vehicle import VehicleAgent
 
 # from the first arming: the climb to 1 m is over by 5 s; 4 s without positions, held
 # level (stale_land_s raised to 6 s, so that our hold, not the autopilot, has it)
@@ -160,3 +163,64 @@ def test_a_position_lost_as_a_gust_ends_goes_to_the_autopilot(tmp_path):
     assert ended["ending"] == "POSITION_LOST" and "off its steady value" in ended["reason"]
     assert "stale_hold" not in [e["phase"] for e in events if e.get("event") == "phase"]
     assert max(blind) < 0.5, max(blind)
+
+
+# The core's κ on each fresh tick of PX4 SIH's stale scenario (v1.16, config/px4-sih.yaml,
+# 2026-12-17), from half a second before its climb ended to the tick its position was
+# lost: its control.csv's altitude disturbance, commanded thrust and attitude through
+# core.thrust_effectiveness. It swings ±4 % every 2 s or so: EKF2's height on SIH's GPS.
+# fmt: off
+PX4_SIH_HOVER_KAPPA = (
+    0.9987, 0.9936, 0.9883, 0.9852, 0.9834, 0.9803, 0.9769, 0.976, 0.9769, 0.9766,
+    0.9783, 0.9767, 0.9763, 0.9775, 0.9767, 0.9789, 0.9795, 0.9835, 0.9847, 0.989,
+    0.9958, 1.001, 1.0051, 1.009, 1.0153, 1.0205, 1.0283, 1.0342, 1.0409, 1.045,
+    1.049, 1.0505, 1.0522, 1.0521, 1.052, 1.0508, 1.0501, 1.0481, 1.0465, 1.045,
+    1.0435, 1.0421, 1.0409, 1.0399, 1.0392, 1.0383, 1.0376, 1.0376, 1.0379, 1.0377,
+    1.0361, 1.0325, 1.0288, 1.0255, 1.022, 1.0182, 1.0156, 1.013, 1.0113, 1.0092,
+    1.0075, 1.0063, 1.0062, 1.0066, 1.0071, 1.0078, 1.0082, 1.0089, 1.0102, 1.0118,
+    1.0135, 1.015, 1.0167, 1.0186, 1.0208, 1.024, 1.0276, 1.0302, 1.0326, 1.0341,
+    1.0379, 1.0414, 1.0451, 1.0476, 1.0495, 1.0498, 1.0502, 1.0501, 1.0498, 1.0491,
+    1.0481, 1.0469, 1.0437, 1.0395, 1.0342, 1.0298, 1.0254, 1.0225, 1.0205, 1.0159,
+    1.0097, 1.0049, 0.9998, 0.9961, 0.9937, 0.9894, 0.9851, 0.9823, 0.9796, 0.9782,
+    0.9776, 0.977, 0.9764, 0.9765, 0.9768, 0.9774, 0.9781, 0.9785, 0.9785, 0.9783,
+    0.9783, 0.9784, 0.9788, 0.9791, 0.9797, 0.9802, 0.9814, 0.9823, 0.984, 0.9847,
+    0.9846, 0.9846, 0.9844, 0.9843, 0.984, 0.9861, 0.989, 0.9937, 0.9982, 1.004,
+    1.0088, 1.0145, 1.0191, 1.0248, 1.029, 1.0332, 1.0358, 1.0393, 1.0418, 1.0451,
+    1.0475, 1.0501, 1.0516, 1.054, 1.057, 1.0618, 1.0657, 1.0698, 1.0724, 1.0742,
+    1.0762, 1.0795, 1.0822, 1.0843, 1.0852, 1.085, 1.0846, 1.0847, 1.0846, 1.0839,
+    1.0831, 1.0806,
+)
+# fmt: on
+CLIMB_ENDS = 25  # the index of the tick the climb ended on
+
+
+def _hover_learnt(kappas, climb_ends: int):
+    """An agent's hover learning fed ``kappas`` (one a fresh tick) as a take-off feeds
+    it — the steady and recent values from the first, the steady one again from the
+    recent at ``climb_ends`` — and ``hover_thrust_change`` after each tick from there."""
+    agent = VehicleAgent(VehicleLinkConfig(), load_config(None), None)
+    agent.steady_effectiveness = agent.recent_effectiveness = kappas[0]
+    changes = []
+    for k, kappa in enumerate(kappas):
+        agent._learn_hover(kappa)
+        if k == climb_ends:
+            agent.steady_effectiveness = agent.recent_effectiveness
+        elif k > climb_ends:
+            changes.append(agent._hover_thrust_change())
+    return changes
+
+
+def test_px4_sihs_hover_is_not_a_gust_and_a_gust_still_is():
+    """The gust rule judges the recent κ (over 1 s), not one tick's: PX4 SIH's recorded
+    hover never reads as a gust, where its κ tick by tick did (a position lost at one of
+    13 of its 146 ticks was handed over at once: "-6 % off its steady value"); a 1.5 s
+    push of 1.6 m/s² (the soak's gust: κ falls to 1/1.16) still does."""
+    hover = _hover_learnt(PX4_SIH_HOVER_KAPPA, CLIMB_ENDS)
+    print(f"PX4 SIH's hover: the recent κ at most {100 * max(map(abs, hover)):.1f} % off")
+    assert max(map(abs, hover)) < HOVER_IN_FLUX / 2
+    steady = PX4_SIH_HOVER_KAPPA[CLIMB_ENDS]
+    by_tick = [steady / kappa - 1.0 for kappa in PX4_SIH_HOVER_KAPPA[CLIMB_ENDS + 1 :]]
+    assert max(map(abs, by_tick)) > HOVER_IN_FLUX  # one tick's κ: the hard case it was
+    gust = _hover_learnt([1.0] * 300 + [1.0 / 1.16] * 75, 100)
+    print(f"a 1.5 s gust: the recent κ {100 * gust[-1]:+.1f} % off")
+    assert gust[-1] > HOVER_IN_FLUX
