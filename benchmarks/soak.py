@@ -1590,6 +1590,10 @@ def run_soak(
     max_wall_s: float = 3600.0,
     known_hazards: bool = False,
 ) -> tuple[dict, dict[str, list[str]]]:
+    # absolute, as a process's open files (/proc/PID/fd) are named: relative (the
+    # docstring's `--out soak-out`), the workers' open flight logs were counted as their
+    # own descriptors (13..17 where they hold 13; "grew by 2-3" in seeds 1 and 2)
+    out = out.resolve()
     plan = make_plan(seed, minutes * 60.0)
     record = Soak(plan, out, speed, max_wall_s, known_hazards).run()
     result, violations = judge(record)
